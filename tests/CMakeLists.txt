@@ -1,0 +1,15 @@
+# Tests mirror the headers: tests/afg/** for include/afg/**, tests/reference/** for reference/**.
+find_package(doctest REQUIRED)
+
+# doctest's main, compiled once and shared by every test binary.
+add_library(afg_doctest_main STATIC doctest_main.cpp)
+target_link_libraries(afg_doctest_main PUBLIC doctest::doctest afg_project_flags)
+
+# Where the tests find their data (copied from the golden traces; the project tests itself without ../shared).
+set(AFG_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
+
+foreach(part afg reference eval tools consumer)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
+    add_subdirectory(${part})
+  endif()
+endforeach()
