@@ -1,0 +1,17 @@
+# afg::reference -- the CPU port of CUT3R (config, safetensors weights, backend, network, heads, streaming session).
+find_package(nlohmann_json 3 REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+add_library(afg_reference STATIC
+  safetensors.cpp
+  config.cpp
+  weights.cpp
+  random_weights.cpp
+)
+add_library(afg::reference ALIAS afg_reference)
+target_include_directories(afg_reference PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
+target_link_libraries(afg_reference
+  PUBLIC afg::afg Eigen3::Eigen nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX
+  PRIVATE afg_project_flags)
+target_compile_features(afg_reference PUBLIC cxx_std_17)

@@ -1,0 +1,72 @@
+// IEEE binary16 and bfloat16 <-> binary32 conversions (round to nearest even), as torch's .to(float16) does.
+//   round_to_half(x) = float(half(x)): the value the encoder's q/k hold after CUT3R's fp16 cast.
+#pragma once
+
+#include <cstdint>
+#include <cstring>
+
+namespace afg::ref {
+
+inline float half_bits_to_float(std::uint16_t h) {
+  const std::uint32_t sign = static_cast<std::uint32_t>(h & 0x8000u) << 16;
+  std::uint32_t exp = (h >> 10) & 0x1fu;
+  std::uint32_t mant = h & 0x3ffu;
+  std::uint32_t bits;
+  if (exp == 0) {
+    if (mant == 0) {
+      bits = sign;
+    } else {  // subnormal: normalise
+      int e = -1;
+      do {
+        ++e;
+        mant <<= 1;
+      } while ((mant & 0x400u) == 0);
+      mant &= 0x3ffu;
+      bits = sign | (static_cast<std::uint32_t>(127 - 15 - e) << 23) | (mant << 13);
+    }
+  } else if (exp == 31) {
+    bits = sign | 0x7f800000u | (mant << 13);
+  } else {
+    bits = sign | ((exp + 127 - 15) << 23) | (mant << 13);
+  }
+  float f;
+  std::memcpy(&f, &bits, 4);
+  return f;
+}
+
+inline std::uint16_t float_to_half_bits(float f) {
+  std::uint32_t x;
+  std::memcpy(&x, &f, 4);
+  const std::uint16_t sign = static_cast<std::uint16_t>((x >> 16) & 0x8000u);
+  const std::uint32_t absx = x & 0x7fffffffu;
+  if (absx >= 0x7f800000u) {  // inf or nan
+    return static_cast<std::uint16_t>(sign | 0x7c00u | (absx > 0x7f800000u ? 0x200u : 0u));
+  }
+  if (absx >= 0x477ff000u) return static_cast<std::uint16_t>(sign | 0x7c00u);  // rounds to >= 65520: overflow to inf
+  const int exp = static_cast<int>(absx >> 23) - 127;
+  if (exp < -14) {  // subnormal half (or zero)
+    if (exp < -25) return sign;  // below half of the smallest subnormal: rounds to zero
+    const std::uint32_t mant = (absx & 0x7fffffu) | 0x800000u;
+    const int shift = -exp - 14 + 13;  // bits dropped
+    std::uint32_t r = mant >> shift;
+    const std::uint32_t rem = mant & ((1u << shift) - 1u);
+    const std::uint32_t half = 1u << (shift - 1);
+    if (rem > half || (rem == half && (r & 1u))) ++r;
+    return static_cast<std::uint16_t>(sign | r);
+  }
+  std::uint32_t r = ((static_cast<std::uint32_t>(exp + 15)) << 10) | ((absx >> 13) & 0x3ffu);
+  const std::uint32_t rem = absx & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (r & 1u))) ++r;  // carry may bump the exponent: still correct
+  return static_cast<std::uint16_t>(sign | r);
+}
+
+inline float round_to_half(float f) { return half_bits_to_float(float_to_half_bits(f)); }
+
+inline float bf16_bits_to_float(std::uint16_t h) {
+  const std::uint32_t bits = static_cast<std::uint32_t>(h) << 16;
+  float f;
+  std::memcpy(&f, &bits, 4);
+  return f;
+}
+
+}  // namespace afg::ref

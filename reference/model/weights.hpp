@@ -1,0 +1,145 @@
+// Typed views of every tensor a CUT3R network of a given ModelConfig reads, named as the PyTorch state_dict.
+// Shapes use E = enc_embed_dim, D = dec_embed_dim, N = state_size, M = local_mem_size, p = patch_size, h = hidden width.
+// Views point into a memory-mapped safetensors file (F32: no copy; F16/BF16: widened once) or into seeded random storage;
+// the Weights object keeps that storage alive and is read-only, so any number of sessions/threads may share one.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "model/config.hpp"
+
+namespace afg::ref {
+
+class SafeTensors;
+
+struct LinearW {  // y = x Wᵀ + b
+  const float* w = nullptr;  // [out, in]
+  const float* b = nullptr;  // [out] (never null here: every CUT3R Linear has a bias)
+  int out = 0;
+  int in = 0;
+};
+
+struct NormW {  // LayerNorm(dim), affine
+  const float* w = nullptr;  // [dim]
+  const float* b = nullptr;  // [dim]
+  int dim = 0;
+};
+
+struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh, kw]
+  const float* w = nullptr;
+  const float* b = nullptr;  // [out] or null (layer_rn has no bias)
+  int out = 0;
+  int in = 0;
+  int kh = 0;
+  int kw = 0;
+};
+
+struct MlpW {
+  LinearW fc1;  // [h, in]
+  LinearW fc2;  // [out, h]
+};
+
+struct AttnW {  // self-attention: qkv columns laid out (3, heads, head_dim)
+  LinearW qkv;  // [3C, C]
+  LinearW proj;  // [C, C]
+  int heads = 0;
+};
+
+struct CrossAttnW {
+  LinearW projq, projk, projv, proj;  // each [C, C]
+  int heads = 0;
+};
+
+struct EncBlockW {  // x += Attn(LN1 x); x += Mlp(LN2 x)
+  NormW norm1;
+  AttnW attn;
+  NormW norm2;
+  MlpW mlp;
+};
+
+struct DecBlockW {  // x += Attn(LN1 x); y' = LN_y y; x += Cross(LN2 x, y'); x += Mlp(LN3 x)
+  NormW norm1;
+  AttnW attn;
+  CrossAttnW cross;
+  NormW norm2, norm3, norm_y;
+  MlpW mlp;
+};
+
+struct ModNormW {  // LN(x) (1 + scale) + shift, [shift, scale] = Linear(SiLU(mod))
+  NormW norm;
+  LinearW mod;  // [2D, D]
+};
+
+struct ModBlockW {  // ConditionModulationBlock
+  ModNormW norm1;
+  AttnW attn;
+  ModNormW norm2;
+  MlpW mlp;
+};
+
+struct FusionW {  // FeatureFusionBlock: RCU1 (absent for refinenet4's use), RCU2, out_conv 1x1
+  ConvW rcu1_conv1, rcu1_conv2, rcu2_conv1, rcu2_conv2, out_conv;
+};
+
+struct DptW {  // DPTOutputAdapter_fix
+  ConvW act_1x1[4];     // act_postprocess.i.0: [layer_dims[i], dim_tokens[i], 1, 1]
+  ConvW act0_up;        // act_postprocess.0.1: ConvTranspose [l0, l0, 4, 4], stride 4
+  ConvW act1_up;        // act_postprocess.1.1: ConvTranspose [l1, l1, 2, 2], stride 2
+  ConvW act3_down;      // act_postprocess.3.1: Conv [l3, l3, 3, 3], stride 2, pad 1
+  ConvW layer_rn[4];    // scratch.layer_rn.i: [F, layer_dims[i], 3, 3], no bias
+  FusionW refinenet[4];  // scratch.refinenet{1..4} at index 0..3
+  ConvW head0;          // [F/2, F, 3, 3]
+  ConvW head2;          // [last_dim, F/2, 3, 3]
+  ConvW head4;          // [channels, last_dim, 1, 1]
+  int channels = 0;
+};
+
+// Where the tensors come from: a file (checked) or a seeded generator.
+class WeightSource {
+ public:
+  enum class Kind { LinearWeight, Bias, NormWeight, NormBias, ConvWeight, Parameter };
+  virtual ~WeightSource() = default;
+  virtual const float* get(const std::string& name, const std::vector<std::int64_t>& shape, Kind kind) = 0;
+};
+
+struct Weights {
+  ModelConfig config;
+  std::shared_ptr<const void> keepalive;  // the mapping / the random storage
+
+  const float* pose_token = nullptr;       // [D]
+  ConvW patch_embed;                       // [E, 3, p, p]
+  std::vector<EncBlockW> enc_blocks;       // Le
+  NormW enc_norm;                          // [E]
+  LinearW decoder_embed;                   // [D, E]
+  std::vector<DecBlockW> dec_blocks;       // L, image stream, heads Hd
+  NormW dec_norm;                          // [D]
+  const float* register_tokens = nullptr;  // [N, E]
+  LinearW decoder_embed_state;             // [D, E]
+  std::vector<DecBlockW> dec_blocks_state; // L, state stream, heads Hs
+  NormW dec_norm_state;                    // [D]
+  const float* masked_token = nullptr;     // [D]     pose_retriever.masked_token
+  const float* memory = nullptr;           // [M, 2D] pose_retriever.mem
+  LinearW proj_q;                          // [D, E]  pose_retriever.proj_q
+  std::vector<DecBlockW> write_blocks;     // 2D wide, heads Hm
+  std::vector<DecBlockW> read_blocks;
+  MlpW pose_head;                          // D -> h -> 7
+  std::vector<ModBlockW> final_transform;  // D wide
+  MlpW lin_proj, lin_rgb, lin_cross;       // linear head: D -> h -> 4p² / 3p² / 4p²
+  DptW dpt_self, dpt_cross, dpt_rgb;       // dpt head
+
+  // Binds every tensor the config needs from `src` (which checks or generates it).
+  static Weights bind(const ModelConfig& config, WeightSource& src, std::shared_ptr<const void> keepalive);
+  // Checks every needed tensor of an open file: present, F32/F16/BF16, exact shape (FormatError names file, tensor, offset).
+  static Weights from_safetensors(const ModelConfig& config, const SafeTensors& file);
+  static Weights load(const ModelConfig& config, const std::string& path);
+  // Seeded random weights (see random_weights.cpp for the distribution).
+  static Weights random(const ModelConfig& config, std::uint64_t seed);
+
+  std::size_t parameter_count() const { return parameters; }
+  std::size_t parameters = 0;  // floats bound
+};
+
+}  // namespace afg::ref
