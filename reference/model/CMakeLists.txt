@@ -8,10 +8,17 @@ add_library(afg_reference STATIC
   config.cpp
   weights.cpp
   random_weights.cpp
+  cpu_backend.cpp
+  network.cpp
+  dpt_head.cpp
 )
 add_library(afg::reference ALIAS afg_reference)
 target_include_directories(afg_reference PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
 target_link_libraries(afg_reference
   PUBLIC afg::afg Eigen3::Eigen nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX
   PRIVATE afg_project_flags)
+# GCC 12 reports false -Wmaybe-uninitialized positives inside Eigen's AVX-512 kernels.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(afg_reference PRIVATE -Wno-maybe-uninitialized)
+endif()
 target_compile_features(afg_reference PUBLIC cxx_std_17)

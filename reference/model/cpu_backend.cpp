@@ -1,0 +1,249 @@
+// The CPU backend: Eigen GEMMs (row-major maps over the callers' buffers, no copies) and OpenMP loops.
+#include <omp.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "model/backend.hpp"
+#include "model/fp16.hpp"
+
+namespace afg::ref {
+
+namespace {
+
+using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using CMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
+using MMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
+using CVec = Eigen::Map<const Eigen::RowVectorXf>;
+
+constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins (OpenMP region ~3-5 us)
+constexpr int kQueryBlock = 128;                  // attention processes this many queries per block
+constexpr std::size_t kConvColumnFloats = std::size_t(1) << 22;  // im2col tile limit (16 MiB)
+
+std::vector<float>& scratch(int slot) {
+  thread_local std::vector<float> buffers[2];
+  return buffers[slot];
+}
+
+float* scratch_floats(int slot, std::size_t n) {
+  auto& v = scratch(slot);
+  if (v.size() < n) v.resize(n);
+  return v.data();
+}
+
+class CpuBackend final : public Backend {
+ public:
+  const char* name() const override { return "cpu"; }
+
+  void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const override {
+    if (n == 0) return;
+    CMap X(x, n, w.in, Eigen::OuterStride<>(ldx));
+    CMap W(w.w, w.out, w.in, Eigen::OuterStride<>(w.in));
+    MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
+    if (accumulate) {
+      Y.noalias() += X * W.transpose();
+    } else {
+      Y.noalias() = X * W.transpose();
+    }
+    if (w.b != nullptr) Y.rowwise() += CVec(w.b, w.out);
+  }
+
+  void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override {
+    const int d = w.dim;
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * d > kParallelElems)
+    for (int i = 0; i < n; ++i) {
+      const float* xi = x + static_cast<std::size_t>(i) * ldx;
+      float* yi = y + static_cast<std::size_t>(i) * ldy;
+      double s = 0.0;
+      for (int j = 0; j < d; ++j) s += xi[j];
+      const double mean = s / d;
+      double v = 0.0;
+      for (int j = 0; j < d; ++j) {
+        const double c = xi[j] - mean;
+        v += c * c;
+      }
+      const float rstd = static_cast<float>(1.0 / std::sqrt(v / d + static_cast<double>(eps)));
+      const float m = static_cast<float>(mean);
+      for (int j = 0; j < d; ++j) yi[j] = (xi[j] - m) * rstd * w.w[j] + w.b[j];
+    }
+  }
+
+  void gelu(float* x, std::size_t count) const override {
+    const auto n = static_cast<std::ptrdiff_t>(count);
+#pragma omp parallel for schedule(static) if (count > kParallelElems)
+    for (std::ptrdiff_t i = 0; i < n; ++i) x[i] = 0.5f * x[i] * (1.0f + std::erf(x[i] * 0.70710678118654752440f));
+  }
+
+  void rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+    const int q = hd / 4;
+    float inv_freq[256];
+    std::vector<float> big;
+    float* inv = inv_freq;
+    if (q > 256) {
+      big.resize(q);
+      inv = big.data();
+    }
+    for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * heads * hd > kParallelElems)
+    for (int i = 0; i < n; ++i) {
+      float* row = x + static_cast<std::size_t>(i) * ld;
+      for (int half = 0; half < 2; ++half) {
+        const float p = static_cast<float>(pos[2 * i + half]);
+        for (int j = 0; j < q; ++j) {
+          const float f = p * inv[j];
+          const float c = std::cos(f), s = std::sin(f);
+          for (int h = 0; h < heads; ++h) {
+            float* t = row + h * hd + half * (hd / 2);
+            float u = t[j], v = t[j + q];
+            if (fp16) {
+              u = round_to_half(u);
+              v = round_to_half(v);
+            }
+            float nu = u * c - v * s, nv = v * c + u * s;
+            if (fp16) {
+              nu = round_to_half(nu);
+              nv = round_to_half(nv);
+            }
+            t[j] = nu;
+            t[j + q] = nv;
+          }
+        }
+      }
+    }
+  }
+
+  void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int heads,
+                 int hd, float* out, int ldo) const override {
+    const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+    const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
+    const int tasks = heads * blocks;
+    const bool par = static_cast<std::size_t>(nq) * nk * heads > kParallelElems;
+#pragma omp parallel for schedule(dynamic) if (par)
+    for (int t = 0; t < tasks; ++t) {
+      const int h = t / blocks, b = t % blocks;
+      const int q0 = b * kQueryBlock, bn = std::min(kQueryBlock, nq - q0);
+      CMap Q(q + static_cast<std::size_t>(q0) * ldq + h * hd, bn, hd, Eigen::OuterStride<>(ldq));
+      CMap K(k + h * hd, nk, hd, Eigen::OuterStride<>(ldk));
+      CMap V(v + h * hd, nk, hd, Eigen::OuterStride<>(ldv));
+      MMap O(out + static_cast<std::size_t>(q0) * ldo + h * hd, bn, hd, Eigen::OuterStride<>(ldo));
+      float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
+      MMap S(sbuf, bn, nk, Eigen::OuterStride<>(nk));
+      S.noalias() = Q * K.transpose();
+      for (int i = 0; i < bn; ++i) {
+        float* r = sbuf + static_cast<std::size_t>(i) * nk;
+        float m = -INFINITY;
+        for (int j = 0; j < nk; ++j) {
+          r[j] *= scale;
+          m = std::max(m, r[j]);
+        }
+        float sum = 0.0f;
+        for (int j = 0; j < nk; ++j) {
+          r[j] = std::exp(r[j] - m);
+          sum += r[j];
+        }
+        const float inv = 1.0f / sum;
+        for (int j = 0; j < nk; ++j) r[j] *= inv;
+      }
+      O.noalias() = S * V;
+    }
+  }
+
+  void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
+    const int k = c.kh;
+    const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+    const int kk = c.in * k * k;
+    CMap Wt(c.w, c.out, kk, Eigen::OuterStride<>(kk));
+    MMap Y(y, c.out, static_cast<Eigen::Index>(ho) * wo, Eigen::OuterStride<>(static_cast<Eigen::Index>(ho) * wo));
+    if (k == 1 && stride == 1 && pad == 0) {
+      CMap X(x, c.in, static_cast<Eigen::Index>(h) * w, Eigen::OuterStride<>(static_cast<Eigen::Index>(h) * w));
+      Y.noalias() = Wt * X;
+    } else {
+      // im2col over tiles of output rows, each at most kConvColumnFloats floats
+      const int rows_per_tile = std::max<int>(1, static_cast<int>(kConvColumnFloats / (static_cast<std::size_t>(kk) * wo)));
+      for (int r0 = 0; r0 < ho; r0 += rows_per_tile) {
+        const int nr = std::min(rows_per_tile, ho - r0);
+        const Eigen::Index cols = static_cast<Eigen::Index>(nr) * wo;
+        float* col = scratch_floats(1, static_cast<std::size_t>(kk) * cols);
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(kk) * cols > kParallelElems)
+        for (int r = 0; r < kk; ++r) {
+          const int ci = r / (k * k), dy = (r / k) % k, dx = r % k;
+          float* dst = col + static_cast<std::size_t>(r) * cols;
+          const float* src = x + static_cast<std::size_t>(ci) * h * w;
+          for (int oy = 0; oy < nr; ++oy) {
+            const int iy = (r0 + oy) * stride - pad + dy;
+            float* d = dst + static_cast<std::size_t>(oy) * wo;
+            if (iy < 0 || iy >= h) {
+              std::fill(d, d + wo, 0.0f);
+              continue;
+            }
+            for (int ox = 0; ox < wo; ++ox) {
+              const int ix = ox * stride - pad + dx;
+              d[ox] = (ix >= 0 && ix < w) ? src[static_cast<std::size_t>(iy) * w + ix] : 0.0f;
+            }
+          }
+        }
+        CMap Col(col, kk, cols, Eigen::OuterStride<>(cols));
+        Y.middleCols(static_cast<Eigen::Index>(r0) * wo, cols).noalias() = Wt * Col;
+      }
+    }
+    if (c.b != nullptr) Y.colwise() += Eigen::Map<const Eigen::VectorXf>(c.b, c.out);
+  }
+
+  void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override {
+    const int k = c.kh, kk = k * k;
+    const Eigen::Index hw = static_cast<Eigen::Index>(h) * w;
+    float* t = scratch_floats(1, static_cast<std::size_t>(c.out) * kk * hw);
+    CMap Wt(c.w, c.in, static_cast<Eigen::Index>(c.out) * kk, Eigen::OuterStride<>(static_cast<Eigen::Index>(c.out) * kk));
+    CMap X(x, c.in, hw, Eigen::OuterStride<>(hw));
+    MMap T(t, static_cast<Eigen::Index>(c.out) * kk, hw, Eigen::OuterStride<>(hw));
+    T.noalias() = Wt.transpose() * X;
+    const int wo = w * k;
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c.out) * kk * hw > kParallelElems)
+    for (int o = 0; o < c.out; ++o) {
+      const float b = c.b != nullptr ? c.b[o] : 0.0f;
+      for (int dy = 0; dy < k; ++dy)
+        for (int dx = 0; dx < k; ++dx) {
+          const float* src = t + (static_cast<std::size_t>(o) * kk + dy * k + dx) * hw;
+          for (int iy = 0; iy < h; ++iy)
+            for (int ix = 0; ix < w; ++ix)
+              y[(static_cast<std::size_t>(o) * h * k + iy * k + dy) * wo + ix * k + dx] = src[iy * w + ix] + b;
+        }
+    }
+  }
+
+  void upsample2x(const float* x, int c, int h, int w, float* y) const override {
+    const int ho = 2 * h, wo = 2 * w;
+    const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
+    const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c) * ho * wo > kParallelElems)
+    for (int ch = 0; ch < c; ++ch) {
+      const float* src = x + static_cast<std::size_t>(ch) * h * w;
+      float* dst = y + static_cast<std::size_t>(ch) * ho * wo;
+      for (int oy = 0; oy < ho; ++oy) {
+        const float fy = sh * static_cast<float>(oy);
+        const int y0 = static_cast<int>(fy);
+        const int y1 = y0 + (y0 < h - 1 ? 1 : 0);
+        const float ly1 = fy - static_cast<float>(y0), ly0 = 1.0f - ly1;
+        for (int ox = 0; ox < wo; ++ox) {
+          const float fx = sw * static_cast<float>(ox);
+          const int x0 = static_cast<int>(fx);
+          const int x1 = x0 + (x0 < w - 1 ? 1 : 0);
+          const float lx1 = fx - static_cast<float>(x0), lx0 = 1.0f - lx1;
+          dst[static_cast<std::size_t>(oy) * wo + ox] =
+              ly0 * (lx0 * src[y0 * w + x0] + lx1 * src[y0 * w + x1]) + ly1 * (lx0 * src[y1 * w + x0] + lx1 * src[y1 * w + x1]);
+        }
+      }
+    }
+  }
+};
+
+}  // namespace
+
+const Backend& cpu_backend() {
+  static const CpuBackend backend;
+  return backend;
+}
+
+}  // namespace afg::ref

@@ -1,0 +1,106 @@
+// The CUT3R network, written once against the Backend interface. One frame t (README of the golden sets):
+//   encoder        feat = enc_norm(ViT(patch_embed(img)))            [K, E], pos (y, x) row-major over the patch grid
+//                  g = mean_k feat                                     [E]
+//   pose token     pose_in = pose_token (first frame of a chunk) | inquire(g, mem)                              [D]
+//   decoder        img_0 = [pose_in; decoder_embed(feat)] at [(-1,-1); pos], state_0 = S;  for l = 1..L (parallel):
+//                  state_l = Blk_s(state_{l-1}, img_{l-1}),  img_l = Blk_i(img_{l-1}, state_{l-1})
+//                  Ŝ = dec_norm_state(state_L), dec_L = dec_norm(img_L), pose_out = dec_L[0]
+//   memory         mem' = write_blocks(mem, [proj_q(g), pose_out])     (single-key cross-attention = proj(v))
+//                  inquire(g, mem) = read_blocks([proj_q(g), masked_token], mem)[D:2D]  (single-token self-attn = proj(v))
+//   heads          pose_raw = Mlp(pose_out), camera_pose = postprocess_pose(pose_raw);
+//                  cross = final_transform(dec_L[1:], pose_out); linear or DPT head; postprocess (exp depth, exp conf, rgb)
+// RunBuffers only grow: after the first frame of a given size no allocation happens (constant memory).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "model/backend.hpp"
+#include "model/weights.hpp"
+
+namespace afg::ref {
+
+// Observation-only taps named like the golden debug_layers tensors (e.g. "enc.0.q_rope" [H, n, hd]).
+class Probe {
+ public:
+  virtual ~Probe() = default;
+  virtual void record(const std::string& name, const float* data, const std::vector<std::int64_t>& shape) = 0;
+};
+
+// Receives the state stream's cross-attention q (N x hd, after RoPE) and k ((1+P) x hd, pose key first, after RoPE).
+class AttentionObserver {
+ public:
+  virtual ~AttentionObserver() = default;
+  virtual void observe(int layer, int head, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int hd) = 0;
+};
+
+// Per-pixel outputs, channel-last as the golden traces store them.
+struct HeadOutputs {
+  std::vector<float> pts3d_self;   // [H, W, 3]
+  std::vector<float> conf_self;    // [H, W]
+  std::vector<float> rgb;          // [H, W, 3]
+  std::vector<float> pts3d_other;  // [H, W, 3]
+  std::vector<float> conf;         // [H, W]
+  std::vector<float> pose_raw;     // [7]
+  std::vector<float> camera_pose;  // [7] tx ty tz qw qx qy qz (camera to world, within the chunk)
+};
+
+struct RunBuffers {
+  std::vector<float> x, t, qkv, q, k, v, a, o, h, y, y2;   // token work buffers
+  std::vector<float> img, img2, st, st2, dec_last;        // decoder streams
+  std::vector<std::vector<float>> hooks;                  // DPT inputs taken from the image stream
+  std::vector<float> cross, map, map2, map3, map4;        // heads
+  std::vector<std::int64_t> ipos;                         // [(-1,-1); pos]
+  std::vector<std::vector<float>> dpt_layers;             // DPT per-level maps
+};
+
+class Network {
+ public:
+  Network(const Weights& weights, const Backend& backend) : w_(weights), be_(backend) {}
+  const ModelConfig& config() const { return w_.config; }
+  const Weights& weights() const { return w_; }
+  const Backend& backend() const { return be_; }
+
+  // Patch grid of an image (throws ConfigError unless H and W are positive multiples of the patch size).
+  void grid(int height, int width, int& gh, int& gw) const;
+  // img [3, H, W] -> feat [K, E], pos [K, 2]
+  void encode(const float* img, int height, int width, RunBuffers& rb, float* feat, std::int64_t* pos, Probe* probe) const;
+  // S_0 = decoder_embed_state(register_tokens) [N, D], positions [N, 2], mem_0 [M, 2D]
+  void initial_state(float* state, std::int64_t* state_pos, float* mem) const;
+  // pose [D] = inquire(g [E], mem [M, 2D])
+  void inquire(const float* g, const float* mem, RunBuffers& rb, float* pose, Probe* probe) const;
+  // Both decoder streams; state_new [N, D]; rb.dec_last [1+K, D] after dec_norm (row 0 = pose_out); DPT hooks kept in rb.
+  void decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos, int tokens,
+              const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer, Probe* probe) const;
+  // mem_new [M, 2D] = update_mem(mem, g, pose_out)
+  void update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
+                     Probe* probe) const;
+  // Pose head, final_transform and the pixel head, from rb.dec_last (and the DPT hooks) of the frame just decoded.
+  void heads(const float* feat, const std::int64_t* pos, int height, int width, RunBuffers& rb, HeadOutputs& out,
+             Probe* probe) const;
+
+  // Shared pieces (also unit-tested on their own).
+  void decoder_block(const DecBlockW& b, float* x, int n, const float* y, int m, const std::int64_t* xpos,
+                     const std::int64_t* ypos, RunBuffers& rb, int layer, AttentionObserver* observer, Probe* probe,
+                     const std::string& prefix) const;
+  void mlp(const MlpW& m, const float* x, int n, int ld, RunBuffers& rb, float* y) const;  // y [n, out]
+
+ private:
+  void dpt_head(const DptW& d, const float* const layers[4], int gh, int gw, RunBuffers& rb, float* out, Probe* probe,
+                const std::string& prefix) const;
+  const Weights& w_;
+  const Backend& be_;
+};
+
+// Postprocess (golden README "Heads"), exposed for unit tests.
+//   depth exp: pts = xyz / max(|xyz|, 1e-8) * expm1(|xyz|), with pos_z first flipping xyz by sign(z) (sign(0) = 0)
+//   conf exp:  conf = vmin + min(exp(x), vmax - vmin)
+//   rgb:       (sigmoid(x) (1 - 2e-6) + 1e-6 - 0.5) * 2
+//   pose:      t' = t * expm1(|t|) / max(|t|, 1e-8);  q' = q / max(|q|, 1e-12), negated if q'_w < 0
+void postprocess_pts_conf(const float* map, int height, int width, bool pos_z, float conf_vmin, float conf_vmax,
+                          float* pts, float* conf);  // map [4, H, W] -> pts [H, W, 3], conf [H, W]
+void postprocess_rgb(const float* map, int height, int width, float* rgb);  // map [3, H, W] -> rgb [H, W, 3]
+void postprocess_pose(const float* raw, float* pose);                       // [7] -> [7]
+
+}  // namespace afg::ref

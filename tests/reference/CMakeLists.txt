@@ -1,0 +1,8 @@
+# Tests of the reference CUT3R port (afg::reference): loader, layers, parity with the golden traces, streaming session.
+set(_afg_ref_tests test_layers)
+foreach(t ${_afg_ref_tests})
+  add_executable(afg_ref_${t} ${t}.cpp)
+  target_link_libraries(afg_ref_${t} PRIVATE afg::reference afg_doctest_main afg_project_flags)
+  target_compile_definitions(afg_ref_${t} PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
+  add_test(NAME reference.${t} COMMAND afg_ref_${t})
+endforeach()
