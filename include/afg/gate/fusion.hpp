@@ -1,0 +1,278 @@
+// afg/gate/fusion.hpp — fusions of two or more frame gates (nestable):
+//
+//   or(a, b, ...)        α = max_i α_i
+//   and(a, b, ...)       α = Π_i α_i                 (members default to the paper's relaxed τ = 0.5)
+//   weighted(a, b, ...)  α = Σ α_i² / Σ α_i          (each gate weighted by its own signal strength; 0 if Σ α_i = 0)
+//   weighted(a:w, b:w)   α = Σ w_i α_i / Σ w_i       (explicit weights w_i > 0)
+//
+// Each member is evaluated in T and combined in T, left to right (for two members: exactly the float32
+// expressions max(a,b), a·b, (a·a + b·b)/(a + b)). FusionGate<Kind, Gates...> is the compile-time form (no
+// virtual call); DynamicFusion<T> is the run-time form the spec parser builds, over AnyFrameGate<T> members.
+#pragma once
+
+#include <array>
+#include <memory>
+#include <string>
+#include <tuple>
+#include <variant>
+#include <vector>
+
+#include "afg/gate/fixed.hpp"
+#include "afg/gate/novelty.hpp"
+#include "afg/gate/unit.hpp"
+
+namespace afg {
+
+enum class FusionKind { max, product, weighted };
+
+inline const char* to_string(FusionKind k) noexcept {
+  return k == FusionKind::max ? "or" : k == FusionKind::product ? "and" : "weighted";
+}
+
+namespace detail {
+
+/// The fusion formula, written once. `w` may be null (self-weighted) for FusionKind::weighted.
+template <class T>
+T fuse(FusionKind kind, const T* a, const double* w, std::size_t n) noexcept {
+  switch (kind) {
+    case FusionKind::max: {
+      T r = a[0];
+      for (std::size_t i = 1; i < n; ++i) r = a[i] > r ? a[i] : r;
+      return r;
+    }
+    case FusionKind::product: {
+      T r = a[0];
+      for (std::size_t i = 1; i < n; ++i) r = r * a[i];
+      return r;
+    }
+    case FusionKind::weighted: {
+      T num = w ? T(w[0]) * a[0] : a[0] * a[0];
+      T den = w ? T(w[0]) : a[0];
+      for (std::size_t i = 1; i < n; ++i) {
+        num = num + (w ? T(w[i]) * a[i] : a[i] * a[i]);
+        den = den + (w ? T(w[i]) : a[i]);
+      }
+      return den > T(0) ? num / den : T(0);
+    }
+  }
+  return T(1);
+}
+
+inline void check_weights(FusionKind kind, std::size_t members, const std::vector<double>& w) {
+  require_shape(members >= 2, cat(to_string(kind), "(...)"), "two or more members", cat(members));
+  if (w.empty()) return;
+  require_shape(kind == FusionKind::weighted, cat(to_string(kind), "(...)"), "weights only in weighted(...)",
+                cat(w.size(), " weights"));
+  require_shape(w.size() == members, "weighted(...)", cat("one weight per member (", members, ")"),
+                cat(w.size(), " weights"));
+  for (double x : w)
+    require_numeric(std::isfinite(x) && x > 0, "weighted(...) weight", "a finite weight > 0", cat(x));
+}
+
+/// Appends a member's text, with its weight when the fusion has explicit weights.
+template <class G>
+void print_member(std::string& out, const G& g, const double* w) {
+  if constexpr (std::is_same_v<G, NoveltyGate<typename G::scalar>>) {
+    if (w) {
+      const std::string ws = number_text(*w);
+      g.print_with(out, &ws);
+      return;
+    }
+    g.print(out);
+  } else {
+    std::string s;
+    g.print(s);
+    out += s;
+    if (w) out += (s.find(':') != std::string::npos || s.back() == ')' ? ",w=" : ":w=") + number_text(*w);
+  }
+}
+
+}  // namespace detail
+
+/// Compile-time fusion of frame gates (all with the same scalar).
+template <FusionKind Kind, class... Gates>
+class FusionGate {
+  static_assert(sizeof...(Gates) >= 2, "a fusion needs two or more members");
+
+ public:
+  using scalar = typename std::tuple_element_t<0, std::tuple<Gates...>>::scalar;
+  static_assert((std::is_same_v<typename Gates::scalar, scalar> && ...), "fusion members must share the scalar");
+  static constexpr std::size_t size = sizeof...(Gates);
+
+  explicit FusionGate(Gates... g) : members_(std::move(g)...) {}
+  /// Explicit weights (weighted only): α = Σ w_i α_i / Σ w_i.
+  FusionGate(std::array<double, size> weights, Gates... g) : members_(std::move(g)...), weights_(weights),
+                                                             has_weights_(true) {
+    detail::check_weights(Kind, size, std::vector<double>(weights.begin(), weights.end()));
+  }
+
+  const std::tuple<Gates...>& members() const noexcept { return members_; }
+
+  RuleNeeds needs() const {
+    RuleNeeds n;
+    std::apply([&](const auto&... g) { ((n |= g.needs()), ...); }, members_);
+    return n;
+  }
+  void check(const GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
+    std::apply([&](const auto&... g) { (g.check(st, sig), ...); }, members_);
+  }
+  scalar alpha(const GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
+    const std::array<scalar, size> a = std::apply(
+        [&](const auto&... g) { return std::array<scalar, size>{g.alpha(st, sig)...}; }, members_);
+    return detail::fuse<scalar>(Kind, a.data(), has_weights_ ? weights_.data() : nullptr, size);
+  }
+  void commit(GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
+    std::apply([&](const auto&... g) { (g.commit(st, sig), ...); }, members_);
+  }
+  void print(std::string& out) const {
+    out += to_string(Kind);
+    out += '(';
+    std::size_t i = 0;
+    std::apply([&](const auto&... g) {
+      ((out += (i ? "," : ""), detail::print_member(out, g, has_weights_ ? &weights_[i] : nullptr), ++i), ...);
+    }, members_);
+    out += ')';
+  }
+
+ private:
+  std::tuple<Gates...> members_;
+  std::array<double, size> weights_{};
+  bool has_weights_ = false;
+};
+
+template <class... G>
+using OrGate = FusionGate<FusionKind::max, G...>;
+template <class... G>
+using AndGate = FusionGate<FusionKind::product, G...>;
+template <class... G>
+using WeightedGate = FusionGate<FusionKind::weighted, G...>;
+
+template <class T>
+class DynamicFusion;
+
+/// A run-time frame gate: unit, fixed, novelty or a (shared, immutable) fusion.
+template <class T>
+class AnyFrameGate {
+ public:
+  using scalar = T;
+  using Variant = std::variant<UnitAlpha<T>, FixedAlpha<T>, NoveltyGate<T>, std::shared_ptr<const DynamicFusion<T>>>;
+
+  AnyFrameGate() = default;
+  AnyFrameGate(UnitAlpha<T> g) : v_(g) {}
+  AnyFrameGate(FixedAlpha<T> g) : v_(g) {}
+  AnyFrameGate(NoveltyGate<T> g) : v_(g) {}
+  AnyFrameGate(DynamicFusion<T> g);
+
+  const Variant& variant() const noexcept { return v_; }
+
+  RuleNeeds needs() const;
+  void check(const GateState<T>& st, const FrameSignals<T>& sig) const;
+  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const;
+  void commit(GateState<T>& st, const FrameSignals<T>& sig) const;
+  void print(std::string& out) const;
+  void print_with(std::string& out, const std::string* weight) const;
+
+ private:
+  template <class F>
+  decltype(auto) visit(F&& f) const {
+    return std::visit([&](const auto& g) -> decltype(auto) {
+      if constexpr (std::is_same_v<std::decay_t<decltype(g)>, std::shared_ptr<const DynamicFusion<T>>>)
+        return f(*g);
+      else
+        return f(g);
+    }, v_);
+  }
+  Variant v_{UnitAlpha<T>{}};
+};
+
+/// Run-time fusion of two or more AnyFrameGate members.
+template <class T>
+class DynamicFusion {
+ public:
+  using scalar = T;
+  DynamicFusion(FusionKind kind, std::vector<AnyFrameGate<T>> members, std::vector<double> weights = {})
+      : kind_(kind), members_(std::move(members)), weights_(std::move(weights)) {
+    detail::check_weights(kind_, members_.size(), weights_);
+  }
+  FusionKind kind() const noexcept { return kind_; }
+  const std::vector<AnyFrameGate<T>>& members() const noexcept { return members_; }
+  const std::vector<double>& weights() const noexcept { return weights_; }
+
+  RuleNeeds needs() const {
+    RuleNeeds n;
+    for (const auto& m : members_) n |= m.needs();
+    return n;
+  }
+  void check(const GateState<T>& st, const FrameSignals<T>& sig) const {
+    for (const auto& m : members_) m.check(st, sig);
+  }
+  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
+    T a[16];
+    std::vector<T> big;
+    T* p = a;
+    if (members_.size() > 16) {
+      big.resize(members_.size());
+      p = big.data();
+    }
+    for (std::size_t i = 0; i < members_.size(); ++i) p[i] = members_[i].alpha(st, sig);
+    return detail::fuse<T>(kind_, p, weights_.empty() ? nullptr : weights_.data(), members_.size());
+  }
+  void commit(GateState<T>& st, const FrameSignals<T>& sig) const {
+    for (const auto& m : members_) m.commit(st, sig);
+  }
+  void print(std::string& out) const {
+    out += to_string(kind_);
+    out += '(';
+    for (std::size_t i = 0; i < members_.size(); ++i) {
+      if (i) out += ',';
+      if (weights_.empty()) {
+        members_[i].print(out);
+      } else {
+        const std::string ws = detail::number_text(weights_[i]);
+        members_[i].print_with(out, &ws);
+      }
+    }
+    out += ')';
+  }
+
+ private:
+  FusionKind kind_;
+  std::vector<AnyFrameGate<T>> members_;
+  std::vector<double> weights_;
+};
+
+template <class T>
+AnyFrameGate<T>::AnyFrameGate(DynamicFusion<T> g) : v_(std::make_shared<const DynamicFusion<T>>(std::move(g))) {}
+template <class T>
+RuleNeeds AnyFrameGate<T>::needs() const {
+  return visit([](const auto& g) { return g.needs(); });
+}
+template <class T>
+void AnyFrameGate<T>::check(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  visit([&](const auto& g) { g.check(st, sig); });
+}
+template <class T>
+T AnyFrameGate<T>::alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  return visit([&](const auto& g) { return g.alpha(st, sig); });
+}
+template <class T>
+void AnyFrameGate<T>::commit(GateState<T>& st, const FrameSignals<T>& sig) const {
+  visit([&](const auto& g) { g.commit(st, sig); });
+}
+template <class T>
+void AnyFrameGate<T>::print(std::string& out) const {
+  visit([&](const auto& g) { g.print(out); });
+}
+template <class T>
+void AnyFrameGate<T>::print_with(std::string& out, const std::string* weight) const {
+  if (const auto* n = std::get_if<NoveltyGate<T>>(&v_)) {
+    n->print_with(out, weight);
+    return;
+  }
+  std::string s;
+  print(s);
+  out += s;
+  if (weight) out += (s.find(':') != std::string::npos || s.back() == ')' ? ",w=" : ":w=") + *weight;
+}
+
+}  // namespace afg

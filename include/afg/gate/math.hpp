@@ -1,0 +1,102 @@
+// afg/gate/math.hpp — the scalar formulas every gate shares, each written once.
+//
+//   σ(x) = 1 / (1 + e^{−x});  ‖a‖₂, ‖a − b‖₂, ⟨a, b⟩ accumulated in double (features are short, scores must be
+//   accurate: a MeMix routing gap can be 1e-3 of |r|); checks that a view is finite.
+#pragma once
+
+#include <cmath>
+#include <string>
+
+#include "afg/tensor/view.hpp"
+
+namespace afg::detail {
+
+/// Logistic sigmoid in T arithmetic.
+template <class T>
+AFG_HOST_DEVICE inline T sigmoid(T x) {
+  return T(1) / (T(1) + std::exp(-x));
+}
+
+/// Σ a_i b_i in double (strided vectors).
+template <class A, class B>
+inline double dot(const VectorView<A>& a, const VectorView<B>& b) {
+  double s = 0;
+  for (Index i = 0; i < a.size(); ++i) s += double(a[i]) * double(b[i]);
+  return s;
+}
+/// Σ a_i b_i in double, contiguous, eight partial sums (vectorises without reassociation flags).
+template <class A, class B>
+inline double dot_contiguous(const A* a, const B* b, Index n) {
+  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  Index i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int k = 0; k < 8; ++k) acc[k] += double(a[i + k]) * double(b[i + k]);
+  double s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+  for (; i < n; ++i) s += double(a[i]) * double(b[i]);
+  return s;
+}
+/// ‖a‖₂ in double.
+template <class A>
+inline double norm2(const VectorView<A>& a) {
+  return std::sqrt(dot(a, a));
+}
+/// ‖a − b‖₂ in double.
+template <class A, class B>
+inline double distance2(const VectorView<A>& a, const VectorView<B>& b) {
+  double s = 0;
+  for (Index i = 0; i < a.size(); ++i) {
+    const double e = double(a[i]) - double(b[i]);
+    s += e * e;
+  }
+  return std::sqrt(s);
+}
+
+template <class T>
+inline bool all_finite(const VectorView<T>& v) {
+  for (Index i = 0; i < v.size(); ++i)
+    if (!std::isfinite(v[i])) return false;
+  return true;
+}
+/// Index of the first non-finite element in row-major order, or -1.
+template <class T>
+inline Index first_non_finite(const MatrixView<T>& m) {
+  for (Index i = 0; i < m.rows(); ++i) {
+    const T* r = m.row(i);
+    bool ok = true;
+    for (Index j = 0; j < m.cols(); ++j) ok &= bool(std::isfinite(r[j]));
+    if (!ok)
+      for (Index j = 0; j < m.cols(); ++j)
+        if (!std::isfinite(r[j])) return i * m.cols() + j;
+  }
+  return -1;
+}
+
+/// Throws ShapeError unless v has exactly n elements (and is non-empty).
+template <class T>
+inline void check_vector(const VectorView<T>& v, Index n, const char* what) {
+  require_shape(!v.empty() || n == 0, what, cat("a vector of ", n, " elements"), "an empty view");
+  require_shape(v.size() == n, what, cat("a vector of ", n, " elements"), cat(v.size(), " elements"));
+}
+/// Throws ShapeError unless m is rows x cols (and non-empty).
+template <class T>
+inline void check_matrix(const MatrixView<T>& m, Index rows, Index cols, const char* what) {
+  require_shape(!m.empty(), what, cat("a ", rows, " x ", cols, " matrix"), "an empty view");
+  require_shape(m.rows() == rows && m.cols() == cols, what, cat("a ", rows, " x ", cols, " matrix"),
+                cat("a ", m.rows(), " x ", m.cols(), " matrix"));
+}
+/// Throws NumericError if v holds NaN/Inf.
+template <class T>
+inline void check_finite(const VectorView<T>& v, const char* what) {
+  for (Index i = 0; i < v.size(); ++i)
+    if (!std::isfinite(v[i])) throw NumericError(what, "finite values", cat(v[i], " at element ", i));
+}
+template <class T>
+inline void check_finite(const MatrixView<T>& m, const char* what) {
+  const Index at = first_non_finite(m);
+  if (at >= 0) {
+    const Index i = at / m.cols(), j = at % m.cols();
+    throw NumericError(what, "finite values", cat(m(i, j), " at (", i, ", ", j, ")"));
+  }
+}
+
+}  // namespace afg::detail

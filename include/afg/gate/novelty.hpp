@@ -1,0 +1,154 @@
+// afg/gate/novelty.hpp — the AFG frame gate on a feature f (g_t for `img`, p_t for `pose`):
+//
+//   α_t = clamp( σ( (n(f_t, f_{t-1}) − τ) / T ), α_min, 1 ),    α = 1 on the first frame and after a reset
+//   n = ‖f_t − f_{t-1}‖₂                      (norm=raw, the paper's)
+//     = ‖f_t/‖f_t‖ − f_{t-1}/‖f_{t-1}‖‖₂      (norm=l2: each vector divided by its own norm, no epsilon)
+//     = ‖f_t − f_{t-1}‖₂ / ‖f_{t-1}‖₂          (norm=relative)
+//
+// Bounds: with α_min = 0, α ∈ [σ(−τ/T), 1) and α = σ(−τ/T) exactly on identical features (n = 0).
+// Arithmetic: norms accumulate in double and round to T once; (n − τ)/T, σ and the clamp run in T with
+// τ, T, α_min rounded to T (as float32 PyTorch evaluates the same expression). f_{t-1} is remembered at every
+// frame, bypass frames included, so after a reset the chunk's second frame compares with its first.
+#pragma once
+
+#include <algorithm>
+#include <string>
+
+#include "afg/gate/math.hpp"
+#include "afg/gate/state.hpp"
+#include "afg/gate/text.hpp"
+
+namespace afg {
+
+enum class FeatureSource { image, pose };
+enum class NoveltyNorm { raw, l2, relative };
+
+inline const char* to_string(FeatureSource s) noexcept { return s == FeatureSource::image ? "img" : "pose"; }
+inline const char* to_string(NoveltyNorm n) noexcept {
+  return n == NoveltyNorm::raw ? "raw" : n == NoveltyNorm::l2 ? "l2" : "relative";
+}
+
+/// Parameters of a novelty gate (paper defaults: τ = 1, T = 1, α_min = 0, raw).
+struct NoveltyParams {
+  double tau = 1.0;
+  double temperature = 1.0;
+  double floor = 0.0;
+  NoveltyNorm norm = NoveltyNorm::raw;
+};
+
+template <class T>
+class NoveltyGate {
+ public:
+  using scalar = T;
+
+  NoveltyGate() = default;
+  /// `default_tau` is the τ the spec's context implies (1, or 0.5 inside and(...)); it only affects printing.
+  explicit NoveltyGate(FeatureSource source, NoveltyParams p = {}, double default_tau = 1.0)
+      : source_(source), p_(p), default_tau_(default_tau) {
+    detail::require_numeric(std::isfinite(p.tau), "novelty gate tau", "a finite value", detail::cat(p.tau));
+    detail::require_numeric(std::isfinite(p.temperature) && p.temperature > 0, "novelty gate temperature T",
+                            "a finite value > 0", detail::cat(p.temperature));
+    detail::require_numeric(p.floor >= 0 && p.floor <= 1, "novelty gate floor", "a value in [0, 1]",
+                            detail::cat(p.floor));
+  }
+
+  FeatureSource source() const noexcept { return source_; }
+  const NoveltyParams& params() const noexcept { return p_; }
+
+  RuleNeeds needs() const noexcept {
+    RuleNeeds n;
+    (source_ == FeatureSource::image ? n.image_feature : n.pose_feature) = true;
+    return n;
+  }
+
+  void check(const GateState<T>& st, const FrameSignals<T>& sig) const {
+    const auto f = feature(sig);
+    const char* what = source_ == FeatureSource::image ? "image_feature g_t" : "pose_feature p_t";
+    detail::check_vector(f, expected_size(st), what);
+    detail::check_finite(f, what);
+    const auto& mem = memory(st);
+    if (p_.norm == NoveltyNorm::l2)
+      detail::require_numeric(detail::norm2(f) > 0, what, "a non-zero feature (norm=l2)", "a zero vector");
+    if (p_.norm == NoveltyNorm::relative && mem.valid && !st.bypass_frame)
+      detail::require_numeric(detail::norm2(previous(st)) > 0, what, "a non-zero previous feature (norm=relative)",
+                              "a zero vector");
+  }
+
+  /// n(f_t, f_{t-1}) rounded to T.
+  T novelty(const GateState<T>& st, const FrameSignals<T>& sig) const {
+    const auto f = feature(sig);
+    const auto prev = previous(st);
+    switch (p_.norm) {
+      case NoveltyNorm::raw: return T(detail::distance2(f, prev));
+      case NoveltyNorm::relative: return T(detail::distance2(f, prev) / detail::norm2(prev));
+      case NoveltyNorm::l2: {
+        const T nf = T(detail::norm2(f)), np = T(detail::norm2(prev));
+        double s = 0;
+        for (Index i = 0; i < f.size(); ++i) {
+          const double e = double(T(f[i] / nf)) - double(T(prev[i] / np));
+          s += e * e;
+        }
+        return T(std::sqrt(s));
+      }
+    }
+    return T(0);
+  }
+
+  /// α_t from the novelty n (one source of truth for the formula).
+  T alpha_of(T n) const noexcept {
+    const T a = detail::sigmoid<T>((n - T(p_.tau)) / T(p_.temperature));
+    return std::max(T(p_.floor), std::min(a, T(1)));
+  }
+
+  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
+    if (!memory(st).valid) return T(1);
+    return alpha_of(novelty(st, sig));
+  }
+
+  void commit(GateState<T>& st, const FrameSignals<T>& sig) const {
+    const auto f = feature(sig);
+    auto& mem = source_ == FeatureSource::image ? st.image : st.pose;
+    for (Index i = 0; i < f.size(); ++i) mem.previous[std::size_t(i)] = f[i];
+    mem.valid = true;
+  }
+
+  /// `img` / `pose` followed by the parameters that differ from their defaults (τ: from the context).
+  void print(std::string& out) const { print_with(out, nullptr); }
+  /// As print(), with an extra trailing parameter (a weight `w=` inside weighted(...)).
+  void print_with(std::string& out, const std::string* weight) const {
+    out += to_string(source_);
+    bool first = true;
+    if (p_.tau != default_tau_) detail::append_param(out, first, "tau", detail::number_text(p_.tau));
+    if (p_.temperature != 1.0) detail::append_param(out, first, "T", detail::number_text(p_.temperature));
+    if (p_.floor != 0.0) detail::append_param(out, first, "floor", detail::number_text(p_.floor));
+    if (p_.norm != NoveltyNorm::raw) detail::append_param(out, first, "norm", to_string(p_.norm));
+    if (weight) detail::append_param(out, first, "w", *weight);
+  }
+  /// Parameters only (`:tau=..,T=..`), for the named rules afg-img / afg-pose.
+  void print_params(std::string& out) const {
+    std::string s;
+    print(s);
+    out += s.substr(std::string(to_string(source_)).size());
+  }
+
+ private:
+  Index expected_size(const GateState<T>& st) const noexcept {
+    return source_ == FeatureSource::image ? st.shape.image_feature_dim : st.shape.pose_feature_dim;
+  }
+  VectorView<const T> feature(const FrameSignals<T>& sig) const noexcept {
+    return source_ == FeatureSource::image ? sig.image_feature : sig.pose_feature;
+  }
+  const FeatureMemory<T>& memory(const GateState<T>& st) const noexcept {
+    return source_ == FeatureSource::image ? st.image : st.pose;
+  }
+  VectorView<const T> previous(const GateState<T>& st) const noexcept {
+    const auto& m = memory(st);
+    return VectorView<const T>(m.previous.data(), Index(m.previous.size()));
+  }
+
+  FeatureSource source_ = FeatureSource::image;
+  NoveltyParams p_{};
+  double default_tau_ = 1.0;
+};
+
+}  // namespace afg

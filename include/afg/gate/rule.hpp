@@ -1,0 +1,261 @@
+// afg/gate/rule.hpp — the rule that pairs a frame gate α with a token gate β (and an optional token mask M):
+//
+//   G_t = u_t · α_t · β_t ⊙ M_t,     S_t = S_{t-1} + G_t ⊙ (Ŝ_t − S_{t-1})   (in place)
+//   bypass (first frame, and the first frame after reset()):  α_t · β_t := 1, so G_t = u_t ⊙ M_t
+//
+// Per frame: begin_frame(st); observe_attention(st, l, h, q, k) for every (layer, head); update(st, S, Ŝ, sig).
+// β (attention-mean) is accumulated whenever attention is observed, for every rule, and exposed by st.beta().
+// update() checks every input before it writes anything: on a throw, S and st are as before the call.
+// The rule is immutable; one rule may drive many streams, each with its own GateState.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <type_traits>
+
+#include "afg/gate/attention_mean.hpp"
+#include "afg/gate/bottom_k.hpp"
+#include "afg/gate/concepts.hpp"
+#include "afg/gate/fixed.hpp"
+#include "afg/gate/fusion.hpp"
+#include "afg/gate/novelty.hpp"
+#include "afg/gate/ttsa.hpp"
+#include "afg/gate/unit.hpp"
+#include "afg/update/cpu.hpp"
+
+#if AFG_HAS_OPENMP
+#include <omp.h>
+#endif
+
+namespace afg {
+
+/// Options of one update() call.
+struct UpdateOptions {
+  bool check_finite = true;  ///< scan S and Ŝ for NaN/Inf before writing (one extra read of both)
+  CpuExecutor executor{};    ///< how the element update runs on the host
+};
+
+template <class F, class B, class M = NoMask<typename F::scalar>>
+class GateRule {
+  static_assert(is_frame_gate_v<F>, "GateRule: F must be a frame gate (see afg/gate/concepts.hpp)");
+  static_assert(is_token_gate_v<B>, "GateRule: B must be a token gate (see afg/gate/concepts.hpp)");
+  static_assert(is_token_mask_v<M>, "GateRule: M must be a token mask (see afg/gate/concepts.hpp)");
+
+ public:
+  using scalar = typename F::scalar;
+  using T = scalar;
+  static_assert(std::is_same_v<typename B::scalar, T> && std::is_same_v<typename M::scalar, T>,
+                "GateRule: the gates must share the scalar type");
+  static_assert(std::is_floating_point_v<T>, "GateRule: the scalar must be float or double");
+
+  GateRule() = default;
+  explicit GateRule(F frame, B token = {}, M mask = {})
+      : frame_(std::move(frame)), token_(std::move(token)), mask_(std::move(mask)) {}
+
+  const F& frame_gate() const noexcept { return frame_; }
+  const B& token_gate() const noexcept { return token_; }
+  const M& token_mask() const noexcept { return mask_; }
+
+  RuleNeeds needs() const {
+    RuleNeeds n = frame_.needs();
+    n |= token_.needs();
+    n |= mask_.needs();
+    return n;
+  }
+
+  /// Canonical spec (docs/gate-rules.md); make_rule<T>(spec()).spec() == spec() for every rule the grammar names.
+  std::string spec() const {
+    std::string f;
+    frame_.print(f);
+    std::string base;
+    const bool unit_alpha = f == "unit";
+    const bool novelty = f.rfind("img", 0) == 0 || f.rfind("pose", 0) == 0;
+    if constexpr (std::is_same_v<B, UnitBeta<T>>) {
+      base = unit_alpha ? "cut3r" : "alpha-only:" + f;
+    } else if constexpr (std::is_same_v<B, AttentionMeanGate<T>>) {
+      base = unit_alpha ? "ttt3r" : novelty ? "afg-" + f : f;
+    } else {
+      std::string b;
+      token_.print(b);
+      base = unit_alpha && b == "ttsa" ? "ttsa3r" : f + "*" + b;  // the second form is outside the grammar
+    }
+    if constexpr (!M::is_identity) {
+      std::string m;
+      mask_.print(m);
+      return base == "cut3r" ? m : base + "+" + m;
+    }
+    return base;
+  }
+
+  /// A state sized for this rule and `shape` (throws ShapeError if a size the rule needs is missing).
+  GateState<T> make_state(const GateShape& shape) const { return detail::make_gate_state<T>(shape, needs()); }
+
+  /// Starts a frame: clears the accumulators and fixes whether this frame bypasses α·β.
+  void begin_frame(GateState<T>& st) const {
+    detail::clear_accumulators(st);
+    st.in_frame = true;
+    st.bypass_frame = st.fresh;
+  }
+
+  /// One (layer, head) of the state cross-attention: q [N x dh] (after RoPE), k [K x dh], K = 1 + P, pose key first.
+  void observe_attention(GateState<T>& st, Index l, Index h, MatrixView<const T> q, MatrixView<const T> k) const {
+    detail::accumulate_attention(st, l, h, q, k);
+    token_.observe(st, l, h, q, k);
+  }
+
+  /// All heads of layer l at once: q [N x H*dh], k [K x H*dh] (head h = columns h*dh .. (h+1)*dh, as a fused
+  /// projection lays them out). Heads run on OpenMP threads when N·H·dh >= exec.parallel_threshold.
+  void observe_attention_layer(GateState<T>& st, Index l, MatrixView<const T> q, MatrixView<const T> k,
+                               const CpuExecutor& exec = {}) const {
+    const GateShape& s = st.shape;
+    const Index H = s.heads, dh = s.head_dim, N = s.tokens;
+    detail::check_matrix(q, N, H * dh, "attention queries q (all heads)");
+    detail::require_shape(!k.empty() && k.cols() == H * dh, "attention keys k (all heads)",
+                          detail::cat("K x ", H * dh), detail::cat(k.rows(), " x ", k.cols()));
+    for (Index h = 0; h < H; ++h) detail::check_observation(st, l, h, "observe_attention_layer");
+    detail::check_keys(st, k.rows(), "attention keys k (all heads)");
+    double* contrib = st.scratch.data();
+    double* kbar = st.key_scratch.data();
+    bool ok = true;
+#if AFG_HAS_OPENMP
+    const int nt = exec.threads > 0 ? exec.threads : omp_get_max_threads();
+    if (nt > 1 && N * H * dh >= exec.parallel_threshold) {
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(&& : ok)
+      for (Index h = 0; h < H; ++h)
+        ok = detail::mean_key_contribution_nothrow(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh),
+                                                   kbar + h * dh, contrib + h * N) && ok;
+    } else
+#endif
+    {
+      (void)exec;
+      for (Index h = 0; h < H; ++h)
+        ok = detail::mean_key_contribution_nothrow(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh),
+                                                   kbar + h * dh, contrib + h * N) && ok;
+    }
+    if (!ok)
+      for (Index h = 0; h < H; ++h) {
+        bool head_ok = true;
+        for (Index j = 0; j < N; ++j) head_ok &= bool(std::isfinite(contrib[h * N + j]));
+        for (Index c = 0; c < dh; ++c) head_ok &= bool(std::isfinite(kbar[h * dh + c]));
+        if (!head_ok) detail::throw_non_finite_attention(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh), l, h);
+      }
+    double* sum = st.attention.logit_mean_sum.data();
+    for (Index h = 0; h < H; ++h) {
+      for (Index j = 0; j < N; ++j) sum[j] += contrib[h * N + j];
+      st.attention.seen[std::size_t(l * H + h)] = 1;
+      ++st.attention.observed;
+    }
+    st.attention.keys = k.rows();
+    for (Index h = 0; h < H; ++h) token_.observe(st, l, h, q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh));
+  }
+
+  /// The logits form: one (layer, head) of pre-softmax logits [N x K] (pose key first), for models that hold them.
+  void observe_logits(GateState<T>& st, Index l, Index h, MatrixView<const T> logits) const {
+    detail::accumulate_logits(st, l, h, logits);
+    token_.observe_logits(st, l, h, logits);
+  }
+
+  /// α_t, β_t, G_t, then S += G ⊙ (Ŝ − S) in place. Throws (and changes nothing) on a bad input.
+  FrameReport update(GateState<T>& st, MatrixView<T> S, MatrixView<const T> S_hat, const FrameSignals<T>& sig,
+                     const UpdateOptions& opts = {}) const {
+    const GateShape& s = st.shape;
+    check_sized(st);
+    detail::check_matrix(MatrixView<const T>(S), s.tokens, s.channels, "state S");
+    detail::check_matrix(S_hat, s.tokens, s.channels, "candidate state Ŝ");
+    if (!st.in_frame) {  // update() without begin_frame(): a frame with no observations
+      detail::clear_accumulators(st);
+      st.bypass_frame = st.fresh;
+    }
+    if (opts.check_finite) {
+      detail::check_finite(MatrixView<const T>(S), "state S");
+      detail::check_finite(S_hat, "candidate state Ŝ");
+    }
+    frame_.check(st, sig);
+    token_.check(st, S_hat, sig);
+    mask_.check(st, sig);
+
+    // nothing below throws
+    const bool bypass = st.bypass_frame;
+    detail::finalize_beta(st);
+    T* G = st.gate_values.data();
+    const Index N = s.tokens;
+    T alpha = T(1);
+    if (!bypass) {
+      alpha = frame_.alpha(st, sig);
+      token_.compute(st, S_hat, sig, G);
+      for (Index j = 0; j < N; ++j) G[j] = alpha * G[j];
+    } else {
+      std::fill(G, G + N, T(1));
+    }
+    if (!sig.update) std::fill(G, G + N, T(0));
+    if (sig.update) mask_.apply(st, S_hat, sig, G);
+    const UpdateNorms norms = opts.executor(S, S_hat, G);
+
+    frame_.commit(st, sig);
+    token_.commit(st, S_hat, sig);
+    st.alpha_value = alpha;
+    st.fresh = false;
+    st.in_frame = false;
+
+    FrameReport r;
+    r.frame = st.frame++;
+    r.bypass = bypass;
+    r.update = sig.update;
+    r.alpha = double(alpha);
+    r.has_beta = st.beta_valid;
+    if (st.beta_valid) {
+      double m = 0, q = 0;
+      for (Index j = 0; j < N; ++j) m += double(st.beta_values[std::size_t(j)]);
+      m /= double(N);
+      for (Index j = 0; j < N; ++j) q += (double(st.beta_values[std::size_t(j)]) - m) * (double(st.beta_values[std::size_t(j)]) - m);
+      r.beta_mean = m;
+      r.beta_std = std::sqrt(q / double(N));
+    }
+    double gm = 0;
+    for (Index j = 0; j < N; ++j) gm += double(G[j]);
+    r.gate_mean = gm / double(N);
+    r.update_norm = std::sqrt(norms.squared);
+    r.update_norm_per_token = norms.per_token_sum / double(N);
+    return r;
+  }
+
+  /// The next frame is the first of a new chunk (bypass). Remembered features are kept.
+  void reset(GateState<T>& st) const noexcept {
+    st.fresh = true;
+    st.in_frame = false;
+  }
+
+ private:
+  void check_sized(const GateState<T>& st) const {
+    const RuleNeeds n = needs(), h = st.sized_for;
+    const bool ok = (!n.image_feature || h.image_feature) && (!n.pose_feature || h.pose_feature) &&
+                    (!n.attention || h.attention) && (!n.attention_logits || h.attention_logits) &&
+                    (!n.patch_features || h.patch_features) && (!n.routing_query || h.routing_query) &&
+                    (!n.previous_candidate || h.previous_candidate);
+    detail::require_shape(ok, "gate state", "a state made by make_state of this rule (or one needing more)",
+                          "a state sized for fewer signals");
+  }
+
+  F frame_{};
+  B token_{};
+  M mask_{};
+};
+
+/// Named compositions (docs/gate-rules.md).
+template <class T>
+using Cut3rRule = GateRule<UnitAlpha<T>, UnitBeta<T>>;
+template <class T>
+using Ttt3rRule = GateRule<UnitAlpha<T>, AttentionMeanGate<T>>;
+template <class T>
+using AfgRule = GateRule<NoveltyGate<T>, AttentionMeanGate<T>>;
+template <class T>
+using FixedRule = GateRule<FixedAlpha<T>, AttentionMeanGate<T>>;
+template <class T>
+using Ttsa3rRule = GateRule<UnitAlpha<T>, TtsaGate<T>>;
+template <class T>
+using MemixRule = GateRule<UnitAlpha<T>, UnitBeta<T>, BottomKMask<T>>;
+template <class T>
+using Ttt3rMemixRule = GateRule<UnitAlpha<T>, AttentionMeanGate<T>, BottomKMask<T>>;
+
+}  // namespace afg

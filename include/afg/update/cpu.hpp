@@ -1,0 +1,76 @@
+// afg/update/cpu.hpp — the CPU executor of S ← S + G ⊙ (Ŝ − S) (G per row, broadcast over the d columns).
+//
+// One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
+// (W partial sums, so the loop vectorises without reassociation flags). Rows with g = 0 are skipped.
+// Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
+// small sizes run on the calling thread with no OpenMP call at all).
+#pragma once
+
+#include <cmath>
+
+#include "afg/tensor/view.hpp"
+#include "afg/update/element.hpp"
+
+#if AFG_HAS_OPENMP
+#include <omp.h>
+#endif
+
+namespace afg {
+
+struct CpuExecutor {
+  static constexpr Index kDefaultParallelThreshold = Index(1) << 17;
+  Index parallel_threshold = kDefaultParallelThreshold;  ///< elements from which OpenMP threads are used
+  int threads = 0;                                        ///< 0: OpenMP's default; 1: never parallel
+
+  /// Applies the update in place; returns the applied-update norms. Views must already be checked.
+  template <class T>
+  UpdateNorms operator()(MatrixView<T> S, MatrixView<const T> S_hat, const T* G) const {
+    const Index N = S.rows(), d = S.cols();
+    double sq = 0, pt = 0;
+#if AFG_HAS_OPENMP
+    const int nt = threads > 0 ? threads : omp_get_max_threads();
+    if (nt > 1 && N * d >= parallel_threshold) {
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : sq, pt)
+      for (Index j = 0; j < N; ++j) {
+        if (G[j] == T(0)) continue;
+        const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
+        sq += double(G[j]) * double(G[j]) * r;
+        pt += double(G[j]) * std::sqrt(r);
+      }
+      return {sq, pt};
+    }
+#endif
+    for (Index j = 0; j < N; ++j) {
+      if (G[j] == T(0)) continue;
+      const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
+      sq += double(G[j]) * double(G[j]) * r;
+      pt += double(G[j]) * std::sqrt(r);
+    }
+    return {sq, pt};
+  }
+
+  /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).
+  template <class T>
+  static double update_row(T* __restrict s, const T* __restrict sh, Index d, T g) {
+    constexpr Index W = 64 / Index(sizeof(T));
+    T acc[W] = {};
+    Index c = 0;
+    for (; c + W <= d; c += W)
+      for (Index w = 0; w < W; ++w) {
+        const T a = s[c + w], b = sh[c + w];
+        const T e = b - a;
+        acc[w] += e * e;
+        s[c + w] = gated_update(a, b, g);
+      }
+    double r = 0;
+    for (Index w = 0; w < W; ++w) r += double(acc[w]);
+    for (; c < d; ++c) {
+      const T a = s[c], b = sh[c];
+      r += double(b - a) * double(b - a);
+      s[c] = gated_update(a, b, g);
+    }
+    return r;
+  }
+};
+
+}  // namespace afg
