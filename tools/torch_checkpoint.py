@@ -282,8 +282,10 @@ class _RestrictedUnpickler(pickle.Unpickler):
 def _unpickle(file, what, persistent=None):
     try:
         return _RestrictedUnpickler(file, what, persistent).load()
-    except CheckpointError:
-        raise
+    except CheckpointError as e:
+        if str(e).startswith(what.split(":")[0].split(" (")[0]):
+            raise
+        raise CheckpointError(f"{what}: {e}") from None
     except RecursionError:
         raise CheckpointError(f"{what} is nested too deeply") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, KeyError, IndexError, AttributeError,
