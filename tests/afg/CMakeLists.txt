@@ -1,0 +1,32 @@
+# Tests of the header-only gate library; one binary per header they mirror (tests/afg/X/y_test.cpp <-> include/afg/X/y.hpp).
+set(_afg_tests
+  tensor/view_test
+  gate/unit_fixed_test
+  gate/novelty_test
+  gate/fusion_test
+  gate/attention_mean_test
+  gate/bottom_k_test
+  gate/ttsa_test
+  gate/rule_test
+  gate/spec_test
+  gate/any_rule_test
+  gate/golden_test
+  gate/instantiation_test
+  update/cpu_test
+  diagnostics/run_stats_test)
+
+foreach(t ${_afg_tests})
+  string(REPLACE "/" "_" name "afg_${t}")
+  add_executable(${name} ${t}.cpp)
+  target_link_libraries(${name} PRIVATE afg::afg afg_doctest_main)
+  if(OpenMP_CXX_FOUND)
+    target_link_libraries(${name} PRIVATE OpenMP::OpenMP_CXX)
+  endif()
+  add_test(NAME ${name} COMMAND ${name})
+endforeach()
+
+if(TARGET afg::eigen)
+  add_executable(afg_tensor_eigen_test tensor/eigen_test.cpp)
+  target_link_libraries(afg_tensor_eigen_test PRIVATE afg::eigen afg_doctest_main)
+  add_test(NAME afg_tensor_eigen_test COMMAND afg_tensor_eigen_test)
+endif()

@@ -1,0 +1,172 @@
+// Tests of afg/gate/attention_mean.hpp: the mean-key β equals the logits β, hand-computed β, the layer form,
+// observation checks, and β accumulated for every rule.
+#include <doctest/doctest.h>
+
+#include "../common.hpp"
+
+using afg_test::cmat;
+using afg_test::Frame;
+
+namespace {
+/// β from the full logits, the definition: σ(mean over (l, h, k) of ⟨q, k⟩/sqrt(dh)), in long double.
+template <class T>
+std::vector<long double> beta_by_definition(const Frame<T>& fr) {
+  const auto& s = fr.shape;
+  std::vector<long double> x(std::size_t(s.tokens), 0.0L);
+  for (afg::Index i = 0; i < s.layers * s.heads; ++i)
+    for (afg::Index j = 0; j < s.tokens; ++j)
+      for (afg::Index k = 0; k < s.keys(); ++k) {
+        long double dot = 0;
+        for (afg::Index c = 0; c < s.head_dim; ++c)
+          dot += (long double)fr.q[std::size_t(i)][std::size_t(j * s.head_dim + c)] *
+                 (long double)fr.k[std::size_t(i)][std::size_t(k * s.head_dim + c)];
+        x[std::size_t(j)] += dot / std::sqrt((long double)s.head_dim);
+      }
+  for (auto& v : x) v = 1.0L / (1.0L + std::exp(-v / (long double)(s.layers * s.heads * s.keys())));
+  return x;
+}
+}  // namespace
+
+TEST_CASE_TEMPLATE("mean-key β equals logits β to 1e-6 relative, and the definition", T, float, double) {
+  afg::GateShape shape = afg_test::small_shape();
+  shape.patches = 40;
+  shape.head_dim = 48;
+  const afg::Ttt3rRule<T> rule;
+  const Frame<T> fr(shape, 3);
+  auto a = rule.make_state(shape), b = rule.make_state(shape);
+  rule.begin_frame(a);
+  rule.begin_frame(b);
+  for (afg::Index l = 0; l < shape.layers; ++l)
+    for (afg::Index h = 0; h < shape.heads; ++h) {
+      const auto i = std::size_t(l * shape.heads + h);
+      rule.observe_attention(a, l, h, cmat(fr.q[i], shape.tokens, shape.head_dim),
+                             cmat(fr.k[i], shape.keys(), shape.head_dim));
+      std::vector<T> logits(std::size_t(shape.tokens * shape.keys()));
+      for (afg::Index j = 0; j < shape.tokens; ++j)
+        for (afg::Index k = 0; k < shape.keys(); ++k) {
+          T dot = 0;
+          for (afg::Index c = 0; c < shape.head_dim; ++c)
+            dot += fr.q[i][std::size_t(j * shape.head_dim + c)] * fr.k[i][std::size_t(k * shape.head_dim + c)];
+          logits[std::size_t(j * shape.keys() + k)] = dot / std::sqrt(T(shape.head_dim));
+        }
+      rule.observe_logits(b, l, h, cmat(logits, shape.tokens, shape.keys()));
+    }
+  std::vector<T> Sa(std::size_t(shape.tokens * shape.channels), T(0)), Sb = Sa;
+  rule.update(a, afg_test::mat(Sa, shape.tokens, shape.channels), fr.candidate(), fr.signals());
+  rule.update(b, afg_test::mat(Sb, shape.tokens, shape.channels), fr.candidate(), fr.signals());
+  const auto want = beta_by_definition(fr);
+  for (afg::Index j = 0; j < shape.tokens; ++j) {
+    CHECK(double(a.beta()[j]) == doctest::Approx(double(b.beta()[j])).epsilon(1e-6));
+    CHECK(double(a.beta()[j]) == doctest::Approx(double(want[std::size_t(j)])).epsilon(1e-6));
+  }
+}
+
+TEST_CASE("β by hand: one layer, one head, dh = 4") {
+  afg::GateShape s;
+  s.tokens = 2;
+  s.channels = 1;
+  s.layers = 1;
+  s.heads = 1;
+  s.head_dim = 4;
+  s.patches = 1;
+  const std::vector<float> q{1, 0, 0, 0, 0, 2, 0, 0}, k{2, 2, 0, 0, 4, 0, 0, 0};  // k̄ = (3, 1, 0, 0)
+  const afg::Ttt3rRule<float> rule;
+  auto st = rule.make_state(s);
+  rule.begin_frame(st);
+  rule.observe_attention(st, 0, 0, cmat(q, 2, 4), cmat(k, 2, 4));
+  std::vector<float> S{0, 0}, S_hat{1, 1};
+  rule.update(st, afg_test::mat(S, 2, 1), cmat(S_hat, 2, 1), {});
+  // mean logits: ⟨q_0, k̄⟩/2 = 1.5, ⟨q_1, k̄⟩/2 = 1
+  CHECK(st.beta()[0] == doctest::Approx(1 / (1 + std::exp(-1.5))));
+  CHECK(st.beta()[1] == doctest::Approx(1 / (1 + std::exp(-1.0))));
+  CHECK(st.gate()[0] == 1.0f);  // frame 0: full write
+  CHECK(S == S_hat);
+}
+
+TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form, serial and threaded", T, float, double) {
+  const auto shape = afg_test::small_shape();
+  const afg::Ttt3rRule<T> rule;
+  const Frame<T> fr(shape, 8);
+  const afg::Index H = shape.heads, dh = shape.head_dim, N = shape.tokens, K = shape.keys();
+  for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
+    auto a = rule.make_state(shape), b = rule.make_state(shape);
+    rule.begin_frame(a);
+    rule.begin_frame(b);
+    for (afg::Index l = 0; l < shape.layers; ++l) {
+      std::vector<T> qf(std::size_t(N * H * dh)), kf(std::size_t(K * H * dh));
+      for (afg::Index h = 0; h < H; ++h) {
+        const auto i = std::size_t(l * H + h);
+        for (afg::Index j = 0; j < N; ++j)
+          for (afg::Index c = 0; c < dh; ++c) qf[std::size_t(j * H * dh + h * dh + c)] = fr.q[i][std::size_t(j * dh + c)];
+        for (afg::Index j = 0; j < K; ++j)
+          for (afg::Index c = 0; c < dh; ++c) kf[std::size_t(j * H * dh + h * dh + c)] = fr.k[i][std::size_t(j * dh + c)];
+        rule.observe_attention(a, l, h, cmat(fr.q[i], N, dh), cmat(fr.k[i], K, dh));
+      }
+      afg::CpuExecutor exec;
+      exec.parallel_threshold = threshold;
+      rule.observe_attention_layer(b, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), exec);
+    }
+    CHECK(a.attention.logit_mean_sum == b.attention.logit_mean_sum);
+    CHECK(b.attention.observed == shape.layers * H);
+  }
+}
+
+TEST_CASE("observations are checked: frame started, range, once each, shapes, keys, finiteness, completeness") {
+  const auto shape = afg_test::small_shape();
+  const afg::Ttt3rRule<float> rule;
+  const Frame<float> fr(shape, 1);
+  auto st = rule.make_state(shape);
+  const auto q = cmat(fr.q[0], shape.tokens, shape.head_dim);
+  const auto k = cmat(fr.k[0], shape.keys(), shape.head_dim);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, k), afg::Error);  // no begin_frame
+  rule.begin_frame(st);
+  CHECK_THROWS_AS(rule.observe_attention(st, 2, 0, q, k), afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 3, q, k), afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, k, k), afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, k.middle_rows(0, 5)), afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, afg::MatrixView<const float>()), afg::ShapeError);
+  std::vector<float> bad = fr.q[0];
+  bad[5] = std::nanf("");
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, cmat(bad, shape.tokens, shape.head_dim), k), afg::NumericError);
+  std::vector<float> badk = fr.k[0];
+  badk[0] = std::numeric_limits<float>::infinity();
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, cmat(badk, shape.keys(), shape.head_dim)), afg::NumericError);
+  CHECK(st.attention.observed == 0);  // nothing accumulated by the failed calls
+  rule.observe_attention(st, 0, 0, q, k);
+  CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, k), afg::ShapeError);  // twice
+  // frame 0 bypasses β, so an incomplete frame 0 is fine; frame 1 needs all L x H
+  std::vector<float> S(std::size_t(shape.tokens * shape.channels), 0.0f);
+  rule.update(st, afg_test::mat(S, shape.tokens, shape.channels), fr.candidate(), fr.signals());
+  rule.begin_frame(st);
+  rule.observe_attention(st, 0, 0, q, k);
+  const auto before = S;
+  try {
+    rule.update(st, afg_test::mat(S, shape.tokens, shape.channels), fr.candidate(), fr.signals());
+    FAIL("no throw");
+  } catch (const afg::ShapeError& e) {
+    CHECK(std::string(e.what()) ==
+          "afg: attention-mean β: expected observations of all L x H = 6 (layer, head) pairs this frame, got 1");
+  }
+  CHECK(S == before);
+  CHECK(st.frame == 1);
+}
+
+TEST_CASE("β is accumulated and exposed for every rule, also those that do not apply it") {
+  const auto shape = afg_test::small_shape();
+  const Frame<float> f0(shape, 2), f1(shape, 3);
+  const afg::Ttt3rRule<float> ttt;
+  auto ref = ttt.make_state(shape);
+  std::vector<float> Sref(std::size_t(shape.tokens * shape.channels), 0.0f);
+  f0.run(ttt, ref, Sref);
+  f1.run(ttt, ref, Sref);
+  for (const char* spec : {"cut3r", "afg-img", "alpha-only:pose", "memix", "ttsa3r", "and(img,pose)"}) {
+    CAPTURE(spec);
+    const auto rule = afg::make_rule<float>(spec);
+    auto st = rule.make_state(shape);
+    std::vector<float> S(Sref.size(), 0.0f);
+    f0.run(rule, st, S);
+    const auto rep = f1.run(rule, st, S);
+    REQUIRE(rep.has_beta);
+    for (afg::Index j = 0; j < shape.tokens; ++j) CHECK(st.beta()[j] == ref.beta()[j]);
+  }
+}

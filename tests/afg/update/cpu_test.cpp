@@ -1,0 +1,61 @@
+// Tests of afg/update/element.hpp, cpu.hpp and apply.hpp: the element formula, the executor's paths, validation.
+#include <doctest/doctest.h>
+
+#include "../common.hpp"
+
+using afg_test::cmat;
+using afg_test::cvec;
+using afg_test::mat;
+
+TEST_CASE_TEMPLATE("the element update: g = 1 writes ŝ exactly, g = 0 keeps s exactly", T, float, double) {
+  CHECK(afg::gated_update<T>(T(1e8), T(1), T(1)) == T(1));  // s + (ŝ − s) would lose ŝ here
+  CHECK(afg::gated_update<T>(T(0.3), T(1e30), T(0)) == T(0.3));
+  CHECK(afg::gated_update<T>(T(2), T(4), T(0.25)) == T(2.5));
+}
+
+TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, serial and threaded", T, float, double) {
+  const afg::Index N = 37, d = 53, stride = 61;
+  auto S0 = afg_test::noise_as<T>(std::size_t(N * stride), 1);
+  const auto S_hat = afg_test::noise_as<T>(std::size_t(N * d), 2);
+  auto G = afg_test::noise_as<T>(std::size_t(N), 3);
+  for (auto& g : G) g = g < T(-0.5) ? T(0) : g > T(0.5) ? T(1) : (g + T(0.5));
+  std::vector<T> want = S0;
+  double sq = 0, pt = 0;
+  for (afg::Index j = 0; j < N; ++j) {
+    double r = 0;
+    for (afg::Index c = 0; c < d; ++c) {
+      const T s = S0[std::size_t(j * stride + c)], sh = S_hat[std::size_t(j * d + c)];
+      r += double(sh - s) * double(sh - s);
+      want[std::size_t(j * stride + c)] = afg::gated_update(s, sh, G[std::size_t(j)]);
+    }
+    sq += double(G[std::size_t(j)]) * double(G[std::size_t(j)]) * r;
+    pt += double(G[std::size_t(j)]) * std::sqrt(r);
+  }
+  for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
+    std::vector<T> S = S0;
+    afg::CpuExecutor exec;
+    exec.parallel_threshold = threshold;
+    const auto norms = exec(afg::host_matrix(S.data(), N, d, stride), cmat(S_hat, N, d), G.data());
+    CHECK(S == want);  // same element code, so bitwise equal (padding columns untouched too)
+    CHECK(norms.squared == doctest::Approx(sq).epsilon(1e-6));
+    CHECK(norms.per_token_sum == doctest::Approx(pt).epsilon(1e-6));
+  }
+}
+
+TEST_CASE("apply_gated_update checks everything before it writes") {
+  std::vector<float> S(6, 1.0f), S_hat(6, 2.0f), G{1.0f, 0.5f, 0.0f};
+  const std::vector<float> before = S;
+  std::vector<float> bad = S_hat;
+  bad[4] = std::nanf("");
+  CHECK_THROWS_AS(afg::apply_gated_update(mat(S, 3, 2), cmat(bad, 3, 2), cvec(G)), afg::NumericError);
+  CHECK(S == before);
+  CHECK_THROWS_AS(afg::apply_gated_update(mat(S, 3, 2), cmat(S_hat, 2, 3), cvec(G)), afg::ShapeError);
+  CHECK_THROWS_AS(afg::apply_gated_update(mat(S, 3, 2), cmat(S_hat, 3, 2), afg::VectorView<const float>()),
+                  afg::ShapeError);
+  std::vector<float> G_bad{1.5f, 0, 0};
+  CHECK_THROWS_AS(afg::apply_gated_update(mat(S, 3, 2), cmat(S_hat, 3, 2), cvec(G_bad)), afg::NumericError);
+  CHECK(S == before);
+  const auto n = afg::apply_gated_update(mat(S, 3, 2), cmat(S_hat, 3, 2), cvec(G));
+  CHECK(S == std::vector<float>{2, 2, 1.5f, 1.5f, 1, 1});
+  CHECK(n.squared == doctest::Approx(2.0 + 0.25 * 2.0));
+}
