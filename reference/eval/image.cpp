@@ -275,6 +275,7 @@ Preprocessed preprocess(const Image& image, const PreprocessOptions& opt) {
 
 bool natural_less(const std::string& a, const std::string& b) {
   std::size_t i = 0, j = 0;
+  int zeros_tiebreak = 0;  // first difference in leading zeros of equal numbers: fewer zeros first
   auto digit = [](char c) { return c >= '0' && c <= '9'; };
   while (i < a.size() && j < b.size()) {
     if (digit(a[i]) && digit(b[j])) {
@@ -288,7 +289,7 @@ bool natural_less(const std::string& a, const std::string& b) {
       if (la != lb) return la < lb;
       const int c = a.compare(iz, la, b, jz, lb);
       if (c != 0) return c < 0;
-      if (ie - i != je - j) return ie - i < je - j;  // fewer leading zeros first
+      if (zeros_tiebreak == 0 && ie - i != je - j) zeros_tiebreak = ie - i < je - j ? -1 : 1;
       i = ie;
       j = je;
     } else {
@@ -297,7 +298,8 @@ bool natural_less(const std::string& a, const std::string& b) {
       ++j;
     }
   }
-  return a.size() - i < b.size() - j;
+  if (a.size() - i != b.size() - j) return a.size() - i < b.size() - j;
+  return zeros_tiebreak < 0;
 }
 
 std::vector<std::string> list_images(const std::string& folder) {
