@@ -11,6 +11,8 @@ add_library(afg_reference STATIC
   cpu_backend.cpp
   network.cpp
   dpt_head.cpp
+  session.cpp
+  trace.cpp
 )
 add_library(afg::reference ALIAS afg_reference)
 target_include_directories(afg_reference PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)

@@ -56,6 +56,7 @@ class CpuBackend final : public Backend {
     for (int i = 0; i < n; ++i) {
       const float* xi = x + static_cast<std::size_t>(i) * ldx;
       float* yi = y + static_cast<std::size_t>(i) * ldy;
+      // moments in double, then PyTorch's float epilogue: y = (x * rstd + (-rstd * mean)) * w + b
       double s = 0.0;
       for (int j = 0; j < d; ++j) s += xi[j];
       const double mean = s / d;
@@ -64,9 +65,16 @@ class CpuBackend final : public Backend {
         const double c = xi[j] - mean;
         v += c * c;
       }
-      const float rstd = static_cast<float>(1.0 / std::sqrt(v / d + static_cast<double>(eps)));
       const float m = static_cast<float>(mean);
-      for (int j = 0; j < d; ++j) yi[j] = (xi[j] - m) * rstd * w.w[j] + w.b[j];
+      const float var = static_cast<float>(v / d);
+      const float rstd = 1.0f / std::sqrt(var + eps);
+      const float bias = -rstd * m;
+      for (int j = 0; j < d; ++j) {
+        const float xs = xi[j] * rstd;
+        const float xb = xs + bias;
+        const float xw = xb * w.w[j];
+        yi[j] = xw + w.b[j];
+      }
     }
   }
 

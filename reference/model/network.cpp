@@ -271,6 +271,12 @@ void Network::decode(const float* state, const std::int64_t* state_pos, const fl
   std::memcpy(img, pose_in, sizeof(float) * D);
   be_.linear(feat, K, c.enc_embed_dim, w_.decoder_embed, img + D, D);
   rec(probe, "decoder_embed.out", img + D, {K, D});
+  float* xbar = ensure(rb.routing, D);
+  for (int j = 0; j < D; ++j) {
+    double s = 0.0;
+    for (int k = 0; k < K; ++k) s += img[static_cast<std::size_t>(1 + k) * D + j];
+    xbar[j] = static_cast<float>(s / K);
+  }
   std::memcpy(st, state, sizeof(float) * sd);
   const bool dpt = c.head_type == HeadType::Dpt;
   if (dpt && rb.hooks.size() < 2) rb.hooks.resize(2);

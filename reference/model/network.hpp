@@ -49,6 +49,7 @@ struct HeadOutputs {
 struct RunBuffers {
   std::vector<float> x, t, qkv, q, k, v, a, o, h, y, y2;   // token work buffers
   std::vector<float> img, img2, st, st2, dec_last;        // decoder streams
+  std::vector<float> routing;                             // [D] mean over patches of decoder_embed(feat) (MeMix x̄)
   std::vector<std::vector<float>> hooks;                  // DPT inputs taken from the image stream
   std::vector<float> cross, map, map2, map3, map4;        // heads
   std::vector<std::int64_t> ipos;                         // [(-1,-1); pos]

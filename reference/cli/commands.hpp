@@ -1,0 +1,33 @@
+// Subcommands of the `afg` tool: each lives in its own file and registers itself on the app with one call.
+//   afg trace --model DIR | --random tiny|tiny-dpt|cut3r-224|cut3r-512 [--seed S]
+//             --inputs inputs.safetensors --rule SPEC --out trace.safetensors [--reset-interval R] [--no-pixels]
+// Exit codes: 0 success, 2 usage error, 1 runtime error (one-line message on stderr).
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+namespace CLI {
+class App;
+}
+
+namespace afg::ref {
+class Model;
+}
+
+namespace afg::cli {
+
+void add_trace_command(CLI::App& app);
+
+// The model options shared by the commands that run the network: --model DIR or --random PRESET --seed S.
+struct ModelOptions {
+  std::string dir;
+  std::string random;
+  std::uint64_t seed = 0;
+  int threads = 0;  // 0: OpenMP default
+};
+void add_model_options(CLI::App& cmd, ModelOptions& opt);
+std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt);  // throws afg::ref::ModelError
+
+}  // namespace afg::cli

@@ -1,0 +1,27 @@
+#include <omp.h>
+
+#include <CLI/CLI.hpp>
+
+#include "cli/commands.hpp"
+#include "model/error.hpp"
+#include "model/session.hpp"
+
+namespace afg::cli {
+
+void add_model_options(CLI::App& cmd, ModelOptions& opt) {
+  auto* dir = cmd.add_option("--model", opt.dir, "model folder with config.json and weights.safetensors");
+  auto* rnd = cmd.add_option("--random", opt.random, "random-weight model instead: tiny, tiny-dpt, cut3r-224, cut3r-512")
+                  ->check(CLI::IsMember({"tiny", "tiny-dpt", "cut3r-224", "cut3r-512"}));
+  dir->excludes(rnd);
+  cmd.add_option("--seed", opt.seed, "seed of the random weights (with --random)")->needs(rnd);
+  cmd.add_option("--threads", opt.threads, "OpenMP threads (0: default)")->check(CLI::NonNegativeNumber);
+}
+
+std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt) {
+  if (opt.threads > 0) omp_set_num_threads(opt.threads);
+  if (!opt.random.empty()) return afg::ref::Model::random(opt.random, opt.seed);
+  if (opt.dir.empty()) throw afg::ref::ModelError("expected --model DIR or --random PRESET");
+  return afg::ref::Model::load(opt.dir);
+}
+
+}  // namespace afg::cli

@@ -1,0 +1,221 @@
+#include "model/session.hpp"
+
+#include <cmath>
+#include <cstring>
+
+#include "model/error.hpp"
+
+namespace afg::ref {
+
+namespace {
+
+std::array<float, 16> identity4() {
+  std::array<float, 16> m{};
+  m[0] = m[5] = m[10] = m[15] = 1.0f;
+  return m;
+}
+
+std::array<float, 16> matmul4(const std::array<float, 16>& a, const std::array<float, 16>& b) {
+  std::array<float, 16> c{};
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 4; ++j) {
+      float s = 0.0f;
+      for (int k = 0; k < 4; ++k) s += a[i * 4 + k] * b[k * 4 + j];
+      c[i * 4 + j] = s;
+    }
+  return c;
+}
+
+}  // namespace
+
+std::array<float, 16> pose_to_matrix(const float* p) {
+  // quaternion (w, x, y, z) -> rotation, as pytorch3d quaternion_to_matrix (two_s = 2 / |q|^2)
+  const float w = p[3], x = p[4], y = p[5], z = p[6];
+  const float s = 2.0f / (w * w + x * x + y * y + z * z);
+  std::array<float, 16> m{};
+  m[0] = 1 - s * (y * y + z * z);
+  m[1] = s * (x * y - z * w);
+  m[2] = s * (x * z + y * w);
+  m[4] = s * (x * y + z * w);
+  m[5] = 1 - s * (x * x + z * z);
+  m[6] = s * (y * z - x * w);
+  m[8] = s * (x * z - y * w);
+  m[9] = s * (y * z + x * w);
+  m[10] = 1 - s * (x * x + y * y);
+  m[3] = p[0];
+  m[7] = p[1];
+  m[11] = p[2];
+  m[15] = 1.0f;
+  return m;
+}
+
+Model::Model(Weights weights, const Backend& backend) : weights_(std::move(weights)), network_(weights_, backend) {
+  const ModelConfig& c = weights_.config;
+  init_state_.resize(static_cast<std::size_t>(c.state_size) * c.dec_embed_dim);
+  state_pos_.resize(2 * static_cast<std::size_t>(c.state_size));
+  init_mem_.resize(static_cast<std::size_t>(c.local_mem_size) * c.pose_retriever.dim);
+  network_.initial_state(init_state_.data(), state_pos_.data(), init_mem_.data());
+}
+
+std::shared_ptr<const Model> Model::load(const std::string& dir, const Backend& backend) {
+  const ModelConfig cfg = ModelConfig::from_json_file(dir + "/config.json");
+  return std::make_shared<const Model>(Weights::load(cfg, dir + "/weights.safetensors"), backend);
+}
+
+std::shared_ptr<const Model> Model::random(const std::string& preset, std::uint64_t seed, const Backend& backend) {
+  return std::make_shared<const Model>(Weights::random(ModelConfig::preset(preset), seed), backend);
+}
+
+// Forwards the state stream's cross-attention to the rule (afg computes β from the mean key; no N x K logits here).
+class Session::Observer : public AttentionObserver {
+ public:
+  Observer(const afg::AnyRule<float>& rule, afg::GateState<float>& st) : rule_(rule), st_(st) {}
+  void observe(int layer, int head, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int hd) override {
+    rule_.observe_attention(st_, layer, head, afg::MatrixView<const float>(q, nq, hd, ldq),
+                            afg::MatrixView<const float>(k, nk, hd, ldk));
+  }
+
+ private:
+  const afg::AnyRule<float>& rule_;
+  afg::GateState<float>& st_;
+};
+
+Session::Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options)
+    : Session(std::move(model), afg::make_rule<float>(rule_spec), options) {}
+
+Session::Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, SessionOptions options)
+    : model_(std::move(model)), rule_(std::move(rule)), needs_(rule_.needs()), options_(options) {
+  if (!model_) throw ModelError("Session: expected a model, got null");
+  if (options_.reset_interval < 0)
+    throw ModelError("Session: reset_interval must be >= 0, got " + std::to_string(options_.reset_interval));
+  state_ = model_->initial_state();
+  mem_ = model_->initial_memory();
+  base_ = identity4();
+}
+
+Session::~Session() = default;
+
+void Session::restart_chunk() {
+  std::memcpy(state_.data(), model_->initial_state().data(), sizeof(float) * state_.size());
+  std::memcpy(mem_.data(), model_->initial_memory().data(), sizeof(float) * mem_.size());
+  if (gate_tokens_ >= 0) rule_.reset(gate_);
+  first_of_chunk_ = true;
+  chunk_frames_ = 0;
+  ++chunk_;
+}
+
+void Session::reset() {
+  // poses of the next chunk chain onto the last frame's pose
+  if (frames_ > 0) base_ = result_.camera_to_world;
+  pending_overlap_ = false;
+  restart_chunk();
+}
+
+const FrameResult& Session::step(const FrameInput& frame) {
+  if (frame.image == nullptr) throw ModelError("Session::step: expected an image, got null");
+  if (pending_overlap_) {
+    pending_overlap_ = false;
+    FrameInput ov{overlap_image_.data(), overlap_h_, overlap_w_, true};
+    run(ov, true);
+  }
+  run(frame, false);
+  ++frames_;
+  ++chunk_frames_;
+  if (options_.reset_interval > 0 && chunk_frames_ % options_.reset_interval == 0) {
+    base_ = result_.camera_to_world;
+    restart_chunk();
+    if (options_.reset_overlap) {
+      const std::size_t n = static_cast<std::size_t>(3) * frame.height * frame.width;
+      if (overlap_image_.size() < n) overlap_image_.resize(n);
+      std::memcpy(overlap_image_.data(), frame.image, sizeof(float) * n);
+      overlap_h_ = frame.height;
+      overlap_w_ = frame.width;
+      pending_overlap_ = true;
+    }
+  }
+  return result_;
+}
+
+void Session::run(const FrameInput& frame, bool overlap) {
+  const Network& net = model_->network();
+  const ModelConfig& c = model_->config();
+  int gh, gw;
+  net.grid(frame.height, frame.width, gh, gw);
+  const int K = gh * gw, E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size;
+  FrameResult& r = result_;
+  r.height = frame.height;
+  r.width = frame.width;
+  r.tokens = K;
+  r.feat.resize(static_cast<std::size_t>(K) * E);
+  r.pos.resize(2 * static_cast<std::size_t>(K));
+  r.g.resize(E);
+  r.pose_in.resize(D);
+  r.pose_out.resize(D);
+  r.state_new.resize(static_cast<std::size_t>(N) * D);
+  r.beta.resize(N);
+  r.gate.resize(N);
+  r.state_after.resize(state_.size());
+  r.mem_after.resize(mem_.size());
+  if (gate_tokens_ != K) {  // (re)size the gate state for this patch count
+    afg::GateShape shape;
+    shape.tokens = N;
+    shape.channels = D;
+    shape.image_feature_dim = E;
+    shape.pose_feature_dim = D;
+    shape.patches = K;
+    shape.layers = c.dec_depth;
+    shape.heads = c.state_dec_num_heads;
+    shape.head_dim = c.state_head_dim();
+    gate_ = rule_.make_state(shape);
+    observer_ = std::make_unique<Observer>(rule_, gate_);
+    gate_tokens_ = K;
+    if (chunk_frames_ > 0 && !first_of_chunk_) {
+      // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
+    }
+  }
+  Probe* probe = overlap ? nullptr : probe_;
+  // encoder and global feature
+  net.encode(frame.image, frame.height, frame.width, rb_, r.feat.data(), r.pos.data(), probe);
+  for (int j = 0; j < E; ++j) {
+    double s = 0.0;
+    for (int k = 0; k < K; ++k) s += r.feat[static_cast<std::size_t>(k) * E + j];
+    r.g[j] = static_cast<float>(s / K);
+  }
+  // pose token
+  r.bypass = first_of_chunk_;
+  if (first_of_chunk_) std::memcpy(r.pose_in.data(), model_->weights().pose_token, sizeof(float) * D);
+  else net.inquire(r.g.data(), mem_.data(), rb_, r.pose_in.data(), probe);
+  // decoder (the rule observes the state stream's cross-attention)
+  rule_.begin_frame(gate_);
+  net.decode(state_.data(), model_->state_pos().data(), r.feat.data(), r.pos.data(), K, r.pose_in.data(), rb_,
+             r.state_new.data(), observer_.get(), probe);
+  std::memcpy(r.pose_out.data(), rb_.dec_last.data(), sizeof(float) * D);
+  // heads (before the state update)
+  net.heads(r.feat.data(), r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
+  // memory
+  net.update_memory(mem_.data(), r.g.data(), r.pose_out.data(), rb_, r.mem_after.data(), probe);
+  if (frame.update) std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
+  else std::memcpy(r.mem_after.data(), mem_.data(), sizeof(float) * mem_.size());
+  // state update through the rule
+  afg::FrameSignals<float> sig;
+  sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
+  sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);
+  sig.patch_features = afg::MatrixView<const float>(r.feat.data(), K, E);
+  sig.routing_query = afg::VectorView<const float>(rb_.routing.data(), D);
+  sig.update = frame.update;
+  r.report = rule_.update(gate_, afg::MatrixView<float>(state_.data(), N, D),
+                          afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
+  std::memcpy(r.state_after.data(), state_.data(), sizeof(float) * state_.size());
+  const auto beta = gate_.beta();
+  for (int j = 0; j < N; ++j) r.beta[j] = beta.size() == N ? beta[j] : 1.0f;
+  const auto gate = gate_.gate();
+  for (int j = 0; j < N; ++j) r.gate[j] = gate.size() == N ? gate[j] : 1.0f;
+  r.alpha = gate_.alpha();
+  first_of_chunk_ = false;
+  // poses chained over chunks
+  r.camera_to_world = matmul4(base_, pose_to_matrix(r.out.camera_pose.data()));
+  r.frame = frames_;
+  r.chunk = chunk_;
+}
+
+}  // namespace afg::ref
