@@ -8,7 +8,7 @@ target_link_libraries(afg_doctest_main PUBLIC doctest::doctest afg_project_flags
 # Where the tests find their data (copied from the golden traces; the project tests itself without ../shared).
 set(AFG_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
 
-foreach(part afg reference eval tools consumer)
+foreach(part afg reference eval tools consumer hardening)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
     add_subdirectory(${part})
   endif()
