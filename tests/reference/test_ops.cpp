@@ -1,0 +1,178 @@
+// Backend ops, DPT blocks and postprocess on small hand-checked values.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <vector>
+
+#include "model/backend.hpp"
+#include "model/dpt_head.hpp"
+#include "model/network.hpp"
+
+using namespace afg::ref;
+
+namespace {
+const Backend& be() { return cpu_backend(); }
+}  // namespace
+
+TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
+  // hd = 8: Q = 2, inv_freq = {1, 1/10}; y rotates dims (0,2), (1,3); x rotates (4,6), (5,7)
+  std::vector<float> x = {1, 2, 3, 4, 5, 6, 7, 8};
+  const std::int64_t pos[2] = {-1, 2};
+  be().rope2d(x.data(), 1, 8, 1, 8, pos, 100.0f, false);
+  auto rot = [](double u, double v, double a, bool first) {
+    return first ? u * std::cos(a) - v * std::sin(a) : v * std::cos(a) + u * std::sin(a);
+  };
+  CHECK(x[0] == doctest::Approx(rot(1, 3, -1.0, true)).epsilon(1e-6));
+  CHECK(x[2] == doctest::Approx(rot(1, 3, -1.0, false)).epsilon(1e-6));
+  CHECK(x[1] == doctest::Approx(rot(2, 4, -0.1, true)).epsilon(1e-6));
+  CHECK(x[3] == doctest::Approx(rot(2, 4, -0.1, false)).epsilon(1e-6));
+  CHECK(x[4] == doctest::Approx(rot(5, 7, 2.0, true)).epsilon(1e-6));
+  CHECK(x[6] == doctest::Approx(rot(5, 7, 2.0, false)).epsilon(1e-6));
+  CHECK(x[5] == doctest::Approx(rot(6, 8, 0.2, true)).epsilon(1e-6));
+  CHECK(x[7] == doctest::Approx(rot(6, 8, 0.2, false)).epsilon(1e-6));
+  // position (0, 0) is the identity; two heads rotate alike; rows use their own positions
+  std::vector<float> y = {1, 2, 3, 4, 1, 2, 3, 4, 9, 9, 9, 9, 9, 9, 9, 9};
+  const std::int64_t p2[4] = {0, 0, -1, -1};
+  be().rope2d(y.data(), 2, 8, 2, 4, p2, 100.0f, false);
+  CHECK(y[0] == 1.0f);
+  CHECK(y[3] == 4.0f);
+  CHECK(y[8] == doctest::Approx(9 * std::cos(-1.0) - 9 * std::sin(-1.0)).epsilon(1e-6));
+  CHECK(y[12] == y[8]);
+}
+
+TEST_CASE("rope2d fp16: inputs and outputs are binary16 values") {
+  std::vector<float> x = {0.1f, 0.2f, 0.3f, 0.4f};
+  const std::int64_t pos[2] = {3, -5};
+  be().rope2d(x.data(), 1, 4, 1, 4, pos, 100.0f, true);
+  for (float v : x) {
+    const float r = std::ldexp(std::round(std::ldexp(v, 13)), -13);  // |v| in [0.0625, 1): fp16 step <= 2^-11
+    CHECK(std::fabs(v - r) <= std::ldexp(1.0f, -11));
+  }
+  // the rotation uses the rounded inputs: u = fp16(0.1) = 0.0999755859375
+  const double u = 0.0999755859375, v = 0.199951171875, a = 3.0;
+  CHECK(x[0] == doctest::Approx(u * std::cos(a) - v * std::sin(a)).epsilon(1e-3));
+}
+
+TEST_CASE("layernorm, gelu, linear") {
+  const float x[4] = {1, 2, 3, 4};
+  const float w[4] = {1, 2, 1, 1}, b[4] = {0, 0, 1, 0};
+  float y[4];
+  be().layernorm(x, 1, 4, NormW{w, b, 4}, 1e-6f, y, 4);
+  const double s = std::sqrt(1.25 + 1e-6);
+  CHECK(y[0] == doctest::Approx(-1.5 / s).epsilon(1e-6));
+  CHECK(y[1] == doctest::Approx(2 * -0.5 / s).epsilon(1e-6));
+  CHECK(y[2] == doctest::Approx(0.5 / s + 1).epsilon(1e-6));
+  float g[3] = {1, -1, 0};
+  be().gelu(g, 3);
+  CHECK(g[0] == doctest::Approx(0.8413447460685429).epsilon(1e-6));
+  CHECK(g[1] == doctest::Approx(-0.15865525393145707).epsilon(1e-6));
+  CHECK(g[2] == 0.0f);
+  const float W[6] = {1, 2, 3, 4, 5, 6}, B[2] = {0.5f, -1};  // [2, 3]
+  const float X[6] = {1, 0, -1, 2, 1, 0};                     // [2, 3]
+  float Y[4];
+  be().linear(X, 2, 3, LinearW{W, B, 2, 3}, Y, 2);
+  CHECK(Y[0] == -1.5f);  // 1 - 3 + 0.5
+  CHECK(Y[1] == -3.0f);  // 4 - 6 - 1
+  CHECK(Y[2] == 4.5f);   // 2 + 2 + 0.5
+  CHECK(Y[3] == 12.0f);  // 8 + 5 - 1
+}
+
+TEST_CASE("attention: softmax(q k^T / sqrt(hd)) v per head; one key gives v exactly") {
+  const float q[2] = {1, 0};
+  const float k[4] = {1, 0, 0, 1};
+  const float v[4] = {10, 20, 30, 40};
+  float o[2];
+  be().attention(q, 2, k, 2, v, 2, 1, 2, 1, 2, o, 2);
+  const double s = 1 / std::sqrt(2.0), w0 = std::exp(s) / (std::exp(s) + 1), w1 = 1 - w0;
+  CHECK(o[0] == doctest::Approx(10 * w0 + 30 * w1).epsilon(1e-6));
+  CHECK(o[1] == doctest::Approx(20 * w0 + 40 * w1).epsilon(1e-6));
+  float o1[2];
+  be().attention(q, 2, k, 2, v, 2, 1, 1, 1, 2, o1, 2);
+  CHECK(o1[0] == 10.0f);
+  CHECK(o1[1] == 20.0f);
+  // many queries (more than one query block), two heads: each row sums its value rows with weights summing to one
+  const int nq = 300, nk = 5, H = 2, hd = 4;
+  std::vector<float> Q(nq * H * hd), K(nk * H * hd), V(nk * H * hd, 1.0f), O(nq * H * hd);
+  for (std::size_t i = 0; i < Q.size(); ++i) Q[i] = std::sin(0.37f * i);
+  for (std::size_t i = 0; i < K.size(); ++i) K[i] = std::cos(0.91f * i);
+  be().attention(Q.data(), H * hd, K.data(), H * hd, V.data(), H * hd, nq, nk, H, hd, O.data(), H * hd);
+  for (float e : O) CHECK(e == doctest::Approx(1.0f).epsilon(1e-6));
+}
+
+TEST_CASE("conv2d, conv_transpose2d (stride = kernel), bilinear x2 with align_corners") {
+  const float ones[4] = {1, 1, 1, 1};
+  const float k9[9] = {1, 1, 1, 1, 1, 1, 1, 1, 1};
+  const float bias = 0.5f;
+  float y[4];
+  be().conv2d(ones, 2, 2, ConvW{k9, &bias, 1, 1, 3, 3}, 1, 1, y);
+  for (float e : y) CHECK(e == 4.5f);
+  const float img[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
+  float y4[4];  // stride 2, pad 1: 2x2 output, the first window centred on the top-left pixel
+  be().conv2d(img, 3, 3, ConvW{k9, nullptr, 1, 1, 3, 3}, 2, 1, y4);
+  CHECK(y4[0] == 1 + 2 + 4 + 5);
+  CHECK(y4[3] == 5 + 6 + 8 + 9);
+  const float x = 2;
+  const float kt[4] = {1, 2, 3, 4};
+  const float b1 = 1;
+  float t[4];
+  be().conv_transpose2d(&x, 1, 1, ConvW{kt, &b1, 1, 1, 2, 2}, t);
+  CHECK(t[0] == 3);
+  CHECK(t[1] == 5);
+  CHECK(t[2] == 7);
+  CHECK(t[3] == 9);
+  const float m[4] = {0, 1, 2, 3};
+  float u[16];
+  be().upsample2x(m, 1, 2, 2, u);
+  CHECK(u[0] == 0.0f);
+  CHECK(u[1] == doctest::Approx(1.0 / 3));
+  CHECK(u[2] == doctest::Approx(2.0 / 3));
+  CHECK(u[3] == 1.0f);
+  CHECK(u[15] == 3.0f);
+  CHECK(u[4] == doctest::Approx(2.0 / 3));  // row 1 = 1/3 of the way to row 2 (value 2)
+}
+
+TEST_CASE("DPT residual conv unit: x + conv2(relu(conv1(relu(x))))") {
+  const float x[4] = {-1, 2, -3, 4};
+  const float center[9] = {0, 0, 0, 0, 1, 0, 0, 0, 0};
+  const float zero = 0;
+  const ConvW id{center, &zero, 1, 1, 3, 3};
+  float tmp[8], y[4];
+  dpt_residual_conv_unit(be(), id, id, x, 1, 2, 2, tmp, y);
+  CHECK(y[0] == -1);
+  CHECK(y[1] == 4);
+  CHECK(y[2] == -3);
+  CHECK(y[3] == 8);
+}
+
+TEST_CASE("postprocess: exp depth with pos_z, exp conf, rgb, pose") {
+  // one pixel, map [4, 1, 1]
+  const float map[4] = {3, 0, -4, 0};
+  float pts[3], conf[1];
+  postprocess_pts_conf(map, 1, 1, true, 1.0f, INFINITY, pts, conf);
+  const double e = std::expm1(5.0);
+  CHECK(pts[0] == doctest::Approx(-0.6 * e).epsilon(1e-6));  // z < 0: xyz flipped first
+  CHECK(pts[1] == 0.0f);
+  CHECK(pts[2] == doctest::Approx(0.8 * e).epsilon(1e-6));
+  CHECK(conf[0] == 2.0f);  // 1 + exp(0)
+  postprocess_pts_conf(map, 1, 1, false, 1.0f, INFINITY, pts, conf);
+  CHECK(pts[0] == doctest::Approx(0.6 * e).epsilon(1e-6));
+  const float zmap[4] = {0, 0, 0, 1};
+  postprocess_pts_conf(zmap, 1, 1, true, 1.0f, INFINITY, pts, conf);
+  CHECK(pts[0] == 0.0f);  // d = 0 guarded by 1e-8
+  CHECK(conf[0] == doctest::Approx(1 + std::exp(1.0)));
+  const float rgbmap[3] = {0, 100, -100};
+  float rgb[3];
+  postprocess_rgb(rgbmap, 1, 1, rgb);
+  CHECK(rgb[0] == 0.0f);
+  CHECK(rgb[1] == doctest::Approx(1 - 2e-6).epsilon(1e-7));
+  CHECK(rgb[2] == doctest::Approx(-1 + 2e-6).epsilon(1e-7));
+  const float raw[7] = {1, 0, 0, -2, 0, 0, 0};
+  float pose[7];
+  postprocess_pose(raw, pose);
+  CHECK(pose[0] == doctest::Approx(std::expm1(1.0)));
+  CHECK(pose[3] == 1.0f);  // q normalised and negated (w < 0)
+  const float raw0[7] = {0, 0, 0, 0, 0, 0, 3};
+  postprocess_pose(raw0, pose);
+  CHECK(pose[0] == 0.0f);
+  CHECK(pose[6] == 1.0f);
+}
