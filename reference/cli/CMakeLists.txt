@@ -4,6 +4,7 @@ add_executable(afg_cli
   main.cpp
   model_options.cpp
   trace_command.cpp
+  info_command.cpp
 )
 set_target_properties(afg_cli PROPERTIES OUTPUT_NAME afg)
 target_include_directories(afg_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/..)

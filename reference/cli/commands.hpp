@@ -19,6 +19,7 @@ class Model;
 namespace afg::cli {
 
 void add_trace_command(CLI::App& app);
+void add_info_command(CLI::App& app);  // afg info --model DIR (info_command.cpp)
 
 // The model options shared by the commands that run the network: --model DIR or --random PRESET --seed S.
 struct ModelOptions {

@@ -11,6 +11,7 @@ int main(int argc, char** argv) {
   CLI::App app{"afg: Adaptive Frame Gating for streaming 3D reconstruction (CUT3R / TTT3R reference port)", "afg"};
   app.require_subcommand(1);
   afg::cli::add_trace_command(app);
+  afg::cli::add_info_command(app);
 #ifdef AFG_CLI_HAS_EVAL
   afg::eval::add_eval_command(app);
 #endif
