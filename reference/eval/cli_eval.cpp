@@ -129,17 +129,17 @@ int run_depth(const DepthArgs& a, std::ostream& out) {
   return 0;
 }
 
-// Runs fn; a library error becomes a one-line message and exit code 1.
+// Runs fn; a library error becomes CLI::RuntimeError("afg eval <cmd>: <message>", 1), which the tool's main
+// prints as one line before exiting with 1.
 template <class Fn>
-void guarded(Fn fn, std::ostream& err) {
+void guarded(const char* cmd, Fn fn) {
   try {
     fn();
-  } catch (const afg::Error& e) {
-    err << "afg eval: " << e.what() << "\n";
-    throw CLI::RuntimeError(1);
   } catch (const std::exception& e) {
-    err << "afg eval: " << e.what() << "\n";
-    throw CLI::RuntimeError(1);
+    std::string msg = e.what();
+    for (char& c : msg)
+      if (c == '\n') c = ' ';
+    throw CLI::RuntimeError(std::string("afg eval ") + cmd + ": " + msg, 1);
   }
 }
 
@@ -147,7 +147,7 @@ void guarded(Fn fn, std::ostream& err) {
 
 void add_eval_command(CLI::App& app) { add_eval_command(app, std::cout, std::cerr); }
 
-void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& err) {
+void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& /*err*/) {
   CLI::App* ev = app.add_subcommand("eval", "Evaluate trajectories and depth maps against ground truth");
   ev->require_subcommand(1);
   ev->footer(
@@ -179,7 +179,7 @@ void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& err) {
       "Examples:\n"
       "  afg eval traj --gt groundtruth.txt --est out/trajectory.txt\n"
       "  afg eval traj --gt 00.txt --est out/poses_kitti.txt --format kitti --align se3 --json");
-  tr->callback([ta, &out, &err] { guarded([&] { run_traj(*ta, out); }, err); });
+  tr->callback([ta, &out] { guarded("traj", [&] { run_traj(*ta, out); }); });
 
   auto da = std::make_shared<DepthArgs>();
   CLI::App* dp = ev->add_subcommand("depth", "AbsRel, RMSE and delta<1.25 of predicted depth maps on valid pixels");
@@ -201,7 +201,7 @@ void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& err) {
       "Examples:\n"
       "  afg eval depth --gt gt_depth/ --pred out/depth/ --align median\n"
       "  afg eval depth --gt tum/depth/ --gt-scale 5000 --pred out/depth/ --align scale-shift --json");
-  dp->callback([da, &out, &err] { guarded([&] { run_depth(*da, out); }, err); });
+  dp->callback([da, &out] { guarded("depth", [&] { run_depth(*da, out); }); });
 }
 
 int run_cli(CLI::App& app, const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
@@ -218,6 +218,7 @@ int run_cli(CLI::App& app, const std::vector<std::string>& args, std::ostream& o
     app.exit(e, out, err);
     return 0;
   } catch (const CLI::RuntimeError& e) {
+    if (e.get_exit_code() != 0) err << e.what() << "\n";
     return e.get_exit_code();
   } catch (const CLI::ParseError& e) {
     app.exit(e, out, err);

@@ -20,12 +20,13 @@ class App;
 
 namespace afg::eval {
 
-// Registers `eval` with its `traj` and `depth` subcommands on app. Results go to out, errors to err.
+// Registers `eval` with its `traj` and `depth` subcommands on app. Results go to out; a runtime fault throws
+// CLI::RuntimeError(one-line message, 1) out of app.parse (err is unused, kept for symmetry).
 void add_eval_command(CLI::App& app);
 void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& err);
 
 // Parses args (without the program name) with app and runs the selected callbacks; maps the outcome to the exit
-// codes above (help/version → 0 printed to out, parse errors → 2 printed to err, CLI::RuntimeError → its code).
+// codes above (help/version → 0 printed to out, parse errors → 2 printed to err, CLI::RuntimeError → its message on err and its code).
 int run_cli(CLI::App& app, const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 }  // namespace afg::eval

@@ -1,0 +1,139 @@
+#include "eval/synthetic.hpp"
+
+#include <doctest/doctest.h>
+
+#include <chrono>
+#include <cmath>
+
+#include "eval/error.hpp"
+#include "test_util.hpp"
+
+using namespace afg::eval;
+using afg::eval::test::error_of;
+
+TEST_SUITE("synthetic") {
+
+TEST_CASE("spec parsing: defaults, keys and errors quoting the spec") {
+  const SyntheticSpec d = parse_synthetic_spec("synthetic:room");
+  CHECK(d.frames == 120);
+  CHECK(d.width == 512);
+  CHECK(d.height == 384);
+  CHECK(d.seed == 1);
+  CHECK(d.static_segments.empty());
+  const SyntheticSpec s = parse_synthetic_spec("synthetic:room,frames=600,static=500:600,seed=7,size=48x32");
+  CHECK(s.frames == 600);
+  REQUIRE(s.static_segments.size() == 1);
+  CHECK(s.static_segments[0] == std::make_pair(500, 600));
+  CHECK(s.seed == 7);
+  CHECK(s.width == 48);
+  CHECK(s.height == 32);
+  CHECK(parse_synthetic_spec(to_string(s)).static_segments == s.static_segments);
+  CHECK(parse_synthetic_spec("synthetic:frames=10,static=2:4+6:8").static_segments.size() == 2);
+  CHECK(is_synthetic_spec("synthetic:room"));
+  CHECK_FALSE(is_synthetic_spec("/data/tum"));
+  for (const std::string bad : {"synthetic:room,frames=0", "synthetic:room,frames=ten", "synthetic:room,static=5",
+                                "synthetic:room,static=5:3", "synthetic:room,frames=10,static=5:11", "synthetic:kitchen",
+                                "synthetic:room,colour=red", "synthetic:room,size=64", "synthetic:room,,seed=1",
+                                "synthetic:room,fov=500", "synthetic:room,room", "room,frames=3"}) {
+    CAPTURE(bad);
+    const std::string e = error_of([&] { parse_synthetic_spec(bad); });
+    CHECK(e.find("invalid synthetic spec '" + bad + "'") != std::string::npos);
+  }
+  CHECK_THROWS_AS(parse_synthetic_spec("synthetic:room,frames=-1"), FormatError);
+}
+
+TEST_CASE("rendering is deterministic for a seed and differs across seeds") {
+  const SyntheticScene a(parse_synthetic_spec("synthetic:room,frames=20,size=40x24,seed=3"));
+  const SyntheticScene b(parse_synthetic_spec("synthetic:room,frames=20,size=40x24,seed=3"));
+  const SyntheticScene c(parse_synthetic_spec("synthetic:room,frames=20,size=40x24,seed=4"));
+  Image ia, ib, ic;
+  DepthMap da, db;
+  for (int f : {0, 7, 19}) {
+    a.render(f, ia, &da);
+    b.render(f, ib, &db);
+    c.render(f, ic, nullptr);
+    CHECK(ia == ib);
+    CHECK(da.data == db.data);
+    CHECK(ia != ic);
+    CHECK(a.pose(f).translation == b.pose(f).translation);
+    CHECK(a.pose(f).rotation == b.pose(f).rotation);
+  }
+  CHECK(ia.width == 40);
+  CHECK(ia.height == 24);
+}
+
+TEST_CASE("static segments are pixel-identical and pose-identical; motion resumes smoothly") {
+  const SyntheticScene s(parse_synthetic_spec("synthetic:room,frames=30,static=10:20,size=48x32"));
+  Image ref, im;
+  DepthMap dref, d;
+  s.render(9, ref, &dref);
+  for (int f = 10; f < 20; ++f) {
+    CHECK(s.is_static(f));
+    s.render(f, im, &d);
+    CHECK(im == ref);
+    CHECK(d.data == dref.data);
+    CHECK(s.pose(f).translation == s.pose(9).translation);
+    CHECK(s.pose(f).rotation == s.pose(9).rotation);
+    CHECK(s.pose(f).timestamp == doctest::Approx(f / 30.0));
+  }
+  CHECK_FALSE(s.is_static(9));
+  CHECK_FALSE(s.is_static(20));
+  // Moving frames differ from their neighbours; the step after the segment is as small as a normal step.
+  Image i8, i9;
+  s.render(8, i8, nullptr);
+  s.render(9, i9, nullptr);
+  CHECK(i8 != i9);
+  const double step_before = (s.pose(9).translation - s.pose(8).translation).norm();
+  const double step_after = (s.pose(20).translation - s.pose(19).translation).norm();
+  CHECK(step_before > 1e-4);
+  CHECK(step_after == doctest::Approx(step_before).epsilon(0.2));
+  // Same moving content as the unpaused path: frame 20 shows what frame 10 shows without the pause.
+  const SyntheticScene plain(parse_synthetic_spec("synthetic:room,frames=30,size=48x32"));
+  CHECK((s.pose(20).translation - plain.pose(10).translation).norm() < 1e-12);
+}
+
+TEST_CASE("depth and poses are consistent with the camera model") {
+  const SyntheticScene s(parse_synthetic_spec("synthetic:room,frames=5,size=64x48"));
+  const Intrinsics k = s.intrinsics();
+  CHECK(k.fx == doctest::Approx(32.0 / std::tan(3.14159265358979323846 / 6)));
+  CHECK(k.cx == 32.0);
+  Image im;
+  DepthMap d;
+  s.render(2, im, &d);
+  REQUIRE(d.data.size() == 64u * 48u);
+  for (float v : d.data) {
+    CHECK(std::isfinite(v));
+    CHECK(v > 0.05f);
+    CHECK(v < 12.0f);
+  }
+  const Pose p = s.pose(2);
+  CHECK((p.rotation.transpose() * p.rotation - Eigen::Matrix3d::Identity()).norm() < 1e-12);
+  CHECK(p.rotation.determinant() == doctest::Approx(1.0));
+  // Every back-projected pixel lies inside the room (|x| ≤ 3.5, |y| ≤ 1.5, |z| ≤ 4).
+  for (int y = 0; y < 48; y += 5)
+    for (int x = 0; x < 64; x += 5) {
+      const double z = d.at(x, y);
+      const Eigen::Vector3d pc((x + 0.5 - k.cx) / k.fx * z, (y + 0.5 - k.cy) / k.fy * z, z);
+      const Eigen::Vector3d pw = p.rotation * pc + p.translation;
+      CHECK(std::abs(pw.x()) <= 3.5 + 1e-6);
+      CHECK(std::abs(pw.y()) <= 1.5 + 1e-6);
+      CHECK(std::abs(pw.z()) <= 4.0 + 1e-6);
+    }
+  // The image has texture (not flat).
+  int lo = 255, hi = 0;
+  for (std::uint8_t v : im.rgb) lo = std::min<int>(lo, v), hi = std::max<int>(hi, v);
+  CHECK(hi - lo > 60);
+}
+
+TEST_CASE("a 64x48 frame renders fast") {
+  const SyntheticScene s(parse_synthetic_spec("synthetic:room,frames=50,size=64x48"));
+  Image im;
+  DepthMap d;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int f = 0; f < 50; ++f) s.render(f, im, &d);
+  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() / 50;
+  MESSAGE("64x48 frame: " << ms << " ms");
+  CHECK(ms < 10.0);  // generous: also holds in sanitizer builds
+}
+
+}  // TEST_SUITE
