@@ -12,6 +12,7 @@ Conversions (applied to floating tensors only, chunk by chunk, never on the whol
 
 import json
 import math
+import re
 import struct
 
 ITEMSIZE = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4, "I16": 2, "I8": 1, "U8": 1, "BOOL": 1}
@@ -59,6 +60,54 @@ def f32_to_bf16(data):
     return bytes(out)
 
 
+# f32 -> f16: byte 3 of each little-endian f32 holds the sign and the exponent's top 7 bits; exponents 113..142 give a
+# normal half (rounding may carry up to inf, as it should); 112 and 143 share a byte value with a good exponent.
+_F16_CLASS = bytes((0 if 57 <= (b & 0x7F) <= 70 else 1 if (b & 0x7F) in (56, 71) else 2) for b in range(256))
+_F16_SPECIAL = re.compile(b"[\x01\x02]")
+
+
+def _f16_one(v):
+    try:
+        return struct.pack("<e", v)
+    except OverflowError:
+        return struct.pack("<e", math.copysign(math.inf, v))
+
+
+def f32_to_f16(data):
+    """float32 bytes -> float16 bytes, round to nearest even. Lanes whose result is a normal half are rounded all at once
+    in one big integer; the others (zero, subnormal, overflow, inf, nan: rare in weights) one by one with struct."""
+    n = len(data) // 4
+    if n == 0:
+        return b""
+    cls = data[3::4].translate(_F16_CLASS)
+    special = []
+    for m in _F16_SPECIAL.finditer(cls):
+        i = m.start()
+        if m.group() == b"\x01":
+            low = data[4 * i + 2] >> 7  # the exponent's lowest bit
+            e = (((data[4 * i + 3] & 0x7F) << 1) | low)
+            if 113 <= e <= 142:
+                continue
+        special.append(i)
+    buf = data
+    if special:
+        buf = bytearray(data)
+        for i in special:
+            buf[4 * i: 4 * i + 4] = b"\x00\x00\x80\x3f"  # 1.0: keeps the big-integer lanes from borrowing
+    x = int.from_bytes(buf, "little")
+    a = x & _lanes(n, 0x7FFFFFFF)
+    r = a - _lanes(n, 112 << 23) + _lanes(n, 0xFFF) + ((a >> 13) & _lanes(n, 1))
+    h = ((r >> 13) & _lanes(n, 0x7FFF)) | ((x & _lanes(n, 0x80000000)) >> 16)
+    hb = h.to_bytes(4 * n + 1, "little")
+    out = bytearray(2 * n)
+    out[0::2] = hb[0:4 * n:4]
+    out[1::2] = hb[1:4 * n:4]
+    if special:
+        for i in special:
+            out[2 * i: 2 * i + 2] = _f16_one(struct.unpack_from("<f", data, 4 * i)[0])
+    return bytes(out)
+
+
 def bf16_to_f32(data):
     n = len(data) // 2
     out = bytearray(4 * n)
@@ -88,6 +137,8 @@ def convert(data, src, dst):
         return f32_to_bf16(data)
     if src == "BF16" and dst == "F32":
         return bf16_to_f32(data)
+    if src == "F32" and dst == "F16":
+        return f32_to_f16(data)
     if src == "BF16":
         data, src = bf16_to_f32(data), "F32"
         if dst == "F32":

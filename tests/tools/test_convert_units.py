@@ -243,6 +243,26 @@ class FloatConversion(unittest.TestCase):
         back = safetensors_out.convert(struct.pack("<H", 0x3F82), "BF16", "F32")
         self.assertEqual(struct.unpack("<f", back)[0], 1.015625)
 
+    def test_f16_fast_path_equals_struct(self):
+        # every exponent with boundary mantissas, both signs, plus random bit patterns and small weights
+        words = [s | (e << 23) | m for s in (0, 0x80000000) for e in range(256)
+                 for m in (0, 1, 0x1000, 0x1FFF, 0x2000, 0x3000, 0x7FEFFF, 0x7FF000, 0x7FFFFF)]
+        data = struct.pack(f"<{len(words)}I", *words) + os.urandom(1 << 16)
+        data += struct.pack("<4f", 3e-5, 6.1e-5, 1.2e-4, -6.0e-8)
+        n = len(data) // 4
+        got = safetensors_out.convert(data, "F32", "F16")
+        for i, v in enumerate(struct.unpack(f"<{n}f", data)):
+            g = got[2 * i: 2 * i + 2]
+            if math.isnan(v):
+                bits = struct.unpack("<H", g)[0]
+                self.assertTrue(bits & 0x7C00 == 0x7C00 and bits & 0x3FF, f"NaN -> {bits:04x}")
+                continue
+            try:
+                want = struct.pack("<e", v)
+            except OverflowError:
+                want = struct.pack("<e", math.copysign(math.inf, v))
+            self.assertEqual(g, want, f"{v!r} ({struct.unpack_from('<I', data, 4 * i)[0]:08x})")
+
     def test_f64_and_saturation(self):
         data = struct.pack("<3d", 1.0 / 3.0, 1e300, -1e300)
         self.assertEqual(struct.unpack("<3f", safetensors_out.convert(data, "F64", "F32")),
