@@ -16,7 +16,7 @@ template <class T>
 std::vector<LD> ttsa_by_definition(const Frame<T>& prev, const Frame<T>& cur) {
   const auto& s = cur.shape;
   const afg::Index N = s.tokens, d = s.channels, P = s.patches, E = s.image_feature_dim, dh = s.head_dim;
-  std::vector<LD> D(std::size_t(N));
+  std::vector<LD> D(static_cast<std::size_t>(N));
   LD mean_d = 0;
   for (afg::Index j = 0; j < N; ++j) {
     LD a = 0;
@@ -27,7 +27,7 @@ std::vector<LD> ttsa_by_definition(const Frame<T>& prev, const Frame<T>& cur) {
     D[std::size_t(j)] = std::sqrt(a);
     mean_d += D[std::size_t(j)] / LD(N);
   }
-  std::vector<LD> cp(std::size_t(P));
+  std::vector<LD> cp(static_cast<std::size_t>(P));
   for (afg::Index p = 0; p < P; ++p) {
     LD nf = 0, ng = 0, dot = 0;
     for (afg::Index e = 0; e < E; ++e) {
@@ -36,7 +36,7 @@ std::vector<LD> ttsa_by_definition(const Frame<T>& prev, const Frame<T>& cur) {
     }
     cp[std::size_t(p)] = 1 - dot / (std::sqrt(nf) * std::sqrt(ng));
   }
-  std::vector<LD> G(std::size_t(N));
+  std::vector<LD> G(static_cast<std::size_t>(N));
   for (afg::Index j = 0; j < N; ++j) {
     LD best = -1e30L;
     for (afg::Index p = 0; p < P; ++p) {
