@@ -306,6 +306,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("convert_checkpoint: interrupted; no output written", file=sys.stderr)
         return 130
+    except Exception as e:  # a fault not foreseen above: still one line, still no partial output
+        print(f"convert_checkpoint: error: {args.checkpoint}: unexpected {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     return 0
 
 

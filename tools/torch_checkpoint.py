@@ -328,9 +328,13 @@ class _ZipSource:
         self.file = open(path, "rb")
         self.file_size = os.fstat(self.file.fileno()).st_size
         self._members = {}
+        self._open = None
+        self._open_key = None
         self.verified = set()
 
     def close(self):
+        if self._open is not None:
+            self._open.close()
         self.file.close()
         self.zf.close()
 
@@ -370,9 +374,18 @@ class _ZipSource:
             self.file.seek(data_start + offset)
             data = self.file.read(nbytes)
         else:
-            with self.zf.open(info) as f:
-                f.seek(offset)
-                data = f.read(nbytes)
+            # compressed member: keep one decompressing reader open, so that reading a member front to back is linear
+            # (zipfile seeks forward by decompressing from the current position, backward from the start)
+            if self._open_key != key:
+                if self._open is not None:
+                    self._open.close()
+                self._open = self.zf.open(info)
+                self._open_key = key
+            try:
+                self._open.seek(offset)
+                data = self._open.read(nbytes)
+            except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
+                raise CheckpointError(f"{self.path}: storage '{info.filename}' cannot be decompressed: {e}") from None
         if len(data) != nbytes:
             raise CheckpointError(f"{self.path}: storage '{info.filename}' is truncated at byte {offset + len(data)}")
         return data

@@ -171,6 +171,19 @@ class BadInput(unittest.TestCase):
             f.write(bytes(data))
         self.expect_failure(p, "corrupt", "CRC-32", precreate=True)
 
+    def test_corrupt_deflated_storage(self):
+        obj = self.golden_obj()
+        p = self.path("deflated.pth")
+        tw.write_zip(p, obj, compression=zipfile.ZIP_DEFLATED)
+        with zipfile.ZipFile(p) as z:
+            info = max((z.getinfo(n) for n in z.namelist() if "/data/" in n), key=lambda i: i.compress_size)
+        with open(p, "rb") as f:
+            data = bytearray(f.read())
+        data[info.header_offset + 30 + len(info.filename) + info.compress_size // 2] ^= 0xFF
+        with open(p, "wb") as f:
+            f.write(bytes(data))
+        self.expect_failure(p, info.filename, precreate=True)
+
     # -- checkpoint content --
     def test_missing_model_key(self):
         obj = self.golden_obj()
