@@ -24,3 +24,6 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   target_compile_options(afg_reference PRIVATE -Wno-maybe-uninitialized)
 endif()
 target_compile_features(afg_reference PUBLIC cxx_std_17)
+# The CPU backend splits large GEMMs over OpenMP threads itself (cpu_backend.cpp); Eigen's own heuristic would also
+# parallelise tiny products. PUBLIC so that every translation unit instantiates Eigen's kernels alike.
+target_compile_definitions(afg_reference PUBLIC EIGEN_DONT_PARALLELIZE)

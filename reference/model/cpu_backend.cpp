@@ -22,6 +22,34 @@ constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins 
 constexpr int kQueryBlock = 128;                  // attention processes this many queries per block
 constexpr std::size_t kConvColumnFloats = std::size_t(1) << 22;  // im2col tile limit (16 MiB)
 
+constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
+
+// C (= or +=) A * B, with the columns of C (and B) split over the OpenMP threads for large products. Eigen's own
+// OpenMP is disabled (EIGEN_DONT_PARALLELIZE): its heuristic also parallelises tiny products, which costs more than it
+// gives on 2 cores.
+template <class MA, class MB, class MC>
+void gemm(const MA& A, const MB& B, MC& C, bool accumulate) {
+  const Eigen::Index cols = C.cols();
+  const double macs = double(A.rows()) * double(A.cols()) * double(cols);
+  const int threads = omp_in_parallel() ? 1 : omp_get_max_threads();
+  if (threads <= 1 || macs < kParallelMacs || cols < 32) {
+    if (accumulate) C.noalias() += A * B;
+    else C.noalias() = A * B;
+    return;
+  }
+#pragma omp parallel num_threads(threads)
+  {
+    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+    // column ranges aligned to 16 floats
+    const Eigen::Index step = ((cols + nt - 1) / nt + 15) / 16 * 16;
+    const Eigen::Index c0 = std::min<Eigen::Index>(cols, step * t), c1 = std::min<Eigen::Index>(cols, c0 + step);
+    if (c1 > c0) {
+      if (accumulate) C.middleCols(c0, c1 - c0).noalias() += A * B.middleCols(c0, c1 - c0);
+      else C.middleCols(c0, c1 - c0).noalias() = A * B.middleCols(c0, c1 - c0);
+    }
+  }
+}
+
 std::vector<float>& scratch(int slot) {
   thread_local std::vector<float> buffers[2];
   return buffers[slot];
@@ -42,11 +70,8 @@ class CpuBackend final : public Backend {
     CMap X(x, n, w.in, Eigen::OuterStride<>(ldx));
     CMap W(w.w, w.out, w.in, Eigen::OuterStride<>(w.in));
     MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
-    if (accumulate) {
-      Y.noalias() += X * W.transpose();
-    } else {
-      Y.noalias() = X * W.transpose();
-    }
+    const auto Wt = W.transpose();
+    gemm(X, Wt, Y, accumulate);
     if (w.b != nullptr) Y.rowwise() += CVec(w.b, w.out);
   }
 
@@ -166,7 +191,7 @@ class CpuBackend final : public Backend {
     MMap Y(y, c.out, static_cast<Eigen::Index>(ho) * wo, Eigen::OuterStride<>(static_cast<Eigen::Index>(ho) * wo));
     if (k == 1 && stride == 1 && pad == 0) {
       CMap X(x, c.in, static_cast<Eigen::Index>(h) * w, Eigen::OuterStride<>(static_cast<Eigen::Index>(h) * w));
-      Y.noalias() = Wt * X;
+      gemm(Wt, X, Y, false);
     } else {
       // im2col over tiles of output rows, each at most kConvColumnFloats floats
       const int rows_per_tile = std::max<int>(1, static_cast<int>(kConvColumnFloats / (static_cast<std::size_t>(kk) * wo)));
@@ -193,7 +218,8 @@ class CpuBackend final : public Backend {
           }
         }
         CMap Col(col, kk, cols, Eigen::OuterStride<>(cols));
-        Y.middleCols(static_cast<Eigen::Index>(r0) * wo, cols).noalias() = Wt * Col;
+        auto Yb = Y.middleCols(static_cast<Eigen::Index>(r0) * wo, cols);
+        gemm(Wt, Col, Yb, false);
       }
     }
     if (c.b != nullptr) Y.colwise() += Eigen::Map<const Eigen::VectorXf>(c.b, c.out);
@@ -206,7 +232,8 @@ class CpuBackend final : public Backend {
     CMap Wt(c.w, c.in, static_cast<Eigen::Index>(c.out) * kk, Eigen::OuterStride<>(static_cast<Eigen::Index>(c.out) * kk));
     CMap X(x, c.in, hw, Eigen::OuterStride<>(hw));
     MMap T(t, static_cast<Eigen::Index>(c.out) * kk, hw, Eigen::OuterStride<>(hw));
-    T.noalias() = Wt.transpose() * X;
+    const auto WtT = Wt.transpose();
+    gemm(WtT, X, T, false);
     const int wo = w * k;
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c.out) * kk * hw > kParallelElems)
     for (int o = 0; o < c.out; ++o) {
