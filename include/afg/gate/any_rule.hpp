@@ -108,7 +108,7 @@ AnyFrameGate<T> build_frame_gate(const GateSpec& g) {
   switch (g.kind) {
     case GateSpec::Kind::unit: return UnitAlpha<T>{};
     case GateSpec::Kind::fixed: return FixedAlpha<T>(g.fixed);
-    case GateSpec::Kind::novelty: return NoveltyGate<T>(g.source, g.novelty, g.default_tau);
+    case GateSpec::Kind::novelty: return NoveltyGate<T>(g.source, g.novelty);
     case GateSpec::Kind::fusion: {
       std::vector<AnyFrameGate<T>> members;
       std::vector<double> weights;
@@ -135,7 +135,7 @@ AnyRule<T> with_frame(B b, const RuleSpec& r) {
     case GateSpec::Kind::unit: return with_mask<T>(UnitAlpha<T>{}, std::move(b), r);
     case GateSpec::Kind::fixed: return with_mask<T>(FixedAlpha<T>(g.fixed), std::move(b), r);
     case GateSpec::Kind::novelty:
-      return with_mask<T>(NoveltyGate<T>(g.source, g.novelty, g.default_tau), std::move(b), r);
+      return with_mask<T>(NoveltyGate<T>(g.source, g.novelty), std::move(b), r);
     case GateSpec::Kind::fusion: {
       AnyFrameGate<T> any = build_frame_gate<T>(g);
       return with_mask<T>(*std::get<std::shared_ptr<const DynamicFusion<T>>>(any.variant()), std::move(b), r);

@@ -29,6 +29,9 @@ inline const char* to_string(FusionKind k) noexcept {
   return k == FusionKind::max ? "or" : k == FusionKind::product ? "and" : "weighted";
 }
 
+template <class T>
+class AnyFrameGate;
+
 namespace detail {
 
 /// The fusion formula, written once. `w` may be null (self-weighted) for FusionKind::weighted.
@@ -69,16 +72,15 @@ inline void check_weights(FusionKind kind, std::size_t members, const std::vecto
     require_numeric(std::isfinite(x) && x > 0, "weighted(...) weight", "a finite weight > 0", cat(x));
 }
 
-/// Appends a member's text, with its weight when the fusion has explicit weights.
+/// The τ a novelty member of a `kind` fusion defaults to.
+constexpr double context_tau(FusionKind kind) noexcept { return kind == FusionKind::product ? 0.5 : 1.0; }
+
+/// Appends a member's text (relative to the fusion's default τ), with its weight when the fusion has weights.
 template <class G>
-void print_member(std::string& out, const G& g, const double* w) {
-  if constexpr (std::is_same_v<G, NoveltyGate<typename G::scalar>>) {
-    if (w) {
-      const std::string ws = number_text(*w);
-      g.print_with(out, &ws);
-      return;
-    }
-    g.print(out);
+void print_member(std::string& out, const G& g, const double* w, FusionKind kind) {
+  if constexpr (std::is_same_v<G, NoveltyGate<typename G::scalar>> || std::is_same_v<G, AnyFrameGate<typename G::scalar>>) {
+    const std::string ws = w ? number_text(*w) : std::string();
+    g.print_with(out, w ? &ws : nullptr, context_tau(kind));
   } else {
     std::string s;
     g.print(s);
@@ -129,7 +131,7 @@ class FusionGate {
     out += '(';
     std::size_t i = 0;
     std::apply([&](const auto&... g) {
-      ((out += (i ? "," : ""), detail::print_member(out, g, has_weights_ ? &weights_[i] : nullptr), ++i), ...);
+      ((out += (i ? "," : ""), detail::print_member(out, g, has_weights_ ? &weights_[i] : nullptr, Kind), ++i), ...);
     }, members_);
     out += ')';
   }
@@ -170,7 +172,7 @@ class AnyFrameGate {
   T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const;
   void commit(GateState<T>& st, const FrameSignals<T>& sig) const;
   void print(std::string& out) const;
-  void print_with(std::string& out, const std::string* weight) const;
+  void print_with(std::string& out, const std::string* weight, double context_tau) const;
 
  private:
   template <class F>
@@ -225,12 +227,7 @@ class DynamicFusion {
     out += '(';
     for (std::size_t i = 0; i < members_.size(); ++i) {
       if (i) out += ',';
-      if (weights_.empty()) {
-        members_[i].print(out);
-      } else {
-        const std::string ws = detail::number_text(weights_[i]);
-        members_[i].print_with(out, &ws);
-      }
+      detail::print_member(out, members_[i], weights_.empty() ? nullptr : &weights_[i], kind_);
     }
     out += ')';
   }
@@ -264,9 +261,9 @@ void AnyFrameGate<T>::print(std::string& out) const {
   visit([&](const auto& g) { g.print(out); });
 }
 template <class T>
-void AnyFrameGate<T>::print_with(std::string& out, const std::string* weight) const {
+void AnyFrameGate<T>::print_with(std::string& out, const std::string* weight, double context_tau) const {
   if (const auto* n = std::get_if<NoveltyGate<T>>(&v_)) {
-    n->print_with(out, weight);
+    n->print_with(out, weight, context_tau);
     return;
   }
   std::string s;

@@ -42,9 +42,7 @@ class NoveltyGate {
   using scalar = T;
 
   NoveltyGate() = default;
-  /// `default_tau` is the τ the spec's context implies (1, or 0.5 inside and(...)); it only affects printing.
-  explicit NoveltyGate(FeatureSource source, NoveltyParams p = {}, double default_tau = 1.0)
-      : source_(source), p_(p), default_tau_(default_tau) {
+  explicit NoveltyGate(FeatureSource source, NoveltyParams p = {}) : source_(source), p_(p) {
     detail::require_numeric(std::isfinite(p.tau), "novelty gate tau", "a finite value", detail::cat(p.tau));
     detail::require_numeric(std::isfinite(p.temperature) && p.temperature > 0, "novelty gate temperature T",
                             "a finite value > 0", detail::cat(p.temperature));
@@ -112,13 +110,13 @@ class NoveltyGate {
     mem.valid = true;
   }
 
-  /// `img` / `pose` followed by the parameters that differ from their defaults (τ: from the context).
-  void print(std::string& out) const { print_with(out, nullptr); }
-  /// As print(), with an extra trailing parameter (a weight `w=` inside weighted(...)).
-  void print_with(std::string& out, const std::string* weight) const {
+  /// `img` / `pose` followed by the parameters that differ from their defaults (τ = 1).
+  void print(std::string& out) const { print_with(out, nullptr, 1.0); }
+  /// As print(), with the τ its context implies (0.5 inside and(...)) and an optional weight `w=`.
+  void print_with(std::string& out, const std::string* weight, double context_tau) const {
     out += to_string(source_);
     bool first = true;
-    if (p_.tau != default_tau_) detail::append_param(out, first, "tau", detail::number_text(p_.tau));
+    if (p_.tau != context_tau) detail::append_param(out, first, "tau", detail::number_text(p_.tau));
     if (p_.temperature != 1.0) detail::append_param(out, first, "T", detail::number_text(p_.temperature));
     if (p_.floor != 0.0) detail::append_param(out, first, "floor", detail::number_text(p_.floor));
     if (p_.norm != NoveltyNorm::raw) detail::append_param(out, first, "norm", to_string(p_.norm));
@@ -148,7 +146,6 @@ class NoveltyGate {
 
   FeatureSource source_ = FeatureSource::image;
   NoveltyParams p_{};
-  double default_tau_ = 1.0;
 };
 
 }  // namespace afg

@@ -36,7 +36,6 @@ struct GateSpec {
   double fixed = 1.0;                          ///< Kind::fixed: c
   FeatureSource source = FeatureSource::image; ///< Kind::novelty
   NoveltyParams novelty{};                     ///< Kind::novelty
-  double default_tau = 1.0;                    ///< the τ the context implies (printing only)
   FusionKind fusion = FusionKind::max;         ///< Kind::fusion
   std::vector<GateSpec> members;               ///< Kind::fusion
   double weight = 0;                           ///< > 0: explicit weight inside weighted(...)
@@ -125,7 +124,6 @@ class SpecParser {
       g.kind = GateSpec::Kind::novelty;
       g.source = name == "img" ? FeatureSource::image : FeatureSource::pose;
       g.novelty.tau = default_tau;
-      g.default_tau = default_tau;
       if (at(':')) {
         ++pos_;
         novelty_params(g, weighted, true);

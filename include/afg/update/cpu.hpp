@@ -51,7 +51,13 @@ struct CpuExecutor {
 
   /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).
   template <class T>
-  static double update_row(T* __restrict s, const T* __restrict sh, Index d, T g) {
+  static double update_row(T* s, const T* sh, Index d, T g) {
+    return g == T(1) ? row_kernel<true>(s, sh, d, g) : row_kernel<false>(s, sh, d, g);
+  }
+
+ private:
+  template <bool kFull, class T>
+  static double row_kernel(T* __restrict s, const T* __restrict sh, Index d, T g) {
     constexpr Index W = 64 / Index(sizeof(T));
     T acc[W] = {};
     Index c = 0;
@@ -60,14 +66,14 @@ struct CpuExecutor {
         const T a = s[c + w], b = sh[c + w];
         const T e = b - a;
         acc[w] += e * e;
-        s[c + w] = gated_update(a, b, g);
+        s[c + w] = kFull ? b : blend(a, b, g);
       }
     double r = 0;
     for (Index w = 0; w < W; ++w) r += double(acc[w]);
     for (; c < d; ++c) {
       const T a = s[c], b = sh[c];
       r += double(b - a) * double(b - a);
-      s[c] = gated_update(a, b, g);
+      s[c] = kFull ? b : blend(a, b, g);
     }
     return r;
   }

@@ -1,0 +1,10 @@
+# Google Benchmark of the gate library's hot paths: the state update (vs an in-place stream and a triad on the same
+# working set, in the same binary), the β gate (mean-key vs logits form), the α gate.
+add_executable(afg_bench_gate gate_bench.cpp)
+target_link_libraries(afg_bench_gate PRIVATE afg::eigen benchmark::benchmark afg_project_flags)
+if(OpenMP_CXX_FOUND)
+  target_link_libraries(afg_bench_gate PRIVATE OpenMP::OpenMP_CXX)
+endif()
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(afg_bench_gate PRIVATE -Wno-maybe-uninitialized)
+endif()
