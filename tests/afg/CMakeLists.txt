@@ -33,3 +33,11 @@ endif()
 if(TARGET afg_tensor_eigen_test AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   target_compile_options(afg_tensor_eigen_test PRIVATE -Wno-maybe-uninitialized)
 endif()
+
+# The CUDA executor (AFG_ENABLE_CUDA): compared with the CPU executor; skipped (exit 77) without a device.
+if(AFG_ENABLE_CUDA)
+  add_executable(afg_update_cuda_test update/cuda_test.cu)
+  target_link_libraries(afg_update_cuda_test PRIVATE afg::afg CUDA::cudart)
+  add_test(NAME afg_update_cuda_test COMMAND afg_update_cuda_test)
+  set_tests_properties(afg_update_cuda_test PROPERTIES SKIP_RETURN_CODE 77)
+endif()
