@@ -108,13 +108,11 @@ ModelConfig ModelConfig::from_json_file(const std::string& path) {
   return from_json_text(ss.str(), path);
 }
 
-ModelConfig ModelConfig::from_json_text(const std::string& text, const std::string& label) {
-  Json root;
-  try {
-    root = Json::parse(text);
-  } catch (const std::exception& e) {
-    throw ConfigError(label + ": not valid JSON: " + e.what());
-  }
+namespace {
+
+// The body of from_json_text; a JSON value of the wrong type surfaces as a nlohmann exception, mapped by the caller.
+ModelConfig config_from_json(const Json& root, const std::string& label) {
+  if (!root.is_object()) throw ConfigError(label + ": expected a JSON object, got " + std::string(root.type_name()));
   const Json& m = root.contains("model") ? root.at("model") : root;
   const std::string w = label + " (model)";
   ModelConfig c;
@@ -191,6 +189,24 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   }
   c.validate();
   return c;
+}
+
+}  // namespace
+
+ModelConfig ModelConfig::from_json_text(const std::string& text, const std::string& label) {
+  Json root;
+  try {
+    root = Json::parse(text);
+  } catch (const std::exception& e) {
+    throw ConfigError(label + ": not valid JSON: " + e.what());
+  }
+  try {
+    return config_from_json(root, label);
+  } catch (const Json::exception& e) {  // a field of the wrong type or shape
+    throw ConfigError(label + ": malformed model config: " + e.what());
+  } catch (const std::logic_error& e) {  // std::stof on a bad pos_embed suffix
+    throw ConfigError(label + ": malformed model config: " + e.what());
+  }
 }
 
 ModelConfig ModelConfig::preset(const std::string& name) {

@@ -2,6 +2,7 @@
 #include <omp.h>
 
 #include <Eigen/Dense>
+#include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
 #include <cmath>
 #include <vector>
@@ -104,9 +105,15 @@ class CpuBackend final : public Backend {
   }
 
   void gelu(float* x, std::size_t count) const override {
-    const auto n = static_cast<std::ptrdiff_t>(count);
+    // x * 0.5 * (1 + erf(x / sqrt 2)); Eigen's vectorised float erf (rational approximation, a few ulp)
+    constexpr std::size_t kChunk = 1 << 14;
+    const auto chunks = static_cast<std::ptrdiff_t>((count + kChunk - 1) / kChunk);
 #pragma omp parallel for schedule(static) if (count > kParallelElems)
-    for (std::ptrdiff_t i = 0; i < n; ++i) x[i] = 0.5f * x[i] * (1.0f + std::erf(x[i] * 0.70710678118654752440f));
+    for (std::ptrdiff_t c = 0; c < chunks; ++c) {
+      const std::size_t b = static_cast<std::size_t>(c) * kChunk, n = std::min(kChunk, count - b);
+      Eigen::Map<Eigen::ArrayXf> a(x + b, static_cast<Eigen::Index>(n));
+      a = 0.5f * a * (1.0f + (a * 0.70710678118654752440f).erf());
+    }
   }
 
   void rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {

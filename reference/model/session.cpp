@@ -1,5 +1,6 @@
 #include "model/session.hpp"
 
+#include <chrono>
 #include <cmath>
 #include <cstring>
 
@@ -174,6 +175,10 @@ void Session::run(const FrameInput& frame, bool overlap) {
     }
   }
   Probe* probe = overlap ? nullptr : probe_;
+  using Clock = std::chrono::steady_clock;
+  auto seconds = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); };
+  StepTimings& tm = r.timings;
+  const auto t0 = Clock::now();
   // encoder and global feature
   net.encode(frame.image, frame.height, frame.width, rb_, r.feat.data(), r.pos.data(), probe);
   for (int j = 0; j < E; ++j) {
@@ -181,19 +186,24 @@ void Session::run(const FrameInput& frame, bool overlap) {
     for (int k = 0; k < K; ++k) s += r.feat[static_cast<std::size_t>(k) * E + j];
     r.g[j] = static_cast<float>(s / K);
   }
+  const auto t1 = Clock::now();
   // pose token
   r.bypass = first_of_chunk_;
   if (first_of_chunk_) std::memcpy(r.pose_in.data(), model_->weights().pose_token, sizeof(float) * D);
   else net.inquire(r.g.data(), mem_.data(), rb_, r.pose_in.data(), probe);
+  const auto t2 = Clock::now();
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
   net.decode(state_.data(), model_->state_pos().data(), r.feat.data(), r.pos.data(), K, r.pose_in.data(), rb_,
              r.state_new.data(), observer_.get(), probe);
   std::memcpy(r.pose_out.data(), rb_.dec_last.data(), sizeof(float) * D);
+  const auto t3 = Clock::now();
   // heads (before the state update)
   net.heads(r.feat.data(), r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
+  const auto t4 = Clock::now();
   // memory
   net.update_memory(mem_.data(), r.g.data(), r.pose_out.data(), rb_, r.mem_after.data(), probe);
+  const auto t5 = Clock::now();
   if (frame.update) std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
   else std::memcpy(r.mem_after.data(), mem_.data(), sizeof(float) * mem_.size());
   // state update through the rule
@@ -205,6 +215,13 @@ void Session::run(const FrameInput& frame, bool overlap) {
   sig.update = frame.update;
   r.report = rule_.update(gate_, afg::MatrixView<float>(state_.data(), N, D),
                           afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
+  const auto t6 = Clock::now();
+  tm.encoder = seconds(t0, t1);
+  tm.pose_retriever = seconds(t1, t2) + seconds(t4, t5);
+  tm.decoder = seconds(t2, t3);
+  tm.heads = seconds(t3, t4);
+  tm.gate = seconds(t5, t6);
+  tm.total = seconds(t0, t6);
   std::memcpy(r.state_after.data(), state_.data(), sizeof(float) * state_.size());
   const auto beta = gate_.beta();
   for (int j = 0; j < N; ++j) r.beta[j] = beta.size() == N ? beta[j] : 1.0f;

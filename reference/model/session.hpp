@@ -60,6 +60,16 @@ struct SessionOptions {
   bool reset_overlap = true; // re-run the closing frame as the first frame of the new chunk (TTT3R demo)
 };
 
+// Wall time of one step's parts, seconds.
+struct StepTimings {
+  double encoder = 0;         // patch embedding, ViT blocks, enc_norm, g
+  double pose_retriever = 0;  // inquire + update_mem
+  double decoder = 0;         // both streams (incl. the rule's attention observations)
+  double heads = 0;           // pose head, final_transform, pixel head, postprocess
+  double gate = 0;            // the rule's update of S
+  double total = 0;
+};
+
 // Everything one frame produced; owned by the session and overwritten by the next step.
 struct FrameResult {
   std::int64_t frame = 0;        // index since the session started (overlap re-runs not counted)
@@ -79,6 +89,7 @@ struct FrameResult {
   HeadOutputs out;                  // per-pixel maps, pose_raw, camera_pose (within the chunk)
   std::array<float, 16> camera_to_world{};  // row-major 4x4, chained over resets
   afg::FrameReport report;
+  StepTimings timings;
   int height = 0, width = 0, tokens = 0;
 };
 

@@ -1,0 +1,93 @@
+// CUT3R-512 dimensions (encoder 1024/24/16, decoder 768/12/12, state 768 x 768 with 16 heads, memory 256 x 1536,
+// DPT 256/128/[96,192,384,768]), seeded random weights, one 512x384 frame at a time, float32, the CPU backend.
+// Reports seconds per frame (mean of the timed frames after one warm-up frame), the per-component split, peak RSS,
+// and the fp32 GEMM rate of the same backend in the same binary (how close the step is to its compute limit).
+//   OMP_NUM_THREADS=2 ./afg_bench_model --benchmark_counters_tabular=true
+#include <benchmark/benchmark.h>
+
+#include <cmath>
+#include <fstream>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "model/session.hpp"
+
+using namespace afg::ref;
+
+namespace {
+
+constexpr int kH = 384, kW = 512;
+
+double vm_hwm_gb() {
+  std::ifstream f("/proc/self/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / (1024.0 * 1024.0);
+  return -1;
+}
+
+const std::shared_ptr<const Model>& model512() {
+  static const auto m = Model::random("cut3r-512", 2024);
+  return m;
+}
+
+std::vector<float> image(int t) {
+  std::vector<float> img(3 * static_cast<std::size_t>(kH) * kW);
+  for (int c = 0; c < 3; ++c)
+    for (int y = 0; y < kH; ++y)
+      for (int x = 0; x < kW; ++x)
+        img[(static_cast<std::size_t>(c) * kH + y) * kW + x] =
+            std::sin(0.021f * x * (c + 1) + 0.013f * y + 0.4f * t) * std::cos(0.017f * y - 0.2f * t);
+  return img;
+}
+
+void BM_Frame(benchmark::State& state, const char* rule) {
+  const auto& model = model512();
+  Session s(model, rule);
+  std::vector<std::vector<float>> frames;
+  for (int t = 0; t < 4; ++t) frames.push_back(image(t));
+  s.step({frames[0].data(), kH, kW, true});  // warm-up: sizes every buffer
+  StepTimings sum;
+  int n = 0;
+  for (auto _ : state) {
+    const FrameResult& r = s.step({frames[1 + n % 3].data(), kH, kW, true});
+    benchmark::DoNotOptimize(r.out.pts3d_self.data());
+    sum.encoder += r.timings.encoder;
+    sum.pose_retriever += r.timings.pose_retriever;
+    sum.decoder += r.timings.decoder;
+    sum.heads += r.timings.heads;
+    sum.gate += r.timings.gate;
+    ++n;
+  }
+  state.counters["encoder_s"] = sum.encoder / n;
+  state.counters["decoder_s"] = sum.decoder / n;
+  state.counters["pose_retriever_s"] = sum.pose_retriever / n;
+  state.counters["heads_s"] = sum.heads / n;
+  state.counters["gate_s"] = sum.gate / n;
+  state.counters["peak_rss_GB"] = vm_hwm_gb();
+  state.counters["params_M"] = model->weights().parameter_count() / 1e6;
+}
+
+// The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of fp32 GEMM on this machine.
+void BM_Gemm(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0)), in = static_cast<int>(state.range(1)),
+            out = static_cast<int>(state.range(2));
+  std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
+      b(out, 0.f), y(static_cast<std::size_t>(n) * out);
+  const LinearW lw{w.data(), b.data(), out, in};
+  for (auto _ : state) {
+    cpu_backend().linear(x.data(), n, in, lw, y.data(), out);
+    benchmark::ClobberMemory();
+  }
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(2.0 * n * in * out * state.iterations() / 1e9, benchmark::Counter::kIsRate);
+}
+
+}  // namespace
+
+BENCHMARK(BM_Gemm)->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+
+BENCHMARK_MAIN();
