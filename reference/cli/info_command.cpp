@@ -22,7 +22,7 @@ namespace afg::cli {
 namespace {
 
 // Module of a state-dict name, in the order of the paper's breakdown (tools/cut3r_config.py uses the same groups).
-const char* module_of(const std::string& name) {
+const std::vector<std::pair<const char*, std::vector<const char*>>>& module_groups() {
   static const std::vector<std::pair<const char*, std::vector<const char*>>> kGroups = {
       {"encoder", {"patch_embed.", "enc_blocks.", "enc_norm.", "masked_img_token"}},
       {"ray_map_encoder", {"patch_embed_ray_map.", "enc_blocks_ray_map.", "enc_norm_ray_map.", "masked_ray_map_token"}},
@@ -35,7 +35,11 @@ const char* module_of(const std::string& name) {
       {"final_transform", {"downstream_head.final_transform."}},
       {"pose_head", {"downstream_head.pose_head."}},
   };
-  for (const auto& [group, prefixes] : kGroups) {
+  return kGroups;
+}
+
+const char* module_of(const std::string& name) {
+  for (const auto& [group, prefixes] : module_groups()) {
     for (const char* p : prefixes) {
       if (name.rfind(p, 0) == 0) return group;
     }
@@ -126,11 +130,11 @@ void print_info(const std::string& dir) {
   (void)afg::ref::Weights::bind(c, rec, nullptr);
   std::map<std::string, std::pair<std::int64_t, std::int64_t>> per_module;  // bound, stored
   std::vector<std::string> order;
+  for (const auto& g : module_groups()) order.push_back(g.first);
+  order.push_back("other");
   std::vector<std::string> unused;
   for (const auto& n : file.names()) {
-    const std::string m = module_of(n);
-    if (!per_module.count(m)) order.push_back(m);
-    auto& e = per_module[m];
+    auto& e = per_module[module_of(n)];
     e.second += file.info(n).numel();
     if (rec.bound().count(n)) {
       e.first += file.info(n).numel();
@@ -143,6 +147,7 @@ void print_info(const std::string& dir) {
             << " parameters bound\n";
   std::cout << "parameters per module (bound / stored):\n";
   for (const auto& m : order) {
+    if (!per_module.count(m)) continue;
     const auto& e = per_module[m];
     std::cout << "  " << m << std::string(m.size() < 22 ? 22 - m.size() : 1, ' ') << grouped(e.first) << " / "
               << grouped(e.second) << "\n";

@@ -5,9 +5,12 @@ folder, and compare the trace with the golden trace of the PyTorch model.
     python3 tests/tools/e2e_convert_trace.py --afg build/reference/cli/afg \
         --checkpoint tests/data/checkpoints/golden_linear.pth --golden tests/data/golden_linear --rule cut3r
 
-Pass: every tensor of the produced trace exists in the golden trace with the same dtype and shape, float tensors
-within max|a - b| <= tol * max(1, max|b|) (tol 1e-4, the parity tests' bound), integer tensors equal, and every
-frame's state_after is present. Exit status 0 on pass, 1 on a failure (message on stderr). Standard library only.
+The trace must also be bitwise equal to `afg trace` on the golden model folder itself (same weights). Also runs
+`afg info --model DIR` on the converted folder (must pass every loader check) and on a copy with truncated
+weights (must fail with a one-line message naming the file).
+Pass: every core tensor of the golden trace (the READMEs' list: init.*, frameTTT.feat ... .out.*) is in the afg trace
+with the same dtype and shape, float tensors within max|a - b| <= tol * max(1, max|b|) (tol 1e-4, the parity tests'
+bound), integer tensors equal. Extra tensors of the afg trace (e.g. frameTTT.alpha) are not compared. Exit status 0 on pass, 1 on a failure (message on stderr). Standard library only.
 """
 
 import argparse
@@ -44,14 +47,29 @@ def values(dtype, data):
     return struct.unpack(f"<{len(data) // size}{code}", data)
 
 
+# The core tensors of the golden READMEs (present in every trace of every set).
+CORE_INIT = ("init.state", "init.state_pos", "init.mem")
+CORE_FRAME = ("feat", "pos", "g", "pose_in", "pose_out", "state_new", "beta", "gate", "state_after", "mem_after",
+              "pose_raw", "out.pts3d_in_self_view", "out.conf_self", "out.rgb", "out.camera_pose",
+              "out.pts3d_in_other_view", "out.conf")
+
+
+def core_names(want):
+    frames = sorted({n.split(".")[0] for n in want if n.startswith("frame")})
+    return [n for n in CORE_INIT if n in want] + [f"{f}.{c}" for f in frames for c in CORE_FRAME
+                                                  if f"{f}.{c}" in want], frames
+
+
 def compare(got, want, tol):
-    """[(problem)] and the worst error ratio over the float tensors."""
+    """[(problem)] and the worst error ratio over the golden core tensors, each of which must be in `got`."""
     problems = []
     worst = (0.0, None)
-    for name, (dtype, shape, data) in got.items():
-        if name not in want:
-            problems.append(f"{name}: not in the golden trace")
+    names, _ = core_names(want)
+    for name in names:
+        if name not in got:
+            problems.append(f"{name}: missing from the afg trace")
             continue
+        dtype, shape, data = got[name]
         wd, ws, wdata = want[name]
         if (dtype, shape) != (wd, ws):
             problems.append(f"{name}: {dtype}{list(shape)} vs golden {wd}{list(ws)}")
@@ -87,6 +105,25 @@ def main():
         if r.returncode != 0:
             print(f"e2e: conversion failed: {r.stderr.strip()}", file=sys.stderr)
             return 1
+        # afg info on the converted folder: every loader check passes ...
+        r = subprocess.run([args.afg, "info", "--model", model], capture_output=True, text=True)
+        if r.returncode != 0 or "loader checks passed" not in r.stdout:
+            print(f"e2e: afg info --model {model} failed ({r.returncode}): {r.stderr.strip()}", file=sys.stderr)
+            return 1
+        # ... and on a copy whose weights are truncated it fails with one line, naming the file
+        broken = os.path.join(tmp, "broken")
+        os.makedirs(broken)
+        with open(os.path.join(model, "config.json"), "rb") as f, open(os.path.join(broken, "config.json"), "wb") as g:
+            g.write(f.read())
+        with open(os.path.join(model, "weights.safetensors"), "rb") as f:
+            data = f.read()
+        with open(os.path.join(broken, "weights.safetensors"), "wb") as g:
+            g.write(data[: len(data) - 1000])
+        r = subprocess.run([args.afg, "info", "--model", broken], capture_output=True, text=True)
+        lines = r.stderr.strip().splitlines()
+        if r.returncode != 1 or len(lines) != 1 or "weights.safetensors" not in lines[0]:
+            print(f"e2e: afg info on truncated weights: status {r.returncode}, stderr {r.stderr!r}", file=sys.stderr)
+            return 1
         trace = os.path.join(tmp, "trace.safetensors")
         cmd = [args.afg, "trace", "--model", model, "--inputs", os.path.join(args.golden, "inputs.safetensors"),
                "--rule", args.rule, "--out", trace]
@@ -95,17 +132,32 @@ def main():
             print(f"e2e: {' '.join(cmd)} failed ({r.returncode}): {r.stderr.strip()}", file=sys.stderr)
             return 1
         got = read(trace)
+        # the converted folder and the golden folder (the same weights, bitwise) must give bitwise the same trace
+        if os.path.exists(os.path.join(args.golden, "weights.safetensors")):
+            ref_trace = os.path.join(tmp, "trace_golden_model.safetensors")
+            cmd[3] = args.golden
+            cmd[-1] = ref_trace
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                print(f"e2e: {' '.join(cmd)} failed ({r.returncode}): {r.stderr.strip()}", file=sys.stderr)
+                return 1
+            ref = read(ref_trace)
+            if list(ref) != list(got) or any(ref[k] != got[k] for k in ref):
+                bad = [k for k in ref if k not in got or ref[k] != got[k]]
+                print(f"e2e: the converted model's trace differs from the golden model folder's: {bad[:5]}",
+                      file=sys.stderr)
+                return 1
         want = read(os.path.join(args.golden, f"trace_{args.rule}.safetensors"))
-        frames = sorted({n.split(".")[0] for n in want if n.startswith("frame")})
-        missing = [f"{f}.state_after" for f in frames if f"{f}.state_after" not in got]
+        names, frames = core_names(want)
         problems, worst = compare(got, want, args.tolerance)
-        if missing:
-            problems.append(f"missing {missing[:3]}")
+        if len(frames) < 2 or len(names) < len(CORE_INIT) + len(frames) * len(CORE_FRAME):
+            problems.append(f"the golden trace holds only {len(names)} core tensors over {len(frames)} frames")
         if problems:
             print(f"e2e: {len(problems)} problems, e.g. " + "; ".join(problems[:5]), file=sys.stderr)
             return 1
-        print(f"e2e: {os.path.basename(args.checkpoint)} -> afg trace --rule {args.rule}: {len(got)} tensors over "
-              f"{len(frames)} frames match trace_{args.rule} (worst {worst[0]:.3g} of the bound, {worst[1]})")
+        print(f"e2e: {os.path.basename(args.checkpoint)} -> afg info, afg trace --rule {args.rule}: {len(names)} core "
+              f"tensors over {len(frames)} frames match trace_{args.rule} (worst {worst[0]:.3g} of the bound, "
+              f"{worst[1]})")
     return 0
 
 
