@@ -184,6 +184,8 @@ def convert(checkpoint_path, out_dir, dtype=None, model_string=None, force=False
             raise ConvertError(f"not enough space in {out_dir}: the weights need {file_bytes} bytes, {free} are free")
 
         temps = []
+        published = []
+        backups = []
         try:
             fd, tmp_w = tempfile.mkstemp(dir=out_dir, prefix=".weights.safetensors.", suffix=".tmp")
             temps.append(tmp_w)
@@ -237,14 +239,29 @@ def convert(checkpoint_path, out_dir, dtype=None, model_string=None, force=False
                 os.fsync(f.fileno())
             os.chmod(tmp_w, 0o644)
             os.chmod(tmp_c, 0o644)
-            os.replace(tmp_w, finals["weights.safetensors"])
-            temps.remove(tmp_w)
-            os.replace(tmp_c, finals["config.json"])
-            temps.remove(tmp_c)
+            # Publish the pair: existing files (--force) are moved aside first and put back if anything fails, so the
+            # folder ends with both new files or with what it held before.
+            for name, final in finals.items():
+                if os.path.exists(final):
+                    backup = os.path.join(out_dir, f".{name}.old-{os.getpid()}")
+                    os.replace(final, backup)
+                    backups.append((backup, final))
+            for tmp, final in ((tmp_w, finals["weights.safetensors"]), (tmp_c, finals["config.json"])):
+                os.replace(tmp, final)
+                temps.remove(tmp)
+                published.append(final)
+            for backup, _ in backups:
+                os.unlink(backup)
+            backups.clear()
         except BaseException:
-            for p in temps:
+            for p in temps + published:
                 try:
                     os.unlink(p)
+                except OSError:
+                    pass
+            for backup, final in backups:
+                try:
+                    os.replace(backup, final)
                 except OSError:
                     pass
             if created:

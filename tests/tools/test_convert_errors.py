@@ -266,6 +266,19 @@ class BadInput(unittest.TestCase):
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertEqual(sorted(os.listdir(out)), ["config.json", "weights.safetensors"])
 
+    def test_failed_force_keeps_the_previous_output(self):
+        out = self.path("model")
+        r = common.run_converter(GOLDEN["linear"][0], "--out", out, "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        before = {n: open(os.path.join(out, n), "rb").read() for n in os.listdir(out)}
+        bad = self.path("truncated_storage.pth")
+        self.rewrite_member(GOLDEN["linear"][0], bad, "/data/7", lambda d: d[:-8])
+        r = common.run_converter(bad, "--out", out, "--force")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("truncated", r.stderr)
+        after = {n: open(os.path.join(out, n), "rb").read() for n in os.listdir(out)}
+        self.assertEqual(after, before)
+
     def test_usage_error_exit_2(self):
         r = common.run_converter(GOLDEN["linear"][0])
         self.assertEqual(r.returncode, 2)
