@@ -12,4 +12,5 @@ target_link_libraries(afg_cli PRIVATE afg::reference CLI11::CLI11 afg_project_fl
 if(TARGET afg::eval)
   target_link_libraries(afg_cli PRIVATE afg::eval)
   target_compile_definitions(afg_cli PRIVATE AFG_CLI_HAS_EVAL=1)
+  target_sources(afg_cli PRIVATE run_command.cpp probe_command.cpp stream_runner.cpp)  # afg run / afg probe (eval helper)
 endif()

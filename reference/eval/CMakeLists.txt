@@ -14,6 +14,7 @@ add_library(afg_eval STATIC
   svg_plot.cpp
   synthetic.cpp
   frame_source.cpp
+  camera.cpp
   cli_eval.cpp
   stb_impl.cpp)
 add_library(afg::eval ALIAS afg_eval)

@@ -100,7 +100,7 @@ void render_panel(std::ostringstream& o, const Panel& p, double ox, double oy, d
     o << "<rect x='" << num(a) << "' y='" << num(py0) << "' width='" << num(std::max(0.0, b - a)) << "' height='"
       << num(py1 - py0) << "' fill='#000' fill-opacity='0.08'/>\n";
     if (!p.shade_label.empty())
-      o << "<text x='" << num(0.5 * (a + b)) << "' y='" << num(py0 + 12) << "' font-size='10' text-anchor='middle' fill='#555'>"
+      o << "<text x='" << num(0.5 * (a + b)) << "' y='" << num(py1 - 6) << "' font-size='10' text-anchor='middle' fill='#555'>"
         << esc(p.shade_label) << "</text>\n";
   }
   // x ticks

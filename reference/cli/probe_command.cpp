@@ -1,0 +1,195 @@
+// `afg probe`: the AFG paper's redundancy-injection probe (appendix A). The input stream is followed by M
+// pixel-identical copies of its last frame (GT pose held); every rule runs on the same stream and we report, per
+// rule: β̄ before and on the injected segment, α_min on it, the mean update norm ‖ΔS_t‖ on it and its ratio to
+// ttt3r's, the drift ‖x̂_t − x̂_start‖ inside it (pure drift: the camera is still; scaled by the Sim(3) alignment
+// when ground truth exists), the ATE, and the horizons 1/β̄ and 1/(α_min·β̄). Outputs: a table on stdout,
+// probe.svg (four panels), probe.json, probe.csv, and each rule's run outputs in <out>/<rule>/.
+#include <CLI/CLI.hpp>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <memory>
+#include <nlohmann/json.hpp>
+
+#include "cli/commands.hpp"
+#include "cli/stream_commands.hpp"
+#include "cli/stream_runner.hpp"
+#include "eval/frame_source.hpp"
+#include "eval/svg_plot.hpp"
+#include "eval/trajectory.hpp"
+
+namespace afg::cli {
+namespace {
+
+namespace ev = afg::eval;
+
+std::string folder_name(const std::string& rule) {
+  std::string s;
+  for (char c : rule) s += (std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '.' || c == '=') ? c : '_';
+  return s.empty() ? "rule" : s;
+}
+
+struct RuleReport {
+  std::string rule;
+  GateStats before, on;
+  double ratio = std::nan(""), drift_max = std::nan(""), drift_final = std::nan(""), ate = std::nan("");
+  ev::ProbeCurve curve;
+  std::string error;
+};
+
+nlohmann::json num(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
+
+}  // namespace
+
+void add_probe_command(CLI::App& app) {
+  struct Options {
+    ModelOptions model;
+    std::string input, out;
+    std::vector<std::string> rules;
+    std::size_t copies = 100, stride = 1, max_frames = 0;
+    int size = 512, reset_interval = 0;
+  };
+  auto opt = std::make_shared<Options>();
+  CLI::App* cmd = app.add_subcommand("probe", "the paper's redundancy-injection probe: append M identical frames, compare rules");
+  add_model_options(*cmd, opt->model);
+  cmd->add_option("--input", opt->input, "image folder | TUM RGB-D folder | KITTI sequence | synthetic:room,...")->required();
+  cmd->add_option("--rule", opt->rules, "a rule to compare (repeat the option; default: ttt3r, afg-img, afg-pose; ttt3r always runs)");
+  cmd->add_option("--copies", opt->copies, "M: pixel-identical copies of the last frame appended")
+      ->check(CLI::Range(std::size_t{1}, std::size_t{1000000}))
+      ->capture_default_str();
+  cmd->add_option("--size", opt->size, "model input long side (512; 224; any multiple of 16)")->check(CLI::Range(16, 4096))->capture_default_str();
+  cmd->add_option("--reset-interval", opt->reset_interval, "reset state and memory after every R frames (0: never)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--stride", opt->stride, "use every N-th frame of the input")->check(CLI::PositiveNumber);
+  cmd->add_option("--max-frames", opt->max_frames, "use the first N frames of the input (0: all)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--out", opt->out, "output folder")->required();
+  cmd->footer(
+      "Random weights show the gate mechanics (α falls to its floor on the duplicates, ‖ΔS‖ shrinks), not the geometry.\n"
+      "Examples:\n"
+      "  afg probe --random tiny --input synthetic:room,frames=60,size=64x48 --size 64 --copies 40 --out probe/\n"
+      "  afg probe --model cut3r_512/ --input walking_xyz/ --max-frames 500 --copies 100 --out probe/ \\\n"
+      "            --rule ttt3r --rule afg-img --rule afg-pose");
+  cmd->callback([opt]() {
+    std::vector<std::string> rules = opt->rules.empty() ? std::vector<std::string>{"ttt3r", "afg-img", "afg-pose"} : opt->rules;
+    if (std::find(rules.begin(), rules.end(), "ttt3r") == rules.end()) rules.insert(rules.begin(), "ttt3r");
+    std::shared_ptr<const afg::ref::Model> model;
+    std::size_t n_input = 0;
+    ev::SourceOptions so;
+    so.stride = opt->stride;
+    so.max_frames = opt->max_frames;
+    so.load_depth = false;
+    try {
+      model = load_model(opt->model);
+      n_input = ev::open_source(opt->input, so)->size();
+    } catch (const std::exception& e) {
+      throw CLI::RuntimeError(std::string("afg probe: ") + e.what(), 1);
+    }
+    const std::size_t seg0 = n_input, seg1 = n_input + opt->copies;  // [seg0, seg1)
+    std::vector<RuleReport> reports;
+    std::string first_error;
+    for (const std::string& rule : rules) {
+      RuleReport rep;
+      rep.rule = rule;
+      RunConfig cfg;
+      cfg.rule = rule;
+      cfg.size = opt->size;
+      cfg.reset_interval = opt->reset_interval;
+      cfg.out = (std::filesystem::path(opt->out) / folder_name(rule)).string();
+      cfg.write_depth = cfg.write_ply = false;
+      cfg.model_label = opt->model.random.empty() ? opt->model.dir : "random:" + opt->model.random;
+      RunResult r;
+      try {
+        auto src = ev::append_copies(ev::open_source(opt->input, so), opt->copies);
+        r = run_stream(model, *src, cfg);
+      } catch (const std::exception& e) {
+        r.error = e.what();
+      }
+      rep.error = r.error;
+      if (!r.error.empty() && first_error.empty()) first_error = rule + ": " + r.error;
+      const auto& f = r.frames;
+      rep.before = gate_stats(f, 0, seg0);
+      rep.on = gate_stats(f, seg0, seg1);
+      // Sim(3) alignment to the ground truth (when there is one) gives the ATE and the unit of the drift.
+      ev::Trajectory gt, est;
+      for (const FrameRecord& x : f)
+        if (x.gt) gt.push_back(*x.gt), est.push_back(x.pose);
+      double scale = 1.0;
+      if (gt.size() >= 3 && gt.size() == f.size()) {
+        try {
+          const auto m = ev::evaluate_trajectory(gt, est);
+          rep.ate = m.ate.rmse;
+          scale = m.alignment.scale;
+          if (gt.size() <= 5000) rep.curve.cumulative_ate = ev::cumulative_ate_rmse(gt, est, ev::Alignment::kSim3);
+        } catch (const std::exception&) {
+        }
+      }
+      if (f.size() > seg0) {
+        const Eigen::Vector3d start = f[seg0].pose.translation;
+        rep.drift_max = 0;
+        for (std::size_t t = seg0; t < f.size(); ++t) {
+          const double d = scale * (f[t].pose.translation - start).norm();
+          rep.curve.drift.push_back(d);
+          rep.drift_max = std::max(rep.drift_max, d);
+        }
+        rep.drift_final = rep.curve.drift.back();
+      }
+      rep.curve.rule = rule;
+      for (const FrameRecord& x : f) {
+        rep.curve.alpha.push_back(x.bypass ? std::nan("") : x.alpha);
+        rep.curve.beta_mean.push_back(x.beta_mean);
+        rep.curve.update_norm.push_back(x.update_norm);
+      }
+      reports.push_back(std::move(rep));
+    }
+    const RuleReport* ref = nullptr;
+    for (const auto& r : reports)
+      if (r.rule == "ttt3r") ref = &r;
+    for (auto& r : reports)
+      if (ref && ref->on.update_norm_mean > 0) r.ratio = r.on.update_norm_mean / ref->on.update_norm_mean;
+
+    // Table.
+    std::printf("redundancy-injection probe: %zu input frames + %zu copies of the last (frames %zu-%zu)\n", n_input,
+                opt->copies, seg0, seg1 - 1);
+    std::printf("%-22s %9s %9s %9s %11s %9s %10s %10s %8s %10s\n", "rule", "beta_pre", "beta_seg", "alpha_min", "update_seg",
+                "vs_ttt3r", "drift_max", "ate_rmse", "1/beta", "1/(a*b)");
+    for (const auto& r : reports)
+      std::printf("%-22s %9.4f %9.4f %9.4f %11.4g %9.3f %10.4g %10.4g %8.2f %10.2f\n", r.rule.c_str(), r.before.beta_mean,
+                  r.on.beta_mean, r.on.alpha_min, r.on.update_norm_mean, r.ratio, r.drift_max, r.ate, r.on.horizon_beta,
+                  r.on.horizon_afg);
+    try {
+      std::vector<ev::ProbeCurve> curves;
+      nlohmann::ordered_json j;
+      j["input"] = opt->input;
+      j["input_frames"] = n_input;
+      j["copies"] = opt->copies;
+      j["segment"] = {seg0, seg1 - 1};
+      j["rules"] = nlohmann::json::array();
+      std::string csv = "rule,frame,alpha,beta_mean,update_norm\n";
+      for (const auto& r : reports) {
+        curves.push_back(r.curve);
+        j["rules"].push_back({{"rule", r.rule}, {"beta_before", num(r.before.beta_mean)}, {"beta_segment", num(r.on.beta_mean)},
+                              {"alpha_min_segment", num(r.on.alpha_min)}, {"alpha_mean_segment", num(r.on.alpha_mean)},
+                              {"update_norm_segment", num(r.on.update_norm_mean)}, {"update_ratio_vs_ttt3r", num(r.ratio)},
+                              {"drift_max", num(r.drift_max)}, {"drift_final", num(r.drift_final)}, {"ate_rmse", num(r.ate)},
+                              {"horizon_beta", num(r.on.horizon_beta)}, {"horizon_afg", num(r.on.horizon_afg)},
+                              {"error", r.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(r.error)}});
+        for (std::size_t t = 0; t < r.curve.alpha.size(); ++t) {
+          char b[160];
+          std::snprintf(b, sizeof b, "%zu,%.9g,%.9g,%.9g\n", t, r.curve.alpha[t], r.curve.beta_mean[t], r.curve.update_norm[t]);
+          csv += r.rule + "," + b;
+        }
+      }
+      const std::filesystem::path o(opt->out);
+      ev::write_text_file((o / "probe.json").string(), j.dump(2) + "\n");
+      ev::write_text_file((o / "probe.csv").string(), csv);
+      ev::write_text_file((o / "probe.svg").string(),
+                          ev::probe_svg(curves, {static_cast<double>(seg0), static_cast<double>(seg1 - 1)}));
+    } catch (const std::exception& e) {
+      throw CLI::RuntimeError(std::string("afg probe: ") + e.what(), 1);
+    }
+    if (!first_error.empty()) throw CLI::RuntimeError("afg probe: " + first_error, 1);
+  });
+}
+
+}  // namespace afg::cli

@@ -1,0 +1,81 @@
+// The streaming runner behind `afg run` and `afg probe`: frames of a FrameSource -> CUT3R preprocessing ->
+// afg::ref::Session::step -> per-frame outputs written as they come (so a run that stops early leaves valid files).
+//
+// Outputs in cfg.out (each optional part can be switched off):
+//   trajectory.txt   TUM: timestamp tx ty tz qx qy qz qw (camera-to-world, chained over resets), one line per frame
+//   poses_kitti.txt  the same poses as 3x4 rows
+//   focal.txt        "frame focal_px" (dust3r Weiszfeld estimate from the self-view points, principal point W//2, H//2)
+//   gates.csv        frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass
+//   depth/NNNNNN.png 16-bit, millimetres (Z of the self-view points);  depth/NNNNNN.npy float32 metres
+//   points.ply       world points (camera_to_world · self-view points) with conf_self ≥ conf_threshold, every
+//                    ply_pixel_stride-th pixel in x and y, optional voxel downsampling; colours from the model input
+//   groundtruth.txt  TUM ground truth of the frames that have one (synthetic, TUM, KITTI inputs)
+//   gates.svg        α_t, β̄_t (± std) and ‖ΔS_t‖ over the sequence
+//   summary.json     rule, model, input, frames, seconds, frames/s, peak RSS, gate statistics, horizons, ATE
+// A source or model error stops the run after the last good frame: the files above are completed for the frames
+// done, summary.json records the error, and RunResult::error is set. SIGINT (when install_sigint) does the same
+// after the current frame.
+#pragma once
+
+#include <cstddef>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "eval/frame_source.hpp"
+#include "eval/trajectory.hpp"
+
+namespace afg::ref {
+class Model;
+}
+
+namespace afg::cli {
+
+struct RunConfig {
+  std::string rule = "ttt3r";
+  std::string model_label;   // for summary.json
+  std::string out;           // output folder ("" = write nothing)
+  int size = 512;            // model long side (224: CUT3R's square crop rule)
+  int reset_interval = 0;
+  bool write_depth = true;
+  bool write_ply = true;
+  bool write_svg = true;
+  float conf_threshold = 1.0f;
+  int ply_pixel_stride = 2;
+  double voxel = 0.0;
+  bool progress = false;     // progress line on stderr
+  bool install_sigint = false;
+};
+
+struct FrameRecord {
+  double timestamp = 0;
+  afg::eval::Pose pose;                    // estimated camera-to-world
+  std::optional<afg::eval::Pose> gt;       // ground truth when the source has it
+  double alpha = 1, beta_mean = 0, beta_std = 0, update_norm = 0, focal = 0;
+  bool bypass = false;
+};
+
+struct RunResult {
+  std::vector<FrameRecord> frames;
+  double seconds = 0;
+  int width = 0, height = 0;  // model input size
+  std::string error;          // empty on success
+  bool interrupted = false;
+};
+
+// Throws afg::eval::IoError when cfg.out cannot be created; every later fault lands in RunResult::error.
+RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, afg::eval::FrameSource& source, const RunConfig& cfg);
+
+// Gate statistics of frames [first, last) (non-bypass frames for α): means, α_min, horizons 1/β̄ and 1/(α_min·β̄).
+struct GateStats {
+  std::size_t frames = 0;
+  double alpha_mean = 0, alpha_min = 1, beta_mean = 0, update_norm_mean = 0;
+  double horizon_beta = 0, horizon_afg = 0;
+};
+GateStats gate_stats(const std::vector<FrameRecord>& frames, std::size_t first, std::size_t last);
+
+// Peak resident set size of this process in MiB.
+double peak_rss_mib();
+
+}  // namespace afg::cli
