@@ -12,6 +12,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 
+#include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
 #include "cli/stream_commands.hpp"
 #include "cli/stream_runner.hpp"
@@ -73,6 +74,13 @@ void add_probe_command(CLI::App& app) {
   cmd->callback([opt]() {
     std::vector<std::string> rules = opt->rules.empty() ? std::vector<std::string>{"ttt3r", "afg-img", "afg-pose"} : opt->rules;
     if (std::find(rules.begin(), rules.end(), "ttt3r") == rules.end()) rules.insert(rules.begin(), "ttt3r");
+    for (const std::string& rule : rules) {
+      try {
+        afg::parse_spec(rule);
+      } catch (const afg::SpecError& e) {
+        throw CLI::ValidationError("--rule", e.what());  // a usage error: exit 2
+      }
+    }
     std::shared_ptr<const afg::ref::Model> model;
     std::size_t n_input = 0;
     ev::SourceOptions so;

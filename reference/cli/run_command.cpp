@@ -5,6 +5,7 @@
 #include <iostream>
 #include <memory>
 
+#include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
 #include "cli/stream_commands.hpp"
 #include "cli/stream_runner.hpp"
@@ -54,6 +55,11 @@ void add_run_command(CLI::App& app) {
       "  afg run --model cut3r_512/ --input rgbd_dataset_freiburg3_walking_xyz/ --rule afg-pose --out out/\n"
       "  afg eval traj --gt out/groundtruth.txt --est out/trajectory.txt");
   cmd->callback([opt]() {
+    try {
+      afg::parse_spec(opt->run.rule);
+    } catch (const afg::SpecError& e) {
+      throw CLI::ValidationError("--rule", e.what());  // a usage error: exit 2
+    }
     std::shared_ptr<const afg::ref::Model> model;
     std::unique_ptr<afg::eval::FrameSource> src;
     try {

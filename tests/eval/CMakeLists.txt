@@ -19,3 +19,12 @@ foreach(t ${_eval_tests})
   target_compile_definitions(eval_${t} PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
   add_test(NAME eval_${t} COMMAND eval_${t})
 endforeach()
+
+# End-to-end: `afg run` / `afg probe` / `afg eval` through the executable (needs the reference model and the CLI).
+if(TARGET afg_cli)
+  add_executable(eval_run_probe_test run_probe_test.cpp)
+  target_link_libraries(eval_run_probe_test PRIVATE afg::eval afg_doctest_main)
+  target_compile_definitions(eval_run_probe_test PRIVATE AFG_CLI_PATH="$<TARGET_FILE:afg_cli>")
+  add_dependencies(eval_run_probe_test afg_cli)
+  add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test)
+endif()

@@ -1,0 +1,155 @@
+// End-to-end tests of `afg run` and `afg probe` (reference/cli/stream_runner.hpp) through the real executable:
+// a random-weight tiny model on synthetic scenes, outputs re-read with afg::eval's readers.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <sys/wait.h>
+
+#include "eval/depth_io.hpp"
+#include "eval/image.hpp"
+#include "eval/ply.hpp"
+#include "eval/trajectory.hpp"
+#include "test_util.hpp"
+
+using namespace afg::eval;
+using afg::eval::test::TempDir;
+
+namespace {
+
+struct Result {
+  int code;
+  std::string out, err;
+};
+
+std::string slurp(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+Result run_afg(const TempDir& dir, const std::string& args) {
+  const std::string out = dir.file("stdout.txt"), err = dir.file("stderr.txt");
+  const std::string cmd = std::string("'") + AFG_CLI_PATH + "' " + args + " > '" + out + "' 2> '" + err + "'";
+  const int status = std::system(cmd.c_str());
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, slurp(out), slurp(err)};
+}
+
+nlohmann::json json_file(const std::string& path) { return nlohmann::json::parse(slurp(path)); }
+
+}  // namespace
+
+TEST_SUITE("run_probe") {
+
+TEST_CASE("a 30-frame synthetic run writes every output file") {
+  TempDir dir;
+  const std::string o = dir.file("run");
+  const Result r = run_afg(dir, "run --random tiny --input synthetic:room,frames=30,size=64x48 --size 64 --rule afg-img --out '" + o + "'");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  namespace fs = std::filesystem;
+  for (const char* f : {"trajectory.txt", "poses_kitti.txt", "focal.txt", "gates.csv", "gates.svg", "points.ply",
+                        "groundtruth.txt", "summary.json"})
+    CHECK(fs::exists(fs::path(o) / f));
+  const Trajectory t = read_tum(o + "/trajectory.txt");
+  CHECK(t.size() == 30);
+  CHECK(t[1].timestamp == doctest::Approx(1.0 / 30).epsilon(1e-5));
+  CHECK(read_kitti(o + "/poses_kitti.txt").size() == 30);
+  CHECK(read_tum(o + "/groundtruth.txt").size() == 30);
+  for (int f : {0, 29}) {
+    char name[16];
+    std::snprintf(name, sizeof name, "/%06d", f);
+    const DepthMap png = read_depth_png16(o + "/depth" + name + ".png");
+    const DepthMap npy = read_npy(o + "/depth" + name + ".npy");
+    CHECK(png.width == 64);
+    CHECK(png.height == 48);
+    CHECK(npy.width == 64);
+    for (std::size_t i = 0; i < npy.data.size(); i += 97)
+      if (npy.data[i] > 0 && npy.data[i] < 65) CHECK(std::abs(png.data[i] - npy.data[i]) <= 0.0005f + 1e-6f);
+  }
+  CHECK(read_ply(o + "/points.ply").size() > 0);
+  const auto s = json_file(o + "/summary.json");
+  CHECK(s["frames"] == 30);
+  CHECK(s["rule"] == "afg-img");
+  CHECK(s["error"].is_null());
+  CHECK(s["image_size"][0] == 64);
+  CHECK(s["frames_per_second"].get<double>() > 0);
+  CHECK(s["ate"]["rmse"].get<double>() >= 0);
+  CHECK(s["horizon"]["afg"].get<double>() > s["horizon"]["beta"].get<double>());
+  const std::string csv = slurp(o + "/gates.csv");
+  CHECK(std::count(csv.begin(), csv.end(), '\n') == 31);
+  CHECK(slurp(o + "/gates.svg").find("</svg>") != std::string::npos);
+  // The written files feed `afg eval traj`.
+  const Result e = run_afg(dir, "eval traj --gt '" + o + "/groundtruth.txt' --est '" + o + "/trajectory.txt'");
+  CHECK(e.code == 0);
+  CHECK(e.out.find("ate_rmse: ") != std::string::npos);
+}
+
+TEST_CASE("a corrupt image stops the run cleanly, keeping what was written") {
+  TempDir dir;
+  namespace fs = std::filesystem;
+  fs::create_directories(dir.file("seq"));
+  Image im(64, 48);
+  for (std::size_t i = 0; i < im.rgb.size(); ++i) im.rgb[i] = static_cast<std::uint8_t>(i * 7);
+  for (int f = 0; f < 5; ++f) write_png(dir.file("seq/" + std::to_string(f) + ".png"), im);
+  afg::eval::test::write_text(dir.file("seq/3.png"), "not a png");
+  const std::string o = dir.file("run");
+  const Result r = run_afg(dir, "run --random tiny --input '" + dir.file("seq") + "' --size 64 --out '" + o + "'");
+  CHECK(r.code == 1);
+  CHECK(r.err.find(dir.file("seq/3.png")) != std::string::npos);
+  CHECK(r.err.find("stopped after 3 frames") != std::string::npos);
+  CHECK(read_tum(o + "/trajectory.txt").size() == 3);
+  CHECK(read_kitti(o + "/poses_kitti.txt").size() == 3);
+  CHECK(read_ply(o + "/points.ply").size() > 0);
+  const auto s = json_file(o + "/summary.json");
+  CHECK(s["frames"] == 3);
+  CHECK(s["error"].get<std::string>().find("3.png") != std::string::npos);
+}
+
+TEST_CASE("usage errors exit 2 and --help shows examples") {
+  TempDir dir;
+  CHECK(run_afg(dir, "run --random tiny --out x").code == 2);  // --input missing
+  CHECK(run_afg(dir, "run --random tiny --input synthetic:room --rule afg-imgg --out '" + dir.file("x") + "'").code == 2);
+  CHECK(run_afg(dir, "probe --random tiny --input synthetic:room --copies 0 --out x").code == 2);
+  const Result h = run_afg(dir, "run --help");
+  CHECK(h.code == 0);
+  CHECK(h.out.find("Examples:") != std::string::npos);
+  CHECK(run_afg(dir, "probe --help").out.find("Examples:") != std::string::npos);
+  const Result bad = run_afg(dir, "run --random tiny --input synthetic:room,frames=x --out '" + dir.file("x") + "'");
+  CHECK(bad.code == 1);
+  CHECK(bad.err.find("synthetic:room,frames=x") != std::string::npos);
+}
+
+TEST_CASE("afg probe: alpha at sigma(-tau) on the duplicates and a smaller update norm than ttt3r") {
+  TempDir dir;
+  const std::string o = dir.file("probe");
+  const Result r = run_afg(dir, "probe --random tiny --input synthetic:room,frames=20,size=64x48 --size 64 --copies 12 --out '" + o + "'");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(r.out.find("afg-img") != std::string::npos);
+  const auto j = json_file(o + "/probe.json");
+  CHECK(j["segment"][0] == 20);
+  CHECK(j["segment"][1] == 31);
+  REQUIRE(j["rules"].size() == 3);
+  const auto& ttt3r = j["rules"][0];
+  const auto& img = j["rules"][1];
+  CHECK(ttt3r["rule"] == "ttt3r");
+  CHECK(img["rule"] == "afg-img");
+  // Pixel-identical frames: Δg = 0, so α = σ(0 − τ) with τ = 1.
+  CHECK(img["alpha_min_segment"].get<double>() == doctest::Approx(1.0 / (1.0 + std::exp(1.0))).epsilon(1e-5));
+  CHECK(img["alpha_mean_segment"].get<double>() == doctest::Approx(1.0 / (1.0 + std::exp(1.0))).epsilon(1e-5));
+  CHECK(ttt3r["alpha_min_segment"].get<double>() == 1.0);
+  CHECK(img["update_norm_segment"].get<double>() < ttt3r["update_norm_segment"].get<double>());
+  CHECK(img["update_ratio_vs_ttt3r"].get<double>() < 1.0);
+  CHECK(img["horizon_afg"].get<double>() > img["horizon_beta"].get<double>());
+  for (const char* f : {"probe.svg", "probe.csv", "ttt3r/trajectory.txt", "afg-img/gates.csv", "afg-pose/summary.json"})
+    CHECK(std::filesystem::exists(std::filesystem::path(o) / f));
+  CHECK(read_tum(o + "/afg-pose/trajectory.txt").size() == 32);
+}
+
+}  // TEST_SUITE
