@@ -89,7 +89,9 @@ def tensor_chunks(source, t, chunk_bytes, check_crc=True):
             count, stride = inner, 1
         else:
             count, stride = last_size, last_stride
-        if buf is not None:
+        if stride == 0:  # a broadcast (expanded) dimension: one element repeated
+            piece = source.read(key, (base_elem + first + off) * item, item) * count
+        elif buf is not None:
             piece = buf[off: off + (count - 1) * stride + 1: stride].tobytes()
         else:
             raw = memoryview(source.read(key, (base_elem + first + off) * item, ((count - 1) * stride + 1) * item))

@@ -294,6 +294,57 @@ class FloatConversion(unittest.TestCase):
                 self.assertEqual(cfg["weights"]["dtype"], dtype)
 
 
+class StridedReads(unittest.TestCase):
+    """tensor_chunks gathers any strided view in row-major order, against per-element index arithmetic."""
+
+    LAYOUTS = [
+        ((3, 4), (1, 3), 0),            # transposed
+        ((2, 3, 4), (12, 1, 3), 5),     # inner dims transposed, offset
+        ((2, 3, 4), (1, 8, 2), 1),      # fully permuted
+        ((4, 5), (10, 2), 2),           # every other element
+        ((3, 1, 4), (4, 99, 1), 0),     # size-1 dim with any stride: contiguous
+        ((2, 6), (6, 1), 7),            # contiguous at an offset
+        ((3, 4), (0, 1), 3),            # broadcast rows
+        ((3, 4), (4, 0), 0),            # broadcast columns
+        ((0, 4), (4, 1), 0),            # empty
+        ((2, 2, 2, 2), (1, 2, 4, 8), 0),  # reversed strides, 4-D
+    ]
+
+    def test_layouts(self):
+        import collections
+        import convert_checkpoint
+        import torch_writer as tw
+        values = list(range(1000, 1100))
+        for fmt, dtype, item in (("f", "F32", 4), ("q", "I64", 8), ("e", "F16", 2)):
+            storage = tw.Storage("0", dtype, struct.pack(f"<{len(values)}{fmt}", *values))
+            model = collections.OrderedDict()
+            for i, (shape, stride, offset) in enumerate(self.LAYOUTS):
+                model[f"t{i}"] = tw.Tensor(storage, offset, shape, stride)
+            for legacy in (False, True):
+                with tempfile.TemporaryDirectory() as tmp:
+                    p = os.path.join(tmp, "s.pth")
+                    (tw.write_legacy if legacy else tw.write_zip)(p, {"model": model})
+                    with torch_checkpoint.open_checkpoint(p) as ckpt:
+                        state = torch_checkpoint.state_dict_of(ckpt)
+                        for i, (shape, stride, offset) in enumerate(self.LAYOUTS):
+                            want = []
+                            idx = [0] * len(shape)
+                            total = 1
+                            for d in shape:
+                                total *= d
+                            for _ in range(total):
+                                want.append(values[offset + sum(a * b for a, b in zip(idx, stride))])
+                                for d in reversed(range(len(shape))):
+                                    idx[d] += 1
+                                    if idx[d] < shape[d]:
+                                        break
+                                    idx[d] = 0
+                            for chunk in (8, 1 << 20):
+                                got = b"".join(convert_checkpoint.tensor_chunks(ckpt.source, state[f"t{i}"], chunk))
+                                self.assertEqual(got, struct.pack(f"<{total}{fmt}", *want),
+                                                 f"{dtype} {shape} {stride} +{offset} legacy={legacy}")
+
+
 class Unpickler(unittest.TestCase):
     def test_omegaconf_args_become_plain(self):
         with torch_checkpoint.open_checkpoint(GOLDEN["linear"][0]) as ckpt:
