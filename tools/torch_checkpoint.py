@@ -209,6 +209,10 @@ def _torch_size(dims=()):
     return tuple(dims)
 
 
+def _path_parts(*parts):
+    return "/".join(str(p) for p in parts)
+
+
 # Python 2 module names that pickle protocol 2 writes for builtins.
 _MODULE_ALIASES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
 
@@ -253,7 +257,8 @@ _ALLOWED.update({
     ("typing", "Any"): _Sentinel("typing.Any"),
     ("typing", "Optional"): _Sentinel("typing.Optional"),
     ("typing", "Union"): _Sentinel("typing.Union"),
-    ("pathlib", "PosixPath"): str,
+    ("pathlib", "PosixPath"): _path_parts,
+    ("pathlib", "WindowsPath"): _path_parts,
 })
 
 
