@@ -42,6 +42,8 @@ void add_run_command(CLI::App& app) {
   cmd->add_option("--ply-stride", opt->run.ply_pixel_stride, "points.ply takes every N-th pixel in x and y")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  cmd->add_option("--ply-max-points", opt->run.ply_max_points, "points.ply holds at most N points (0: no limit)")
+      ->capture_default_str();
   cmd->add_option("--voxel", opt->run.voxel, "points.ply voxel size for downsampling (0: off)")->check(CLI::NonNegativeNumber);
   cmd->add_flag("--no-depth", opt->no_depth, "do not write depth/*.png and depth/*.npy");
   cmd->add_flag("--no-ply", opt->no_ply, "do not write points.ply");

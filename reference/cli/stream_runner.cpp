@@ -129,7 +129,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     g_interrupted = 0;
     previous = std::signal(SIGINT, on_sigint);
   }
-  ev::PointCloudBuilder cloud(cfg.voxel);
+  ev::PointCloudBuilder cloud(cfg.voxel, cfg.ply_max_points);
   const auto t0 = std::chrono::steady_clock::now();
   const std::size_t total = source.size();
   try {

@@ -8,7 +8,8 @@
 //   gates.csv        frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass
 //   depth/NNNNNN.png 16-bit, millimetres (Z of the self-view points);  depth/NNNNNN.npy float32 metres
 //   points.ply       world points (camera_to_world · self-view points) with conf_self ≥ conf_threshold, every
-//                    ply_pixel_stride-th pixel in x and y, optional voxel downsampling; colours from the model input
+//                    ply_pixel_stride-th pixel in x and y, optional voxel downsampling, at most ply_max_points
+//                    (uniformly decimated beyond: memory stays flat on long runs); colours from the model input
 //   groundtruth.txt  TUM ground truth of the frames that have one (synthetic, TUM, KITTI inputs)
 //   gates.svg        α_t, β̄_t (± std) and ‖ΔS_t‖ over the sequence
 //   summary.json     rule, model, input, frames, seconds, frames/s, peak RSS, gate statistics, horizons, ATE
@@ -44,6 +45,7 @@ struct RunConfig {
   float conf_threshold = 1.0f;
   int ply_pixel_stride = 2;
   double voxel = 0.0;
+  std::size_t ply_max_points = 2000000;  // memory bound of points.ply (uniform decimation beyond it)
   bool progress = false;     // progress line on stderr
   bool install_sigint = false;
 };

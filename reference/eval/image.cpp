@@ -40,12 +40,12 @@ std::uint32_t le32(const std::uint8_t* p) {
 // JPEG marker walk before stb sees the bytes: stb_image 2.27 (Debian's libstb) writes past its 256-entry Huffman
 // tables when a DHT segment declares more than 256 codes, so such a table is refused here.
 void check_jpeg_tables(const std::uint8_t* d, std::size_t n, const std::string& name) {
+  // Markers are found as stb finds them: bytes that are not 0xFF between segments are skipped, so are fill bytes.
   std::size_t pos = 2;  // after SOI
   while (pos + 4 <= n) {
-    if (d[pos] != 0xFF) return;  // not at a marker: stb reports the corruption
+    if (d[pos] != 0xFF || d[pos + 1] == 0xFF) { ++pos; continue; }
     const std::uint8_t m = d[pos + 1];
-    if (m == 0xFF) { ++pos; continue; }  // fill byte
-    if (m == 0xD9) return;               // EOI
+    if (m == 0xD9 || m == 0x00) return;  // EOI, or a marker stb rejects
     if (m == 0x01 || (m >= 0xD0 && m <= 0xD7)) { pos += 2; continue; }  // standalone markers
     const std::size_t len = std::size_t(d[pos + 2]) << 8 | d[pos + 3];
     if (len < 2) return;

@@ -17,7 +17,7 @@ std::size_t PointCloudBuilder::KeyHash::operator()(const Key& k) const {
   return static_cast<std::size_t>(h);
 }
 
-PointCloudBuilder::PointCloudBuilder(double voxel_size) : voxel_(voxel_size) {
+PointCloudBuilder::PointCloudBuilder(double voxel_size, std::size_t max_points) : voxel_(voxel_size), max_points_(max_points) {
   if (!(voxel_size >= 0) || !std::isfinite(voxel_size))
     throw FormatError("voxel size must be a finite non-negative number, got " + std::to_string(voxel_size));
 }
@@ -30,15 +30,31 @@ void PointCloudBuilder::add(const float* xyz, const std::uint8_t* rgb, const flo
     if (!std::isfinite(p[0]) || !std::isfinite(p[1]) || !std::isfinite(p[2])) continue;
     const std::uint8_t* c = rgb + 3 * i;
     if (voxel_ <= 0) {
+      if (accepted_++ % keep_every_ != 0) continue;
       points_.xyz.push_back({p[0], p[1], p[2]});
       points_.rgb.push_back({c[0], c[1], c[2]});
+      if (max_points_ > 0 && points_.size() > max_points_) {
+        std::size_t k = 0;
+        for (std::size_t j = 0; j < points_.size(); j += 2, ++k) {
+          points_.xyz[k] = points_.xyz[j];
+          points_.rgb[k] = points_.rgb[j];
+        }
+        points_.xyz.resize(k);
+        points_.rgb.resize(k);
+        keep_every_ *= 2;
+      }
       continue;
     }
     const double fx = std::floor(p[0] / voxel_), fy = std::floor(p[1] / voxel_), fz = std::floor(p[2] / voxel_);
     if (std::abs(fx) > 9e15 || std::abs(fy) > 9e15 || std::abs(fz) > 9e15) continue;  // beyond int64 voxel indices
     const Key k{static_cast<std::int64_t>(fx), static_cast<std::int64_t>(fy), static_cast<std::int64_t>(fz)};
-    auto [it, inserted] = index_.try_emplace(k, voxels_.size());
-    if (inserted) voxels_.emplace_back();
+    auto found = index_.find(k);
+    if (found == index_.end()) {
+      if (max_points_ > 0 && voxels_.size() >= max_points_) continue;
+      found = index_.emplace(k, voxels_.size()).first;
+      voxels_.emplace_back();
+    }
+    auto it = found;
     Accumulator& a = voxels_[it->second];
     a.sx += p[0], a.sy += p[1], a.sz += p[2];
     a.r += c[0], a.g += c[1], a.b += c[2];

@@ -5,6 +5,9 @@
 // PointCloudBuilder keeps a point when its confidence ≥ min_confidence and its position is finite; with
 // voxel_size v > 0 it keeps one point per occupied voxel floor(p / v): the mean position and mean colour of the
 // points that fell in it, in order of first occupation (deterministic).
+// Memory bound: with max_points > 0 the builder never holds more than max_points points: when full it drops every
+// other point held and from then on keeps only every 2^k-th offered point (a uniform, deterministic decimation);
+// in voxel mode, new voxels are no longer opened once max_points voxels exist.
 #pragma once
 
 #include <array>
@@ -24,7 +27,7 @@ struct PointCloud {
 
 class PointCloudBuilder {
  public:
-  explicit PointCloudBuilder(double voxel_size = 0.0);
+  explicit PointCloudBuilder(double voxel_size = 0.0, std::size_t max_points = 0);
 
   // xyz [n x 3] world coordinates, rgb [n x 3], confidence [n] (nullptr: keep all).
   void add(const float* xyz, const std::uint8_t* rgb, const float* confidence, std::size_t n, float min_confidence);
@@ -45,7 +48,9 @@ class PointCloudBuilder {
     std::uint64_t r = 0, g = 0, b = 0, count = 0;
   };
   double voxel_ = 0.0;
+  std::size_t max_points_ = 0;
   std::size_t offered_ = 0;
+  std::size_t keep_every_ = 1, accepted_ = 0;  // keep accepted point #i iff i % keep_every_ == 0 (voxel_ == 0)
   PointCloud points_;                                 // voxel_ == 0
   std::vector<Accumulator> voxels_;                   // voxel_ > 0, in order of first occupation
   std::unordered_map<Key, std::size_t, KeyHash> index_;

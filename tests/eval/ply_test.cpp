@@ -54,6 +54,24 @@ TEST_CASE("voxel downsampling averages positions and colours per voxel") {
   CHECK_THROWS_AS(PointCloudBuilder(-1.0), FormatError);
 }
 
+TEST_CASE("max_points bounds memory with a uniform decimation") {
+  PointCloudBuilder b(0.0, 100);
+  std::vector<float> xyz;
+  std::vector<std::uint8_t> rgb;
+  for (int i = 0; i < 1000; ++i) xyz.insert(xyz.end(), {float(i), 0, 0}), rgb.insert(rgb.end(), {1, 2, 3});
+  for (int chunk = 0; chunk < 10; ++chunk) {
+    b.add(xyz.data() + chunk * 300, rgb.data() + chunk * 300, nullptr, 100, 0.0f);
+    CHECK(b.size() <= 100);
+  }
+  const PointCloud c = b.cloud();
+  CHECK(c.size() > 50);
+  // Kept points lie on one lattice: point #i (in offer order) kept iff i % 16 == 0.
+  for (std::size_t k = 0; k < c.size(); ++k) CHECK(static_cast<int>(c.xyz[k][0]) % 16 == 0);
+  PointCloudBuilder v(1.0, 3);
+  v.add(xyz.data(), rgb.data(), nullptr, 10, 0.0f);
+  CHECK(v.size() == 3);
+}
+
 TEST_CASE("PLY reader rejects truncated and foreign files") {
   TempDir dir;
   PointCloud c;
