@@ -122,12 +122,13 @@ def _human(n):
         n /= 1024.0
 
 
-def convert(checkpoint_path, out_dir, dtype=None, model_string=None, force=False, chunk_mib=4, log=print):
+def convert(checkpoint_path, out_dir, dtype=None, model_string=None, force=False, chunk_mib=4, log=print,
+            allow_globals=()):
     """Converts one checkpoint; returns the summary dict. Raises CheckpointError/ConfigError/ConvertError/OSError."""
     if dtype is not None and dtype not in DTYPE_NAMES.values():
         raise ConvertError(f"--dtype {dtype!r}: expected one of f32, f16, bf16")
     chunk = max(1, int(chunk_mib)) << 20
-    with torch_checkpoint.open_checkpoint(checkpoint_path) as ckpt:
+    with torch_checkpoint.open_checkpoint(checkpoint_path, allow_globals) as ckpt:
         state = torch_checkpoint.state_dict_of(ckpt)
         text = model_string if model_string is not None else torch_checkpoint.model_string_of(ckpt)
         if text is None:
@@ -312,10 +313,13 @@ def main(argv=None):
     parser.add_argument("--force", action="store_true", help="overwrite an existing config.json/weights.safetensors")
     parser.add_argument("--chunk-mib", type=int, default=4, help="read/convert buffer size in MiB (default 4)")
     parser.add_argument("--quiet", action="store_true", help="no summary")
+    parser.add_argument("--allow-global", action="append", default=[], metavar="MODULE.NAME",
+                        help="read this pickled global as inert data (never called); for config decorations the "
+                             "restricted unpickler does not know")
     args = parser.parse_args(argv)
     try:
         convert(args.checkpoint, args.out, DTYPE_NAMES.get(args.dtype), args.model_string, args.force,
-                args.chunk_mib, None if args.quiet else print)
+                args.chunk_mib, None if args.quiet else print, args.allow_global)
     except (CheckpointError, ConfigError, ConvertError) as e:
         print(f"convert_checkpoint: error: {e}", file=sys.stderr)
         return 1

@@ -263,17 +263,20 @@ _ALLOWED.update({
 
 
 class _RestrictedUnpickler(pickle.Unpickler):
-    def __init__(self, file, what, persistent):
+    def __init__(self, file, what, persistent, extra):
         super().__init__(file, encoding="utf-8")
         self._what = what
         self._persistent = persistent
+        self._extra = extra or {}
 
     def find_class(self, module, name):
         module = _MODULE_ALIASES.get(module, module)
-        target = _ALLOWED.get((module, name))
+        target = _ALLOWED.get((module, name)) or self._extra.get((module, name))
         if target is None:
             raise CheckpointError(f"{self._what} asks for the global '{module}.{name}', which a checkpoint does not "
-                                  "need; refusing to load it (only tensors, collections and config objects are allowed)")
+                                  "need; refusing to load it (only tensors, collections and config objects are allowed; "
+                                  f"if it only decorates the config, --allow-global {module}.{name} reads it as inert "
+                                  "data, calling nothing)")
         if isinstance(target, str):  # a storage class: a marker resolved by persistent_load
             return StorageType(target)
         return target
@@ -284,9 +287,9 @@ class _RestrictedUnpickler(pickle.Unpickler):
         return self._persistent(pid)
 
 
-def _unpickle(file, what, persistent=None):
+def _unpickle(file, what, persistent=None, extra=None):
     try:
-        return _RestrictedUnpickler(file, what, persistent).load()
+        return _RestrictedUnpickler(file, what, persistent, extra).load()
     except CheckpointError as e:
         if str(e).startswith(what.split(":")[0].split(" (")[0]):
             raise
@@ -492,24 +495,37 @@ class _ExactReader:
         return self._f.readinto(b)
 
 
-def open_checkpoint(path):
-    """Opens a torch.save file of either format; raises CheckpointError on anything else."""
+def inert_globals(names):
+    """{(module, name): inert stand-in} for user-allowed 'module.name' globals (read as data, never called)."""
+    extra = {}
+    for q in names or ():
+        module, _, name = q.rpartition(".")
+        if not module or not name:
+            raise CheckpointError(f"--allow-global {q!r}: expected MODULE.NAME, e.g. hydra.types.TargetConf")
+        extra[(module, name)] = _inert_class(q)
+    return extra
+
+
+def open_checkpoint(path, allow_globals=()):
+    """Opens a torch.save file of either format; raises CheckpointError on anything else. allow_globals: extra
+    'module.name' globals to read as inert stand-ins (their constructor is never called)."""
+    extra = inert_globals(allow_globals)
     try:
         with open(path, "rb") as f:
             head = f.read(4)
     except OSError as e:
         raise CheckpointError(f"cannot read {path}: {e.strerror}") from None
     if head[:2] == b"PK":
-        return _open_zip(path)
+        return _open_zip(path, extra)
     if head[:1] == b"\x80" and len(head) >= 2 and 2 <= head[1] <= 5:
-        return _open_legacy(path)
+        return _open_legacy(path, extra)
     if not head:
         raise CheckpointError(f"{path} is empty, expected a PyTorch checkpoint")
     raise CheckpointError(f"{path} is not a PyTorch checkpoint: expected a zip archive (torch.save) or a legacy "
                           f"pickle stream, the file starts with bytes {head.hex()}")
 
 
-def _open_zip(path):
+def _open_zip(path, extra=None):
     try:
         zf = zipfile.ZipFile(path)
     except zipfile.BadZipFile as e:
@@ -557,7 +573,7 @@ def _open_zip(path):
         return ref
 
     try:
-        obj = _unpickle(io.BytesIO(data), f"{path}:{pkls[0]}", persistent)
+        obj = _unpickle(io.BytesIO(data), f"{path}:{pkls[0]}", persistent, extra)
         for ref in storages.values():
             need = ref.numel * ref.itemsize
             have = source.size(ref.key)
@@ -570,7 +586,7 @@ def _open_zip(path):
     return Checkpoint(path, obj, source, info)
 
 
-def _open_legacy(path):
+def _open_legacy(path, extra=None):
     f = open(path, "rb")
     try:
         reader = _ExactReader(f)
@@ -606,7 +622,7 @@ def _open_legacy(path):
                 raise CheckpointError(f"{path}: legacy storage view {view!r} outside storage '{key}' ({numel} elements)")
             return StorageRef(key, stype, view_size, view_offset)
 
-        obj = _unpickle(reader, f"{path} (legacy object)", persistent)
+        obj = _unpickle(reader, f"{path} (legacy object)", persistent, extra)
         keys = _unpickle(reader, f"{path} (legacy storage list)")
         if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
             raise CheckpointError(f"{path}: legacy storage list is not a list of keys")

@@ -122,6 +122,28 @@ class BadInput(unittest.TestCase):
             f.write(b"\x80\x02cposix\nsystem\n" + self._cmd() + b"\x85R.")
         self.expect_failure(p, "'posix.system'")
 
+    def test_allow_global_reads_it_as_inert_data(self):
+        # args holding an object of an unknown class: refused by default, read as inert data with --allow-global,
+        # and its constructor is never called (here it would have run os.system)
+        obj = self.golden_obj()
+        data, _ = tw.dumps(obj)
+        self.assertTrue(data.endswith(b"u."))
+        cmd = f"touch {self.marker}".encode()
+        decoration = (b"X\x05\x00\x00\x00extracos\nsystem\nX" + struct.pack("<I", len(cmd)) + cmd + b"\x85R")
+        evil = data[:-2] + decoration + b"u."
+        p = self.forbidden_zip(evil, "decorated.pth")
+        with zipfile.ZipFile(p, "a") as z:  # the storages of the rebuilt golden object
+            for i, (_, _, _, raw) in enumerate(common.read_tensors(os.path.join(GOLDEN["linear"][1],
+                                                                                "weights.safetensors"))):
+                z.writestr(f"archive/data/{i}", raw)
+        line = self.expect_failure(p, "'os.system'", "--allow-global os.system")
+        self.assertIn("refusing", line)
+        out = self.path("ok")
+        r = common.run_converter(p, "--out", out, "--allow-global", "os.system", "--quiet")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertFalse(os.path.exists(self.marker), "an allowed global was called")
+        self.assertEqual(sorted(os.listdir(out)), ["config.json", "weights.safetensors"])
+
     def test_getattr_is_refused(self):
         evil = b"\x80\x02c__builtin__\ngetattr\n."
         self.expect_failure(self.forbidden_zip(evil), "'builtins.getattr'")
