@@ -150,6 +150,16 @@ class RepackedCheckpoints(unittest.TestCase):
             tw.write_zip(p, obj, compression=zipfile.ZIP_DEFLATED)
             GoldenCheckpoints.convert_and_compare(self, p, golden_dir, "--chunk-mib", "1")
 
+    def test_args_as_argparse_namespace(self):
+        import argparse
+        golden_dir = GOLDEN["linear"][1]
+        obj = {"model": repacked_state(golden_dir),
+               "args": argparse.Namespace(model=common.golden_constructor(golden_dir), lr=1e-4)}
+        with tempfile.TemporaryDirectory() as tmp:
+            p = os.path.join(tmp, "namespace.pth")
+            tw.write_zip(p, obj)
+            self._convert(p, golden_dir)
+
     def test_torch2_members_are_accepted(self):
         golden_dir = GOLDEN["linear"][1]
         obj = {"model": repacked_state(golden_dir), "args": {"model": common.golden_constructor(golden_dir)}}
