@@ -9,10 +9,13 @@ include(CheckLanguage)
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 
-check_language(CUDA)
+# AFG_ENABLE_CUDA defaults on when nvcc is found; the (slow) probe is skipped when the caller decided already.
 set(_afg_cuda_default OFF)
-if(CMAKE_CUDA_COMPILER)
-  set(_afg_cuda_default ON)
+if(NOT DEFINED AFG_ENABLE_CUDA)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    set(_afg_cuda_default ON)
+  endif()
 endif()
 
 option(AFG_BUILD_TESTS     "Build the afg tests"                      ${PROJECT_IS_TOP_LEVEL})
