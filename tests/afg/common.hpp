@@ -2,7 +2,9 @@
 #pragma once
 
 #include <afg/afg.hpp>
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <cstdint>
 #include <vector>
 
@@ -26,6 +28,13 @@ std::vector<T> noise_as(std::size_t n, std::uint64_t seed, double scale = 1.0) {
   std::vector<T> v(n);
   for (std::size_t i = 0; i < n; ++i) v[i] = T(d[i] * scale);
   return v;
+}
+
+/// |a − b| <= ulps·ε·max(|a|, |b|, tiny): for expressions the compiler may contract into FMAs differently.
+template <class T>
+bool near(T a, T b, double ulps = 4) {
+  const double m = std::max({std::abs(double(a)), std::abs(double(b)), 1e-30});
+  return std::abs(double(a) - double(b)) <= ulps * double(std::numeric_limits<T>::epsilon()) * m;
 }
 
 template <class T>

@@ -37,8 +37,8 @@ TEST_CASE_TEMPLATE("or = max, and = product, weighted = Σα²/Σα, explicit we
     const T x = T(ai[t]), y = T(ap[t]);
     CHECK(T(o[t]) == std::max(x, y));
     CHECK(T(a[t]) == T(ai5[t]) * T(ap5[t]));
-    CHECK(T(w[t]) == (x * x + y * y) / (x + y));
-    CHECK(T(we[t]) == (T(2) * x + T(1) * y) / T(3));
+    CHECK(afg_test::near(T(w[t]), (x * x + y * y) / (x + y)));  // FMA contraction may differ
+    CHECK(afg_test::near(T(we[t]), (T(2) * x + T(1) * y) / T(3)));
   }
   CHECK(o[0] == 1.0);  // bypass
   // duplicate frames: both members at σ(−τ)
@@ -59,7 +59,7 @@ TEST_CASE_TEMPLATE("nested fusions and the run-time form agree with the compile-
   const auto x = alphas<T>(nested, 6), y = alphas<T>(dyn, 6), ai = alphas<T>(img, 6), ap = alphas<T>(pose, 6);
   for (int t = 1; t < 6; ++t) {
     CHECK(x[t] == y[t]);
-    CHECK(T(x[t]) == T(ai[t]) * std::max(T(ap[t]), T(0.5)));
+    CHECK(T(x[t]) == T(ai[t]) * std::max(T(ap[t]), T(0.5)));  // a single product: exact
   }
   std::string s;
   nested.print(s);

@@ -31,12 +31,24 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
     sq += double(G[std::size_t(j)]) * double(G[std::size_t(j)]) * r;
     pt += double(G[std::size_t(j)]) * std::sqrt(r);
   }
+  std::vector<T> first;
   for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
     std::vector<T> S = S0;
     afg::CpuExecutor exec;
     exec.parallel_threshold = threshold;
     const auto norms = exec(afg::host_matrix(S.data(), N, d, stride), cmat(S_hat, N, d), G.data());
-    CHECK(S == want);  // same element code, so bitwise equal (padding columns untouched too)
+    bool close = true, exact_where_required = true;
+    for (afg::Index j = 0; j < N; ++j)
+      for (afg::Index c = 0; c < stride; ++c) {
+        const auto i = std::size_t(j * stride + c);
+        const T g = G[std::size_t(j)];
+        close &= afg_test::near(S[i], want[i]);
+        if (c >= d || g == T(0) || g == T(1)) exact_where_required &= S[i] == want[i];  // skip / copy / padding
+      }
+    CHECK(close);
+    CHECK(exact_where_required);
+    if (first.empty()) first = S;
+    CHECK(S == first);  // serial and threaded run the same row code: bitwise equal
     CHECK(norms.squared == doctest::Approx(sq).epsilon(1e-6));
     CHECK(norms.per_token_sum == doctest::Approx(pt).epsilon(1e-6));
   }
