@@ -38,9 +38,11 @@ void Network::dpt_head(const DptW& d, const float* const tokens[4], int gh, int 
   const int F = c.dpt.feature_dim, K = gh * gw;
   const int dims[4] = {c.enc_embed_dim, c.dec_embed_dim, c.dec_embed_dim, c.dec_embed_dim};
   if (rb.dpt_layers.size() < 8) rb.dpt_layers.resize(8);
-  auto rec = [&](const std::string& name, const float* p, int ch, int h, int w) {
+  auto rec = [&](const char* name, const float* p, int ch, int h, int w) {
     if (probe != nullptr) probe->record(pre + "." + name, p, {ch, h, w});
   };
+  const char* kAct[4] = {"act.0", "act.1", "act.2", "act.3"};
+  const char* kRn[4] = {"rn.0", "rn.1", "rn.2", "rn.3"};
   // 1. tokens -> [C, gh, gw] -> act_postprocess -> layer_rn
   int hs[4], ws[4];
   std::vector<float>& tmp = rb.map2;
@@ -68,10 +70,10 @@ void Network::dpt_head(const DptW& d, const float* const tokens[4], int gh, int 
       h = ho;
       w = wo;
     }
-    rec("act." + std::to_string(i), act, l, h, w);
+    rec(kAct[i], act, l, h, w);
     float* r = ensure(rb.dpt_layers[i], static_cast<std::size_t>(F) * h * w);
     be_.conv2d(act, h, w, d.layer_rn[i], 1, 1, r);
-    rec("rn." + std::to_string(i), r, F, h, w);
+    rec(kRn[i], r, F, h, w);
     hs[i] = h;
     ws[i] = w;
   }

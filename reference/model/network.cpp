@@ -23,8 +23,12 @@ void add_inplace(float* x, const float* y, std::size_t n) {
   for (std::ptrdiff_t i = 0; i < m; ++i) x[i] += y[i];
 }
 
-void rec(Probe* p, const std::string& name, const float* d, Shape s) {
-  if (p != nullptr) p->record(name, d, s);
+// Taps allocate nothing when no probe is attached (names stay in SSO buffers or literals; shapes are initializer lists).
+void rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> s) {
+  if (p != nullptr) p->record(name, d, Shape(s));
+}
+void rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> s) {
+  if (p != nullptr) p->record(name, d, Shape(s));
 }
 
 // Records a [n, heads*hd] head-interleaved matrix (row stride ld) as [heads, n, hd].
@@ -92,7 +96,7 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
   float* o = ensure(rb.o, static_cast<std::size_t>(K) * E);
   for (std::size_t i = 0; i < w_.enc_blocks.size(); ++i) {
     const EncBlockW& b = w_.enc_blocks[i];
-    const std::string pre = "enc." + std::to_string(i);
+    const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
     be_.layernorm(x, K, E, b.norm1, c.layernorm_eps, t, E);
     rec(probe, pre + ".norm1", t, {K, E});
     be_.linear(t, K, E, b.attn.qkv, qkv, 3 * E);
@@ -212,7 +216,7 @@ void Network::inquire(const float* g, const float* mem, RunBuffers& rb, float* p
     be_.layernorm(x, 1, P, b.norm3, eps, t, P);
     mlp(b.mlp, t, 1, P, rb, o);
     add_inplace(x, o, P);
-    rec(probe, "pose_ret.read." + std::to_string(i) + ".out", x, {1, P});
+    if (probe != nullptr) rec(probe, "pose_ret.read." + std::to_string(i) + ".out", x, {1, P});
   }
   std::memcpy(pose, x + D, sizeof(float) * D);
 }
@@ -251,7 +255,7 @@ void Network::update_memory(const float* mem, const float* g, const float* pose_
     be_.layernorm(x, M, P, b.norm3, eps, t, P);
     mlp(b.mlp, t, M, P, rb, o);
     add_inplace(x, o, mp);
-    rec(probe, "pose_ret.write." + std::to_string(i) + ".out", x, {M, P});
+    if (probe != nullptr) rec(probe, "pose_ret.write." + std::to_string(i) + ".out", x, {M, P});
   }
 }
 
@@ -281,12 +285,13 @@ void Network::decode(const float* state, const std::int64_t* state_pos, const fl
   const bool dpt = c.head_type == HeadType::Dpt;
   if (dpt && rb.hooks.size() < 2) rb.hooks.resize(2);
   for (int l = 0; l < c.dec_depth; ++l) {
-    const std::string ls = std::to_string(l);
+    const std::string ls = probe != nullptr ? std::to_string(l) : std::string();
     std::memcpy(st2, st, sizeof(float) * sd);
     decoder_block(w_.dec_blocks_state[l], st2, N, img, n, state_pos, rb.ipos.data(), rb, l, observer, probe,
-                  "dec_state." + ls);
+                  probe != nullptr ? "dec_state." + ls : std::string());
     std::memcpy(img2, img, sizeof(float) * nd);
-    decoder_block(w_.dec_blocks[l], img2, n, st, N, rb.ipos.data(), state_pos, rb, l, nullptr, probe, "dec_img." + ls);
+    decoder_block(w_.dec_blocks[l], img2, n, st, N, rb.ipos.data(), state_pos, rb, l, nullptr, probe,
+                  probe != nullptr ? "dec_img." + ls : std::string());
     std::swap(st, st2);
     std::swap(img, img2);
     if (dpt)
@@ -325,16 +330,17 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
   const std::size_t kd = static_cast<std::size_t>(K) * D;
   float* x = ensure(rb.cross, kd);
   std::memcpy(x, tokens, sizeof(float) * kd);
-  std::vector<float> silu(D), mod(2 * static_cast<std::size_t>(D));  // small, per call
+  float* silu = ensure(rb.silu, D);
+  float* mod = ensure(rb.mod, 2 * static_cast<std::size_t>(D));
   for (int j = 0; j < D; ++j) silu[j] = pose_out[j] * sigmoid(pose_out[j]);
   float* t = ensure(rb.t, kd);
   float* qkv = ensure(rb.qkv, 3 * kd);
   float* a = ensure(rb.a, kd);
   float* o = ensure(rb.o, kd);
   auto modln = [&](const ModNormW& mn, const std::string& pre) {
-    be_.linear(silu.data(), 1, D, mn.mod, mod.data(), 2 * D);
-    rec(probe, pre + ".shift", mod.data(), {D});
-    rec(probe, pre + ".scale", mod.data() + D, {D});
+    be_.linear(silu, 1, D, mn.mod, mod, 2 * D);
+    rec(probe, pre + ".shift", mod, {D});
+    rec(probe, pre + ".scale", mod + D, {D});
     be_.layernorm(x, K, D, mn.norm, eps, t, D);
     for (int i = 0; i < K; ++i)
       for (int j = 0; j < D; ++j) {
@@ -345,7 +351,7 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
   };
   for (std::size_t bi = 0; bi < w_.final_transform.size(); ++bi) {
     const ModBlockW& b = w_.final_transform[bi];
-    const std::string pre = "final_transform." + std::to_string(bi);
+    const std::string pre = probe != nullptr ? "final_transform." + std::to_string(bi) : std::string();
     const int H = b.attn.heads, hd = D / H;
     modln(b.norm1, pre + ".norm1");
     be_.linear(t, K, D, b.attn.qkv, qkv, 3 * D);
@@ -364,10 +370,10 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
 
   if (c.head_type == HeadType::Linear) {
     const int p = c.patch_size, pp = p * p;
-    auto shuffle = [&](const MlpW& m, const float* in, int ch, const std::string& name, std::vector<float>& mapbuf) {
+    auto shuffle = [&](const MlpW& m, const float* in, int ch, const char* name, std::vector<float>& mapbuf) {
       float* tok = ensure(rb.map4, static_cast<std::size_t>(K) * ch * pp);
       mlp(m, in, K, D, rb, tok);
-      rec(probe, "head." + name + ".out", tok, {K, ch * pp});
+      if (probe != nullptr) rec(probe, "head." + std::string(name) + ".out", tok, {K, ch * pp});
       float* map = ensure(mapbuf, static_cast<std::size_t>(ch) * HW);
       for (int gy = 0; gy < gh; ++gy)
         for (int gx = 0; gx < gw; ++gx) {

@@ -52,6 +52,7 @@ struct RunBuffers {
   std::vector<float> routing;                             // [D] mean over patches of decoder_embed(feat) (MeMix x̄)
   std::vector<std::vector<float>> hooks;                  // DPT inputs taken from the image stream
   std::vector<float> cross, map, map2, map3, map4;        // heads
+  std::vector<float> silu, mod;                           // final_transform modulation [D], [2D]
   std::vector<std::int64_t> ipos;                         // [(-1,-1); pos]
   std::vector<std::vector<float>> dpt_layers;             // DPT per-level maps
 };

@@ -81,8 +81,13 @@ TEST_CASE("session: constant memory over 2,000 frames (tiny random model)") {
   MESSAGE("peak RSS after frame 100: " << peak100 << " kB, after frame 2000: " << peak2000 << " kB (RSS " << rss100
                                        << " -> " << rss2000 << " kB)");
   REQUIRE(peak100 > 0);
+#if defined(__SANITIZE_ADDRESS__)
+  // AddressSanitizer keeps freed blocks in a quarantine that grows the RSS by design: the figures are reported only.
+  MESSAGE("ASan build: RSS comparison skipped");
+#else
   CHECK(std::fabs(double(peak2000 - peak100)) <= 0.01 * double(peak100));
   CHECK(std::fabs(double(rss2000 - rss100)) <= 0.01 * double(rss100));
+#endif
 }
 
 TEST_CASE("session: update=false reads the frame but writes neither state nor memory") {
