@@ -111,6 +111,26 @@ TEST_CASE("a corrupt image stops the run cleanly, keeping what was written") {
   CHECK(s["error"].get<std::string>().find("3.png") != std::string::npos);
 }
 
+TEST_CASE("SIGINT stops the run after the current frame with every file closed properly") {
+  TempDir dir;
+  const std::string o = dir.file("run");
+  if (std::system("command -v timeout > /dev/null 2>&1") != 0) return;  // coreutils' timeout sends the SIGINT
+  const std::string cmd = std::string("timeout --preserve-status -s INT 2 '") + AFG_CLI_PATH +
+                          "' run --random tiny --input synthetic:room,frames=1000000,size=64x48 --size 64 --out '" + o +
+                          "' > /dev/null 2> '" + dir.file("err.txt") + "'";
+  const int status = std::system(cmd.c_str());
+  REQUIRE(WIFEXITED(status));
+  CHECK(WEXITSTATUS(status) == 130);
+  CHECK(slurp(dir.file("err.txt")).find("interrupted after") != std::string::npos);
+  const auto s = json_file(o + "/summary.json");
+  CHECK(s["interrupted"] == true);
+  const std::size_t frames = s["frames"].get<std::size_t>();
+  CHECK(frames < 1000000);
+  CHECK(read_tum(o + "/trajectory.txt").size() == frames);
+  CHECK(read_kitti(o + "/poses_kitti.txt").size() == frames);
+  CHECK(read_ply(o + "/points.ply").size() <= frames * 64 * 48);
+}
+
 TEST_CASE("usage errors exit 2 and --help shows examples") {
   TempDir dir;
   CHECK(run_afg(dir, "run --random tiny --out x").code == 2);  // --input missing
