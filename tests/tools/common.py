@@ -36,6 +36,17 @@ def run_converter(*args):
     return subprocess.run([sys.executable, CONVERTER, *args], capture_output=True, text=True, timeout=300)
 
 
+def run_converter_in_process(*args):
+    """Calls the CLI's main() in this process (no interpreter start-up); same CompletedProcess-like result."""
+    import contextlib
+    import io
+    import convert_checkpoint
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = convert_checkpoint.main(list(args))
+    return subprocess.CompletedProcess([CONVERTER, *args], code, out.getvalue(), err.getvalue())
+
+
 def golden_constructor(folder):
     with open(os.path.join(folder, "config.json")) as f:
         return json.load(f)["source"]["constructor"]

@@ -26,11 +26,16 @@ class BadInput(unittest.TestCase):
     def path(self, name):
         return os.path.join(self.tmp, name)
 
+    # Most cases call the CLI's main() in-process (fast); the ones in SUBPROCESS run the script as a user would.
+    SUBPROCESS = {"test_not_a_zip", "test_forbidden_global_opcode", "test_truncated_storage",
+                  "test_corrupt_storage_leaves_no_partial_file", "test_missing_model_key"}
+
     def expect_failure(self, ckpt, *phrases, extra=(), precreate=False):
         out = self.path("out")
         if precreate:
             os.makedirs(out, exist_ok=True)
-        r = common.run_converter(ckpt, "--out", out, *extra)
+        run = common.run_converter if self._testMethodName in self.SUBPROCESS else common.run_converter_in_process
+        r = run(ckpt, "--out", out, *extra)
         self.assertEqual(r.returncode, 1, f"stdout={r.stdout!r} stderr={r.stderr!r}")
         lines = r.stderr.strip().splitlines()
         self.assertEqual(len(lines), 1, f"one-line message expected, got {r.stderr!r}")
