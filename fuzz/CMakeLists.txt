@@ -33,7 +33,9 @@ function(afg_fuzz_library name)
 endfunction()
 afg_fuzz_library(afg_fuzz_model ${AFG_ROOT}/reference/model/safetensors.cpp ${AFG_ROOT}/reference/model/config.cpp)
 afg_fuzz_library(afg_fuzz_eval ${AFG_ROOT}/reference/eval/image.cpp ${AFG_ROOT}/reference/eval/stb_impl.cpp
-                 ${AFG_ROOT}/reference/eval/trajectory.cpp ${AFG_ROOT}/reference/eval/ply.cpp)
+                 ${AFG_ROOT}/reference/eval/trajectory.cpp ${AFG_ROOT}/reference/eval/ply.cpp
+                 ${AFG_ROOT}/reference/eval/depth_io.cpp ${AFG_ROOT}/reference/eval/depth_metrics.cpp
+                 ${AFG_ROOT}/reference/eval/synthetic.cpp)
 set_source_files_properties(${AFG_ROOT}/reference/eval/stb_impl.cpp PROPERTIES COMPILE_OPTIONS "-w")
 
 function(afg_fuzz_target name lib)
@@ -48,6 +50,8 @@ afg_fuzz_target(fuzz_config afg_fuzz_model)
 afg_fuzz_target(fuzz_image afg_fuzz_eval)
 afg_fuzz_target(fuzz_trajectory afg_fuzz_eval)
 afg_fuzz_target(fuzz_ply afg_fuzz_eval)
+afg_fuzz_target(fuzz_depth afg_fuzz_eval)
+afg_fuzz_target(fuzz_synthetic afg_fuzz_eval)
 # The rule-spec parser is header-only.
 add_executable(fuzz_spec targets/fuzz_spec.cpp)
 target_include_directories(fuzz_spec PRIVATE ${AFG_ROOT}/include)

@@ -37,38 +37,6 @@ std::uint32_t le32(const std::uint8_t* p) {
   return std::uint32_t(p[0]) | std::uint32_t(p[1]) << 8 | std::uint32_t(p[2]) << 16 | std::uint32_t(p[3]) << 24;
 }
 
-// JPEG marker walk before stb sees the bytes: stb_image 2.27 (Debian's libstb) writes past its 256-entry Huffman
-// tables when a DHT segment declares more than 256 codes, so such a table is refused here.
-void check_jpeg_tables(const std::uint8_t* d, std::size_t n, const std::string& name) {
-  // Markers are found as stb finds them: bytes that are not 0xFF between segments are skipped, so are fill bytes.
-  std::size_t pos = 2;  // after SOI
-  while (pos + 4 <= n) {
-    if (d[pos] != 0xFF || d[pos + 1] == 0xFF) { ++pos; continue; }
-    const std::uint8_t m = d[pos + 1];
-    if (m == 0xD9 || m == 0x00) return;  // EOI, or a marker stb rejects
-    if (m == 0x01 || (m >= 0xD0 && m <= 0xD7)) { pos += 2; continue; }  // standalone markers
-    const std::size_t len = std::size_t(d[pos + 2]) << 8 | d[pos + 3];
-    if (len < 2) return;
-    // A segment running past the end is still parsed by stb (which reads zeros there): check what is present.
-    const std::size_t end = std::min(pos + 2 + len, n);
-    if (m == 0xC4) {  // DHT: one or more tables of (class/id, 16 counts, values)
-      for (std::size_t q = pos + 4; q < end;) {
-        std::size_t codes = 0;
-        for (std::size_t i = q + 1; i <= q + 16 && i < n; ++i) codes += d[i];
-        if (codes > 256)
-          throw FormatError("corrupt JPEG '" + name + "': Huffman table at byte " + std::to_string(q) + " declares " +
-                            std::to_string(codes) + " codes (at most 256)");
-        q += 17 + codes;
-      }
-    }
-    pos = end;
-    if (m == 0xDA) {  // SOS: skip the entropy-coded data up to the next marker that is not a stuffed 0 or RSTn
-      while (pos + 1 < n && !(d[pos] == 0xFF && d[pos + 1] != 0x00 && !(d[pos + 1] >= 0xD0 && d[pos + 1] <= 0xD7)))
-        ++pos;
-    }
-  }
-}
-
 // Truncation checks stb does not make (it pads missing data with zeros).
 void check_complete(const std::uint8_t* d, std::size_t n, const std::string& name) {
   if (n >= 8 && std::memcmp(d, "\x89PNG\r\n\x1a\n", 8) == 0) {
@@ -213,9 +181,9 @@ std::string lower(std::string s) {
 
 Image decode_image(const std::uint8_t* data, std::size_t size, const std::string& name) {
   if (size == 0) throw FormatError("empty image file '" + name + "'");
-  if (size >= 3 && data[0] == 0xFF && data[1] == 0xD8 && data[2] == 0xFF) check_jpeg_tables(data, size, name);
-  detail::DecodeInfo info;
   std::string why;
+  if (!detail::stb_precheck(data, size, why)) throw FormatError("corrupt image '" + name + "': " + why);
+  detail::DecodeInfo info;
   if (!detail::stb_info(data, size, info, why))
     throw FormatError("cannot decode image '" + name + "': " + why + " (expected PNG, JPEG or BMP)");
   if (info.width <= 0 || info.height <= 0 ||

@@ -22,9 +22,11 @@
 #define AFG_HARDENING_HAS_MODEL 1
 #endif
 #ifdef AFG_HARDENING_HAS_EVAL
+#include "eval/depth_io.hpp"
 #include "eval/error.hpp"
 #include "eval/image.hpp"
 #include "eval/ply.hpp"
+#include "eval/synthetic.hpp"
 #include "eval/trajectory.hpp"
 #endif
 
@@ -162,12 +164,54 @@ TEST_CASE("fuzz replay: images throw only afg::eval::Error") {
 }
 
 TEST_CASE("fuzz regression: JPEG Huffman table with more than 256 codes") {
-  // Found by fuzz_image: stb_image 2.27 wrote past its Huffman size table (UBSan: index 257 out of bounds).
-  const auto b = read_bytes(fs::path(AFG_HARDENING_DATA_DIR) / "image" / "dht_over_256_codes.jpg");
-  REQUIRE(!b.empty());
-  const std::string msg = message_of([&] { afg::eval::decode_image(b.data(), b.size(), "bad.jpg"); });
-  CHECK(msg.find("corrupt JPEG 'bad.jpg'") != std::string::npos);
-  CHECK(msg.find("Huffman") != std::string::npos);
+  // Found by fuzz_image: stb_image 2.27 wrote past its Huffman size table (UBSan: index 257 out of bounds), first
+  // with the table right after the frame header, then behind padding bytes that stb skips between segments, then
+  // in a file that starts with 0xFF fill bytes before SOI (which stb accepts).
+  for (const char* file : {"dht_over_256_codes.jpg", "dht_after_padding.jpg", "dht_after_leading_fill.jpg"}) {
+    INFO(file);
+    const auto b = read_bytes(fs::path(AFG_HARDENING_DATA_DIR) / "image" / file);
+    REQUIRE(!b.empty());
+    const std::string msg = message_of([&] { afg::eval::decode_image(b.data(), b.size(), "bad.jpg"); });
+    CHECK(msg.find("corrupt image 'bad.jpg'") != std::string::npos);
+    CHECK(msg.find("Huffman") != std::string::npos);
+  }
+}
+
+TEST_CASE("fuzz regression: PNG chunk longer than the file") {
+  // Found by fuzz_depth: an 80-byte 16-bit PNG whose IDAT declares 1.1 GB made stb allocate that much before
+  // reading (1 s per file under ASan, a libFuzzer timeout); both the image and the depth readers refuse it now.
+  const auto raw = read_bytes(fs::path(AFG_HARDENING_DATA_DIR) / "depth" / "png_idat_1gb.bin");
+  REQUIRE(raw.size() > 1);
+  const std::vector<std::uint8_t> png(raw.begin() + 1, raw.end());  // first byte: the fuzz target's reader choice
+  const std::string msg = message_of([&] { afg::eval::decode_image(png.data(), png.size(), "big.png"); });
+  CHECK(msg.find("corrupt image 'big.png'") != std::string::npos);
+  CHECK(msg.find("chunk 'IDAT'") != std::string::npos);
+  ScratchFile scratch(".png");
+  const std::string path = scratch.write(png.data(), png.size()).string();
+  const std::string dmsg = message_of([&] { afg::eval::read_depth_png16(path); });
+  CHECK(dmsg.find(path) != std::string::npos);
+  CHECK(dmsg.find("chunk 'IDAT'") != std::string::npos);
+}
+
+TEST_CASE("fuzz replay: depth readers (.npy, 16-bit PNG) throw only afg::eval::Error") {
+  ScratchFile npy(".npy"), png(".png");
+  const int n = replay<afg::eval::Error>("depth", [&](const std::vector<std::uint8_t>& b) {
+    if (b.empty()) return;
+    const bool is_npy = b[0] % 2 == 0;
+    const auto& p = (is_npy ? npy : png).write(b.data() + 1, b.size() - 1).string();
+    const auto d = is_npy ? afg::eval::read_npy(p) : afg::eval::read_depth_png16(p);
+    CHECK(d.data.size() == static_cast<std::size_t>(d.width) * d.height);
+  });
+  CHECK(n >= 4);
+}
+
+TEST_CASE("fuzz replay: synthetic scene specs throw only afg::eval::Error and round-trip") {
+  const int n = replay<afg::eval::Error>("synthetic", [](const std::vector<std::uint8_t>& b) {
+    const std::string spec = "synthetic:" + std::string(b.begin(), b.end());
+    const std::string canonical = afg::eval::to_string(afg::eval::parse_synthetic_spec(spec));
+    CHECK(afg::eval::to_string(afg::eval::parse_synthetic_spec(canonical)) == canonical);
+  });
+  CHECK(n >= 4);
 }
 
 TEST_CASE("fuzz replay: TUM / KITTI / rgb.txt readers throw only afg::eval::Error") {
