@@ -6,3 +6,13 @@ foreach(t ${_afg_ref_tests})
   target_compile_definitions(afg_ref_${t} PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
   add_test(NAME reference.${t} COMMAND afg_ref_${t})
 endforeach()
+
+# The command-line tool end to end (needs the afg executable of reference/cli).
+if(TARGET afg_cli)
+  add_executable(afg_ref_test_cli test_cli.cpp)
+  target_link_libraries(afg_ref_test_cli PRIVATE afg::reference afg_doctest_main afg_project_flags)
+  target_compile_definitions(afg_ref_test_cli PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
+  add_dependencies(afg_ref_test_cli afg_cli)
+  add_test(NAME reference.test_cli COMMAND afg_ref_test_cli WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+  set_tests_properties(reference.test_cli PROPERTIES ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
+endif()
