@@ -19,5 +19,5 @@ if(AFG_BUILD_TESTS)
 endif()
 # GCC 12 reports false -Wmaybe-uninitialized positives inside Eigen's AVX-512 kernels.
 if(TARGET afg_example_02_eigen_recurrent AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  target_compile_options(afg_example_02_eigen_recurrent PRIVATE -Wno-maybe-uninitialized)
+  target_compile_options(afg_example_02_eigen_recurrent PRIVATE -Wno-maybe-uninitialized -Wno-uninitialized)
 endif()

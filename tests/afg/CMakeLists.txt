@@ -31,7 +31,7 @@ if(TARGET afg::eigen)
   add_test(NAME afg_tensor_eigen_test COMMAND afg_tensor_eigen_test)
 endif()
 if(TARGET afg_tensor_eigen_test AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  target_compile_options(afg_tensor_eigen_test PRIVATE -Wno-maybe-uninitialized)
+  target_compile_options(afg_tensor_eigen_test PRIVATE -Wno-maybe-uninitialized -Wno-uninitialized)
 endif()
 
 # The CUDA executor (AFG_ENABLE_CUDA): compared with the CPU executor; skipped (exit 77) without a device.
