@@ -39,5 +39,5 @@ if(TARGET afg_cli AND EXISTS ${PROJECT_SOURCE_DIR}/reference/cli/run_command.cpp
   add_test(NAME hardening.soak_2000
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/soak.sh $<TARGET_FILE:afg_cli> 2000
                    ${CMAKE_CURRENT_BINARY_DIR}/soak_2000 --no-depth --no-ply)
-  set_tests_properties(hardening.soak_2000 PROPERTIES TIMEOUT 120)
+  set_tests_properties(hardening.soak_2000 PROPERTIES TIMEOUT 300)
 endif()

@@ -10,6 +10,8 @@ shift 3
 rm -rf "$out"
 mkdir -p "$out"
 run="$out/run"
+# Under AddressSanitizer, freed blocks sit in a quarantine (256 MiB by default) that would read as growth here.
+export ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}quarantine_size_mb=2"
 start=$(date +%s%N)
 "$afg" run --random tiny --seed 1 --input "synthetic:room,frames=$frames,static=$((frames / 2)):$((frames / 2 + frames / 10)),size=64x48,seed=1" \
   --size 64 --rule afg-pose --quiet --out "$run" "$@" >"$out/stdout" 2>"$out/stderr" &
@@ -32,12 +34,14 @@ lines=$(grep -vc '^#' "$run/trajectory.txt")
 [ "$lines" -eq "$frames" ] || fail "trajectory.txt has $lines poses, expected $frames"
 awk '!/^#/ { if (NF != 8) exit 1; for (i = 1; i <= 8; ++i) if ($i !~ /^-?[0-9.]+(e[-+]?[0-9]+)?$/) exit 1 }' \
   "$run/trajectory.txt" || fail "trajectory.txt has a malformed or non-finite line"
-# RSS once a tenth of the frames is done vs the last sample.
+# RSS once a tenth of the frames is done vs the last sample while frames were still streaming (the end of the run,
+# which writes gates.svg and summary.json from the per-frame records, is reported separately).
 awk -F, -v f="$frames" -v el="$elapsed_ms" '
-  NR > 1 { if (!early && $2 >= f / 10) early = $3; last = $3; if ($4 > hwm) hwm = $4; n++ }
+  NR > 1 { if (!early && $2 >= f / 10) early = $3; if ($2 < f) { last = $3; at = $2 } final = $3; if ($4 > hwm) hwm = $4; n++ }
   END {
     if (!early) { print "soak: too few samples to compare (run too short)"; exit 0 }
-    printf "soak: %d frames in %.1f s (%.0f frames/s), %d samples, RSS at 10%%: %.1f MiB, at end: %.1f MiB, peak (VmHWM): %.1f MiB\n",
-           f, el / 1000, f * 1000 / el, n, early / 1024, last / 1024, hwm / 1024
-    if (last > early * 1.02 + 4096) { print "soak FAIL: resident memory grew" > "/dev/stderr"; exit 1 }
+    printf "soak: %d frames in %.1f s (%.0f frames/s), %d samples; RSS at frame >= %d: %.1f MiB, at frame %d: %.1f MiB, " \
+           "last sample: %.1f MiB, peak (VmHWM): %.1f MiB\n",
+           f, el / 1000, f * 1000 / el, n, f / 10, early / 1024, at, last / 1024, final / 1024, hwm / 1024
+    if (last > early * 1.02 + 4096) { print "soak FAIL: resident memory grew while streaming" > "/dev/stderr"; exit 1 }
   }' "$out/rss.csv"
