@@ -86,7 +86,12 @@ void BM_Gemm(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(BM_Gemm)->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Gemm)
+    ->Args({768, 768, 768})
+    ->Args({768, 1024, 3072})
+    ->Args({769, 768, 3072})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 
