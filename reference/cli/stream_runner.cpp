@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <csignal>
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -46,10 +47,23 @@ class LineFile {
     out_.flush();
     if (!out_) throw ev::IoError("could not write '" + path_ + "' (disk full or not writable?)");
   }
+  // The lines so far belong to complete frames.
+  void commit() {
+    if (out_.is_open()) committed_ = static_cast<std::uintmax_t>(out_.tellp());
+  }
+  // After a failure: drop what was written since the last commit (a partial line, or the lines of a frame that did
+  // not complete), so every file holds the same frames and ends with a whole line.
+  void rollback() {
+    if (!out_.is_open()) return;
+    out_.close();
+    std::error_code ec;
+    fs::resize_file(path_, committed_, ec);
+  }
 
  private:
   std::string path_;
   std::ofstream out_;
+  std::uintmax_t committed_ = 0;
 };
 
 std::string fmt(const char* f, double a) {
@@ -123,6 +137,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     traj.line("# timestamp tx ty tz qx qy qz qw");
     focal.line("# frame focal_px");
     gates.line("frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass");
+    for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->commit();
   }
   void (*previous)(int) = SIG_DFL;
   if (cfg.install_sigint) {
@@ -210,6 +225,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
         }
       }
       res.frames.push_back(std::move(rec));
+      for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->commit();
       if (cfg.progress) {
         const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double fps = res.frames.size() / std::max(s, 1e-9);
@@ -223,6 +239,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     res.error = e.what();
     for (char& c : res.error)
       if (c == '\n') c = ' ';
+    for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->rollback();
   }
   if (cfg.progress) std::fprintf(stderr, "\n");
   res.interrupted = cfg.install_sigint && g_interrupted;
@@ -238,8 +255,19 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       est.push_back(f.pose);
       if (f.gt) gt_all.push_back(*f.gt), gt_m.push_back(*f.gt), est_m.push_back(f.pose);
     }
-    if (!gt_all.empty()) ev::write_tum((o / "groundtruth.txt").string(), gt_all);
-    if (cfg.write_ply) ev::write_ply((o / "points.ply").string(), cloud.cloud());
+    // Each file on its own: one that cannot be written completely is removed (never left cut) and the error is
+    // recorded; the others, summary.json last, are still written.
+    auto attempt = [&res](const fs::path& path, const auto& write) {
+      try {
+        write(path.string());
+      } catch (const std::exception& e) {
+        if (res.error.empty()) res.error = e.what();
+        std::error_code ec;
+        fs::remove(path, ec);
+      }
+    };
+    if (!gt_all.empty()) attempt(o / "groundtruth.txt", [&](const std::string& p) { ev::write_tum(p, gt_all); });
+    if (cfg.write_ply) attempt(o / "points.ply", [&](const std::string& p) { ev::write_ply(p, cloud.cloud()); });
     if (cfg.write_svg) {
       ev::GateTrace t;
       t.rule = cfg.rule;
@@ -249,7 +277,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
         t.beta_std.push_back(f.beta_std);
         t.update_norm.push_back(f.update_norm);
       }
-      ev::write_text_file((o / "gates.svg").string(), ev::gates_svg(t));
+      attempt(o / "gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(t)); });
     }
     nlohmann::ordered_json j;
     j["rule"] = cfg.rule;
@@ -276,7 +304,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     if (cfg.write_ply) j["points"] = cloud.size();
     j["interrupted"] = res.interrupted;
     j["error"] = res.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(res.error);
-    ev::write_text_file((o / "summary.json").string(), j.dump(2) + "\n");
+    attempt(o / "summary.json", [&](const std::string& p) { ev::write_text_file(p, j.dump(2) + "\n"); });
   } catch (const std::exception& e) {
     if (res.error.empty()) res.error = e.what();
   }
