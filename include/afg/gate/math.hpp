@@ -5,7 +5,10 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <string>
+#include <type_traits>
 
 #include "afg/tensor/view.hpp"
 
@@ -57,13 +60,28 @@ inline bool all_finite(const VectorView<T>& v) {
     if (!std::isfinite(v[i])) return false;
   return true;
 }
+/// True when a row of n values holds NaN/Inf (min over (exponent bits XOR all-ones): 0 iff one is non-finite).
+template <class T>
+inline bool row_has_non_finite(const T* r, Index n) noexcept {
+  using U = std::conditional_t<std::is_same_v<T, float>, std::uint32_t, std::uint64_t>;
+  constexpr U kExp = std::is_same_v<T, float> ? U(0x7f800000u) : U(0x7ff0000000000000ull);
+  U acc = ~U(0);
+  for (Index j = 0; j < n; ++j) {
+    U u;
+    std::memcpy(&u, r + j, sizeof u);
+    const U e = (u & kExp) ^ kExp;
+    acc = e < acc ? e : acc;
+  }
+  return acc == 0;
+}
+
 /// Index of the first non-finite element in row-major order, or -1.
 template <class T>
 inline Index first_non_finite(const MatrixView<T>& m) {
+  using V = std::remove_cv_t<T>;
   for (Index i = 0; i < m.rows(); ++i) {
     const T* r = m.row(i);
-    bool ok = true;
-    for (Index j = 0; j < m.cols(); ++j) ok &= bool(std::isfinite(r[j]));
+    const bool ok = !row_has_non_finite<V>(r, m.cols());
     if (!ok)
       for (Index j = 0; j < m.cols(); ++j)
         if (!std::isfinite(r[j])) return i * m.cols() + j;
