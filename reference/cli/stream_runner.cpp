@@ -28,6 +28,9 @@ namespace {
 namespace ev = afg::eval;
 namespace fs = std::filesystem;
 
+// The rule's name in the outputs: the spec as typed, or the custom rule's canonical spec.
+std::string rule_name(const RunConfig& cfg) { return cfg.custom_rule ? cfg.custom_rule->spec() : cfg.rule; }
+
 volatile std::sig_atomic_t g_interrupted = 0;
 extern "C" void on_sigint(int) { g_interrupted = 1; }
 
@@ -150,7 +153,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
   try {
     afg::ref::SessionOptions so;
     so.reset_interval = cfg.reset_interval;
-    afg::ref::Session session(model, cfg.rule, so);
+    afg::ref::Session session(model, cfg.custom_rule ? *cfg.custom_rule : afg::make_rule<float>(cfg.rule), so);
     ev::PreprocessOptions po;
     po.size = cfg.size;
     while (!(cfg.install_sigint && g_interrupted)) {
@@ -270,7 +273,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     if (cfg.write_ply) attempt(o / "points.ply", [&](const std::string& p) { ev::write_ply(p, cloud.cloud()); });
     if (cfg.write_svg) {
       ev::GateTrace t;
-      t.rule = cfg.rule;
+      t.rule = rule_name(cfg);
       for (const FrameRecord& f : res.frames) {
         t.alpha.push_back(f.alpha);
         t.beta_mean.push_back(f.beta_mean);
@@ -280,7 +283,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       attempt(o / "gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(t)); });
     }
     nlohmann::ordered_json j;
-    j["rule"] = cfg.rule;
+    j["rule"] = rule_name(cfg);
     j["model"] = cfg.model_label;
     j["input"] = source.describe();
     j["frames"] = res.frames.size();

@@ -24,6 +24,8 @@
 #include <string>
 #include <vector>
 
+#include <afg/afg.hpp>
+
 #include "eval/frame_source.hpp"
 #include "eval/trajectory.hpp"
 
@@ -35,6 +37,7 @@ namespace afg::cli {
 
 struct RunConfig {
   std::string rule = "ttt3r";
+  std::optional<afg::AnyRule<float>> custom_rule;  // when set, this rule runs instead of `rule` (outputs name its spec())
   std::string model_label;   // for summary.json
   std::string out;           // output folder ("" = write nothing)
   int size = 512;            // model long side (224: CUT3R's square crop rule)
