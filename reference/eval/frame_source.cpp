@@ -119,20 +119,14 @@ class CopiesSource final : public FrameSource {
 };
 
 std::vector<double> read_times(const std::string& path) {
-  auto in = detail::open_text(path);
   std::vector<double> t;
-  std::string line;
-  std::size_t line_no = 0;
-  while (std::getline(in, line)) {
-    ++line_no;
-    const char c = detail::first_non_blank(line);
-    if (c == '\0' || c == '#') continue;
+  detail::for_each_data_line(path, [&](const std::string& line, std::size_t line_no) {
     const auto f = detail::split_fields(line);
     double v = 0;
     if (f.size() != 1 || !detail::parse_double(f[0], v))
       throw FormatError(path + ":" + std::to_string(line_no) + ": expected one timestamp per line, got " + detail::quote_line(line));
     t.push_back(v);
-  }
+  });
   return t;
 }
 

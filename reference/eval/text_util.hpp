@@ -66,6 +66,22 @@ inline std::ifstream open_text(const std::string& path) {
   return in;
 }
 
+// Calls fn(line, line_no) for every line of a text file that is neither blank nor a '#' comment (line_no is 1-based);
+// a file that cannot be opened or read throws IoError naming it.
+template <class Fn>
+void for_each_data_line(const std::string& path, Fn&& fn) {
+  auto in = open_text(path);
+  std::string line;
+  std::size_t line_no = 0;
+  while (std::getline(in, line)) {
+    ++line_no;
+    const char c = first_non_blank(line);
+    if (c == '\0' || c == '#') continue;
+    fn(line, line_no);
+  }
+  if (in.bad()) throw IoError("read error in '" + path + "'");
+}
+
 // Shortens a line for quoting in an error message.
 inline std::string quote_line(const std::string& line) {
   std::string s = line.size() > 80 ? line.substr(0, 77) + "..." : line;

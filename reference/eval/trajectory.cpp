@@ -67,14 +67,8 @@ TrajectoryFormat parse_trajectory_format(const std::string& name) {
 }
 
 Trajectory read_tum(const std::string& path) {
-  auto in = detail::open_text(path);
   Trajectory out;
-  std::string line;
-  std::size_t line_no = 0;
-  while (std::getline(in, line)) {
-    ++line_no;
-    const char c = detail::first_non_blank(line);
-    if (c == '\0' || c == '#') continue;
+  detail::for_each_data_line(path, [&](const std::string& line, std::size_t line_no) {
     const auto f = detail::split_fields(line);
     if (f.size() != 8) line_error(path, line_no, "8 fields 'timestamp tx ty tz qx qy qz qw' (" + std::to_string(f.size()) + " found)", line);
     double v[8];
@@ -88,20 +82,13 @@ Trajectory read_tum(const std::string& path) {
     p.translation = Eigen::Vector3d(v[1], v[2], v[3]);
     p.rotation = q.normalized().toRotationMatrix();
     out.push_back(p);
-  }
-  if (in.bad()) throw IoError("read error in '" + path + "'");
+  });
   return out;
 }
 
 Trajectory read_kitti(const std::string& path) {
-  auto in = detail::open_text(path);
   Trajectory out;
-  std::string line;
-  std::size_t line_no = 0;
-  while (std::getline(in, line)) {
-    ++line_no;
-    const char c = detail::first_non_blank(line);
-    if (c == '\0' || c == '#') continue;
+  detail::for_each_data_line(path, [&](const std::string& line, std::size_t line_no) {
     const auto f = detail::split_fields(line);
     if (f.size() != 12) line_error(path, line_no, "12 numbers (a row-major 3x4 pose; " + std::to_string(f.size()) + " found)", line);
     Eigen::Matrix<double, 3, 4> m;
@@ -116,8 +103,7 @@ Trajectory read_kitti(const std::string& path) {
       line_error(path, line_no, "a rotation block (orthonormal, det +1)", line);
     p.translation = m.col(3);
     out.push_back(p);
-  }
-  if (in.bad()) throw IoError("read error in '" + path + "'");
+  });
   return out;
 }
 
@@ -163,14 +149,8 @@ void write_trajectory(const std::string& path, const Trajectory& trajectory, Tra
 }
 
 std::vector<ListEntry> read_tum_list(const std::string& path) {
-  auto in = detail::open_text(path);
   std::vector<ListEntry> out;
-  std::string line;
-  std::size_t line_no = 0;
-  while (std::getline(in, line)) {
-    ++line_no;
-    const char c = detail::first_non_blank(line);
-    if (c == '\0' || c == '#') continue;
+  detail::for_each_data_line(path, [&](const std::string& line, std::size_t line_no) {
     // Only space/tab separate here: file names may contain commas.
     std::vector<std::string> f;
     {
@@ -189,8 +169,7 @@ std::vector<ListEntry> read_tum_list(const std::string& path) {
     if (!parse_double(f[0], e.timestamp)) line_error(path, line_no, "a finite timestamp ('" + f[0] + "')", line);
     e.file = f[1];
     out.push_back(std::move(e));
-  }
-  if (in.bad()) throw IoError("read error in '" + path + "'");
+  });
   return out;
 }
 
