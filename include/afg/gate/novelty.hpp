@@ -19,6 +19,25 @@
 #include "afg/gate/text.hpp"
 
 namespace afg {
+namespace detail {
+
+/// α = clamp(σ((n − τ)/T), α_min, 1) in T; the clamp is std::max(α_min, std::min(a, 1)) written out, so that
+/// the device kernels (afg/gate/cuda.cuh) share the formula.
+template <class T>
+AFG_HOST_DEVICE inline T novelty_alpha(T n, T tau, T temperature, T floor) {
+  const T a = sigmoid<T>((n - tau) / temperature);
+  const T upper = T(1) < a ? T(1) : a;
+  return floor < upper ? upper : floor;
+}
+
+/// One term of the l2 novelty, (f/‖f‖ − p/‖p‖)², each quotient rounded to T, in double.
+template <class T>
+AFG_HOST_DEVICE inline double unit_difference_squared(T f, T nf, T p, T np) {
+  const double e = double(T(f / nf)) - double(T(p / np));
+  return e * e;
+}
+
+}  // namespace detail
 
 enum class FeatureSource { image, pose };
 enum class NoveltyNorm { raw, l2, relative };
@@ -82,10 +101,7 @@ class NoveltyGate {
       case NoveltyNorm::l2: {
         const T nf = T(detail::norm2(f)), np = T(detail::norm2(prev));
         double s = 0;
-        for (Index i = 0; i < f.size(); ++i) {
-          const double e = double(T(f[i] / nf)) - double(T(prev[i] / np));
-          s += e * e;
-        }
+        for (Index i = 0; i < f.size(); ++i) s += detail::unit_difference_squared(f[i], nf, prev[i], np);
         return T(std::sqrt(s));
       }
     }
@@ -94,8 +110,7 @@ class NoveltyGate {
 
   /// α_t from the novelty n (one source of truth for the formula).
   T alpha_of(T n) const noexcept {
-    const T a = detail::sigmoid<T>((n - T(p_.tau)) / T(p_.temperature));
-    return std::max(T(p_.floor), std::min(a, T(1)));
+    return detail::novelty_alpha(n, T(p_.tau), T(p_.temperature), T(p_.floor));
   }
 
   T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {

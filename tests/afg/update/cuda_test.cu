@@ -1,6 +1,7 @@
 // Test of afg/update/cuda.cuh: the CUDA executor against the CPU executor on the same inputs (within one
 // rounding: nvcc contracts into FMA), strided views, g = 0 rows untouched bitwise, g = 1 rows equal to Ŝ bitwise,
-// bad shapes reported as Status. Exits 77 (ctest: skipped) when no CUDA device is present.
+// bad shapes reported as Status; the scalar path (d = 333, row stride 340) and the 16-byte vector path (d = 768,
+// contiguous). Exits 77 (ctest: skipped) when no CUDA device is present.
 #include <afg/update/cpu.hpp>
 #include <afg/update/cuda.cuh>
 
@@ -18,8 +19,7 @@ void check(bool ok, const char* what) {
 }
 
 template <class T>
-void run() {
-  const afg::Index N = 300, d = 333, stride = 340;
+void run(afg::Index N, afg::Index d, afg::Index stride) {
   std::vector<T> S(std::size_t(N * stride)), S_hat(std::size_t(N * d)), G(static_cast<std::size_t>(N));
   for (std::size_t i = 0; i < S.size(); ++i) S[i] = T(std::sin(0.37 * double(i)));
   for (std::size_t i = 0; i < S_hat.size(); ++i) S_hat[i] = T(std::cos(0.11 * double(i)));
@@ -71,8 +71,10 @@ int main() {
     std::printf("no CUDA device: skipped\n");
     return 77;
   }
-  run<float>();
-  run<double>();
+  run<float>(300, 333, 340);
+  run<double>(300, 333, 340);
+  run<float>(300, 768, 768);
+  run<double>(300, 768, 768);
   std::printf("%s\n", failures ? "cuda executor: FAILED" : "cuda executor: ok");
   return failures ? 1 : 0;
 }
