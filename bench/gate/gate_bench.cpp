@@ -6,8 +6,10 @@
 //                                  a += s·(b − a) over the same arrays (>= 0.95 is the target at N = d = 768)
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
 //   BM_RuleUpdate/<spec>           a whole rule.update() at 768 x 768 (checks included / check_finite off)
-//   BM_Beta/<streamed|cached>      β for L=12, H=16, N=768, K=577, dh=48: the mean-key form (timed) against the
-//                                  logits form (Eigen GEMM q·kᵀ then observe_logits), counter speedup
+//   BM_Beta/<streamed|cached>_<head|layer>_<n>T  β for L=12, H=16, N=768, K=577, dh=48: the mean-key form (timed;
+//                                  per head through observe_attention, or per layer through observe_attention_layer
+//                                  on n threads) against the logits form (Eigen GEMM q·kᵀ on n threads, then
+//                                  observe_logits), counter speedup
 //   BM_Alpha/<spec>                the α gate on g [1024] and p [768]
 #include <afg/afg.hpp>
 #include <afg/tensor/eigen.hpp>
@@ -171,7 +173,7 @@ void BM_RuleUpdate(benchmark::State& state, const char* spec, bool check_finite)
 
 /// β of one frame, L=12 H=16 N=768 K=577 dh=48. streamed: every (l, h) has its own q, k (49 MB, from memory);
 /// cached: every layer reuses one layer's q, k (4.1 MB, in cache, as inside a model right after the projections).
-void BM_Beta(benchmark::State& state, bool cached, bool layer_form) {
+void BM_Beta(benchmark::State& state, bool cached, bool layer_form, int threads) {
   const afg::Index L = 12, H = 16, N = 768, K = 577, dh = 48;
   const afg::Index layers_stored = cached ? 1 : L;
   std::vector<std::vector<float>> q, k;  // per layer, fused heads [N x H*dh], [K x H*dh]
@@ -189,9 +191,8 @@ void BM_Beta(benchmark::State& state, bool cached, bool layer_form) {
   shape.patches = K - 1;
   auto a = rule.make_state(shape), b = rule.make_state(shape);
   RowMat logits(N, K);
-  afg::CpuExecutor one;
-  one.threads = 1;
-  const int threads = layer_form ? 0 : 1;
+  afg::CpuExecutor exec;
+  exec.threads = threads;
   double t_mean = 0, t_logits = 0;
   std::int64_t n = 0;
   for (auto _ : state) {
@@ -202,7 +203,7 @@ void BM_Beta(benchmark::State& state, bool cached, bool layer_form) {
       const auto& kl = k[std::size_t(cached ? 0 : l)];
       const auto qv = afg::host_matrix(ql.data(), N, H * dh), kv = afg::host_matrix(kl.data(), K, H * dh);
       if (layer_form) {
-        rule.observe_attention_layer(a, l, qv, kv);
+        rule.observe_attention_layer(a, l, qv, kv, exec);
       } else {
         for (afg::Index h = 0; h < H; ++h)
           rule.observe_attention(a, l, h, qv.middle_cols(h * dh, dh), kv.middle_cols(h * dh, dh));
@@ -212,7 +213,7 @@ void BM_Beta(benchmark::State& state, bool cached, bool layer_form) {
     const auto t1 = Clock::now();
     // the logits form: materialise every N x K logit (Eigen GEMM, same thread count), then average
 #if AFG_HAS_OPENMP
-    Eigen::setNbThreads(threads == 1 ? 1 : omp_get_max_threads());
+    Eigen::setNbThreads(threads);
 #endif
     rule.begin_frame(b);
     for (afg::Index l = 0; l < L; ++l) {
@@ -278,10 +279,12 @@ BENCHMARK_CAPTURE(BM_RuleUpdate, afg_pose, "afg-pose", true);
 BENCHMARK_CAPTURE(BM_RuleUpdate, and_img_pose, "and(img,pose)", true);
 BENCHMARK_CAPTURE(BM_RuleUpdate, memix, "memix", true);
 BENCHMARK_CAPTURE(BM_RuleUpdate, ttt3r_memix, "ttt3r+memix", true);
-BENCHMARK_CAPTURE(BM_Beta, streamed_1T, false, false)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(BM_Beta, cached_1T, true, false)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(BM_Beta, streamed_layer_omp, false, true)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
-BENCHMARK_CAPTURE(BM_Beta, cached_layer_omp, true, true)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, streamed_head_1T, false, false, 1)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, cached_head_1T, true, false, 1)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, streamed_layer_1T, false, true, 1)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, cached_layer_1T, true, true, 1)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, streamed_layer_2T, false, true, 2)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
+BENCHMARK_CAPTURE(BM_Beta, cached_layer_2T, true, true, 2)->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
 BENCHMARK_CAPTURE(BM_Alpha, afg_img, "alpha-only:img");
 BENCHMARK_CAPTURE(BM_Alpha, afg_pose, "alpha-only:pose");
 BENCHMARK_CAPTURE(BM_Alpha, and_img_pose, "alpha-only:and(img,pose)");

@@ -169,7 +169,7 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   rec_heads(probe, pre + ".cross_q_rope", q, n, C, H, hd);
   rec_heads(probe, pre + ".cross_k_rope", k, m, C, H, hd);
   if (observer != nullptr)
-    for (int h = 0; h < H; ++h) observer->observe(layer, h, q + h * hd, C, n, k + h * hd, C, m, hd);
+    observer->observe_layer(layer, q, C, n, k, C, m, H, hd);
   be_.attention(q, C, k, C, v, C, n, m, H, hd, a, C);
   be_.linear(a, n, C, b.cross.proj, o, C);
   rec(probe, pre + ".cross_out", o, {n, C});

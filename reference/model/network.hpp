@@ -28,11 +28,14 @@ class Probe {
   virtual void record(const std::string& name, const float* data, const std::vector<std::int64_t>& shape) = 0;
 };
 
-// Receives the state stream's cross-attention q (N x hd, after RoPE) and k ((1+P) x hd, pose key first, after RoPE).
+// Receives the state stream's cross-attention q and k of each decoder layer, after RoPE, all heads fused.
 class AttentionObserver {
  public:
   virtual ~AttentionObserver() = default;
-  virtual void observe(int layer, int head, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int hd) = 0;
+  /// All heads of one decoder layer: q [nq x heads*hd] (row stride ldq), k [nk x heads*hd] (row stride ldk, pose
+  /// key first); head h is columns h*hd .. (h+1)*hd.
+  virtual void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
+                             int hd) = 0;
 };
 
 // Per-pixel outputs, channel-last as the golden traces store them.

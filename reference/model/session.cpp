@@ -71,9 +71,10 @@ std::shared_ptr<const Model> Model::random(const std::string& preset, std::uint6
 class Session::Observer : public AttentionObserver {
  public:
   Observer(const afg::AnyRule<float>& rule, afg::GateState<float>& st) : rule_(rule), st_(st) {}
-  void observe(int layer, int head, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int hd) override {
-    rule_.observe_attention(st_, layer, head, afg::MatrixView<const float>(q, nq, hd, ldq),
-                            afg::MatrixView<const float>(k, nk, hd, ldk));
+  void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
+                     int hd) override {
+    rule_.observe_attention_layer(st_, layer, afg::MatrixView<const float>(q, nq, heads * hd, ldq),
+                                  afg::MatrixView<const float>(k, nk, heads * hd, ldk));
   }
 
  private:

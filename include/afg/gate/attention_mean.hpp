@@ -8,21 +8,32 @@
 // to rounding. NaN/Inf in q or k always reach k̄ or ⟨q_j, k̄⟩, so checking those N + dh values catches them.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <string>
+#include <utility>
 
 #include "afg/gate/math.hpp"
 #include "afg/gate/state.hpp"
 
+#if AFG_HAS_OPENMP
+#include <omp.h>
+#endif
+
 namespace afg {
 namespace detail {
 
-/// kbar[c] = (1/K) Σ_k k(k, c), in double.
+/// kbar[c] = (1/K) Σ_k k(k, c), in double; four rows per pass over kbar (a quarter of its loads and stores).
 template <class T>
 void mean_rows(MatrixView<const T> k, double* kbar) {
   const Index dh = k.cols();
   for (Index c = 0; c < dh; ++c) kbar[c] = 0;
-  for (Index r = 0; r < k.rows(); ++r) {
+  Index r = 0;
+  for (; r + 4 <= k.rows(); r += 4) {
+    const T *k0 = k.row(r), *k1 = k.row(r + 1), *k2 = k.row(r + 2), *k3 = k.row(r + 3);
+    for (Index c = 0; c < dh; ++c) kbar[c] += (double(k0[c]) + double(k1[c])) + (double(k2[c]) + double(k3[c]));
+  }
+  for (; r < k.rows(); ++r) {
     const T* kr = k.row(r);
     for (Index c = 0; c < dh; ++c) kbar[c] += double(kr[c]);
   }
@@ -85,6 +96,54 @@ bool mean_key_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k,
   bool ok = true;
   for (Index c = 0; c < k.cols(); ++c) ok &= bool(std::isfinite(kbar[c]));
   for (Index j = 0; j < q.rows(); ++j) ok &= bool(std::isfinite(out[j]));
+  return ok;
+}
+
+/// All heads of one layer at once, q [N x H·dh], k [K x H·dh] (fused heads): Σ_h ⟨q_{h,j}, k̄_h⟩ = ⟨q_j, k̄⟩ over
+/// the H·dh columns, so the layer is one contiguous pass over k (column means) and one over q (row dots), whatever
+/// the head count. Columns of k and rows of q are split over `threads`; each value is computed by one thread in a
+/// fixed order, so the result does not depend on the thread count. out [N] = Σ_h contribution, kbar [H·dh].
+/// Returns false on NaN/Inf (never throws: safe inside an OpenMP region).
+template <class T>
+bool layer_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, Index head_dim, double* kbar,
+                                double* out, int threads) noexcept {
+  const double scale = 1.0 / std::sqrt(double(head_dim));
+  const Index C = q.cols(), N = q.rows();
+  bool ok = true;
+  auto part = [&](int t, int nt) {
+    // column block of k̄ (whole cache lines of 16 floats), then row block of q
+    const Index cb = (C + 16 * nt - 1) / (16 * nt) * 16, c0 = std::min(C, cb * t), c1 = std::min(C, c0 + cb);
+    if (c1 > c0) mean_rows(k.middle_cols(c0, c1 - c0), kbar + c0);
+    const Index blocks = (N + 3) / 4;  // rows split on multiples of 4: each row takes the same path at any nt
+    return std::pair<Index, Index>{std::min(N, 4 * (blocks * t / nt)), std::min(N, 4 * (blocks * (t + 1) / nt))};
+  };
+  auto dots = [&](std::pair<Index, Index> rows) {
+    Index j = rows.first;
+    for (; j + 4 <= rows.second; j += 4) dot4_contiguous(q.row(j), q.row(j + 1), q.row(j + 2), q.row(j + 3), kbar, C, out + j);
+    for (; j < rows.second; ++j) out[j] = dot_contiguous(q.row(j), kbar, C);
+    bool good = true;
+    for (j = rows.first; j < rows.second; ++j) {
+      out[j] *= scale;
+      good &= bool(std::isfinite(out[j]));
+    }
+    return good;
+  };
+#if AFG_HAS_OPENMP
+  if (threads > 1) {
+#pragma omp parallel num_threads(threads) reduction(&& : ok)
+    {
+      const int t = omp_get_thread_num(), nt = omp_get_num_threads();
+      const auto rows = part(t, nt);
+#pragma omp barrier
+      ok = dots(rows) && ok;
+    }
+  } else
+#endif
+  {
+    (void)threads;
+    ok = dots(part(0, 1));
+  }
+  for (Index c = 0; c < C; ++c) ok &= bool(std::isfinite(kbar[c]));
   return ok;
 }
 

@@ -38,6 +38,30 @@ inline double dot_contiguous(const A* a, const B* b, Index n) {
   for (; i < n; ++i) s += double(a[i]) * double(b[i]);
   return s;
 }
+/// out[r] = Σ_i a_r[i] b_i in double for four contiguous rows a_0..a_3 at once (each b_i loaded once for four
+/// rows; 16 partial sums per row, eight independent vector chains in all).
+template <class A, class B>
+inline void dot4_contiguous(const A* a0, const A* a1, const A* a2, const A* a3, const B* b, Index n, double* out) {
+  double s0[16] = {}, s1[16] = {}, s2[16] = {}, s3[16] = {};
+  Index i = 0;
+  for (; i + 16 <= n; i += 16)
+    for (int k = 0; k < 16; ++k) {
+      const double bk = double(b[i + k]);
+      s0[k] += double(a0[i + k]) * bk;
+      s1[k] += double(a1[i + k]) * bk;
+      s2[k] += double(a2[i + k]) * bk;
+      s3[k] += double(a3[i + k]) * bk;
+    }
+  double* s[4] = {s0, s1, s2, s3};
+  const A* a[4] = {a0, a1, a2, a3};
+  for (int r = 0; r < 4; ++r) {
+    double* p = s[r];
+    for (int k = 0; k < 8; ++k) p[k] += p[k + 8];
+    double t = ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+    for (Index j = i; j < n; ++j) t += double(a[r][j]) * double(b[j]);
+    out[r] = t;
+  }
+}
 /// ‖a‖₂ in double.
 template <class A>
 inline double norm2(const VectorView<A>& a) {

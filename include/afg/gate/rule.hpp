@@ -105,7 +105,8 @@ class GateRule {
   }
 
   /// All heads of layer l at once: q [N x H*dh], k [K x H*dh] (head h = columns h*dh .. (h+1)*dh, as a fused
-  /// projection lays them out). Heads run on OpenMP threads when N·H·dh >= exec.parallel_threshold.
+  /// projection lays them out). One contiguous pass over k and one over q (see layer_contribution_nothrow), on
+  /// OpenMP threads when N·H·dh >= exec.parallel_threshold.
   void observe_attention_layer(GateState<T>& st, Index l, MatrixView<const T> q, MatrixView<const T> k,
                                const CpuExecutor& exec = {}) const {
     const GateShape& s = st.shape;
@@ -117,32 +118,23 @@ class GateRule {
     detail::check_keys(st, k.rows(), "attention keys k (all heads)");
     double* contrib = st.scratch.data();
     double* kbar = st.key_scratch.data();
-    bool ok = true;
+    int nt = 1;
 #if AFG_HAS_OPENMP
-    const int nt = exec.threads > 0 ? exec.threads : omp_get_max_threads();
-    if (nt > 1 && N * H * dh >= exec.parallel_threshold) {
-#pragma omp parallel for num_threads(nt) schedule(static) reduction(&& : ok)
-      for (Index h = 0; h < H; ++h)
-        ok = detail::mean_key_contribution_nothrow(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh),
-                                                   kbar + h * dh, contrib + h * N) && ok;
-    } else
+    nt = exec.threads > 0 ? exec.threads : omp_get_max_threads();
+    if (N * H * dh < exec.parallel_threshold) nt = 1;
 #endif
-    {
-      (void)exec;
-      for (Index h = 0; h < H; ++h)
-        ok = detail::mean_key_contribution_nothrow(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh),
-                                                   kbar + h * dh, contrib + h * N) && ok;
-    }
-    if (!ok)
-      for (Index h = 0; h < H; ++h) {
-        bool head_ok = true;
-        for (Index j = 0; j < N; ++j) head_ok &= bool(std::isfinite(contrib[h * N + j]));
-        for (Index c = 0; c < dh; ++c) head_ok &= bool(std::isfinite(kbar[h * dh + c]));
-        if (!head_ok) detail::throw_non_finite_attention(q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh), l, h);
+    (void)exec;
+    if (!detail::layer_contribution_nothrow(q, k, dh, kbar, contrib, nt))
+      for (Index h = 0; h < H; ++h) {  // name the head (nothing has been accumulated yet)
+        const auto qh = q.middle_cols(h * dh, dh), kh = k.middle_cols(h * dh, dh);
+        if (!detail::mean_key_contribution_nothrow(qh, kh, kbar, contrib)) detail::throw_non_finite_attention(qh, kh, l, h);
+        if (h + 1 == H)
+          throw NumericError(detail::cat("attention logits of layer ", l, " (sum over heads)"), "finite values",
+                             "an overflow");
       }
     double* sum = st.attention.logit_mean_sum.data();
+    for (Index j = 0; j < N; ++j) sum[j] += contrib[j];
     for (Index h = 0; h < H; ++h) {
-      for (Index j = 0; j < N; ++j) sum[j] += contrib[h * N + j];
       st.attention.seen[std::size_t(l * H + h)] = 1;
       ++st.attention.observed;
     }

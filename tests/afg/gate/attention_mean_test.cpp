@@ -83,31 +83,44 @@ TEST_CASE("β by hand: one layer, one head, dh = 4") {
   CHECK(S == S_hat);
 }
 
-TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form, serial and threaded", T, float, double) {
-  const auto shape = afg_test::small_shape();
+TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form; serial and threaded agree bitwise", T, float,
+                   double) {
+  auto wide = afg_test::small_shape();  // C = 48 columns, 37 rows: the 4-row and 16-column blocks and their tails
+  wide.tokens = 37;
+  wide.heads = 4;
+  wide.head_dim = 12;
+  wide.patches = 9;
+  for (const afg::GateShape& shape : {afg_test::small_shape(), wide}) {
   const afg::Ttt3rRule<T> rule;
   const Frame<T> fr(shape, 8);
   const afg::Index H = shape.heads, dh = shape.head_dim, N = shape.tokens, K = shape.keys();
-  for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
-    auto a = rule.make_state(shape), b = rule.make_state(shape);
-    rule.begin_frame(a);
-    rule.begin_frame(b);
-    for (afg::Index l = 0; l < shape.layers; ++l) {
-      std::vector<T> qf(std::size_t(N * H * dh)), kf(std::size_t(K * H * dh));
-      for (afg::Index h = 0; h < H; ++h) {
-        const auto i = std::size_t(l * H + h);
-        for (afg::Index j = 0; j < N; ++j)
-          for (afg::Index c = 0; c < dh; ++c) qf[std::size_t(j * H * dh + h * dh + c)] = fr.q[i][std::size_t(j * dh + c)];
-        for (afg::Index j = 0; j < K; ++j)
-          for (afg::Index c = 0; c < dh; ++c) kf[std::size_t(j * H * dh + h * dh + c)] = fr.k[i][std::size_t(j * dh + c)];
-        rule.observe_attention(a, l, h, cmat(fr.q[i], N, dh), cmat(fr.k[i], K, dh));
-      }
-      afg::CpuExecutor exec;
-      exec.parallel_threshold = threshold;
-      rule.observe_attention_layer(b, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), exec);
+  auto per_head = rule.make_state(shape), serial = rule.make_state(shape), threaded = rule.make_state(shape);
+  for (auto* st : {&per_head, &serial, &threaded}) rule.begin_frame(*st);
+  for (afg::Index l = 0; l < shape.layers; ++l) {
+    std::vector<T> qf(std::size_t(N * H * dh)), kf(std::size_t(K * H * dh));
+    for (afg::Index h = 0; h < H; ++h) {
+      const auto i = std::size_t(l * H + h);
+      for (afg::Index j = 0; j < N; ++j)
+        for (afg::Index c = 0; c < dh; ++c) qf[std::size_t(j * H * dh + h * dh + c)] = fr.q[i][std::size_t(j * dh + c)];
+      for (afg::Index j = 0; j < K; ++j)
+        for (afg::Index c = 0; c < dh; ++c) kf[std::size_t(j * H * dh + h * dh + c)] = fr.k[i][std::size_t(j * dh + c)];
+      rule.observe_attention(per_head, l, h, cmat(fr.q[i], N, dh), cmat(fr.k[i], K, dh));
     }
-    CHECK(a.attention.logit_mean_sum == b.attention.logit_mean_sum);
-    CHECK(b.attention.observed == shape.layers * H);
+    afg::CpuExecutor one, two;
+    one.parallel_threshold = afg::Index(1) << 40;
+    two.threads = 2;
+    two.parallel_threshold = 0;
+    rule.observe_attention_layer(serial, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), one);
+    rule.observe_attention_layer(threaded, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), two);
+  }
+  // Σ_h ⟨q_h, k̄_h⟩ summed in another order: equal to double rounding
+  for (afg::Index j = 0; j < N; ++j) {
+    const double x = per_head.attention.logit_mean_sum[std::size_t(j)];
+    CHECK(serial.attention.logit_mean_sum[std::size_t(j)] == doctest::Approx(x).epsilon(1e-12));
+  }
+  CHECK(serial.attention.logit_mean_sum == threaded.attention.logit_mean_sum);
+  CHECK(serial.attention.observed == shape.layers * H);
+  CHECK(threaded.attention.observed == shape.layers * H);
   }
 }
 
