@@ -54,6 +54,7 @@ int main(int argc, char** argv) try {
   cfg.out = argc > 1 ? argv[1] : "out/04_custom_rule";
   cfg.size = 64;
   cfg.write_depth = cfg.write_ply = false;
+  cfg.keep_records = true;  // print every frame below
 
   const auto model = afg::ref::Model::random("tiny", 1);
   const auto source = afg::eval::open_source("synthetic:room,frames=24,static=12:24,size=64x48,seed=1");

@@ -105,6 +105,7 @@ void add_probe_command(CLI::App& app) {
       cfg.reset_interval = opt->reset_interval;
       cfg.out = (std::filesystem::path(opt->out) / folder_name(rule)).string();
       cfg.write_depth = cfg.write_ply = false;
+      cfg.keep_records = true;  // the probe's segment statistics and curves need every frame (short runs)
       cfg.model_label = opt->model.random.empty() ? opt->model.dir : "random:" + opt->model.random;
       RunResult r;
       try {

@@ -86,10 +86,10 @@ void add_run_command(CLI::App& app) {
     } catch (const std::exception& e) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }
-    std::cout << "afg run: " << r.frames.size() << " frames in " << r.seconds << " s -> " << cfg.out << "\n";
+    std::cout << "afg run: " << r.frames_done << " frames in " << r.seconds << " s -> " << cfg.out << "\n";
     if (!r.error.empty())
-      throw CLI::RuntimeError("afg run: stopped after " + std::to_string(r.frames.size()) + " frames: " + r.error, 1);
-    if (r.interrupted) throw CLI::RuntimeError("afg run: interrupted after " + std::to_string(r.frames.size()) + " frames", 130);
+      throw CLI::RuntimeError("afg run: stopped after " + std::to_string(r.frames_done) + " frames: " + r.error, 1);
+    if (r.interrupted) throw CLI::RuntimeError("afg run: interrupted after " + std::to_string(r.frames_done) + " frames", 130);
   });
 }
 

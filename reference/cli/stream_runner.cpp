@@ -92,6 +92,67 @@ nlohmann::json stats_json(const GateStats& s) {
           {"horizon_beta", num(s.horizon_beta)}, {"horizon_afg", num(s.horizon_afg)}};
 }
 
+// A pose as one TUM line: timestamp tx ty tz qx qy qz qw (quaternion on the canonical hemisphere, as write_tum).
+std::string tum_line(const ev::Pose& p) {
+  Eigen::Quaterniond q(p.rotation);
+  if (q.w() < 0) q.coeffs() *= -1.0;
+  char b[256];
+  std::snprintf(b, sizeof b, "%.6f %.9g %.9g %.9g %.9g %.9g %.9g %.9g", p.timestamp, p.translation.x(),
+                p.translation.y(), p.translation.z(), q.x(), q.y(), q.z(), q.w());
+  return b;
+}
+
+// gates.svg's series in at most `cap` bins, each the mean of `width` frames; when the bins are full, neighbours
+// merge pairwise and the width doubles, so memory stays flat over any length.
+class GateSeries {
+ public:
+  explicit GateSeries(std::size_t cap) : cap_(std::max<std::size_t>(2, cap & ~std::size_t(1))) {}
+  void add(const FrameRecord& f) {
+    const double v[kSeries] = {f.alpha, f.beta_mean, f.beta_std, f.update_norm};
+    for (int i = 0; i < kSeries; ++i) open_[i] += v[i];
+    if (++open_n_ < width_) return;
+    for (int i = 0; i < kSeries; ++i) bins_[i].push_back(open_[i] / double(width_)), open_[i] = 0;
+    open_n_ = 0;
+    if (bins_[0].size() < cap_) return;
+    for (auto& b : bins_) {
+      for (std::size_t k = 0; k < cap_ / 2; ++k) b[k] = 0.5 * (b[2 * k] + b[2 * k + 1]);
+      b.resize(cap_ / 2);
+    }
+    width_ *= 2;
+  }
+  ev::GateTrace trace(const std::string& rule) const {
+    ev::GateTrace t;
+    t.rule = rule;
+    t.frames_per_point = double(width_);
+    std::vector<double>* out[kSeries] = {&t.alpha, &t.beta_mean, &t.beta_std, &t.update_norm};
+    for (int i = 0; i < kSeries; ++i) {
+      *out[i] = bins_[i];
+      if (open_n_ > 0) out[i]->push_back(open_[i] / double(open_n_));  // the last, partial bin
+    }
+    return t;
+  }
+
+ private:
+  static constexpr int kSeries = 4;  // α, β̄, std β, ‖ΔS‖
+  std::size_t cap_, width_ = 1, open_n_ = 0;
+  double open_[kSeries] = {0, 0, 0, 0};
+  std::vector<double> bins_[kSeries];
+};
+
+// The estimated poses of the frames that have ground truth: trajectory.txt holds every frame in order and
+// groundtruth.txt a subsequence of them, both written by this runner with the same timestamps.
+std::pair<ev::Trajectory, ev::Trajectory> matched_trajectories(const fs::path& est_file, const fs::path& gt_file) {
+  const ev::Trajectory est = ev::read_tum(est_file.string()), gt = ev::read_tum(gt_file.string());
+  ev::Trajectory matched;
+  std::size_t e = 0;
+  for (const ev::Pose& g : gt) {
+    while (e < est.size() && est[e].timestamp != g.timestamp) ++e;
+    if (e == est.size()) throw ev::IoError("groundtruth.txt: no estimated pose for timestamp " + fmt("%.6f", g.timestamp));
+    matched.push_back(est[e++]);
+  }
+  return {gt, matched};
+}
+
 }  // namespace
 
 double peak_rss_mib() {
@@ -100,34 +161,40 @@ double peak_rss_mib() {
   return static_cast<double>(u.ru_maxrss) / 1024.0;  // Linux: KiB
 }
 
-GateStats gate_stats(const std::vector<FrameRecord>& f, std::size_t first, std::size_t last) {
+void GateStatsAccumulator::add(const FrameRecord& f) {
+  ++frames_;
+  update_sum_ += f.update_norm;
+  if (f.bypass) return;
+  alpha_min_ = alpha_n_ == 0 ? f.alpha : std::min(alpha_min_, f.alpha);
+  alpha_sum_ += f.alpha, ++alpha_n_;
+  if (std::isfinite(f.beta_mean)) beta_sum_ += f.beta_mean, ++beta_n_;
+}
+
+GateStats GateStatsAccumulator::stats() const {
   GateStats s;
-  last = std::min(last, f.size());
-  double a = 0, b = 0, u = 0;
-  std::size_t na = 0, nb = 0;
-  s.alpha_min = std::numeric_limits<double>::infinity();
-  for (std::size_t i = first; i < last; ++i) {
-    ++s.frames;
-    u += f[i].update_norm;
-    if (f[i].bypass) continue;
-    a += f[i].alpha, ++na;
-    s.alpha_min = std::min(s.alpha_min, f[i].alpha);
-    if (std::isfinite(f[i].beta_mean)) b += f[i].beta_mean, ++nb;
-  }
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  s.alpha_mean = na ? a / na : nan;
-  if (!na) s.alpha_min = nan;
-  s.beta_mean = nb ? b / nb : nan;
-  s.update_norm_mean = s.frames ? u / s.frames : nan;
-  s.horizon_beta = nb ? 1.0 / s.beta_mean : nan;
-  s.horizon_afg = nb && na ? 1.0 / (s.alpha_min * s.beta_mean) : nan;
+  s.frames = frames_;
+  s.alpha_mean = alpha_n_ ? alpha_sum_ / double(alpha_n_) : nan;
+  s.alpha_min = alpha_n_ ? alpha_min_ : nan;
+  s.beta_mean = beta_n_ ? beta_sum_ / double(beta_n_) : nan;
+  s.update_norm_mean = frames_ ? update_sum_ / double(frames_) : nan;
+  s.horizon_beta = beta_n_ ? 1.0 / s.beta_mean : nan;
+  s.horizon_afg = beta_n_ && alpha_n_ ? 1.0 / (s.alpha_min * s.beta_mean) : nan;
   return s;
+}
+
+GateStats gate_stats(const std::vector<FrameRecord>& f, std::size_t first, std::size_t last) {
+  GateStatsAccumulator acc;
+  for (std::size_t i = first; i < std::min(last, f.size()); ++i) acc.add(f[i]);
+  return acc.stats();
 }
 
 RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSource& source, const RunConfig& cfg) {
   RunResult res;
   const bool out = !cfg.out.empty();
-  LineFile traj, kitti, focal, gates;
+  LineFile traj, kitti, focal, gates, truth;  // truth: groundtruth.txt, opened at the first frame that has one
+  LineFile* const files[] = {&traj, &kitti, &focal, &gates, &truth};
+  std::size_t truth_frames = 0;  // complete frames in groundtruth.txt
   if (out) {
     std::error_code ec;
     fs::create_directories(cfg.out, ec);
@@ -140,7 +207,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     traj.line("# timestamp tx ty tz qx qy qz qw");
     focal.line("# frame focal_px");
     gates.line("frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass");
-    for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->commit();
+    for (LineFile* f : files) f->commit();
   }
   void (*previous)(int) = SIG_DFL;
   if (cfg.install_sigint) {
@@ -148,6 +215,8 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     previous = std::signal(SIGINT, on_sigint);
   }
   ev::PointCloudBuilder cloud(cfg.voxel, cfg.ply_max_points);
+  GateStatsAccumulator stats;
+  GateSeries series(cfg.plot_points);
   const auto t0 = std::chrono::steady_clock::now();
   const std::size_t total = source.size();
   try {
@@ -161,7 +230,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       if (!frame) break;
       const ev::Preprocessed prep = ev::preprocess(frame->image, po);
       const int w = prep.plan.width, h = prep.plan.height;
-      if (res.frames.empty()) res.width = w, res.height = h;
+      if (res.frames_done == 0) res.width = w, res.height = h;
       afg::ref::FrameInput in;
       in.image = prep.chw.data();
       in.width = w;
@@ -179,17 +248,22 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       const float* pts = r.out.pts3d_self.data();
       const bool have_pts = r.out.pts3d_self.size() == static_cast<std::size_t>(w) * h * 3;
       if (have_pts) rec.focal = ev::estimate_focal(pts, w, h);
-      const std::size_t k = res.frames.size();
+      const std::size_t k = res.frames_done;
       if (out) {
         char name[32];
         std::snprintf(name, sizeof name, "%06zu", k);
         {
-          Eigen::Quaterniond q(rec.pose.rotation);
-          if (q.w() < 0) q.coeffs() *= -1.0;  // canonical hemisphere, as write_tum
-          char b[256];
-          std::snprintf(b, sizeof b, "%.6f %.9g %.9g %.9g %.9g %.9g %.9g %.9g", rec.timestamp, rec.pose.translation.x(),
-                        rec.pose.translation.y(), rec.pose.translation.z(), q.x(), q.y(), q.z(), q.w());
-          traj.line(b);
+          traj.line(tum_line(rec.pose));
+          if (rec.gt) {
+            if (!truth.is_open()) {
+              truth.open((fs::path(cfg.out) / "groundtruth.txt").string());
+              truth.line("# timestamp tx ty tz qx qy qz qw");
+            }
+            ev::Pose g = *rec.gt;
+            g.timestamp = rec.timestamp;
+            truth.line(tum_line(g));
+          }
+          char b[64];
           std::string row;
           for (int i = 0; i < 3; ++i)
             for (int j = 0; j < 4; ++j) {
@@ -227,22 +301,26 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
           cloud.add(xyz.data(), rgb.data(), conf.data(), conf.size(), cfg.conf_threshold);
         }
       }
-      res.frames.push_back(std::move(rec));
-      for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->commit();
+      for (LineFile* f : files) f->commit();
+      ++res.frames_done;
+      if (out && rec.gt) ++truth_frames;
+      stats.add(rec);
+      series.add(rec);
       if (cfg.progress) {
         const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        const double fps = res.frames.size() / std::max(s, 1e-9);
-        const double eta = total > res.frames.size() ? (total - res.frames.size()) / std::max(fps, 1e-9) : 0.0;
-        std::fprintf(stderr, "\r%zu/%zu frames  %.2f frames/s  ETA %.0f s  alpha %.3f   ", res.frames.size(), total, fps, eta,
-                     res.frames.back().alpha);
+        const double n = double(res.frames_done), fps = n / std::max(s, 1e-9);
+        const double eta = double(total) > n ? (double(total) - n) / std::max(fps, 1e-9) : 0.0;
+        std::fprintf(stderr, "\r%zu/%zu frames  %.2f frames/s  ETA %.0f s  alpha %.3f   ", res.frames_done, total, fps, eta,
+                     rec.alpha);
         std::fflush(stderr);
       }
+      if (cfg.keep_records) res.frames.push_back(std::move(rec));
     }
   } catch (const std::exception& e) {
     res.error = e.what();
     for (char& c : res.error)
       if (c == '\n') c = ' ';
-    for (LineFile* f : {&traj, &kitti, &focal, &gates}) f->rollback();
+    for (LineFile* f : files) f->rollback();
   }
   if (cfg.progress) std::fprintf(stderr, "\n");
   res.interrupted = cfg.install_sigint && g_interrupted;
@@ -253,11 +331,6 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
   // Completion for the frames done (also after an error).
   try {
     const fs::path o(cfg.out);
-    ev::Trajectory est, gt_all, gt_m, est_m;
-    for (const FrameRecord& f : res.frames) {
-      est.push_back(f.pose);
-      if (f.gt) gt_all.push_back(*f.gt), gt_m.push_back(*f.gt), est_m.push_back(f.pose);
-    }
     // Each file on its own: one that cannot be written completely is removed (never left cut) and the error is
     // recorded; the others, summary.json last, are still written.
     auto attempt = [&res](const fs::path& path, const auto& write) {
@@ -269,34 +342,25 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
         fs::remove(path, ec);
       }
     };
-    if (!gt_all.empty()) attempt(o / "groundtruth.txt", [&](const std::string& p) { ev::write_tum(p, gt_all); });
     if (cfg.write_ply) attempt(o / "points.ply", [&](const std::string& p) { ev::write_ply(p, cloud.cloud()); });
-    if (cfg.write_svg) {
-      ev::GateTrace t;
-      t.rule = rule_name(cfg);
-      for (const FrameRecord& f : res.frames) {
-        t.alpha.push_back(f.alpha);
-        t.beta_mean.push_back(f.beta_mean);
-        t.beta_std.push_back(f.beta_std);
-        t.update_norm.push_back(f.update_norm);
-      }
-      attempt(o / "gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(t)); });
-    }
+    if (cfg.write_svg)
+      attempt(o / "gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(series.trace(rule_name(cfg)))); });
     nlohmann::ordered_json j;
     j["rule"] = rule_name(cfg);
     j["model"] = cfg.model_label;
     j["input"] = source.describe();
-    j["frames"] = res.frames.size();
+    j["frames"] = res.frames_done;
     j["image_size"] = {res.width, res.height};
     j["reset_interval"] = cfg.reset_interval;
     j["seconds"] = res.seconds;
-    j["frames_per_second"] = res.seconds > 0 ? res.frames.size() / res.seconds : 0.0;
+    j["frames_per_second"] = res.seconds > 0 ? double(res.frames_done) / res.seconds : 0.0;
     j["peak_rss_mib"] = peak_rss_mib();
-    const GateStats gs = gate_stats(res.frames, 0, res.frames.size());
+    const GateStats gs = stats.stats();
     j["gates"] = stats_json(gs);
     j["horizon"] = {{"beta", stats_json(gs)["horizon_beta"]}, {"afg", stats_json(gs)["horizon_afg"]}};
-    if (est_m.size() >= 3) {
+    if (truth_frames >= 3) {
       try {
+        const auto [gt_m, est_m] = matched_trajectories(o / "trajectory.txt", o / "groundtruth.txt");
         const auto m = ev::evaluate_trajectory(gt_m, est_m);
         j["ate"] = {{"alignment", "sim3"}, {"rmse", m.ate.rmse}, {"mean", m.ate.mean}, {"median", m.ate.median},
                     {"max", m.ate.max}, {"rpe_trans_rmse", m.rpe_trans.rmse}, {"rpe_rot_rmse_deg", m.rpe_rot_deg.rmse}};

@@ -51,6 +51,11 @@ struct RunConfig {
   std::size_t ply_max_points = 2000000;  // memory bound of points.ply (uniform decimation beyond it)
   bool progress = false;     // progress line on stderr
   bool install_sigint = false;
+  // Memory stays flat over any length: per-frame values go to the files above as they come and into bounded
+  // summaries (running gate statistics; gates.svg from at most plot_points bins, each the mean of 2^k frames);
+  // the ATE of summary.json is computed once at the end from trajectory.txt and groundtruth.txt.
+  std::size_t plot_points = 4096;
+  bool keep_records = false;  // also keep every frame's record in RunResult::frames (grows with the run)
 };
 
 struct FrameRecord {
@@ -62,7 +67,8 @@ struct FrameRecord {
 };
 
 struct RunResult {
-  std::vector<FrameRecord> frames;
+  std::size_t frames_done = 0;       // frames stepped and written
+  std::vector<FrameRecord> frames;   // every frame's record, only with RunConfig::keep_records
   double seconds = 0;
   int width = 0, height = 0;  // model input size
   std::string error;          // empty on success
@@ -79,6 +85,17 @@ struct GateStats {
   double horizon_beta = 0, horizon_afg = 0;
 };
 GateStats gate_stats(const std::vector<FrameRecord>& frames, std::size_t first, std::size_t last);
+
+// The same statistics accumulated one frame at a time (constant memory).
+class GateStatsAccumulator {
+ public:
+  void add(const FrameRecord& f);
+  GateStats stats() const;
+
+ private:
+  std::size_t frames_ = 0, alpha_n_ = 0, beta_n_ = 0;
+  double alpha_sum_ = 0, alpha_min_ = 0, beta_sum_ = 0, update_sum_ = 0;
+};
 
 // Peak resident set size of this process in MiB.
 double peak_rss_mib();

@@ -256,8 +256,15 @@ std::string gates_svg(const GateTrace& t, std::optional<std::pair<double, double
   gates.y_label = "gate value";
   gates.y_range = std::make_pair(0.0, 1.0);
   gates.shade = shade;
-  Series a = make_series("α_t (frame gate)", "#2ca02c", iota_x(t.alpha.size()), t.alpha);
-  Series b = make_series("β̄_t (mean token gate)", "#7f7f7f", iota_x(t.beta_mean.size()), t.beta_mean);
+  // x of point i: the middle frame of its bin
+  auto frame_x = [&t](std::size_t n) {
+    std::vector<double> x = iota_x(n);
+    for (double& v : x) v = v * t.frames_per_point + 0.5 * (t.frames_per_point - 1);
+    return x;
+  };
+  if (t.frames_per_point > 1) gates.title += " (means of " + std::to_string(std::lround(t.frames_per_point)) + " frames)";
+  Series a = make_series("α_t (frame gate)", "#2ca02c", frame_x(t.alpha.size()), t.alpha);
+  Series b = make_series("β̄_t (mean token gate)", "#7f7f7f", frame_x(t.beta_mean.size()), t.beta_mean);
   if (t.beta_std.size() == t.beta_mean.size()) {
     for (std::size_t i = 0; i < t.beta_mean.size(); ++i) {
       b.band_low.push_back(t.beta_mean[i] - t.beta_std[i]);
@@ -271,7 +278,7 @@ std::string gates_svg(const GateTrace& t, std::optional<std::pair<double, double
   upd.y_label = "‖ΔS_t‖ (log)";
   upd.log_y = true;
   upd.shade = shade;
-  upd.series = {make_series("‖ΔS_t‖", "#d62728", iota_x(t.update_norm.size()), t.update_norm)};
+  upd.series = {make_series("‖ΔS_t‖", "#d62728", frame_x(t.update_norm.size()), t.update_norm)};
   FigureLayout l;
   l.columns = 1;
   l.panel_width = 760;

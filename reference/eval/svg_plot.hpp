@@ -47,7 +47,8 @@ std::string rule_color(const std::string& rule, std::size_t index);
 
 struct GateTrace {
   std::string rule;
-  std::vector<double> alpha, beta_mean, beta_std, update_norm;  // per frame (beta_std may be empty)
+  std::vector<double> alpha, beta_mean, beta_std, update_norm;  // per point (beta_std may be empty)
+  double frames_per_point = 1;  // point i covers frames [i·f, (i+1)·f) (bin means of long runs)
 };
 std::string gates_svg(const GateTrace& trace, std::optional<std::pair<double, double>> shade = std::nullopt);
 

@@ -28,3 +28,10 @@ if(TARGET afg_cli)
   add_dependencies(eval_run_probe_test afg_cli)
   add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test)
 endif()
+
+# The streaming runner's library interface (reference/cli/stream_runner.hpp).
+if(TARGET afg_runner)
+  add_executable(eval_stream_runner_test stream_runner_test.cpp)
+  target_link_libraries(eval_stream_runner_test PRIVATE afg::runner afg::eval afg_doctest_main)
+  add_test(NAME eval_stream_runner_test COMMAND eval_stream_runner_test)
+endif()

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Soak: `afg run` over FRAMES synthetic frames with the tiny random model, resident memory sampled along the way.
 # Passes when the run exits 0, trajectory.txt holds FRAMES finite poses, summary.json exists, and the resident set
-# after the first tenth of the frames is within 2% + 4 MiB of the resident set at the end (memory held flat).
+# after the first tenth of the frames is within 1% + 256 KiB of the resident set at the end (memory held flat).
 #   tests/hardening/soak.sh path/to/afg FRAMES OUTDIR [extra afg run options]
 # Writes OUTDIR/rss.csv (milliseconds, frames done, VmRSS kB, VmHWM kB).
 set -uo pipefail
@@ -35,7 +35,7 @@ lines=$(grep -vc '^#' "$run/trajectory.txt")
 awk '!/^#/ { if (NF != 8) exit 1; for (i = 1; i <= 8; ++i) if ($i !~ /^-?[0-9.]+(e[-+]?[0-9]+)?$/) exit 1 }' \
   "$run/trajectory.txt" || fail "trajectory.txt has a malformed or non-finite line"
 # RSS once a tenth of the frames is done vs the last sample while frames were still streaming (the end of the run,
-# which writes gates.svg and summary.json from the per-frame records, is reported separately).
+# which reads trajectory.txt and groundtruth.txt back for the ATE of summary.json, is reported separately).
 awk -F, -v f="$frames" -v el="$elapsed_ms" '
   NR > 1 { if (!early && $2 >= f / 10) early = $3; if ($2 < f) { last = $3; at = $2 } final = $3; if ($4 > hwm) hwm = $4; n++ }
   END {
@@ -43,5 +43,5 @@ awk -F, -v f="$frames" -v el="$elapsed_ms" '
     printf "soak: %d frames in %.1f s (%.0f frames/s), %d samples; RSS at frame >= %d: %.1f MiB, at frame %d: %.1f MiB, " \
            "last sample: %.1f MiB, peak (VmHWM): %.1f MiB\n",
            f, el / 1000, f * 1000 / el, n, f / 10, early / 1024, at, last / 1024, final / 1024, hwm / 1024
-    if (last > early * 1.02 + 4096) { print "soak FAIL: resident memory grew while streaming" > "/dev/stderr"; exit 1 }
+    if (last > early * 1.01 + 256) { print "soak FAIL: resident memory grew while streaming" > "/dev/stderr"; exit 1 }
   }' "$out/rss.csv"
