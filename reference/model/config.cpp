@@ -133,7 +133,7 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
   const std::string pos_embed = m.value("pos_embed", std::string("RoPE100"));
   if (pos_embed.rfind("RoPE", 0) != 0) throw ConfigError(w + ": pos_embed '" + pos_embed + "' not supported (RoPE only)");
   c.rope_base = std::stof(pos_embed.substr(4));
-  if (m.contains("rope") && m["rope"].contains("base")) c.rope_base = m["rope"]["base"].get<float>();
+  if (m.contains("rope") && m.at("rope").contains("base")) c.rope_base = m.at("rope").at("base").get<float>();
   c.encoder_qk_fp16 = m.value("encoder_qk_fp16_around_rope", true);
   c.mlp_ratio = m.value("mlp_ratio", 4);
   c.layernorm_eps = m.value("layernorm_eps", 1e-6f);
@@ -147,25 +147,25 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
   if (head == "linear") c.head_type = HeadType::Linear;
   else if (head == "dpt") c.head_type = HeadType::Dpt;
   else throw ConfigError(w + ": head_type '" + head + "' not supported (expected linear or dpt)");
-  if (m.contains("depth_mode")) c.depth_mode = m["depth_mode"][0].get<std::string>();
+  if (m.contains("depth_mode")) c.depth_mode = m.at("depth_mode").at(0).get<std::string>();
   if (m.contains("conf_mode")) {
-    c.conf_mode = m["conf_mode"][0].get<std::string>();
-    c.conf_vmin = to_float(m["conf_mode"][1], w + ".conf_mode[1]");
-    c.conf_vmax = to_float(m["conf_mode"][2], w + ".conf_mode[2]");
+    c.conf_mode = m.at("conf_mode").at(0).get<std::string>();
+    c.conf_vmin = to_float(m.at("conf_mode").at(1), w + ".conf_mode[1]");
+    c.conf_vmax = to_float(m.at("conf_mode").at(2), w + ".conf_mode[2]");
   }
   c.rgb_head = m.value("rgb_head", true);
   c.pose_head = m.value("pose_head", true);
   if (m.contains("final_transform")) {
-    c.final_transform_blocks = m["final_transform"].value("blocks", 2);
-    c.final_transform_heads = m["final_transform"].value("num_heads", c.dec_num_heads);
-    c.final_transform_mlp_ratio = m["final_transform"].value("mlp_ratio", 4);
+    c.final_transform_blocks = m.at("final_transform").value("blocks", 2);
+    c.final_transform_heads = m.at("final_transform").value("num_heads", c.dec_num_heads);
+    c.final_transform_mlp_ratio = m.at("final_transform").value("mlp_ratio", 4);
   } else {
     c.final_transform_heads = c.dec_num_heads;
   }
-  c.pose_head_hidden = m.contains("pose_head_mlp") ? m["pose_head_mlp"].value("hidden", 4 * c.dec_embed_dim)
+  c.pose_head_hidden = m.contains("pose_head_mlp") ? m.at("pose_head_mlp").value("hidden", 4 * c.dec_embed_dim)
                                                    : 4 * c.dec_embed_dim;
   if (c.head_type == HeadType::Linear) {
-    c.linear_head_hidden = m.contains("linear_head") ? m["linear_head"].value("mlp_hidden", 4 * c.dec_embed_dim)
+    c.linear_head_hidden = m.contains("linear_head") ? m.at("linear_head").value("mlp_hidden", 4 * c.dec_embed_dim)
                                                      : 4 * c.dec_embed_dim;
   } else {
     const Json& d = need(m, "dpt_head", w);
@@ -175,16 +175,16 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
     if (ld.size() != 4) throw ConfigError(w + ".dpt_head.layer_dims: expected 4 values, got " + std::to_string(ld.size()));
     for (int i = 0; i < 4; ++i) c.dpt.layer_dims[i] = ld[i];
     if (d.contains("hooks")) {
-      const auto hk = d["hooks"].get<std::vector<int>>();
+      const auto hk = d.at("hooks").get<std::vector<int>>();
       if (hk.size() != 4) throw ConfigError(w + ".dpt_head.hooks: expected 4 values");
       for (int i = 0; i < 4; ++i) c.dpt.hooks[i] = hk[i];
     } else {
       c.dpt.hooks = {0, c.dec_depth * 2 / 4, c.dec_depth * 3 / 4, c.dec_depth};
     }
     if (d.contains("num_channels")) {
-      c.dpt.channels_self = d["num_channels"].value("dpt_self", 4);
-      c.dpt.channels_cross = d["num_channels"].value("dpt_cross", 4);
-      c.dpt.channels_rgb = d["num_channels"].value("dpt_rgb", 3);
+      c.dpt.channels_self = d.at("num_channels").value("dpt_self", 4);
+      c.dpt.channels_cross = d.at("num_channels").value("dpt_cross", 4);
+      c.dpt.channels_rgb = d.at("num_channels").value("dpt_rgb", 3);
     }
   }
   c.validate();

@@ -151,6 +151,18 @@ TEST_CASE("fuzz regression: config.json whose values have the wrong JSON type") 
   CHECK(message_of([&] { ModelConfig::from_json_text(head, "h.json"); }).find("h.json: malformed model config") !=
         std::string::npos);
   CHECK_THROWS_AS(ModelConfig::from_json_text(replace("\"RoPE100\"", "\"RoPEabc\""), "r.json"), ConfigError);
+  // Found by fuzz_config (data/config/conf_mode_short_array.json): a two-element conf_mode was read past its end
+  // (operator[] on a const json does no bounds check; ASan: heap-buffer-overflow). Now .at(): a clear error.
+  auto with_list = [&](const std::string& key, const std::string& items) {
+    std::string s = good;
+    const auto at = s.find("\"" + key + "\": [");
+    REQUIRE(at != std::string::npos);
+    return s.replace(at, s.find(']', at) + 1 - at, "\"" + key + "\": [" + items + "]");
+  };
+  CHECK(message_of([&] { ModelConfig::from_json_text(with_list("conf_mode", "\"exp\", 1"), "m.json"); })
+            .find("m.json: malformed model config") != std::string::npos);
+  CHECK_THROWS_AS(ModelConfig::from_json_text(with_list("depth_mode", ""), "e.json"), ConfigError);
+  CHECK_NOTHROW(ModelConfig::from_json_text(with_list("depth_mode", "\"exp\""), "d.json"));
 }
 #endif
 
