@@ -14,8 +14,18 @@ float* ensure(std::vector<float>& v, std::size_t n) {
   return v.data();
 }
 
+constexpr std::size_t kParallelElems = std::size_t(1) << 16;  // below, one thread (an OpenMP region costs us)
+
+// The element-wise passes of the head, on the OpenMP threads for large maps.
+template <class F>
+void for_each_index(std::size_t n, F f) {
+  const auto m = static_cast<std::ptrdiff_t>(n);
+#pragma omp parallel for schedule(static) if (n > kParallelElems)
+  for (std::ptrdiff_t i = 0; i < m; ++i) f(static_cast<std::size_t>(i));
+}
+
 void relu_copy(const float* x, std::size_t n, float* y) {
-  for (std::size_t i = 0; i < n; ++i) y[i] = x[i] > 0.0f ? x[i] : 0.0f;
+  for_each_index(n, [=](std::size_t i) { y[i] = x[i] > 0.0f ? x[i] : 0.0f; });
 }
 
 }  // namespace
@@ -29,7 +39,7 @@ void dpt_residual_conv_unit(const Backend& be, const ConvW& conv1, const ConvW& 
   be.conv2d(a, h, w, conv1, 1, 1, b);
   relu_copy(b, n, a);
   be.conv2d(a, h, w, conv2, 1, 1, y);
-  for (std::size_t i = 0; i < n; ++i) y[i] += x[i];
+  for_each_index(n, [=](std::size_t i) { y[i] += x[i]; });
 }
 
 void Network::dpt_head(const DptW& d, const float* const tokens[4], int gh, int gw, RunBuffers& rb, float* out,
@@ -84,7 +94,7 @@ void Network::dpt_head(const DptW& d, const float* const tokens[4], int gh, int 
     float* sum = ensure(rb.dpt_layers[5], n);
     if (x1 != nullptr) {
       dpt_residual_conv_unit(be_, f.rcu1_conv1, f.rcu1_conv2, x1, F, h, w, scratch, sum);
-      for (std::size_t i = 0; i < n; ++i) sum[i] = x0[i] + sum[i];
+      for_each_index(n, [=](std::size_t i) { sum[i] = x0[i] + sum[i]; });
     } else {
       std::memcpy(sum, x0, sizeof(float) * n);
     }
@@ -127,7 +137,7 @@ void Network::dpt_head(const DptW& d, const float* const tokens[4], int gh, int 
   be_.upsample2x(h0, F2, h1, w1, up);
   float* h2 = ensure(tmp2, static_cast<std::size_t>(L) * 4 * h1 * w1);
   be_.conv2d(up, 2 * h1, 2 * w1, d.head2, 1, 1, h2);
-  for (std::size_t i = 0; i < static_cast<std::size_t>(L) * 4 * h1 * w1; ++i) h2[i] = std::max(h2[i], 0.0f);
+  for_each_index(static_cast<std::size_t>(L) * 4 * h1 * w1, [=](std::size_t i) { h2[i] = std::max(h2[i], 0.0f); });
   be_.conv2d(h2, 2 * h1, 2 * w1, d.head4, 1, 0, out);
   rec("raw", out, d.channels, 2 * h1, 2 * w1);
 }
