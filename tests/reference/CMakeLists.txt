@@ -16,3 +16,12 @@ if(TARGET afg_cli)
   add_test(NAME reference.test_cli COMMAND afg_ref_test_cli WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
   set_tests_properties(reference.test_cli PROPERTIES ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
 endif()
+
+# The CUDA backend against the CPU backend, op by op and on the golden models (AFG_ENABLE_CUDA; exit 77 without a device).
+if(AFG_ENABLE_CUDA)
+  add_executable(afg_ref_test_cuda_backend test_cuda_backend.cpp)
+  target_link_libraries(afg_ref_test_cuda_backend PRIVATE afg::reference doctest::doctest afg_project_flags)
+  target_compile_definitions(afg_ref_test_cuda_backend PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
+  add_test(NAME reference.test_cuda_backend COMMAND afg_ref_test_cuda_backend)
+  set_tests_properties(reference.test_cuda_backend PROPERTIES SKIP_RETURN_CODE 77 LABELS cuda)
+endif()

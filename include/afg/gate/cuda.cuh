@@ -98,20 +98,22 @@ __global__ void column_mean_kernel(MatrixView<const T, Device> k, double inv_row
   }
 }
 
-/// One warp per row j: sum[j] += scale · ⟨q_j, k̄⟩ in double (k̄ staged in shared memory, `columns` doubles).
-/// Raises *flag on a non-finite contribution.
+/// One warp per row j: sum[j] += scale · ⟨q_j, k̄⟩ in double (k̄ staged in shared memory when `staged`, C doubles;
+/// read from global memory otherwise). Raises *flag on a non-finite contribution.
 template <class T>
-__global__ void row_dot_kernel(MatrixView<const T, Device> q, const double* kbar, double scale, double* sum,
-                               int* flag) {
+__global__ void row_dot_kernel(MatrixView<const T, Device> q, const double* kbar, double scale, double* sum, int* flag,
+                               bool staged) {
   extern __shared__ double kbar_s[];
   const Index C = q.cols();
-  for (Index c = threadIdx.x; c < C; c += blockDim.x) kbar_s[c] = kbar[c];
+  if (staged)
+    for (Index c = threadIdx.x; c < C; c += blockDim.x) kbar_s[c] = kbar[c];
   __syncthreads();
+  const double* kb = staged ? kbar_s : kbar;
   const int lane = int(threadIdx.x) & 31, warps = int(blockDim.x) / 32;
   for (Index j = Index(blockIdx.x) * warps + (threadIdx.x >> 5); j < q.rows(); j += Index(gridDim.x) * warps) {
     const T* qj = q.row(j);
     double acc = 0;
-    for (Index c = lane; c < C; c += 32) acc += double(qj[c]) * kbar_s[c];
+    for (Index c = lane; c < C; c += 32) acc += double(qj[c]) * kb[c];
     for (int off = 16; off > 0; off /= 2) acc += __shfl_down_sync(0xffffffffu, acc, off);
     if (lane == 0) {
       const double v = acc * scale;
@@ -217,9 +219,10 @@ class DeviceBetaAccumulator {
     if (cuda_detail::launched() != Status::ok) return Status::device_error;
     constexpr int kThreads = 256, kRowsPerBlock = kThreads / 32;
     const Index blocks = (tokens_ + kRowsPerBlock - 1) / kRowsPerBlock;
+    const bool staged = sizeof(double) * std::size_t(C) <= 48 * 1024;  // the default shared-memory limit
     cuda_detail::row_dot_kernel<T><<<unsigned(blocks < 65535 ? blocks : 65535), kThreads,
-                                     sizeof(double) * std::size_t(C), stream>>>(
-        q, kbar_, 1.0 / std::sqrt(double(head_dim)), sum_, flag_);
+                                     staged ? sizeof(double) * std::size_t(C) : 0, stream>>>(
+        q, kbar_, 1.0 / std::sqrt(double(head_dim)), sum_, flag_, staged);
     if (cuda_detail::launched() != Status::ok) return Status::device_error;
     observed_ += C / head_dim;
     return Status::ok;

@@ -256,7 +256,8 @@ void test_beta_flags_and_statuses() {
 template <class T>
 void run() {
   test_novelty<T>();
-  const BetaCase cases[] = {{37, 11, 2, 3, 5, 0}, {37, 11, 2, 3, 5, 3}, {768, 577, 2, 16, 48, 0}, {1, 1, 1, 1, 1, 0}};
+  const BetaCase cases[] = {{37, 11, 2, 3, 5, 0}, {37, 11, 2, 3, 5, 3}, {768, 577, 2, 16, 48, 0}, {1, 1, 1, 1, 1, 0},
+                            {5, 3, 1, 1, 7000, 0}};  // the last: k̄ too wide for shared memory
   for (const auto& c : cases) {
     test_beta<T>(c, false);
     test_beta<T>(c, true);

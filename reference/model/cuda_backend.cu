@@ -1,0 +1,625 @@
+// The CUDA backend (see cuda_backend.hpp for the contract and its limitations): weights cached on the device, inputs
+// and outputs copied per call, GEMMs through gemm_rm() (row-major, batched, cuBLAS or the built-in kernel).
+#include "model/cuda_backend.hpp"
+
+#include <cuda_fp16.h>
+#include <cuda_runtime.h>
+#if AFG_CUDA_CUBLAS
+#include <cublas_v2.h>
+#endif
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "afg/gate/cuda.cuh"
+#include "model/error.hpp"
+
+namespace afg::ref {
+
+namespace {
+
+void check_cuda(cudaError_t e, const char* what) {
+  if (e != cudaSuccess) throw ModelError(std::string("cuda backend: ") + what + ": " + cudaGetErrorString(e));
+}
+void check_launch(const char* what) { check_cuda(cudaGetLastError(), what); }
+
+unsigned blocks_for(std::size_t n, unsigned threads) {
+  const std::size_t b = (n + threads - 1) / threads;
+  return static_cast<unsigned>(std::min<std::size_t>(b, 1u << 20));
+}
+
+// ---- GEMM -------------------------------------------------------------------------------------------------------
+// Row-major C[m x n] (ldc) = op(A)[m x k] · op(B)[k x n] (+ C when accumulate), batched over z with element strides:
+// A(i, p) = ta ? a[p·lda + i] : a[i·lda + p], B(p, j) = tb ? b[j·ldb + p] : b[p·ldb + j].
+struct GemmArgs {
+  bool ta = false, tb = false;
+  int m = 0, n = 0, k = 0;
+  const float* a = nullptr;
+  long long lda = 0, sa = 0;
+  const float* b = nullptr;
+  long long ldb = 0, sb = 0;
+  float* c = nullptr;
+  long long ldc = 0, sc = 0;
+  int batch = 1;
+  bool accumulate = false;
+};
+
+constexpr int kTile = 64, kTileK = 16;  // built-in kernel: 64 x 64 tile of C per block, 256 threads x (4 x 4)
+
+template <bool TA, bool TB>
+__global__ void gemm_kernel(GemmArgs g) {
+  __shared__ float As[kTileK][kTile + 1];
+  __shared__ float Bs[kTileK][kTile + 1];
+  const float* a = g.a + g.sa * blockIdx.z;
+  const float* b = g.b + g.sb * blockIdx.z;
+  float* c = g.c + g.sc * blockIdx.z;
+  const int row0 = blockIdx.y * kTile, col0 = blockIdx.x * kTile;
+  const int tx = threadIdx.x % 16, ty = threadIdx.x / 16;  // 16 x 16 threads, each 4 x 4 outputs
+  float acc[4][4] = {};
+  for (int p0 = 0; p0 < g.k; p0 += kTileK) {
+    for (int e = threadIdx.x; e < kTile * kTileK; e += 256) {
+      // A tile: rows row0.., depth p0..;  B tile: depth p0.., cols col0..
+      const int r = TA ? e % kTile : e / kTileK, p = TA ? e / kTile : e % kTileK;
+      const int i = row0 + r, pa = p0 + p;
+      As[p][r] = (i < g.m && pa < g.k) ? (TA ? a[pa * g.lda + i] : a[i * g.lda + pa]) : 0.0f;
+      const int cb = TB ? e / kTileK : e % kTile, pb = TB ? e % kTileK : e / kTile;
+      const int j = col0 + cb, pp = p0 + pb;
+      Bs[pb][cb] = (j < g.n && pp < g.k) ? (TB ? b[j * g.ldb + pp] : b[pp * g.ldb + j]) : 0.0f;
+    }
+    __syncthreads();
+#pragma unroll
+    for (int p = 0; p < kTileK; ++p) {
+      float av[4], bv[4];
+#pragma unroll
+      for (int u = 0; u < 4; ++u) {
+        av[u] = As[p][ty + 16 * u];
+        bv[u] = Bs[p][tx + 16 * u];
+      }
+#pragma unroll
+      for (int u = 0; u < 4; ++u)
+#pragma unroll
+        for (int v = 0; v < 4; ++v) acc[u][v] += av[u] * bv[v];
+    }
+    __syncthreads();
+  }
+#pragma unroll
+  for (int u = 0; u < 4; ++u)
+#pragma unroll
+    for (int v = 0; v < 4; ++v) {
+      const int i = row0 + ty + 16 * u, j = col0 + tx + 16 * v;
+      if (i < g.m && j < g.n) {
+        float* dst = c + i * g.ldc + j;
+        *dst = g.accumulate ? *dst + acc[u][v] : acc[u][v];
+      }
+    }
+}
+
+// ---- element kernels --------------------------------------------------------------------------------------------
+__global__ void add_row_bias(float* y, int n, int out, long long ldy, const float* b) {
+  const std::size_t total = std::size_t(n) * out;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
+    const std::size_t i = e / out, j = e % out;
+    y[i * ldy + j] += b[j];
+  }
+}
+
+// y[o, p] += b[o] for an [out x hw] matrix
+__global__ void add_channel_bias(float* y, int out, std::size_t hw, const float* b) {
+  const std::size_t total = std::size_t(out) * hw;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x)
+    y[e] += b[e / hw];
+}
+
+constexpr int kNormThreads = afg::cuda_detail::kReduceThreads;  // one block per row, block_sum's width
+using afg::cuda_detail::block_sum;
+
+__global__ void layernorm_kernel(const float* x, int d, const float* w, const float* b, float eps, float* y) {
+  __shared__ double sh[kNormThreads];
+  const float* xi = x + std::size_t(blockIdx.x) * d;
+  float* yi = y + std::size_t(blockIdx.x) * d;
+  double s = 0;
+  for (int j = threadIdx.x; j < d; j += kNormThreads) s += xi[j];
+  const double mean = block_sum(s, sh) / d;
+  double v = 0;
+  for (int j = threadIdx.x; j < d; j += kNormThreads) {
+    const double c = xi[j] - mean;
+    v += c * c;
+  }
+  v = block_sum(v, sh);
+  const float m = float(mean), var = float(v / d);
+  const float rstd = 1.0f / sqrtf(__fadd_rn(var, eps));
+  const float bias = -rstd * m;
+  for (int j = threadIdx.x; j < d; j += kNormThreads)  // the CPU's epilogue, no contraction into FMA
+    yi[j] = __fadd_rn(__fmul_rn(__fadd_rn(__fmul_rn(xi[j], rstd), bias), w[j]), b[j]);
+}
+
+__global__ void gelu_kernel(float* x, std::size_t count) {
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < count; e += std::size_t(gridDim.x) * blockDim.x) {
+    const float a = x[e];
+    x[e] = 0.5f * a * (1.0f + erff(a * 0.70710678118654752440f));
+  }
+}
+
+__device__ inline float half_round(float f) { return __half2float(__float2half_rn(f)); }
+
+// one thread per (row, half, j < Q, head); x is [n x heads·hd] contiguous
+__global__ void rope2d_kernel(float* x, int n, int heads, int hd, const long long* pos, const float* inv, bool fp16) {
+  const int q = hd / 4;
+  const std::size_t total = std::size_t(n) * 2 * q * heads;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
+    const int h = int(e % heads);
+    const int j = int((e / heads) % q);
+    const int half = int((e / (std::size_t(heads) * q)) % 2);
+    const std::size_t i = e / (std::size_t(heads) * q * 2);
+    const float f = __fmul_rn(float(pos[2 * i + half]), inv[j]);
+    const float c = cosf(f), s = sinf(f);
+    float* t = x + i * std::size_t(heads) * hd + std::size_t(h) * hd + half * (hd / 2);
+    float u = t[j], v = t[j + q];
+    if (fp16) {
+      u = half_round(u);
+      v = half_round(v);
+    }
+    float nu = __fsub_rn(__fmul_rn(u, c), __fmul_rn(v, s)), nv = __fadd_rn(__fmul_rn(v, c), __fmul_rn(u, s));
+    if (fp16) {
+      nu = half_round(nu);
+      nv = half_round(nv);
+    }
+    t[j] = nu;
+    t[j + q] = nv;
+  }
+}
+
+// one block per row of S [rows x nk]: r *= scale, softmax (max-subtracted exp, normalised by 1/sum)
+__global__ void softmax_rows(float* s, int nk, float scale) {
+  __shared__ float red[256];
+  float* r = s + std::size_t(blockIdx.x) * nk;
+  float m = -INFINITY;
+  for (int j = threadIdx.x; j < nk; j += 256) {
+    const float v = r[j] * scale;
+    r[j] = v;
+    m = fmaxf(m, v);
+  }
+  red[threadIdx.x] = m;
+  __syncthreads();
+  for (int w = 128; w > 0; w /= 2) {
+    if (int(threadIdx.x) < w) red[threadIdx.x] = fmaxf(red[threadIdx.x], red[threadIdx.x + w]);
+    __syncthreads();
+  }
+  m = red[0];
+  __syncthreads();
+  float sum = 0;
+  for (int j = threadIdx.x; j < nk; j += 256) {
+    const float e = expf(r[j] - m);
+    r[j] = e;
+    sum += e;
+  }
+  red[threadIdx.x] = sum;
+  __syncthreads();
+  for (int w = 128; w > 0; w /= 2) {
+    if (int(threadIdx.x) < w) red[threadIdx.x] += red[threadIdx.x + w];
+    __syncthreads();
+  }
+  const float inv = 1.0f / red[0];
+  for (int j = threadIdx.x; j < nk; j += 256) r[j] *= inv;
+}
+
+// col [kk x (nr·wo)] for output rows r0 .. r0 + nr of a k x k, stride, pad convolution of x [in, h, w]
+__global__ void im2col_kernel(const float* x, int h, int w, int k, int stride, int pad, int wo, int r0, int nr, int kk,
+                              float* col) {
+  const std::size_t cols = std::size_t(nr) * wo, total = std::size_t(kk) * cols;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
+    const int r = int(e / cols);
+    const int oy = int((e % cols) / wo), ox = int(e % wo);
+    const int ci = r / (k * k), dy = (r / k) % k, dx = r % k;
+    const int iy = (r0 + oy) * stride - pad + dy, ix = ox * stride - pad + dx;
+    col[e] = (iy >= 0 && iy < h && ix >= 0 && ix < w) ? x[(std::size_t(ci) * h + iy) * w + ix] : 0.0f;
+  }
+}
+
+// y[o, iy·k + dy, ix·k + dx] = t[(o·kk + dy·k + dx), iy·w + ix] + b[o]
+__global__ void convt_scatter(const float* t, int out, int h, int w, int k, const float* b, float* y) {
+  const int kk = k * k, wo = w * k;
+  const std::size_t hw = std::size_t(h) * w, total = std::size_t(out) * kk * hw;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
+    const std::size_t row = e / hw, p = e % hw;
+    const int o = int(row / kk), dy = int(row % kk) / k, dx = int(row % kk) % k;
+    const int iy = int(p / w), ix = int(p % w);
+    y[(std::size_t(o) * h * k + std::size_t(iy) * k + dy) * wo + std::size_t(ix) * k + dx] = t[e] + (b ? b[o] : 0.0f);
+  }
+}
+
+__global__ void upsample2x_kernel(const float* x, int c, int h, int w, float sh, float sw, float* y) {
+  const int ho = 2 * h, wo = 2 * w;
+  const std::size_t total = std::size_t(c) * ho * wo;
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
+    const int ch = int(e / (std::size_t(ho) * wo)), oy = int((e / wo) % ho), ox = int(e % wo);
+    const float* src = x + std::size_t(ch) * h * w;
+    const float fy = __fmul_rn(sh, float(oy));
+    const int y0 = int(fy), y1 = y0 + (y0 < h - 1 ? 1 : 0);
+    const float ly1 = __fsub_rn(fy, float(y0)), ly0 = __fsub_rn(1.0f, ly1);
+    const float fx = __fmul_rn(sw, float(ox));
+    const int x0 = int(fx), x1 = x0 + (x0 < w - 1 ? 1 : 0);
+    const float lx1 = __fsub_rn(fx, float(x0)), lx0 = __fsub_rn(1.0f, lx1);
+    const float top = __fadd_rn(__fmul_rn(lx0, src[y0 * w + x0]), __fmul_rn(lx1, src[y0 * w + x1]));
+    const float bot = __fadd_rn(__fmul_rn(lx0, src[y1 * w + x0]), __fmul_rn(lx1, src[y1 * w + x1]));
+    y[e] = __fadd_rn(__fmul_rn(ly0, top), __fmul_rn(ly1, bot));
+  }
+}
+
+constexpr unsigned kThreads = 256;
+constexpr std::size_t kAttentionScoreFloats = std::size_t(1) << 24;  // S <= 64 MiB
+constexpr std::size_t kConvColumnFloats = std::size_t(1) << 24;      // im2col tile <= 64 MiB
+
+}  // namespace
+
+// ---- the backend state ------------------------------------------------------------------------------------------
+struct CudaBackend::Impl {
+  int device = 0;
+  cudaStream_t stream = nullptr;
+#if AFG_CUDA_CUBLAS
+  cublasHandle_t blas = nullptr;
+#endif
+  std::mutex mutex;
+  struct Cached {
+    float* ptr = nullptr;
+    std::size_t count = 0;
+    float probe[8] = {};  // host values at 8 fixed offsets: a reused address with other weights re-uploads
+  };
+  static void take_probe(const float* host, std::size_t count, float* probe) {
+    for (int i = 0; i < 8; ++i) probe[i] = host[(count - 1) * std::size_t(i) / 7];
+  }
+  static bool same_probe(const float* host, std::size_t count, const float* probe) {
+    float now[8];
+    take_probe(host, count, now);
+    return std::memcmp(now, probe, sizeof now) == 0;
+  }
+  std::unordered_map<const float*, Cached> weights;
+  std::size_t weight_bytes = 0;
+  struct Scratch {
+    float* ptr = nullptr;
+    std::size_t count = 0;
+  };
+  Scratch scratch[6];
+
+  /// The device copy of `count` floats of host weights (uploaded on first use).
+  const float* weight(const float* host, std::size_t count) {
+    if (host == nullptr || count == 0) return nullptr;
+    auto it = weights.find(host);
+    if (it != weights.end() && it->second.count == count && same_probe(host, count, it->second.probe))
+      return it->second.ptr;
+    if (it != weights.end()) {
+      weight_bytes -= it->second.count * sizeof(float);
+      cudaFree(it->second.ptr);
+      weights.erase(it);
+    }
+    Cached c;
+    check_cuda(cudaMalloc(&c.ptr, count * sizeof(float)), "cudaMalloc (weights)");
+    c.count = count;
+    take_probe(host, count, c.probe);
+    weights[host] = c;
+    weight_bytes += count * sizeof(float);
+    check_cuda(cudaMemcpyAsync(c.ptr, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
+    return c.ptr;
+  }
+  /// Grow-only device scratch slot of at least `count` floats.
+  float* buffer(int slot, std::size_t count) {
+    Scratch& s = scratch[slot];
+    if (s.count < count) {
+      // the stream may still read the old buffer
+      check_cuda(cudaStreamSynchronize(stream), "synchronise before a scratch reallocation");
+      if (s.ptr) cudaFree(s.ptr);
+      s.ptr = nullptr;
+      s.count = 0;
+      check_cuda(cudaMalloc(&s.ptr, std::max<std::size_t>(count, 1) * sizeof(float)), "cudaMalloc (scratch)");
+      s.count = count;
+    }
+    return s.ptr;
+  }
+  /// rows x cols floats from host (pitch ld floats) into a contiguous device buffer.
+  float* upload(int slot, const float* host, int rows, int cols, long long ld) {
+    float* d = buffer(slot, std::size_t(rows) * cols);
+    if (rows > 0 && cols > 0)
+      check_cuda(cudaMemcpy2DAsync(d, std::size_t(cols) * sizeof(float), host, std::size_t(ld) * sizeof(float),
+                                   std::size_t(cols) * sizeof(float), rows, cudaMemcpyHostToDevice, stream),
+                 "upload");
+    return d;
+  }
+  /// rows x cols floats from a contiguous device buffer into host (pitch ld floats); waits for the stream.
+  void download(float* host, long long ld, const float* d, int rows, int cols) {
+    if (rows > 0 && cols > 0)
+      check_cuda(cudaMemcpy2DAsync(host, std::size_t(ld) * sizeof(float), d, std::size_t(cols) * sizeof(float),
+                                   std::size_t(cols) * sizeof(float), rows, cudaMemcpyDeviceToHost, stream),
+                 "download");
+    check_cuda(cudaStreamSynchronize(stream), "synchronise");
+  }
+
+  void gemm(const GemmArgs& g) {
+    if (g.m == 0 || g.n == 0 || g.batch == 0) return;
+#if AFG_CUDA_CUBLAS
+    if (blas != nullptr) {
+      // row-major C = op(A) op(B)  <=>  column-major Cᵀ = op(B)ᵀ op(A)ᵀ: swap the operands, keep the flags
+      const float one = 1.0f, beta = g.accumulate ? 1.0f : 0.0f;
+      const cublasStatus_t s = cublasSgemmStridedBatched(
+          blas, g.tb ? CUBLAS_OP_T : CUBLAS_OP_N, g.ta ? CUBLAS_OP_T : CUBLAS_OP_N, g.n, g.m, g.k, &one, g.b,
+          int(g.ldb), g.sb, g.a, int(g.lda), g.sa, &beta, g.c, int(g.ldc), g.sc, g.batch);
+      if (s != CUBLAS_STATUS_SUCCESS)
+        throw ModelError("cuda backend: cublasSgemmStridedBatched failed (status " + std::to_string(int(s)) + ")");
+      return;
+    }
+#endif
+    const dim3 grid(unsigned((g.n + kTile - 1) / kTile), unsigned((g.m + kTile - 1) / kTile), unsigned(g.batch));
+    if (g.ta && g.tb) gemm_kernel<true, true><<<grid, 256, 0, stream>>>(g);
+    else if (g.ta) gemm_kernel<true, false><<<grid, 256, 0, stream>>>(g);
+    else if (g.tb) gemm_kernel<false, true><<<grid, 256, 0, stream>>>(g);
+    else gemm_kernel<false, false><<<grid, 256, 0, stream>>>(g);
+    check_launch("gemm kernel");
+  }
+
+  void release() {
+    for (auto& kv : weights) cudaFree(kv.second.ptr);
+    weights.clear();
+    weight_bytes = 0;
+  }
+};
+
+CudaBackend::CudaBackend(int device, CudaGemm gemm) : impl_(std::make_unique<Impl>()) {
+  int count = 0;
+  const cudaError_t e = cudaGetDeviceCount(&count);
+  if (e != cudaSuccess || count <= device || device < 0)
+    throw ModelError("cuda backend: expected CUDA device " + std::to_string(device) + ", got " +
+                     (e != cudaSuccess ? std::string(cudaGetErrorString(e)) : std::to_string(count) + " device(s)"));
+  impl_->device = device;
+  check_cuda(cudaSetDevice(device), "cudaSetDevice");
+  check_cuda(cudaStreamCreateWithFlags(&impl_->stream, cudaStreamNonBlocking), "cudaStreamCreate");
+#if AFG_CUDA_CUBLAS
+  if (gemm == CudaGemm::automatic) {
+    if (cublasCreate(&impl_->blas) != CUBLAS_STATUS_SUCCESS) throw ModelError("cuda backend: cublasCreate failed");
+    cublasSetStream(impl_->blas, impl_->stream);
+    cublasSetMathMode(impl_->blas, CUBLAS_DEFAULT_MATH);  // full fp32, no TF32
+  }
+#else
+  (void)gemm;
+#endif
+}
+
+const char* CudaBackend::gemm_name() const {
+#if AFG_CUDA_CUBLAS
+  if (impl_->blas != nullptr) return "cublas";
+#endif
+  return "builtin";
+}
+
+CudaBackend::~CudaBackend() {
+  if (!impl_) return;
+  cudaStreamSynchronize(impl_->stream);
+  impl_->release();
+  for (auto& s : impl_->scratch)
+    if (s.ptr) cudaFree(s.ptr);
+#if AFG_CUDA_CUBLAS
+  if (impl_->blas) cublasDestroy(impl_->blas);
+#endif
+  if (impl_->stream) cudaStreamDestroy(impl_->stream);
+}
+
+void CudaBackend::clear_weight_cache() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  check_cuda(cudaStreamSynchronize(impl_->stream), "synchronise");
+  impl_->release();
+}
+
+std::size_t CudaBackend::device_bytes() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  std::size_t b = impl_->weight_bytes;
+  for (const auto& s : impl_->scratch) b += s.count * sizeof(float);
+  return b;
+}
+
+void CudaBackend::linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const {
+  if (n == 0) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const float* W = d.weight(w.w, std::size_t(w.out) * w.in);
+  const float* b = d.weight(w.b, std::size_t(w.out));
+  const float* X = d.upload(0, x, n, w.in, ldx);
+  float* Y = accumulate ? d.upload(1, y, n, w.out, ldy) : d.buffer(1, std::size_t(n) * w.out);
+  GemmArgs g;  // Y [n x out] = X [n x in] · Wᵀ (W [out x in])
+  g.tb = true;
+  g.m = n, g.n = w.out, g.k = w.in;
+  g.a = X, g.lda = w.in;
+  g.b = W, g.ldb = w.in;
+  g.c = Y, g.ldc = w.out;
+  g.accumulate = accumulate;
+  d.gemm(g);
+  if (b) {
+    add_row_bias<<<blocks_for(std::size_t(n) * w.out, kThreads), kThreads, 0, d.stream>>>(Y, n, w.out, w.out, b);
+    check_launch("linear bias");
+  }
+  d.download(y, ldy, Y, n, w.out);
+}
+
+void CudaBackend::layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const {
+  if (n == 0) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const float* W = d.weight(w.w, std::size_t(w.dim));
+  const float* B = d.weight(w.b, std::size_t(w.dim));
+  const float* X = d.upload(0, x, n, w.dim, ldx);
+  float* Y = d.buffer(1, std::size_t(n) * w.dim);
+  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(X, w.dim, W, B, eps, Y);
+  check_launch("layernorm");
+  d.download(y, ldy, Y, n, w.dim);
+}
+
+void CudaBackend::gelu(float* x, std::size_t count) const {
+  if (count == 0) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  float* X = d.buffer(0, count);
+  check_cuda(cudaMemcpyAsync(X, x, count * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
+  gelu_kernel<<<blocks_for(count, kThreads), kThreads, 0, d.stream>>>(X, count);
+  check_launch("gelu");
+  check_cuda(cudaMemcpyAsync(x, X, count * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
+  check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
+}
+
+void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
+                         bool fp16) const {
+  if (n == 0) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const int q = hd / 4;
+  std::vector<float> inv(static_cast<std::size_t>(std::max(q, 1)));
+  for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
+  const int cols = heads * hd;
+  float* X = d.upload(0, x, n, cols, ld);
+  float* I = d.buffer(2, inv.size());
+  static_assert(sizeof(long long) == sizeof(std::int64_t), "int64 positions");
+  long long* P = reinterpret_cast<long long*>(d.buffer(3, std::size_t(n) * 4));  // 2n int64 = 4n floats
+  check_cuda(cudaMemcpyAsync(I, inv.data(), inv.size() * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
+  check_cuda(cudaMemcpyAsync(P, pos, std::size_t(n) * 2 * sizeof(std::int64_t), cudaMemcpyHostToDevice, d.stream),
+             "upload");
+  rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(X, n, heads, hd, P, I,
+                                                                                                 fp16);
+  check_launch("rope2d");
+  d.download(x, ld, X, n, cols);
+}
+
+void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk,
+                            int heads, int hd, float* out, int ldo) const {
+  if (nq == 0) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const int C = heads * hd;
+  const float* Q = d.upload(0, q, nq, C, ldq);
+  const float* K = d.upload(2, k, nk, C, ldk);
+  const float* V = d.upload(3, v, nk, C, ldv);
+  float* O = d.buffer(1, std::size_t(nq) * C);
+  const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+  const std::size_t per_query = std::size_t(heads) * std::max(nk, 1);
+  const int block = static_cast<int>(std::max<std::size_t>(1, std::min<std::size_t>(nq, kAttentionScoreFloats / per_query)));
+  float* S = d.buffer(4, std::size_t(block) * per_query);
+  for (int q0 = 0; q0 < nq; q0 += block) {
+    const int bn = std::min(block, nq - q0);
+    GemmArgs s;  // S_h [bn x nk] = Q_h [bn x hd] · K_hᵀ, heads batched (column offset h·hd)
+    s.tb = true;
+    s.m = bn, s.n = nk, s.k = hd;
+    s.a = Q + std::size_t(q0) * C, s.lda = C, s.sa = hd;
+    s.b = K, s.ldb = C, s.sb = hd;
+    s.c = S, s.ldc = nk, s.sc = (long long)bn * nk;
+    s.batch = heads;
+    d.gemm(s);
+    softmax_rows<<<unsigned(bn) * unsigned(heads), 256, 0, d.stream>>>(S, nk, scale);
+    check_launch("softmax");
+    GemmArgs o;  // O_h [bn x hd] = P_h [bn x nk] · V_h [nk x hd]
+    o.m = bn, o.n = hd, o.k = nk;
+    o.a = S, o.lda = nk, o.sa = (long long)bn * nk;
+    o.b = V, o.ldb = C, o.sb = hd;
+    o.c = O + std::size_t(q0) * C, o.ldc = C, o.sc = hd;
+    o.batch = heads;
+    d.gemm(o);
+  }
+  d.download(out, ldo, O, nq, C);
+}
+
+void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const int k = c.kh;
+  const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+  const int kk = c.in * k * k;
+  const std::size_t hw_out = std::size_t(ho) * wo;
+  const float* W = d.weight(c.w, std::size_t(c.out) * kk);
+  const float* B = d.weight(c.b, std::size_t(c.out));
+  const float* X = d.upload(0, x, c.in, h * w, std::size_t(h) * w);
+  float* Y = d.buffer(1, std::size_t(c.out) * hw_out);
+  GemmArgs g;  // Y [out x cols] = W [out x kk] · Col [kk x cols]
+  g.m = c.out, g.k = kk;
+  g.a = W, g.lda = kk;
+  g.ldc = (long long)hw_out;
+  if (k == 1 && stride == 1 && pad == 0) {
+    g.n = int(hw_out), g.b = X, g.ldb = (long long)hw_out, g.c = Y;
+    d.gemm(g);
+  } else {
+    const int rows_per_tile = std::max<int>(1, static_cast<int>(kConvColumnFloats / (std::size_t(kk) * wo)));
+    for (int r0 = 0; r0 < ho; r0 += rows_per_tile) {
+      const int nr = std::min(rows_per_tile, ho - r0);
+      const std::size_t cols = std::size_t(nr) * wo;
+      float* col = d.buffer(2, std::size_t(kk) * cols);
+      im2col_kernel<<<blocks_for(std::size_t(kk) * cols, kThreads), kThreads, 0, d.stream>>>(X, h, w, k, stride, pad, wo,
+                                                                                            r0, nr, kk, col);
+      check_launch("im2col");
+      g.n = int(cols), g.b = col, g.ldb = (long long)cols, g.c = Y + std::size_t(r0) * wo;
+      d.gemm(g);
+    }
+  }
+  if (B) {
+    add_channel_bias<<<blocks_for(std::size_t(c.out) * hw_out, kThreads), kThreads, 0, d.stream>>>(Y, c.out, hw_out, B);
+    check_launch("conv2d bias");
+  }
+  d.download(y, (long long)hw_out, Y, c.out, int(hw_out));
+}
+
+void CudaBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const int k = c.kh, kk = k * k;
+  const std::size_t hw = std::size_t(h) * w;
+  const float* W = d.weight(c.w, std::size_t(c.in) * c.out * kk);
+  const float* B = d.weight(c.b, std::size_t(c.out));
+  const float* X = d.upload(0, x, c.in, int(hw), (long long)hw);
+  float* T = d.buffer(2, std::size_t(c.out) * kk * hw);
+  float* Y = d.buffer(1, std::size_t(c.out) * kk * hw);
+  GemmArgs g;  // T [out·kk x hw] = Wᵀ (W [in x out·kk]) · X [in x hw]
+  g.ta = true;
+  g.m = c.out * kk, g.n = int(hw), g.k = c.in;
+  g.a = W, g.lda = (long long)c.out * kk;
+  g.b = X, g.ldb = (long long)hw;
+  g.c = T, g.ldc = (long long)hw;
+  d.gemm(g);
+  convt_scatter<<<blocks_for(std::size_t(c.out) * kk * hw, kThreads), kThreads, 0, d.stream>>>(T, c.out, h, w, k, B, Y);
+  check_launch("conv_transpose2d scatter");
+  const std::size_t total = std::size_t(c.out) * kk * hw;
+  check_cuda(cudaMemcpyAsync(y, Y, total * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
+  check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
+}
+
+void CudaBackend::upsample2x(const float* x, int c, int h, int w, float* y) const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  const int ho = 2 * h, wo = 2 * w;
+  const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
+  const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
+  const std::size_t in = std::size_t(c) * h * w, total = std::size_t(c) * ho * wo;
+  float* X = d.buffer(0, in);
+  float* Y = d.buffer(1, total);
+  check_cuda(cudaMemcpyAsync(X, x, in * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
+  upsample2x_kernel<<<blocks_for(total, kThreads), kThreads, 0, d.stream>>>(X, c, h, w, sh, sw, Y);
+  check_launch("upsample2x");
+  check_cuda(cudaMemcpyAsync(y, Y, total * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
+  check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
+}
+
+bool cuda_device_available() noexcept {
+  int n = 0;
+  return cudaGetDeviceCount(&n) == cudaSuccess && n > 0;
+}
+
+const Backend& cuda_backend() {
+  static const CudaBackend backend(0);
+  return backend;
+}
+
+}  // namespace afg::ref
