@@ -28,9 +28,10 @@ void check_cuda(cudaError_t e, const char* what) {
 }
 void check_launch(const char* what) { check_cuda(cudaGetLastError(), what); }
 
+/// Blocks of a grid-stride launch over n elements: at least 1 (a 0-block launch is an error), at most 2^20.
 unsigned blocks_for(std::size_t n, unsigned threads) {
   const std::size_t b = (n + threads - 1) / threads;
-  return static_cast<unsigned>(std::min<std::size_t>(b, 1u << 20));
+  return static_cast<unsigned>(std::clamp<std::size_t>(b, 1, 1u << 20));
 }
 
 // ---- GEMM -------------------------------------------------------------------------------------------------------
