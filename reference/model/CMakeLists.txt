@@ -27,18 +27,15 @@ target_compile_features(afg_reference PUBLIC cxx_std_17)
 # The CPU backend splits large GEMMs over OpenMP threads itself (cpu_backend.cpp); Eigen's own heuristic would also
 # parallelise tiny products. PUBLIC so that every translation unit instantiates Eigen's kernels alike.
 target_compile_definitions(afg_reference PUBLIC EIGEN_DONT_PARALLELIZE)
-# The CUDA backend (model/cuda_backend.hpp): built into afg::reference only with AFG_ENABLE_CUDA. Its GEMMs use cuBLAS
-# with AFG_CUDA_CUBLAS=ON, else a built-in fp32 kernel (no CUDA library besides the static runtime: runs where only
-# the NVIDIA driver is installed).
+# The CUDA backend (model/cuda_backend.hpp): built into afg::reference only with AFG_ENABLE_CUDA. With AFG_CUDA_CUBLAS its
+# GEMMs use cuBLAS, loaded at run time (dlopen, not linked), else and wherever libcublas is absent a built-in fp32 kernel:
+# the binaries need no CUDA library besides the static runtime, and run where only the NVIDIA driver is installed.
 if(AFG_ENABLE_CUDA)
-  option(AFG_CUDA_CUBLAS "CUDA backend: cuBLAS GEMMs (OFF: the built-in kernel, no libcublas needed at run time)" ON)
+  option(AFG_CUDA_CUBLAS "CUDA backend: cuBLAS GEMMs when libcublas is found at run time (OFF: always the built-in kernel)" ON)
   target_sources(afg_reference PRIVATE cuda_backend.cu)
   target_link_libraries(afg_reference PUBLIC CUDA::cudart_static)
-  if(AFG_CUDA_CUBLAS AND NOT TARGET CUDA::cublas)
-    message(WARNING "AFG_CUDA_CUBLAS=ON but the CUDA toolkit has no cuBLAS: the CUDA backend uses its built-in GEMM")
-  endif()
-  if(AFG_CUDA_CUBLAS AND TARGET CUDA::cublas)
-    target_link_libraries(afg_reference PRIVATE CUDA::cublas)
+  if(AFG_CUDA_CUBLAS)
+    target_link_libraries(afg_reference PRIVATE ${CMAKE_DL_LIBS})
     target_compile_definitions(afg_reference PRIVATE AFG_CUDA_CUBLAS=1)
   else()
     target_compile_definitions(afg_reference PRIVATE AFG_CUDA_CUBLAS=0)

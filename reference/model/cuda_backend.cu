@@ -6,6 +6,7 @@
 #include <cuda_runtime.h>
 #if AFG_CUDA_CUBLAS
 #include <cublas_v2.h>
+#include <dlfcn.h>
 #endif
 
 #include <algorithm>
@@ -252,6 +253,35 @@ __global__ void upsample2x_kernel(const float* x, int c, int h, int w, float sh,
   }
 }
 
+#if AFG_CUDA_CUBLAS
+// cuBLAS is loaded at run time (dlopen), not linked: a build with it runs where libcublas is absent (a GPU machine
+// with only the driver) and then uses the built-in GEMM.
+struct Cublas {
+  decltype(&cublasCreate_v2) create = nullptr;
+  decltype(&cublasDestroy_v2) destroy = nullptr;
+  decltype(&cublasSetStream_v2) set_stream = nullptr;
+  decltype(&cublasSetMathMode) set_math_mode = nullptr;
+  decltype(&cublasSgemmStridedBatched) sgemm_strided_batched = nullptr;
+  bool ok() const { return create && destroy && set_stream && set_math_mode && sgemm_strided_batched; }
+};
+
+const Cublas& cublas() {
+  static const Cublas api = [] {
+    Cublas a;
+    const std::string major = "libcublas.so." + std::to_string(CUBLAS_VER_MAJOR);
+    void* lib = dlopen(major.c_str(), RTLD_NOW | RTLD_LOCAL);
+    if (lib == nullptr) return a;  // kept open for the process: handles may live until exit
+    a.create = reinterpret_cast<decltype(a.create)>(dlsym(lib, "cublasCreate_v2"));
+    a.destroy = reinterpret_cast<decltype(a.destroy)>(dlsym(lib, "cublasDestroy_v2"));
+    a.set_stream = reinterpret_cast<decltype(a.set_stream)>(dlsym(lib, "cublasSetStream_v2"));
+    a.set_math_mode = reinterpret_cast<decltype(a.set_math_mode)>(dlsym(lib, "cublasSetMathMode"));
+    a.sgemm_strided_batched = reinterpret_cast<decltype(a.sgemm_strided_batched)>(dlsym(lib, "cublasSgemmStridedBatched"));
+    return a;
+  }();
+  return api;
+}
+#endif
+
 constexpr unsigned kThreads = 256;
 constexpr std::size_t kAttentionScoreFloats = std::size_t(1) << 24;  // S <= 64 MiB
 constexpr std::size_t kConvColumnFloats = std::size_t(1) << 24;      // im2col tile <= 64 MiB
@@ -345,7 +375,7 @@ struct CudaBackend::Impl {
     if (blas != nullptr) {
       // row-major C = op(A) op(B)  <=>  column-major Cᵀ = op(B)ᵀ op(A)ᵀ: swap the operands, keep the flags
       const float one = 1.0f, beta = g.accumulate ? 1.0f : 0.0f;
-      const cublasStatus_t s = cublasSgemmStridedBatched(
+      const cublasStatus_t s = cublas().sgemm_strided_batched(
           blas, g.tb ? CUBLAS_OP_T : CUBLAS_OP_N, g.ta ? CUBLAS_OP_T : CUBLAS_OP_N, g.n, g.m, g.k, &one, g.b,
           int(g.ldb), g.sb, g.a, int(g.lda), g.sa, &beta, g.c, int(g.ldc), g.sc, g.batch);
       if (s != CUBLAS_STATUS_SUCCESS)
@@ -378,10 +408,10 @@ CudaBackend::CudaBackend(int device, CudaGemm gemm) : impl_(std::make_unique<Imp
   check_cuda(cudaSetDevice(device), "cudaSetDevice");
   check_cuda(cudaStreamCreateWithFlags(&impl_->stream, cudaStreamNonBlocking), "cudaStreamCreate");
 #if AFG_CUDA_CUBLAS
-  if (gemm == CudaGemm::automatic) {
-    if (cublasCreate(&impl_->blas) != CUBLAS_STATUS_SUCCESS) throw ModelError("cuda backend: cublasCreate failed");
-    cublasSetStream(impl_->blas, impl_->stream);
-    cublasSetMathMode(impl_->blas, CUBLAS_DEFAULT_MATH);  // full fp32, no TF32
+  if (gemm == CudaGemm::automatic && cublas().ok()) {  // else the built-in GEMM
+    if (cublas().create(&impl_->blas) != CUBLAS_STATUS_SUCCESS) throw ModelError("cuda backend: cublasCreate failed");
+    cublas().set_stream(impl_->blas, impl_->stream);
+    cublas().set_math_mode(impl_->blas, CUBLAS_DEFAULT_MATH);  // full fp32, no TF32
   }
 #else
   (void)gemm;
@@ -402,7 +432,7 @@ CudaBackend::~CudaBackend() {
   for (auto& s : impl_->scratch)
     if (s.ptr) cudaFree(s.ptr);
 #if AFG_CUDA_CUBLAS
-  if (impl_->blas) cublasDestroy(impl_->blas);
+  if (impl_->blas) cublas().destroy(impl_->blas);
 #endif
   if (impl_->stream) cudaStreamDestroy(impl_->stream);
 }

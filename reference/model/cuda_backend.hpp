@@ -1,7 +1,7 @@
 // The CUDA backend of the reference model: the Backend interface (model/backend.hpp) on one NVIDIA GPU, float32.
 //
-//   linear            GEMM (cuBLAS sgemm when built with AFG_CUDA_CUBLAS, else, or with CudaGemm::builtin, the
-//                     built-in tiled fp32 kernel), then the bias
+//   linear            GEMM: cuBLAS sgemm (AFG_CUDA_CUBLAS builds, libcublas loaded at run time when present), else
+//                     or with CudaGemm::builtin the built-in tiled fp32 kernel; then the bias
 //   layernorm         one block per row, moments in double, PyTorch's float epilogue (as the CPU backend)
 //   gelu, rope2d      element kernels (rope2d rounds to binary16 before and after when fp16, as the CPU backend)
 //   attention         per query block: S = Q Kᵀ for all heads (batched GEMM), row softmax, O = S V; S is
@@ -27,7 +27,8 @@
 
 namespace afg::ref {
 
-/// Which GEMM the CUDA backend runs: cuBLAS where the build has it (AFG_CUDA_CUBLAS), or the built-in kernel.
+/// Which GEMM the CUDA backend runs: automatic = cuBLAS where the build has it (AFG_CUDA_CUBLAS) and libcublas loads,
+/// else the built-in kernel; builtin = always the built-in kernel.
 enum class CudaGemm { automatic, builtin };
 
 class CudaBackend final : public Backend {
