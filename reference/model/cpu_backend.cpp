@@ -9,6 +9,7 @@
 
 #include "model/backend.hpp"
 #include "model/fp16.hpp"
+#include "model/vec_math.hpp"
 
 namespace afg::ref {
 
@@ -171,20 +172,11 @@ class CpuBackend final : public Backend {
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
       MMap S(sbuf, bn, nk, Eigen::OuterStride<>(nk));
       S.noalias() = Q * K.transpose();
+      // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
-        float m = -INFINITY;
-        for (int j = 0; j < nk; ++j) {
-          r[j] *= scale;
-          m = std::max(m, r[j]);
-        }
-        float sum = 0.0f;
-        for (int j = 0; j < nk; ++j) {
-          r[j] = std::exp(r[j] - m);
-          sum += r[j];
-        }
-        const float inv = 1.0f / sum;
-        for (int j = 0; j < nk; ++j) r[j] *= inv;
+        for (int j = 0; j < nk; ++j) r[j] *= scale;
+        softmax_row(r, nk);
       }
       O.noalias() = S * V;
     }

@@ -1,12 +1,14 @@
 // Backend ops, DPT blocks and postprocess on small hand-checked values.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
 #include "model/backend.hpp"
 #include "model/dpt_head.hpp"
 #include "model/network.hpp"
+#include "model/vec_math.hpp"
 
 using namespace afg::ref;
 
@@ -175,4 +177,32 @@ TEST_CASE("postprocess: exp depth with pos_z, exp conf, rgb, pose") {
   postprocess_pose(raw0, pose);
   CHECK(pose[0] == 0.0f);
   CHECK(pose[6] == 1.0f);
+}
+
+TEST_CASE("vec_math: exp_f32 within 2 ulp of exp; softmax_row the same on any alignment") {
+  double worst = 0;
+  for (float x = -87.0f; x < 88.0f; x += 0.0137f) {
+    const double e = std::exp(double(x));
+    worst = std::max(worst, std::abs(double(exp_f32(x)) - e) / e);
+  }
+  CHECK(worst < 2.5 * 5.97e-8);
+  CHECK(exp_f32(0.0f) == 1.0f);
+  CHECK(std::isnan(exp_f32(NAN)));
+  CHECK(exp_f32(-1000.0f) < 1.3e-38f);
+  CHECK(exp_f32(-1000.0f) >= 0.0f);
+  // one row at every offset mod 16 floats: bitwise the same result (no alignment peeling changes the sums)
+  const int n = 77;
+  std::vector<float> base(n);
+  for (int j = 0; j < n; ++j) base[j] = 3.0f * std::sin(0.7f * float(j));
+  std::vector<float> ref = base;
+  softmax_row(ref.data(), n);
+  double total = 0;
+  for (float e : ref) total += e;
+  CHECK(total == doctest::Approx(1.0).epsilon(1e-6));
+  std::vector<float> buf(n + 16);
+  for (int off = 1; off < 16; ++off) {
+    std::copy(base.begin(), base.end(), buf.begin() + off);
+    softmax_row(buf.data() + off, n);
+    CHECK(std::equal(ref.begin(), ref.end(), buf.begin() + off));
+  }
 }
