@@ -39,10 +39,12 @@ if(PROJECT_IS_TOP_LEVEL)
 endif()
 
 if(AFG_ENABLE_CUDA)
-  enable_language(CUDA)
-  if(NOT CMAKE_CUDA_ARCHITECTURES OR CMAKE_CUDA_ARCHITECTURES STREQUAL "52")
+  # sm_80 (A100) and sm_90 (H100) unless the caller chose; set before enable_language(), which would otherwise
+  # fill in the compiler's own default (75 for nvcc 13)
+  if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES AND NOT DEFINED ENV{CUDAARCHS})
     set(CMAKE_CUDA_ARCHITECTURES 80 90)
   endif()
+  enable_language(CUDA)
   if(NOT CMAKE_CUDA_STANDARD)
     set(CMAKE_CUDA_STANDARD 17)  # CMake 3.25 knows no CUDA20 dialect for nvcc 13
   endif()

@@ -22,7 +22,7 @@ using CVec = Eigen::Map<const Eigen::RowVectorXf>;
 
 constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins (OpenMP region ~3-5 us)
 constexpr int kQueryBlock = 128;                  // attention processes this many queries per block
-constexpr std::size_t kConvColumnFloats = std::size_t(1) << 22;  // im2col tile limit (16 MiB)
+constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per tile (im2col columns of one GEMM)
 
 constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
 
@@ -61,6 +61,41 @@ float* scratch_floats(int slot, std::size_t n) {
   auto& v = scratch(slot);
   if (v.size() < n) v.resize(n);
   return v.data();
+}
+
+// The im2col columns of output pixels [p0, p0 + n) (row-major over the output, width wo): col [in·k·k, n], row
+// (ci, dy, dx) holds x[ci, oy·stride − pad + dy, ox·stride − pad + dx], zero outside the image.
+void im2col_tile(const float* x, int h, int w, int in, int k, int stride, int pad, int wo, Eigen::Index p0,
+                 Eigen::Index n, float* col) {
+  const int kk = in * k * k;
+  for (int r = 0; r < kk; ++r) {
+    const int ci = r / (k * k), dy = (r / k) % k, dx = r % k;
+    const float* src = x + static_cast<std::size_t>(ci) * h * w;
+    float* dst = col + static_cast<std::size_t>(r) * n;
+    for (Eigen::Index p = p0; p < p0 + n;) {  // one output-row segment at a time
+      const int oy = static_cast<int>(p / wo), ox0 = static_cast<int>(p % wo);
+      const int ox1 = static_cast<int>(std::min<Eigen::Index>(wo, ox0 + (p0 + n - p)));
+      float* d = dst + (p - p0);  // d[ox - ox0] for ox in [ox0, ox1)
+      const int iy = oy * stride - pad + dy;
+      if (iy < 0 || iy >= h) {
+        std::fill(d, d + (ox1 - ox0), 0.0f);
+      } else if (stride == 1) {  // a zero margin and one contiguous run of the input row
+        const int lo = std::clamp(pad - dx, ox0, ox1), hi = std::clamp(w + pad - dx, lo, ox1);
+        std::fill(d, d + (lo - ox0), 0.0f);
+        if (hi > lo) {  // input columns lo + dx − pad .. hi + dx − pad
+          const float* s = src + static_cast<std::size_t>(iy) * w + (lo + dx - pad);
+          std::copy(s, s + (hi - lo), d + (lo - ox0));
+        }
+        std::fill(d + (hi - ox0), d + (ox1 - ox0), 0.0f);
+      } else {
+        for (int ox = ox0; ox < ox1; ++ox) {
+          const int ix = ox * stride - pad + dx;
+          d[ox - ox0] = (ix >= 0 && ix < w) ? src[static_cast<std::size_t>(iy) * w + ix] : 0.0f;
+        }
+      }
+      p += ox1 - ox0;
+    }
+  }
 }
 
 class CpuBackend final : public Backend {
@@ -182,46 +217,31 @@ class CpuBackend final : public Backend {
     }
   }
 
+  // Tiles of at most kConvTile output pixels, the tiles spread over the OpenMP threads; each thread gathers its
+  // tile's im2col columns (k = 1: none) and runs a one-thread GEMM on them. Narrow, cache-sized GEMMs ran 1.5x
+  // faster here than one wide GEMM split by columns, and the tiling does not depend on the thread count.
   void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
     const int k = c.kh;
     const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
     const int kk = c.in * k * k;
+    const Eigen::Index P = static_cast<Eigen::Index>(ho) * wo, HW = static_cast<Eigen::Index>(h) * w;
+    const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is
+    const Eigen::Index tiles = (P + kConvTile - 1) / kConvTile, tile = (P + tiles - 1) / tiles;
     CMap Wt(c.w, c.out, kk, Eigen::OuterStride<>(kk));
-    MMap Y(y, c.out, static_cast<Eigen::Index>(ho) * wo, Eigen::OuterStride<>(static_cast<Eigen::Index>(ho) * wo));
-    if (k == 1 && stride == 1 && pad == 0) {
-      CMap X(x, c.in, static_cast<Eigen::Index>(h) * w, Eigen::OuterStride<>(static_cast<Eigen::Index>(h) * w));
-      gemm(Wt, X, Y, false);
-    } else {
-      // im2col over tiles of output rows, each at most kConvColumnFloats floats
-      const int rows_per_tile = std::max<int>(1, static_cast<int>(kConvColumnFloats / (static_cast<std::size_t>(kk) * wo)));
-      for (int r0 = 0; r0 < ho; r0 += rows_per_tile) {
-        const int nr = std::min(rows_per_tile, ho - r0);
-        const Eigen::Index cols = static_cast<Eigen::Index>(nr) * wo;
-        float* col = scratch_floats(1, static_cast<std::size_t>(kk) * cols);
-#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(kk) * cols > kParallelElems)
-        for (int r = 0; r < kk; ++r) {
-          const int ci = r / (k * k), dy = (r / k) % k, dx = r % k;
-          float* dst = col + static_cast<std::size_t>(r) * cols;
-          const float* src = x + static_cast<std::size_t>(ci) * h * w;
-          for (int oy = 0; oy < nr; ++oy) {
-            const int iy = (r0 + oy) * stride - pad + dy;
-            float* d = dst + static_cast<std::size_t>(oy) * wo;
-            if (iy < 0 || iy >= h) {
-              std::fill(d, d + wo, 0.0f);
-              continue;
-            }
-            for (int ox = 0; ox < wo; ++ox) {
-              const int ix = ox * stride - pad + dx;
-              d[ox] = (ix >= 0 && ix < w) ? src[static_cast<std::size_t>(iy) * w + ix] : 0.0f;
-            }
-          }
-        }
-        CMap Col(col, kk, cols, Eigen::OuterStride<>(cols));
-        auto Yb = Y.middleCols(static_cast<Eigen::Index>(r0) * wo, cols);
-        gemm(Wt, Col, Yb, false);
+    const bool par = static_cast<double>(c.out) * kk * P > kParallelMacs && tiles > 1;
+#pragma omp parallel for schedule(static) if (par)
+    for (Eigen::Index t = 0; t < tiles; ++t) {
+      const Eigen::Index p0 = t * tile, n = std::min(tile, P - p0);
+      MMap Y(y + p0, c.out, n, Eigen::OuterStride<>(P));
+      if (direct) {
+        Y.noalias() = Wt * CMap(x + p0, kk, n, Eigen::OuterStride<>(HW));
+      } else {
+        float* col = scratch_floats(1, static_cast<std::size_t>(kk) * n);
+        im2col_tile(x, h, w, c.in, k, stride, pad, wo, p0, n, col);
+        Y.noalias() = Wt * CMap(col, kk, n, Eigen::OuterStride<>(n));
       }
+      if (c.b != nullptr) Y.colwise() += Eigen::Map<const Eigen::VectorXf>(c.b, c.out);
     }
-    if (c.b != nullptr) Y.colwise() += Eigen::Map<const Eigen::VectorXf>(c.b, c.out);
   }
 
   void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override {
