@@ -109,7 +109,10 @@ class CpuBackend final : public Backend {
     MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
     const auto Wt = W.transpose();
     gemm(X, Wt, Y, accumulate);
-    if (w.b != nullptr) Y.rowwise() += CVec(w.b, w.out);
+    if (w.b == nullptr) return;
+    const CVec b(w.b, w.out);
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * w.out > kParallelElems)
+    for (int i = 0; i < n; ++i) Y.row(i) += b;
   }
 
   void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override {
