@@ -27,6 +27,7 @@ struct ModelOptions {
   std::string random;
   std::uint64_t seed = 0;
   int threads = 0;  // 0: OpenMP default
+  std::string device = "cpu";  // cpu | cuda (model/backend.hpp backend_named)
 };
 void add_model_options(CLI::App& cmd, ModelOptions& opt);
 std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt);  // throws afg::ref::ModelError

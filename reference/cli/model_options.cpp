@@ -15,13 +15,17 @@ void add_model_options(CLI::App& cmd, ModelOptions& opt) {
   dir->excludes(rnd);
   cmd.add_option("--seed", opt.seed, "seed of the random weights (with --random)")->needs(rnd);
   cmd.add_option("--threads", opt.threads, "OpenMP threads (0: default)")->check(CLI::NonNegativeNumber);
+  cmd.add_option("--device", opt.device, "backend: cpu, or cuda (builds with AFG_ENABLE_CUDA, a machine with a GPU)")
+      ->check(CLI::IsMember({"cpu", "cuda"}))
+      ->capture_default_str();
 }
 
 std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt) {
   if (opt.threads > 0) omp_set_num_threads(opt.threads);
-  if (!opt.random.empty()) return afg::ref::Model::random(opt.random, opt.seed);
+  const afg::ref::Backend& backend = afg::ref::backend_named(opt.device);
+  if (!opt.random.empty()) return afg::ref::Model::random(opt.random, opt.seed, backend);
   if (opt.dir.empty()) throw afg::ref::ModelError("expected --model DIR or --random PRESET");
-  return afg::ref::Model::load(opt.dir);
+  return afg::ref::Model::load(opt.dir, backend);
 }
 
 }  // namespace afg::cli

@@ -8,6 +8,7 @@ add_library(afg_reference STATIC
   config.cpp
   weights.cpp
   random_weights.cpp
+  backend.cpp
   cpu_backend.cpp
   network.cpp
   dpt_head.cpp
@@ -34,6 +35,7 @@ if(AFG_ENABLE_CUDA)
   option(AFG_CUDA_CUBLAS "CUDA backend: cuBLAS GEMMs when libcublas is found at run time (OFF: always the built-in kernel)" ON)
   target_sources(afg_reference PRIVATE cuda_backend.cu)
   target_link_libraries(afg_reference PUBLIC CUDA::cudart_static)
+  target_compile_definitions(afg_reference PRIVATE AFG_REFERENCE_HAS_CUDA=1)
   if(AFG_CUDA_CUBLAS)
     target_link_libraries(afg_reference PRIVATE ${CMAKE_DL_LIBS})
     target_compile_definitions(afg_reference PRIVATE AFG_CUDA_CUBLAS=1)

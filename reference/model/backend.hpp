@@ -15,6 +15,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <string>
 
 #include "model/weights.hpp"
 
@@ -42,5 +43,9 @@ class Backend {
 
 // The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads).
 const Backend& cpu_backend();
+
+// The backend a user names: "cpu", or "cuda" (model/cuda_backend.hpp, builds with AFG_ENABLE_CUDA only). Throws
+// ModelError for an unknown name, a build without CUDA, or a machine without a usable CUDA device.
+const Backend& backend_named(const std::string& name);
 
 }  // namespace afg::ref

@@ -90,6 +90,10 @@ if "$afg" run --help >/dev/null 2>&1; then
   printf 'x' >"$tmp/a_file"
   expect_failure "run: output path is a file" "$tmp/a_file" "$afg" run --random tiny --input "synthetic:room,frames=2" --rule ttt3r --out "$tmp/a_file"
   expect_failure "run: output folder below a file" "$tmp/a_file/sub" "$afg" run --random tiny --input "synthetic:room,frames=2" --rule ttt3r --out "$tmp/a_file/sub"
+  # --device cuda where the build has no CUDA backend, or the machine no GPU: one line saying which
+  if ! command -v nvidia-smi >/dev/null 2>&1; then
+    expect_failure "run: --device cuda without a usable CUDA backend" "--device cuda" "$afg" run --random tiny --device cuda --input "synthetic:room,frames=2" --rule ttt3r --out "$tmp/run_cuda"
+  fi
 
   # SIGINT stops the run after the current frame (exit 130) with every output file complete: as many poses as
   # gates.csv rows, summary.json parses and says interrupted, points.ply's size matches its vertex count. python3
