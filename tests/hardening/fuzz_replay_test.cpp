@@ -205,6 +205,19 @@ TEST_CASE("fuzz regression: PNG chunk longer than the file") {
   CHECK(dmsg.find("chunk 'IDAT'") != std::string::npos);
 }
 
+TEST_CASE("fuzz regression: PNG with an empty IDAT before any image data") {
+  // Found by fuzz_depth (UBSan): stb copied the empty chunk into its still-null data buffer, memcpy(NULL, p, 0).
+  const auto raw = read_bytes(fs::path(AFG_HARDENING_DATA_DIR) / "depth" / "png_empty_first_idat.bin");
+  REQUIRE(raw.size() > 1);
+  const std::vector<std::uint8_t> png(raw.begin() + 1, raw.end());
+  const std::string msg = message_of([&] { afg::eval::decode_image(png.data(), png.size(), "e.png"); });
+  CHECK(msg.find("corrupt image 'e.png'") != std::string::npos);
+  CHECK(msg.find("empty IDAT chunk") != std::string::npos);
+  ScratchFile scratch(".png");
+  const std::string path = scratch.write(png.data(), png.size()).string();
+  CHECK(message_of([&] { afg::eval::read_depth_png16(path); }).find("empty IDAT chunk") != std::string::npos);
+}
+
 TEST_CASE("fuzz replay: depth readers (.npy, 16-bit PNG) throw only afg::eval::Error") {
   ScratchFile npy(".npy"), png(".png");
   const int n = replay<afg::eval::Error>("depth", [&](const std::vector<std::uint8_t>& b) {
