@@ -1,9 +1,13 @@
 #include "model/config.hpp"
 
+#include <cfloat>
+#include <climits>
 #include <cmath>
+#include <cstdint>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <vector>
 
 #include "model/error.hpp"
 
@@ -18,14 +22,40 @@ const Json& need(const Json& j, const char* key, const std::string& where) {
   return j.at(key);
 }
 
+// Numbers are range-checked before they are narrowed: a JSON number outside int's (or float's) range would
+// otherwise convert with undefined behaviour (fuzz_config found 5.6e106 read as an int).
+int as_int(const Json& v, const std::string& what) {
+  const bool in_range = v.is_number_unsigned() ? v.get<std::uint64_t>() <= std::uint64_t(INT_MAX)
+                        : v.is_number_integer() ? v.get<std::int64_t>() >= INT_MIN && v.get<std::int64_t>() <= INT_MAX
+                                                : false;
+  if (!in_range) throw ConfigError(what + ": expected an integer in [" + std::to_string(INT_MIN) + ", " +
+                                   std::to_string(INT_MAX) + "], got " + v.dump());
+  return static_cast<int>(v.get<std::int64_t>());
+}
+
 int need_int(const Json& j, const char* key, const std::string& where) {
-  const Json& v = need(j, key, where);
-  if (!v.is_number_integer()) throw ConfigError(where + ": \"" + key + "\" must be an integer, got " + v.dump());
-  return v.get<int>();
+  return as_int(need(j, key, where), where + ".\"" + key + "\"");
+}
+
+int opt_int(const Json& j, const char* key, int fallback, const std::string& where) {
+  return j.contains(key) ? as_int(j.at(key), where + ".\"" + key + "\"") : fallback;
+}
+
+std::vector<int> int_list(const Json& v, const std::string& what) {
+  if (!v.is_array()) throw ConfigError(what + ": expected a list of integers, got " + v.dump());
+  std::vector<int> out;
+  for (std::size_t i = 0; i < v.size(); ++i) out.push_back(as_int(v.at(i), what + "[" + std::to_string(i) + "]"));
+  return out;
+}
+
+float as_float(const Json& v, const std::string& what) {
+  if (!v.is_number() || !(std::fabs(v.get<double>()) <= double(FLT_MAX)))
+    throw ConfigError(what + ": expected a finite float32 number, got " + v.dump());
+  return static_cast<float>(v.get<double>());
 }
 
 float to_float(const Json& v, const std::string& what) {
-  if (v.is_number()) return v.get<float>();
+  if (v.is_number()) return as_float(v, what);
   if (v.is_string()) {
     const std::string s = v.get<std::string>();
     if (s == "inf") return INFINITY;
@@ -133,16 +163,16 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
   const std::string pos_embed = m.value("pos_embed", std::string("RoPE100"));
   if (pos_embed.rfind("RoPE", 0) != 0) throw ConfigError(w + ": pos_embed '" + pos_embed + "' not supported (RoPE only)");
   c.rope_base = std::stof(pos_embed.substr(4));
-  if (m.contains("rope") && m.at("rope").contains("base")) c.rope_base = m.at("rope").at("base").get<float>();
+  if (m.contains("rope") && m.at("rope").contains("base")) c.rope_base = as_float(m.at("rope").at("base"), w + ".rope.base");
   c.encoder_qk_fp16 = m.value("encoder_qk_fp16_around_rope", true);
-  c.mlp_ratio = m.value("mlp_ratio", 4);
-  c.layernorm_eps = m.value("layernorm_eps", 1e-6f);
+  c.mlp_ratio = opt_int(m, "mlp_ratio", 4, w);
+  c.layernorm_eps = m.contains("layernorm_eps") ? as_float(m.at("layernorm_eps"), w + ".layernorm_eps") : 1e-6f;
   const Json& pr = need(m, "pose_retriever", w);
   c.pose_retriever.dim = need_int(pr, "dim", w + ".pose_retriever");
   c.pose_retriever.num_heads = need_int(pr, "num_heads", w + ".pose_retriever");
-  c.pose_retriever.write_blocks = pr.value("write_blocks", 2);
-  c.pose_retriever.read_blocks = pr.value("read_blocks", 2);
-  c.pose_retriever.mlp_ratio = pr.value("mlp_ratio", 4);
+  c.pose_retriever.write_blocks = opt_int(pr, "write_blocks", 2, w + ".pose_retriever");
+  c.pose_retriever.read_blocks = opt_int(pr, "read_blocks", 2, w + ".pose_retriever");
+  c.pose_retriever.mlp_ratio = opt_int(pr, "mlp_ratio", 4, w + ".pose_retriever");
   const std::string head = need(m, "head_type", w).get<std::string>();
   if (head == "linear") c.head_type = HeadType::Linear;
   else if (head == "dpt") c.head_type = HeadType::Dpt;
@@ -156,35 +186,39 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
   c.rgb_head = m.value("rgb_head", true);
   c.pose_head = m.value("pose_head", true);
   if (m.contains("final_transform")) {
-    c.final_transform_blocks = m.at("final_transform").value("blocks", 2);
-    c.final_transform_heads = m.at("final_transform").value("num_heads", c.dec_num_heads);
-    c.final_transform_mlp_ratio = m.at("final_transform").value("mlp_ratio", 4);
+    const Json& ft = m.at("final_transform");
+    c.final_transform_blocks = opt_int(ft, "blocks", 2, w + ".final_transform");
+    c.final_transform_heads = opt_int(ft, "num_heads", c.dec_num_heads, w + ".final_transform");
+    c.final_transform_mlp_ratio = opt_int(ft, "mlp_ratio", 4, w + ".final_transform");
   } else {
     c.final_transform_heads = c.dec_num_heads;
   }
-  c.pose_head_hidden = m.contains("pose_head_mlp") ? m.at("pose_head_mlp").value("hidden", 4 * c.dec_embed_dim)
-                                                   : 4 * c.dec_embed_dim;
+  c.pose_head_hidden = m.contains("pose_head_mlp")
+                           ? opt_int(m.at("pose_head_mlp"), "hidden", 4 * c.dec_embed_dim, w + ".pose_head_mlp")
+                           : 4 * c.dec_embed_dim;
   if (c.head_type == HeadType::Linear) {
-    c.linear_head_hidden = m.contains("linear_head") ? m.at("linear_head").value("mlp_hidden", 4 * c.dec_embed_dim)
-                                                     : 4 * c.dec_embed_dim;
+    c.linear_head_hidden = m.contains("linear_head")
+                               ? opt_int(m.at("linear_head"), "mlp_hidden", 4 * c.dec_embed_dim, w + ".linear_head")
+                               : 4 * c.dec_embed_dim;
   } else {
     const Json& d = need(m, "dpt_head", w);
     c.dpt.feature_dim = need_int(d, "feature_dim", w + ".dpt_head");
     c.dpt.last_dim = need_int(d, "last_dim", w + ".dpt_head");
-    const auto ld = need(d, "layer_dims", w + ".dpt_head").get<std::vector<int>>();
+    const auto ld = int_list(need(d, "layer_dims", w + ".dpt_head"), w + ".dpt_head.layer_dims");
     if (ld.size() != 4) throw ConfigError(w + ".dpt_head.layer_dims: expected 4 values, got " + std::to_string(ld.size()));
     for (int i = 0; i < 4; ++i) c.dpt.layer_dims[i] = ld[i];
     if (d.contains("hooks")) {
-      const auto hk = d.at("hooks").get<std::vector<int>>();
+      const auto hk = int_list(d.at("hooks"), w + ".dpt_head.hooks");
       if (hk.size() != 4) throw ConfigError(w + ".dpt_head.hooks: expected 4 values");
       for (int i = 0; i < 4; ++i) c.dpt.hooks[i] = hk[i];
     } else {
       c.dpt.hooks = {0, c.dec_depth * 2 / 4, c.dec_depth * 3 / 4, c.dec_depth};
     }
     if (d.contains("num_channels")) {
-      c.dpt.channels_self = d.at("num_channels").value("dpt_self", 4);
-      c.dpt.channels_cross = d.at("num_channels").value("dpt_cross", 4);
-      c.dpt.channels_rgb = d.at("num_channels").value("dpt_rgb", 3);
+      const Json& nc = d.at("num_channels");
+      c.dpt.channels_self = opt_int(nc, "dpt_self", 4, w + ".dpt_head.num_channels");
+      c.dpt.channels_cross = opt_int(nc, "dpt_cross", 4, w + ".dpt_head.num_channels");
+      c.dpt.channels_rgb = opt_int(nc, "dpt_rgb", 3, w + ".dpt_head.num_channels");
     }
   }
   c.validate();

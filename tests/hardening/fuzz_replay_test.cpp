@@ -163,6 +163,15 @@ TEST_CASE("fuzz regression: config.json whose values have the wrong JSON type") 
             .find("m.json: malformed model config") != std::string::npos);
   CHECK_THROWS_AS(ModelConfig::from_json_text(with_list("depth_mode", ""), "e.json"), ConfigError);
   CHECK_NOTHROW(ModelConfig::from_json_text(with_list("depth_mode", "\"exp\""), "d.json"));
+  // Found by fuzz_config (data/config/int_field_5e106.json): a 107-digit number read as an int (undefined
+  // behaviour, UBSan float-cast-overflow). Numbers are range-checked before they are narrowed now.
+  CHECK(message_of([&] { ModelConfig::from_json_text(replace("\"mlp_ratio\": 4", "\"mlp_ratio\": 5.6e106"), "f.json"); })
+            .find("expected an integer") != std::string::npos);
+  CHECK_THROWS_AS(ModelConfig::from_json_text(replace("\"mlp_ratio\": 4", "\"mlp_ratio\": 4294967300"), "g.json"),
+                  ConfigError);
+  CHECK_THROWS_AS(ModelConfig::from_json_text(replace("\"mlp_ratio\": 4", "\"mlp_ratio\": -1e300"), "h.json"), ConfigError);
+  CHECK(message_of([&] { ModelConfig::from_json_text(replace("\"mlp_ratio\": 4", "\"mlp_ratio\": 4.5"), "i.json"); })
+            .find("i.json") != std::string::npos);
 }
 #endif
 
