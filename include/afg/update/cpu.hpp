@@ -1,8 +1,7 @@
 // afg/update/cpu.hpp — the CPU executor of S ← S + G ⊙ (Ŝ − S) (G per row, broadcast over the d columns).
 //
 // One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
-// (two vectors of partial sums, folded pairwise, so the loop vectorises without reassociation flags). Rows with
-// g = 0 are skipped.
+// (W partial sums, so the loop vectorises without reassociation flags). Rows with g = 0 are skipped.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
 // small sizes run on the calling thread with no OpenMP call at all).
 #pragma once
@@ -59,24 +58,18 @@ struct CpuExecutor {
  private:
   template <bool kFull, class T>
   static double row_kernel(T* __restrict s, const T* __restrict sh, Index d, T g) {
-    constexpr Index V = 64 / Index(sizeof(T));  // one 64-byte vector
-    T acc[2 * V] = {};                           // two vectors of partial sums: two add chains
-    auto step = [&](Index c, T& sum) {
-      const T a = s[c], b = sh[c];
-      const T e = b - a;
-      sum += e * e;
-      s[c] = kFull ? b : blend(a, b, g);
-    };
+    constexpr Index W = 64 / Index(sizeof(T));
+    T acc[W] = {};
     Index c = 0;
-    for (; c + 2 * V <= d; c += 2 * V)
-      for (Index w = 0; w < 2 * V; ++w) step(c + w, acc[w]);
-    for (; c + V <= d; c += V)  // one more vector (d = 48: 32 + 16, no scalar tail)
-      for (Index w = 0; w < V; ++w) step(c + w, acc[w]);
-    // pairwise halving in a fixed order: a few levels of independent adds (a sequential sum of the 2V partials
-    // cost more than a 768-wide row)
-    for (Index half = V; half >= 1; half /= 2)
-      for (Index w = 0; w < half; ++w) acc[w] += acc[w + half];
-    double r = double(acc[0]);
+    for (; c + W <= d; c += W)
+      for (Index w = 0; w < W; ++w) {
+        const T a = s[c + w], b = sh[c + w];
+        const T e = b - a;
+        acc[w] += e * e;
+        s[c + w] = kFull ? b : blend(a, b, g);
+      }
+    double r = 0;
+    for (Index w = 0; w < W; ++w) r += double(acc[w]);
     for (; c < d; ++c) {
       const T a = s[c], b = sh[c];
       r += double(b - a) * double(b - a);
