@@ -92,16 +92,6 @@ nlohmann::json stats_json(const GateStats& s) {
           {"horizon_beta", num(s.horizon_beta)}, {"horizon_afg", num(s.horizon_afg)}};
 }
 
-// A pose as one TUM line: timestamp tx ty tz qx qy qz qw (quaternion on the canonical hemisphere, as write_tum).
-std::string tum_line(const ev::Pose& p) {
-  Eigen::Quaterniond q(p.rotation);
-  if (q.w() < 0) q.coeffs() *= -1.0;
-  char b[256];
-  std::snprintf(b, sizeof b, "%.6f %.9g %.9g %.9g %.9g %.9g %.9g %.9g", p.timestamp, p.translation.x(),
-                p.translation.y(), p.translation.z(), q.x(), q.y(), q.z(), q.w());
-  return b;
-}
-
 // gates.svg's series in at most `cap` bins, each the mean of `width` frames; when the bins are full, neighbours
 // merge pairwise and the width doubles, so memory stays flat over any length.
 class GateSeries {
@@ -253,7 +243,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
         char name[32];
         std::snprintf(name, sizeof name, "%06zu", k);
         {
-          traj.line(tum_line(rec.pose));
+          traj.line(ev::tum_line(rec.pose));
           if (rec.gt) {
             if (!truth.is_open()) {
               truth.open((fs::path(cfg.out) / "groundtruth.txt").string());
@@ -261,7 +251,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
             }
             ev::Pose g = *rec.gt;
             g.timestamp = rec.timestamp;
-            truth.line(tum_line(g));
+            truth.line(ev::tum_line(g));
           }
           char b[64];
           std::string row;

@@ -111,18 +111,20 @@ Trajectory read_trajectory(const std::string& path, TrajectoryFormat format) {
   return format == TrajectoryFormat::kTum ? read_tum(path) : read_kitti(path);
 }
 
+std::string tum_line(const Pose& p) {
+  Eigen::Quaterniond q(p.rotation);
+  q.normalize();
+  if (q.w() < 0) q.coeffs() *= -1.0;  // canonical hemisphere
+  char buf[256];
+  std::snprintf(buf, sizeof buf, "%.6f %.9g %.9g %.9g %.9g %.9g %.9g %.9g", p.timestamp, p.translation.x(),
+                p.translation.y(), p.translation.z(), q.x(), q.y(), q.z(), q.w());
+  return buf;
+}
+
 void write_tum(const std::string& path, const Trajectory& trajectory) {
   auto out = open_out(path);
   out << "# timestamp tx ty tz qx qy qz qw\n";
-  char buf[256];
-  for (const Pose& p : trajectory) {
-    Eigen::Quaterniond q(p.rotation);
-    q.normalize();
-    if (q.w() < 0) q.coeffs() *= -1.0;  // canonical hemisphere
-    std::snprintf(buf, sizeof buf, "%.6f %.9g %.9g %.9g %.9g %.9g %.9g %.9g\n", p.timestamp, p.translation.x(),
-                  p.translation.y(), p.translation.z(), q.x(), q.y(), q.z(), q.w());
-    out << buf;
-  }
+  for (const Pose& p : trajectory) out << tum_line(p) << '\n';
   check_written(out, path);
 }
 

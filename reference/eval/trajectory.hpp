@@ -43,6 +43,8 @@ Trajectory read_tum(const std::string& path);
 Trajectory read_kitti(const std::string& path);
 Trajectory read_trajectory(const std::string& path, TrajectoryFormat format);
 // Writers throw IoError when the file cannot be written completely.
+// One TUM line without the newline: "timestamp tx ty tz qx qy qz qw" (unit quaternion, w >= 0; %.6f / %.9g).
+std::string tum_line(const Pose& pose);
 void write_tum(const std::string& path, const Trajectory& trajectory);
 void write_kitti(const std::string& path, const Trajectory& trajectory);
 void write_trajectory(const std::string& path, const Trajectory& trajectory, TrajectoryFormat format);

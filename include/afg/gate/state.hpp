@@ -57,7 +57,7 @@ class GateState {
   PatchLogitAccumulator<T> patch_logits;
   CandidateMemory<T> candidate;
 
-  std::vector<double> scratch;     ///< [max(N, H*N)] per-token scratch (per-head β contributions, scores, D_j)
+  std::vector<double> scratch;     ///< [N] per-token scratch (β contributions of a head or layer, scores, D_j)
   std::vector<double> key_scratch; ///< [H * dh] per-head mean keys
   std::vector<T> logit_scratch;    ///< [dh x P] transposed patch keys (TTSA3R)
 
@@ -109,11 +109,9 @@ GateState<T> make_gate_state(const GateShape& s, const RuleNeeds& n) {
   if (s.layers > 0 && s.heads > 0) {
     st.attention.logit_mean_sum.assign(N, 0.0);
     st.attention.seen.assign(std::size_t(s.layers * s.heads), 0);
-    st.scratch.assign(N * std::size_t(s.heads), 0.0);
     if (s.head_dim > 0) st.key_scratch.assign(std::size_t(s.heads * s.head_dim), 0.0);
-  } else {
-    st.scratch.assign(N, 0.0);
   }
+  st.scratch.assign(N, 0.0);
   if (n.attention_logits) {
     st.patch_logits.sum.assign(N * std::size_t(s.patches), T(0));
     st.logit_scratch.assign(std::size_t(s.head_dim * s.patches), T(0));
