@@ -11,6 +11,8 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <tuple>
+#include <type_traits>
 #include <utility>
 
 #if defined(__CUDACC__) || defined(__HIPCC__)
@@ -117,23 +119,39 @@ class SpecError : public Error {
 
 namespace detail {
 
-/// Stream-formats its arguments into one string (for error messages).
+/// The parts of a message, kept by value and stream-formatted only when read as a string: the checks on the
+/// per-layer and per-token paths cost a comparison unless they fail.
+template <class... Parts>
+class Text {
+ public:
+  explicit Text(const Parts&... parts) : parts_(parts...) {}
+  std::string str() const {
+    std::ostringstream os;
+    os.precision(9);
+    std::apply([&os](const auto&... p) { (os << ... << p); }, parts_);
+    return os.str();
+  }
+  operator std::string() const { return str(); }  // NOLINT: a Text is read wherever a message string is
+ private:
+  std::tuple<Parts...> parts_;
+};
+
+/// A message made of its arguments (formatted when read; see Text).
 template <class... Args>
-std::string cat(const Args&... args) {
-  std::ostringstream os;
-  os.precision(9);
-  (os << ... << args);
-  return os.str();
+Text<std::decay_t<const Args&>...> cat(const Args&... args) {
+  return Text<std::decay_t<const Args&>...>(args...);
 }
 
-/// Throws ShapeError unless `ok`.
-inline void require_shape(bool ok, const std::string& where, const std::string& expected, const std::string& got) {
-  if (!ok) throw ShapeError(where, expected, got);
+/// Throws ShapeError unless `ok` (the message parts are formatted only then).
+template <class Where, class Expected, class Got>
+void require_shape(bool ok, const Where& where, const Expected& expected, const Got& got) {
+  if (!ok) throw ShapeError(std::string(where), std::string(expected), std::string(got));
 }
 
-/// Throws NumericError unless `ok`.
-inline void require_numeric(bool ok, const std::string& where, const std::string& expected, const std::string& got) {
-  if (!ok) throw NumericError(where, expected, got);
+/// Throws NumericError unless `ok` (the message parts are formatted only then).
+template <class Where, class Expected, class Got>
+void require_numeric(bool ok, const Where& where, const Expected& expected, const Got& got) {
+  if (!ok) throw NumericError(std::string(where), std::string(expected), std::string(got));
 }
 
 }  // namespace detail

@@ -1,5 +1,6 @@
 # Tests of the header-only gate library; one binary per header they mirror (tests/afg/X/y_test.cpp <-> include/afg/X/y.hpp).
 set(_afg_tests
+  config_test
   tensor/view_test
   gate/unit_fixed_test
   gate/novelty_test

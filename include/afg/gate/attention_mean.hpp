@@ -4,8 +4,10 @@
 //
 // The mean over keys commutes with the dot product: mean_k ℓ_{h,j,k} = ⟨q_{h,j}, k̄_h⟩ / sqrt(dh), k̄_h = mean_k k_{h,k}.
 // The mean-key form (observe_attention) therefore costs O((N + K)·dh) per (layer, head) and never forms the N x K
-// logits; the logits form (observe_logits) takes logits a model already holds. Both accumulate in double and agree
-// to rounding. NaN/Inf in q or k always reach k̄ or ⟨q_j, k̄⟩, so checking those N + dh values catches them.
+// logits; the logits form (observe_logits) takes logits a model already holds. k̄ is summed in T over blocks of
+// eight keys and in double across blocks; the per-head form dots in double, the layer form (all heads, the fast
+// path) in T lanes added in double — both agree with the logits form to T rounding. NaN/Inf in q or k always
+// reach k̄ or ⟨q_j, k̄⟩, so checking those N + dh values catches them.
 #pragma once
 
 #include <algorithm>
@@ -23,15 +25,18 @@
 namespace afg {
 namespace detail {
 
-/// kbar[c] = (1/K) Σ_k k(k, c), in double; four rows per pass over kbar (a quarter of its loads and stores).
+/// kbar[c] = (1/K) Σ_k k(k, c): eight rows at a time summed in T (a pairwise tree, ~3 ulp of the eight), the
+/// eight-row sums accumulated in double — one conversion and one double add per eight inputs.
 template <class T>
 void mean_rows(MatrixView<const T> k, double* kbar) {
   const Index dh = k.cols();
   for (Index c = 0; c < dh; ++c) kbar[c] = 0;
   Index r = 0;
-  for (; r + 4 <= k.rows(); r += 4) {
+  for (; r + 8 <= k.rows(); r += 8) {
     const T *k0 = k.row(r), *k1 = k.row(r + 1), *k2 = k.row(r + 2), *k3 = k.row(r + 3);
-    for (Index c = 0; c < dh; ++c) kbar[c] += (double(k0[c]) + double(k1[c])) + (double(k2[c]) + double(k3[c]));
+    const T *k4 = k.row(r + 4), *k5 = k.row(r + 5), *k6 = k.row(r + 6), *k7 = k.row(r + 7);
+    for (Index c = 0; c < dh; ++c)
+      kbar[c] += double(((k0[c] + k1[c]) + (k2[c] + k3[c])) + ((k4[c] + k5[c]) + (k6[c] + k7[c])));
   }
   for (; r < k.rows(); ++r) {
     const T* kr = k.row(r);
@@ -63,28 +68,30 @@ void row_means(MatrixView<const T> logits, double* out) {
   }
 }
 
-/// Checks an observation's (layer, head) and marks it seen. Throws before anything is accumulated.
+/// Checks an observation's (layer, head) and marks it seen. Throws before anything is accumulated. (These checks
+/// run per head: the messages are formatted only on failure.)
 template <class T>
 void check_observation(const GateState<T>& st, Index l, Index h, const char* what) {
   const GateShape& s = st.shape;
   if (!st.in_frame) throw Error(cat("afg: ", what, ": expected begin_frame() before the frame's observations, got none"));
-  require_shape(!st.attention.seen.empty(), what, "a state made with GateShape layers and heads > 0",
-                cat("layers = ", s.layers, ", heads = ", s.heads));
-  require_shape(l >= 0 && l < s.layers && h >= 0 && h < s.heads, what,
-                cat("layer in [0, ", s.layers, ") and head in [0, ", s.heads, ")"), cat("layer ", l, ", head ", h));
-  require_shape(!st.attention.seen[std::size_t(l * s.heads + h)], what, "each (layer, head) once per frame",
-                cat("layer ", l, ", head ", h, " a second time"));
+  if (st.attention.seen.empty())
+    throw ShapeError(what, "a state made with GateShape layers and heads > 0",
+                     cat("layers = ", s.layers, ", heads = ", s.heads));
+  if (l < 0 || l >= s.layers || h < 0 || h >= s.heads)
+    throw ShapeError(what, cat("layer in [0, ", s.layers, ") and head in [0, ", s.heads, ")"),
+                     cat("layer ", l, ", head ", h));
+  if (st.attention.seen[std::size_t(l * s.heads + h)])
+    throw ShapeError(what, "each (layer, head) once per frame", cat("layer ", l, ", head ", h, " a second time"));
 }
 
 template <class T>
 void check_keys(const GateState<T>& st, Index keys, const char* what) {
   const GateShape& s = st.shape;
-  if (s.patches > 0)
-    require_shape(keys == 1 + s.patches, what, cat("K = 1 + P = ", 1 + s.patches, " keys (pose key first)"),
-                  cat(keys, " keys"));
-  require_shape(keys >= 1, what, "at least one key", "none");
-  require_shape(st.attention.observed == 0 || keys == st.attention.keys, what,
-                cat("the same K as earlier this frame (", st.attention.keys, ")"), cat(keys));
+  if (s.patches > 0 && keys != 1 + s.patches)
+    throw ShapeError(what, cat("K = 1 + P = ", 1 + s.patches, " keys (pose key first)"), cat(keys, " keys"));
+  if (keys < 1) throw ShapeError(what, "at least one key", "none");
+  if (st.attention.observed != 0 && keys != st.attention.keys)
+    throw ShapeError(what, cat("the same K as earlier this frame (", st.attention.keys, ")"), cat(keys));
 }
 
 /// The mean-key contribution of one (layer, head): kbar [dh], out [N]. Throws NumericError on NaN/Inf.
@@ -100,13 +107,14 @@ bool mean_key_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k,
 }
 
 /// All heads of one layer at once, q [N x H·dh], k [K x H·dh] (fused heads): Σ_h ⟨q_{h,j}, k̄_h⟩ = ⟨q_j, k̄⟩ over
-/// the H·dh columns, so the layer is one contiguous pass over k (column means) and one over q (row dots), whatever
-/// the head count. Columns of k and rows of q are split over `threads`; each value is computed by one thread in a
-/// fixed order, so the result does not depend on the thread count. out [N] = Σ_h contribution, kbar [H·dh].
+/// the H·dh columns, so the layer is one contiguous pass over k (column means, mean_rows) and one over q (row
+/// dots in T lanes against k̄ rounded to T, dot4_lanes), whatever the head count. Columns of k and rows of q
+/// are split over `threads`; each value is computed by one thread in a fixed order, so the result does not
+/// depend on the thread count. out [N] = Σ_h contribution, kbar [H·dh] in double, kbar_t [H·dh] = T(kbar).
 /// Returns false on NaN/Inf (never throws: safe inside an OpenMP region).
 template <class T>
 bool layer_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, Index head_dim, double* kbar,
-                                double* out, int threads) noexcept {
+                                T* kbar_t, double* out, int threads) noexcept {
   const double scale = 1.0 / std::sqrt(double(head_dim));
   const Index C = q.cols(), N = q.rows();
   bool ok = true;
@@ -114,13 +122,14 @@ bool layer_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, In
     // column block of k̄ (whole cache lines of 16 floats), then row block of q
     const Index cb = (C + 16 * nt - 1) / (16 * nt) * 16, c0 = std::min(C, cb * t), c1 = std::min(C, c0 + cb);
     if (c1 > c0) mean_rows(k.middle_cols(c0, c1 - c0), kbar + c0);
-    const Index blocks = (N + 3) / 4;  // rows split on multiples of 4: each row takes the same path at any nt
+    for (Index c = c0; c < c1; ++c) kbar_t[c] = T(kbar[c]);
+    const Index blocks = (N + 3) / 4;  // rows split on multiples of 4
     return std::pair<Index, Index>{std::min(N, 4 * (blocks * t / nt)), std::min(N, 4 * (blocks * (t + 1) / nt))};
   };
   auto dots = [&](std::pair<Index, Index> rows) {
     Index j = rows.first;
-    for (; j + 4 <= rows.second; j += 4) dot4_contiguous(q.row(j), q.row(j + 1), q.row(j + 2), q.row(j + 3), kbar, C, out + j);
-    for (; j < rows.second; ++j) out[j] = dot_contiguous(q.row(j), kbar, C);
+    for (; j + 4 <= rows.second; j += 4) dot4_lanes(q.row(j), q.row(j + 1), q.row(j + 2), q.row(j + 3), kbar_t, C, out + j);
+    for (; j < rows.second; ++j) out[j] = dot_lanes(q.row(j), kbar_t, C);
     bool good = true;
     for (j = rows.first; j < rows.second; ++j) {
       out[j] *= scale;

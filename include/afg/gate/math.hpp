@@ -38,29 +38,43 @@ inline double dot_contiguous(const A* a, const B* b, Index n) {
   for (; i < n; ++i) s += double(a[i]) * double(b[i]);
   return s;
 }
-/// out[r] = Σ_i a_r[i] b_i in double for four contiguous rows a_0..a_3 at once (each b_i loaded once for four
-/// rows; 16 partial sums per row, eight independent vector chains in all).
-template <class A, class B>
-inline void dot4_contiguous(const A* a0, const A* a1, const A* a2, const A* a3, const B* b, Index n, double* out) {
-  double s0[16] = {}, s1[16] = {}, s2[16] = {}, s3[16] = {};
-  Index i = 0;
-  for (; i + 16 <= n; i += 16)
-    for (int k = 0; k < 16; ++k) {
-      const double bk = double(b[i + k]);
-      s0[k] += double(a0[i + k]) * bk;
-      s1[k] += double(a1[i + k]) * bk;
-      s2[k] += double(a2[i + k]) * bk;
-      s3[k] += double(a3[i + k]) * bk;
+/// Σ_i a_i b_i with the products and W = 64 / sizeof(T) lane sums in T (lane w sums the products i ≡ w mod W:
+/// n / W of them, 48 for a 768-wide float row), the lanes added in double. dot4_lanes is the same arithmetic
+/// for four rows at once (each b_i loaded once), so a row's value does not depend on how rows are batched.
+template <class T>
+inline double finish_lanes(const T* acc, const T* a, const T* b, Index from, Index n) {
+  constexpr Index W = 64 / Index(sizeof(T));
+  double t = 0;
+  for (Index w = 0; w < W; ++w) t += double(acc[w]);
+  for (Index i = from; i < n; ++i) t += double(a[i]) * double(b[i]);
+  return t;
+}
+template <class T>
+inline double dot_lanes(const T* a, const T* b, Index n) {
+  constexpr Index W = 64 / Index(sizeof(T));
+  T s[W] = {};
+  const Index full = n - n % W;
+  for (Index i = 0; i < full; i += W)
+    for (Index w = 0; w < W; ++w) s[w] += a[i + w] * b[i + w];
+  return finish_lanes(s, a, b, full, n);
+}
+template <class T>
+inline void dot4_lanes(const T* a0, const T* a1, const T* a2, const T* a3, const T* b, Index n, double* out) {
+  constexpr Index W = 64 / Index(sizeof(T));
+  T s0[W] = {}, s1[W] = {}, s2[W] = {}, s3[W] = {};
+  const Index full = n - n % W;
+  for (Index i = 0; i < full; i += W)
+    for (Index w = 0; w < W; ++w) {
+      const T bw = b[i + w];
+      s0[w] += a0[i + w] * bw;
+      s1[w] += a1[i + w] * bw;
+      s2[w] += a2[i + w] * bw;
+      s3[w] += a3[i + w] * bw;
     }
-  double* s[4] = {s0, s1, s2, s3};
-  const A* a[4] = {a0, a1, a2, a3};
-  for (int r = 0; r < 4; ++r) {
-    double* p = s[r];
-    for (int k = 0; k < 8; ++k) p[k] += p[k + 8];
-    double t = ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
-    for (Index j = i; j < n; ++j) t += double(a[r][j]) * double(b[j]);
-    out[r] = t;
-  }
+  out[0] = finish_lanes(s0, a0, b, full, n);
+  out[1] = finish_lanes(s1, a1, b, full, n);
+  out[2] = finish_lanes(s2, a2, b, full, n);
+  out[3] = finish_lanes(s3, a3, b, full, n);
 }
 /// ‖a‖₂ in double.
 template <class A>
@@ -122,9 +136,10 @@ inline void check_vector(const VectorView<T>& v, Index n, const char* what) {
 /// Throws ShapeError unless m is rows x cols (and non-empty).
 template <class T>
 inline void check_matrix(const MatrixView<T>& m, Index rows, Index cols, const char* what) {
-  require_shape(!m.empty(), what, cat("a ", rows, " x ", cols, " matrix"), "an empty view");
-  require_shape(m.rows() == rows && m.cols() == cols, what, cat("a ", rows, " x ", cols, " matrix"),
-                cat("a ", m.rows(), " x ", m.cols(), " matrix"));
+  // on the per-layer path: the messages are formatted only on failure
+  if (m.empty()) throw ShapeError(what, cat("a ", rows, " x ", cols, " matrix"), "an empty view");
+  if (m.rows() != rows || m.cols() != cols)
+    throw ShapeError(what, cat("a ", rows, " x ", cols, " matrix"), cat("a ", m.rows(), " x ", m.cols(), " matrix"));
 }
 /// Throws NumericError if v holds NaN/Inf.
 template <class T>

@@ -112,8 +112,8 @@ class GateRule {
     const GateShape& s = st.shape;
     const Index H = s.heads, dh = s.head_dim, N = s.tokens;
     detail::check_matrix(q, N, H * dh, "attention queries q (all heads)");
-    detail::require_shape(!k.empty() && k.cols() == H * dh, "attention keys k (all heads)",
-                          detail::cat("K x ", H * dh), detail::cat(k.rows(), " x ", k.cols()));
+    if (k.empty() || k.cols() != H * dh)
+      throw ShapeError("attention keys k (all heads)", detail::cat("K x ", H * dh), detail::cat(k.rows(), " x ", k.cols()));
     for (Index h = 0; h < H; ++h) detail::check_observation(st, l, h, "observe_attention_layer");
     detail::check_keys(st, k.rows(), "attention keys k (all heads)");
     double* contrib = st.scratch.data();
@@ -124,7 +124,7 @@ class GateRule {
     if (N * H * dh < exec.parallel_threshold) nt = 1;
 #endif
     (void)exec;
-    if (!detail::layer_contribution_nothrow(q, k, dh, kbar, contrib, nt))
+    if (!detail::layer_contribution_nothrow(q, k, dh, kbar, st.key_mean.data(), contrib, nt))
       for (Index h = 0; h < H; ++h) {  // name the head (nothing has been accumulated yet)
         const auto qh = q.middle_cols(h * dh, dh), kh = k.middle_cols(h * dh, dh);
         if (!detail::mean_key_contribution_nothrow(qh, kh, kbar, contrib)) detail::throw_non_finite_attention(qh, kh, l, h);

@@ -59,6 +59,7 @@ class GateState {
 
   std::vector<double> scratch;     ///< [N] per-token scratch (β contributions of a head or layer, scores, D_j)
   std::vector<double> key_scratch; ///< [H * dh] per-head mean keys
+  std::vector<T> key_mean;         ///< [H * dh] the mean keys rounded to T (the row dots of the layer form)
   std::vector<T> logit_scratch;    ///< [dh x P] transposed patch keys (TTSA3R)
 
   T alpha_value = T(1);        ///< α of the last frame
@@ -109,7 +110,10 @@ GateState<T> make_gate_state(const GateShape& s, const RuleNeeds& n) {
   if (s.layers > 0 && s.heads > 0) {
     st.attention.logit_mean_sum.assign(N, 0.0);
     st.attention.seen.assign(std::size_t(s.layers * s.heads), 0);
-    if (s.head_dim > 0) st.key_scratch.assign(std::size_t(s.heads * s.head_dim), 0.0);
+    if (s.head_dim > 0) {
+      st.key_scratch.assign(std::size_t(s.heads * s.head_dim), 0.0);
+      st.key_mean.assign(std::size_t(s.heads * s.head_dim), T(0));
+    }
   }
   st.scratch.assign(N, 0.0);
   if (n.attention_logits) {

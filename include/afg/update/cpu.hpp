@@ -1,7 +1,8 @@
 // afg/update/cpu.hpp — the CPU executor of S ← S + G ⊙ (Ŝ − S) (G per row, broadcast over the d columns).
 //
 // One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
-// (W partial sums, so the loop vectorises without reassociation flags). Rows with g = 0 are skipped.
+// (W lane sums in T, folded as a tree per row, so the loop vectorises without reassociation flags). Rows with
+// g = 0 are skipped.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
 // small sizes run on the calling thread with no OpenMP call at all).
 #pragma once
@@ -59,23 +60,32 @@ struct CpuExecutor {
   template <bool kFull, class T>
   static double row_kernel(T* __restrict s, const T* __restrict sh, Index d, T g) {
     constexpr Index W = 64 / Index(sizeof(T));
+    const Index full = d - d % W;
     T acc[W] = {};
-    Index c = 0;
-    for (; c + W <= d; c += W)
+    for (Index c = 0; c < full; c += W)
       for (Index w = 0; w < W; ++w) {
         const T a = s[c + w], b = sh[c + w];
         const T e = b - a;
         acc[w] += e * e;
         s[c + w] = kFull ? b : blend(a, b, g);
       }
-    double r = 0;
-    for (Index w = 0; w < W; ++w) r += double(acc[w]);
-    for (; c < d; ++c) {
+    fold_lanes<W / 2>(acc);
+    double r = double(acc[0]);
+    for (Index c = full; c < d; ++c) {
       const T a = s[c], b = sh[c];
       r += double(b - a) * double(b - a);
       s[c] = kFull ? b : blend(a, b, g);
     }
     return r;
+  }
+
+  /// acc[0] = Σ_w acc[w], folded as a tree in T (positive terms: ~log2(W) ulp), unrolled at compile time.
+  template <Index H, class T>
+  static void fold_lanes(T* acc) {
+    if constexpr (H > 0) {
+      for (Index w = 0; w < H; ++w) acc[w] += acc[w + H];
+      fold_lanes<H / 2>(acc);
+    }
   }
 };
 

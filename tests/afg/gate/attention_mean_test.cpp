@@ -2,6 +2,8 @@
 // observation checks, and β accumulated for every rule.
 #include <doctest/doctest.h>
 
+#include <type_traits>
+
 #include "../common.hpp"
 
 using afg_test::cmat;
@@ -113,10 +115,11 @@ TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form; seria
     rule.observe_attention_layer(serial, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), one);
     rule.observe_attention_layer(threaded, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh), two);
   }
-  // Σ_h ⟨q_h, k̄_h⟩ summed in another order: equal to double rounding
+  // Σ_h ⟨q_h, k̄_h⟩ with the products and lane sums in T (the per-head form: in double): equal to T rounding
+  const double eps = std::is_same_v<T, float> ? 2e-6 : 1e-12;
   for (afg::Index j = 0; j < N; ++j) {
     const double x = per_head.attention.logit_mean_sum[std::size_t(j)];
-    CHECK(serial.attention.logit_mean_sum[std::size_t(j)] == doctest::Approx(x).epsilon(1e-12));
+    CHECK(serial.attention.logit_mean_sum[std::size_t(j)] == doctest::Approx(x).epsilon(eps));
   }
   CHECK(serial.attention.logit_mean_sum == threaded.attention.logit_mean_sum);
   CHECK(serial.attention.observed == shape.layers * H);
