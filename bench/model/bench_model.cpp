@@ -1,10 +1,15 @@
 // CUT3R-512 dimensions (encoder 1024/24/16, decoder 768/12/12, state 768 x 768 with 16 heads, memory 256 x 1536,
-// DPT 256/128/[96,192,384,768]), seeded random weights, one 512x384 frame at a time, float32, the CPU backend.
-// Reports seconds per frame (mean of the timed frames after one warm-up frame), the per-component split, peak RSS,
-// and the fp32 GEMM rate of the same backend in the same binary (how close the step is to its compute limit).
-//   OMP_NUM_THREADS=2 ./afg_bench_model --benchmark_counters_tabular=true
+// DPT 256/128/[96,192,384,768]), seeded random weights, one 512x384 frame at a time, float32.
+// Reports seconds per frame (mean of the timed frames after one warm-up frame), frames per second, the
+// per-component split, peak RSS, and the fp32 GEMM rate of the same backend in the same binary (how close the
+// step is to its compute limit).
+//   afg_bench_model        the CPU backend:  OMP_NUM_THREADS=2 ./afg_bench_model --benchmark_counters_tabular=true
+//   afg_bench_model_cuda   (AFG_ENABLE_CUDA builds) the same on the CUDA backend, rules ttt3r and afg-pose, plus the
+//                          device memory the backend holds after the frames (weights + scratch); every benchmark
+//                          reports an error and skips where no CUDA device is present.
 #include <benchmark/benchmark.h>
 
+#include <chrono>
 #include <cmath>
 #include <fstream>
 #include <memory>
@@ -12,6 +17,9 @@
 #include <vector>
 
 #include "model/session.hpp"
+#if AFG_BENCH_CUDA
+#include "model/cuda_backend.hpp"
+#endif
 
 using namespace afg::ref;
 
@@ -27,8 +35,28 @@ double vm_hwm_gb() {
   return -1;
 }
 
+#if AFG_BENCH_CUDA
+const char* const kDevice = "cuda";
+const Backend& bench_backend() { return cuda_backend(); }
+#else
+const char* const kDevice = "cpu";
+const Backend& bench_backend() { return cpu_backend(); }
+#endif
+
+/// Skips the benchmark (with the reason) where the backend cannot run here; true when it can.
+bool backend_usable(benchmark::State& state) {
+#if AFG_BENCH_CUDA
+  if (!cuda_device_available()) {
+    state.SkipWithError("no usable CUDA device on this machine (afg_bench_model_cuda needs one)");
+    return false;
+  }
+#endif
+  (void)state;
+  return true;
+}
+
 const std::shared_ptr<const Model>& model512() {
-  static const auto m = Model::random("cut3r-512", 2024);
+  static const auto m = Model::random("cut3r-512", 2024, bench_backend());
   return m;
 }
 
@@ -43,15 +71,19 @@ std::vector<float> image(int t) {
 }
 
 void BM_Frame(benchmark::State& state, const char* rule) {
+  if (!backend_usable(state)) return;
   const auto& model = model512();
   Session s(model, rule);
   std::vector<std::vector<float>> frames;
   for (int t = 0; t < 4; ++t) frames.push_back(image(t));
   s.step({frames[0].data(), kH, kW, true});  // warm-up: sizes every buffer
   StepTimings sum;
+  double wall = 0;
   int n = 0;
   for (auto _ : state) {
+    const auto t0 = std::chrono::steady_clock::now();
     const FrameResult& r = s.step({frames[1 + n % 3].data(), kH, kW, true});
+    wall += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     benchmark::DoNotOptimize(r.out.pts3d_self.data());
     sum.encoder += r.timings.encoder;
     sum.pose_retriever += r.timings.pose_retriever;
@@ -65,19 +97,25 @@ void BM_Frame(benchmark::State& state, const char* rule) {
   state.counters["pose_retriever_s"] = sum.pose_retriever / n;
   state.counters["heads_s"] = sum.heads / n;
   state.counters["gate_s"] = sum.gate / n;
+  state.counters["fps"] = n / wall;
   state.counters["peak_rss_GB"] = vm_hwm_gb();
+#if AFG_BENCH_CUDA
+  state.counters["device_GB"] = static_cast<const CudaBackend&>(bench_backend()).device_bytes() / 1e9;
+#endif
+  state.SetLabel(kDevice);
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
 }
 
 // The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of fp32 GEMM on this machine.
 void BM_Gemm(benchmark::State& state) {
+  if (!backend_usable(state)) return;
   const int n = static_cast<int>(state.range(0)), in = static_cast<int>(state.range(1)),
             out = static_cast<int>(state.range(2));
   std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
       b(out, 0.f), y(static_cast<std::size_t>(n) * out);
   const LinearW lw{w.data(), b.data(), out, in};
   for (auto _ : state) {
-    cpu_backend().linear(x.data(), n, in, lw, y.data(), out);
+    bench_backend().linear(x.data(), n, in, lw, y.data(), out);
     benchmark::ClobberMemory();
   }
   state.counters["GFLOP/s"] =
@@ -92,7 +130,12 @@ BENCHMARK(BM_Gemm)
     ->Args({769, 768, 3072})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
+#if AFG_BENCH_CUDA
+BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, afg_pose, "afg-pose")->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+#else
 BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+#endif
 
 BENCHMARK_MAIN();

@@ -159,8 +159,8 @@ class GateRule {
       detail::clear_accumulators(st);
       st.bypass_frame = st.fresh;
     }
-    if (opts.check_finite) {
-      detail::check_finite(MatrixView<const T>(S), "state S");
+    if (opts.check_finite && !opts.executor.all_finite(MatrixView<const T>(S), S_hat)) {
+      detail::check_finite(MatrixView<const T>(S), "state S");  // names the first bad element
       detail::check_finite(S_hat, "candidate state Ŝ");
     }
     frame_.check(st, sig);

@@ -13,8 +13,10 @@ UpdateNorms apply_gated_update(MatrixView<T, Host> S, MatrixView<const T, Host> 
   detail::require_shape(!S.empty(), "state S", "a non-empty matrix", "an empty view");
   detail::check_matrix(S_hat, S.rows(), S.cols(), "candidate state Ŝ");
   detail::check_vector(G, S.rows(), "gate G");
-  detail::check_finite(MatrixView<const T>(S), "state S");
-  detail::check_finite(S_hat, "candidate state Ŝ");
+  if (!exec.all_finite(MatrixView<const T>(S), S_hat)) {
+    detail::check_finite(MatrixView<const T>(S), "state S");  // names the first bad element
+    detail::check_finite(S_hat, "candidate state Ŝ");
+  }
   for (Index j = 0; j < G.size(); ++j)
     detail::require_numeric(G[j] >= T(0) && G[j] <= T(1), "gate G", "values in [0, 1]",
                             detail::cat(G[j], " at token ", j));

@@ -9,6 +9,7 @@
 
 #include <cmath>
 
+#include "afg/gate/math.hpp"
 #include "afg/tensor/view.hpp"
 #include "afg/update/element.hpp"
 
@@ -48,6 +49,27 @@ struct CpuExecutor {
       pt += double(G[j]) * std::sqrt(r);
     }
     return {sq, pt};
+  }
+
+  /// True when two matrices of the same rows (S and Ŝ) hold no NaN/Inf: one read of both, on the threads from
+  /// parallel_threshold like the update (the check rule.update() runs before it writes anything).
+  template <class T>
+  bool all_finite(MatrixView<const T> a, MatrixView<const T> b) const {
+    const Index N = a.rows();
+    auto bad_row = [&](Index j) {
+      return detail::row_has_non_finite(a.row(j), a.cols()) || detail::row_has_non_finite(b.row(j), b.cols());
+    };
+    bool bad = false;
+#if AFG_HAS_OPENMP
+    const int nt = threads > 0 ? threads : omp_get_max_threads();
+    if (nt > 1 && N * a.cols() >= parallel_threshold) {
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(|| : bad)
+      for (Index j = 0; j < N; ++j) bad = bad || bad_row(j);
+      return !bad;
+    }
+#endif
+    for (Index j = 0; j < N && !bad; ++j) bad = bad_row(j);
+    return !bad;
   }
 
   /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).

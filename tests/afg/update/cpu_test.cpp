@@ -1,6 +1,8 @@
 // Tests of afg/update/element.hpp, cpu.hpp and apply.hpp: the element formula, the executor's paths, validation.
 #include <doctest/doctest.h>
 
+#include <limits>
+
 #include "../common.hpp"
 
 using afg_test::cmat;
@@ -51,6 +53,34 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
     CHECK(S == first);  // serial and threaded run the same row code: bitwise equal
     CHECK(norms.squared == doctest::Approx(sq).epsilon(1e-6));
     CHECK(norms.per_token_sum == doctest::Approx(pt).epsilon(1e-6));
+  }
+}
+
+TEST_CASE_TEMPLATE("the executor's finite check finds one NaN or Inf anywhere in either matrix, serial and threaded", T,
+                   float, double) {
+  const afg::Index N = 37, d = 53, stride = 61;
+  const auto a0 = afg_test::noise_as<T>(std::size_t(N * stride), 1), b0 = afg_test::noise_as<T>(std::size_t(N * d), 2);
+  for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
+    afg::CpuExecutor exec;
+    exec.parallel_threshold = threshold;
+    exec.threads = 2;
+    auto check = [&](const std::vector<T>& a, const std::vector<T>& b) {
+      return exec.all_finite(afg::host_matrix<const T>(a.data(), N, d, stride), cmat(b, N, d));
+    };
+    CHECK(check(a0, b0));
+    auto a = a0;
+    a[std::size_t(N * stride - stride + d)] = std::numeric_limits<T>::quiet_NaN();  // padding: outside the view
+    CHECK(check(a, b0));
+    for (const T bad : {std::numeric_limits<T>::quiet_NaN(), std::numeric_limits<T>::infinity(),
+                        -std::numeric_limits<T>::infinity()})
+      for (const afg::Index at : {afg::Index(0), (N - 1) * d + d - 1, afg::Index(19) * d + 7}) {
+        auto b = b0;
+        b[std::size_t(at)] = bad;
+        CHECK_FALSE(check(a0, b));
+        a = a0;
+        a[std::size_t(at / d * stride + at % d)] = bad;
+        CHECK_FALSE(check(a, b0));
+      }
   }
 }
 
