@@ -29,25 +29,21 @@ struct CpuExecutor {
   UpdateNorms operator()(MatrixView<T> S, MatrixView<const T> S_hat, const T* G) const {
     const Index N = S.rows(), d = S.cols();
     double sq = 0, pt = 0;
+    auto row = [&](Index j, double& squared, double& per_token) {
+      if (G[j] == T(0)) return;
+      const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
+      squared += double(G[j]) * double(G[j]) * r;
+      per_token += double(G[j]) * std::sqrt(r);
+    };
 #if AFG_HAS_OPENMP
     const int nt = threads > 0 ? threads : omp_get_max_threads();
     if (nt > 1 && N * d >= parallel_threshold) {
 #pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : sq, pt)
-      for (Index j = 0; j < N; ++j) {
-        if (G[j] == T(0)) continue;
-        const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
-        sq += double(G[j]) * double(G[j]) * r;
-        pt += double(G[j]) * std::sqrt(r);
-      }
+      for (Index j = 0; j < N; ++j) row(j, sq, pt);
       return {sq, pt};
     }
 #endif
-    for (Index j = 0; j < N; ++j) {
-      if (G[j] == T(0)) continue;
-      const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
-      sq += double(G[j]) * double(G[j]) * r;
-      pt += double(G[j]) * std::sqrt(r);
-    }
+    for (Index j = 0; j < N; ++j) row(j, sq, pt);
     return {sq, pt};
   }
 
