@@ -11,7 +11,8 @@
 // shape_mismatch, empty_view, invalid_argument, device_error; never throw). Views are device views (the Device tag
 // keeps host pointers out). Nothing synchronises except the *_to_host calls, which copy one value (n, or the
 // non-finite flag) to the host and wait for the stream: the only places where a value must reach the host.
-// Results equal the CPU code's up to summation order (double sums, so ~1e-16 relative before rounding to T).
+// The device sums in double throughout. The CPU code sums k in blocks of eight in T and its layer form multiplies
+// q by k̄ in T lanes, so for float the two agree to T rounding (~1e-7 relative), for double to ~1e-16.
 // NaN/Inf: a non-finite n is returned as is (novelty_to_host reports Status::non_finite); the β accumulator raises
 // a device flag when k̄ or a row dot is not finite (read with DeviceBetaAccumulator::non_finite_to_host).
 #pragma once

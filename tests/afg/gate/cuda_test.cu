@@ -2,7 +2,8 @@
 //   α: novelty n for norm=raw/relative/l2 (contiguous and strided f) against NoveltyGate::novelty, and the device α
 //      against NoveltyGate::alpha_of;
 //   β: the fused-heads layer form and the per-head form against GateRule::observe_attention_layer /
-//      observe_attention (x = Σ mean logits, in double) and detail::finalize_beta (β), incl. strided q/k;
+//      observe_attention (x = Σ mean logits; fp32: to T rounding, the CPU multiplies in T) and detail::finalize_beta
+//      (β), incl. strided q/k;
 //   the non-finite flag, and bad shapes reported as Status.
 // Each comparison prints max |error| and NMSE = Σ(got − want)² / Σ want²; fp32 NMSE <= 1e-7 (fp64 <= 1e-20).
 // Exits 77 (ctest: skipped) when no CUDA device is present.
@@ -219,11 +220,16 @@ void test_beta(const BetaCase& c, bool per_head) {
   std::snprintf(what, sizeof what, "%s beta x %s N=%lld K=%lld L=%lld H=%lld dh=%lld%s", tn,
                 per_head ? "per-head" : "layer", (long long)c.N, (long long)c.K, (long long)c.L, (long long)c.H,
                 (long long)c.dh, c.pad ? " strided" : "");
-  xe.report(what, 1e-20, 1e-12 * (1 + xmax));  // double sums in another order
+  // fp64: double sums in another order. fp32: the CPU sums k in blocks of eight in T and its layer form multiplies
+  // q by k̄ in T lanes (the device does all of it in double): T rounding, ~1e-7 relative
+  if (sizeof(T) == 4)
+    xe.report(what, 1e-11, 1e-6 * (1 + xmax));  // host check of these cases: NMSE <= 9e-14, max 9.5e-7
+  else
+    xe.report(what, 1e-20, 1e-12 * (1 + xmax));
   std::snprintf(what, sizeof what, "%s beta   %s N=%lld K=%lld L=%lld H=%lld dh=%lld%s", tn,
                 per_head ? "per-head" : "layer", (long long)c.N, (long long)c.K, (long long)c.L, (long long)c.H,
                 (long long)c.dh, c.pad ? " strided" : "");
-  be.report(what, nmse_limit<T>(), 2 * eps<T>());
+  be.report(what, nmse_limit<T>(), 4 * eps<T>());
 }
 
 template <class T>
