@@ -5,8 +5,8 @@
 // The mean over keys commutes with the dot product: mean_k ℓ_{h,j,k} = ⟨q_{h,j}, k̄_h⟩ / sqrt(dh), k̄_h = mean_k k_{h,k}.
 // The mean-key form (observe_attention) therefore costs O((N + K)·dh) per (layer, head) and never forms the N x K
 // logits; the logits form (observe_logits) takes logits a model already holds. k̄ is summed in T over blocks of
-// eight keys and in double across blocks; the per-head form dots in double, the layer form (all heads, the fast
-// path) in T lanes added in double — both agree with the logits form to T rounding. NaN/Inf in q or k always
+// eight keys and in double across blocks, the row dots multiply in T lanes added in double (per head, or for all
+// heads of a layer at once: the fast path) — both forms agree with the logits form to T rounding. NaN/Inf in q or k always
 // reach k̄ or ⟨q_j, k̄⟩, so checking those N + dh values catches them.
 #pragma once
 
@@ -46,10 +46,20 @@ void mean_rows(MatrixView<const T> k, double* kbar) {
   for (Index c = 0; c < dh; ++c) kbar[c] *= inv;
 }
 
-/// out[j] = scale · ⟨q_j, kbar⟩, in double.
+/// out[j] = scale · ⟨q_j, kbar⟩ for rows [j0, j1) against k̄ rounded to T: four rows per pass (dot4_lanes, the
+/// products in T lanes added in double). Returns false when a result is not finite.
 template <class T>
-void rows_dot(MatrixView<const T> q, const double* kbar, double scale, double* out) {
-  for (Index j = 0; j < q.rows(); ++j) out[j] = scale * dot_contiguous(q.row(j), kbar, q.cols());
+bool rows_dot(MatrixView<const T> q, const T* kbar, double scale, Index j0, Index j1, double* out) noexcept {
+  const Index C = q.cols();
+  Index j = j0;
+  for (; j + 4 <= j1; j += 4) dot4_lanes(q.row(j), q.row(j + 1), q.row(j + 2), q.row(j + 3), kbar, C, out + j);
+  for (; j < j1; ++j) out[j] = dot_lanes(q.row(j), kbar, C);
+  bool good = true;
+  for (j = j0; j < j1; ++j) {
+    out[j] *= scale;
+    good &= bool(std::isfinite(out[j]));
+  }
+  return good;
 }
 
 /// out[j] = mean_k logits(j, k), in double.
@@ -94,21 +104,23 @@ void check_keys(const GateState<T>& st, Index keys, const char* what) {
     throw ShapeError(what, cat("the same K as earlier this frame (", st.attention.keys, ")"), cat(keys));
 }
 
-/// The mean-key contribution of one (layer, head): kbar [dh], out [N]. Throws NumericError on NaN/Inf.
+/// The mean-key contribution of one (layer, head): kbar [dh] in double, kbar_t [dh] = T(kbar), out [N].
 /// Returns false on NaN/Inf (never throws: safe inside an OpenMP region).
 template <class T>
-bool mean_key_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, double* kbar, double* out) noexcept {
+bool mean_key_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, double* kbar, T* kbar_t,
+                                   double* out) noexcept {
   mean_rows(k, kbar);
-  rows_dot(q, kbar, 1.0 / std::sqrt(double(q.cols())), out);
   bool ok = true;
-  for (Index c = 0; c < k.cols(); ++c) ok &= bool(std::isfinite(kbar[c]));
-  for (Index j = 0; j < q.rows(); ++j) ok &= bool(std::isfinite(out[j]));
-  return ok;
+  for (Index c = 0; c < k.cols(); ++c) {
+    kbar_t[c] = T(kbar[c]);
+    ok &= bool(std::isfinite(kbar[c]));
+  }
+  return rows_dot(q, kbar_t, 1.0 / std::sqrt(double(q.cols())), 0, q.rows(), out) && ok;
 }
 
 /// All heads of one layer at once, q [N x H·dh], k [K x H·dh] (fused heads): Σ_h ⟨q_{h,j}, k̄_h⟩ = ⟨q_j, k̄⟩ over
 /// the H·dh columns, so the layer is one contiguous pass over k (column means, mean_rows) and one over q (row
-/// dots in T lanes against k̄ rounded to T, dot4_lanes), whatever the head count. Columns of k and rows of q
+/// dots in T lanes against k̄ rounded to T, rows_dot), whatever the head count. Columns of k and rows of q
 /// are split over `threads`; each value is computed by one thread in a fixed order, so the result does not
 /// depend on the thread count. out [N] = Σ_h contribution, kbar [H·dh] in double, kbar_t [H·dh] = T(kbar).
 /// Returns false on NaN/Inf (never throws: safe inside an OpenMP region).
@@ -126,17 +138,7 @@ bool layer_contribution_nothrow(MatrixView<const T> q, MatrixView<const T> k, In
     const Index blocks = (N + 3) / 4;  // rows split on multiples of 4
     return std::pair<Index, Index>{std::min(N, 4 * (blocks * t / nt)), std::min(N, 4 * (blocks * (t + 1) / nt))};
   };
-  auto dots = [&](std::pair<Index, Index> rows) {
-    Index j = rows.first;
-    for (; j + 4 <= rows.second; j += 4) dot4_lanes(q.row(j), q.row(j + 1), q.row(j + 2), q.row(j + 3), kbar_t, C, out + j);
-    for (; j < rows.second; ++j) out[j] = dot_lanes(q.row(j), kbar_t, C);
-    bool good = true;
-    for (j = rows.first; j < rows.second; ++j) {
-      out[j] *= scale;
-      good &= bool(std::isfinite(out[j]));
-    }
-    return good;
-  };
+  auto dots = [&](std::pair<Index, Index> rows) { return rows_dot(q, kbar_t, scale, rows.first, rows.second, out); };
 #if AFG_HAS_OPENMP
   if (threads > 1) {
 #pragma omp parallel num_threads(threads) reduction(&& : ok)
@@ -165,9 +167,9 @@ template <class T>
 }
 
 template <class T>
-void mean_key_contribution(MatrixView<const T> q, MatrixView<const T> k, double* kbar, double* out, Index l,
-                           Index h) {
-  if (!mean_key_contribution_nothrow(q, k, kbar, out)) {
+void mean_key_contribution(MatrixView<const T> q, MatrixView<const T> k, double* kbar, T* kbar_t, double* out,
+                           Index l, Index h) {
+  if (!mean_key_contribution_nothrow(q, k, kbar, kbar_t, out)) {
     throw_non_finite_attention(q, k, l, h);
   }
 }
@@ -181,7 +183,7 @@ void accumulate_attention(GateState<T>& st, Index l, Index h, MatrixView<const T
   require_shape(!k.empty(), "attention keys k", cat("a K x ", s.head_dim, " matrix"), "an empty view");
   require_shape(k.cols() == s.head_dim, "attention keys k", cat("K x ", s.head_dim), cat(k.rows(), " x ", k.cols()));
   check_keys(st, k.rows(), "attention keys k");
-  mean_key_contribution(q, k, st.key_scratch.data(), st.scratch.data(), l, h);
+  mean_key_contribution(q, k, st.key_scratch.data(), st.key_mean.data(), st.scratch.data(), l, h);
   for (Index j = 0; j < s.tokens; ++j) st.attention.logit_mean_sum[std::size_t(j)] += st.scratch[std::size_t(j)];
   st.attention.seen[std::size_t(l * s.heads + h)] = 1;
   st.attention.keys = k.rows();

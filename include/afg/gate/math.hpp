@@ -1,7 +1,8 @@
 // afg/gate/math.hpp — the scalar formulas every gate shares, each written once.
 //
 //   σ(x) = 1 / (1 + e^{−x});  ‖a‖₂, ‖a − b‖₂, ⟨a, b⟩ accumulated in double (features are short, scores must be
-//   accurate: a MeMix routing gap can be 1e-3 of |r|); checks that a view is finite.
+//   accurate: a MeMix routing gap can be 1e-3 of |r|); the lane dots of the β row pass (products and lane sums in T,
+//   for the N x H·dh queries of every layer); checks that a view is finite.
 #pragma once
 
 #include <cmath>
@@ -38,14 +39,23 @@ inline double dot_contiguous(const A* a, const B* b, Index n) {
   for (; i < n; ++i) s += double(a[i]) * double(b[i]);
   return s;
 }
+/// acc[0] = Σ_w acc[w] over 2H lanes, folded as a tree in T (unrolled at compile time: log2(2H) roundings).
+template <Index H, class T>
+inline void fold_lanes(T* acc) noexcept {
+  if constexpr (H > 0) {
+    for (Index w = 0; w < H; ++w) acc[w] += acc[w + H];
+    fold_lanes<H / 2>(acc);
+  }
+}
 /// Σ_i a_i b_i with the products and W = 64 / sizeof(T) lane sums in T (lane w sums the products i ≡ w mod W:
-/// n / W of them, 48 for a 768-wide float row), the lanes added in double. dot4_lanes is the same arithmetic
-/// for four rows at once (each b_i loaded once), so a row's value does not depend on how rows are batched.
+/// n / W of them, 48 for a 768-wide float row), the lanes folded as a tree in T, the tail added in double.
+/// dot4_lanes is the same arithmetic for four rows at once (each b_i loaded once), so a row's value does not
+/// depend on how rows are batched.
 template <class T>
-inline double finish_lanes(const T* acc, const T* a, const T* b, Index from, Index n) {
+inline double finish_lanes(T* acc, const T* a, const T* b, Index from, Index n) {
   constexpr Index W = 64 / Index(sizeof(T));
-  double t = 0;
-  for (Index w = 0; w < W; ++w) t += double(acc[w]);
+  fold_lanes<W / 2>(acc);
+  double t = double(acc[0]);
   for (Index i = from; i < n; ++i) t += double(a[i]) * double(b[i]);
   return t;
 }

@@ -127,7 +127,8 @@ class GateRule {
     if (!detail::layer_contribution_nothrow(q, k, dh, kbar, st.key_mean.data(), contrib, nt))
       for (Index h = 0; h < H; ++h) {  // name the head (nothing has been accumulated yet)
         const auto qh = q.middle_cols(h * dh, dh), kh = k.middle_cols(h * dh, dh);
-        if (!detail::mean_key_contribution_nothrow(qh, kh, kbar, contrib)) detail::throw_non_finite_attention(qh, kh, l, h);
+        if (!detail::mean_key_contribution_nothrow(qh, kh, kbar, st.key_mean.data(), contrib))
+          detail::throw_non_finite_attention(qh, kh, l, h);
         if (h + 1 == H)
           throw NumericError(detail::cat("attention logits of layer ", l, " (sum over heads)"), "finite values",
                              "an overflow");

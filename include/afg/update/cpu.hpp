@@ -87,7 +87,7 @@ struct CpuExecutor {
         acc[w] += e * e;
         s[c + w] = kFull ? b : blend(a, b, g);
       }
-    fold_lanes<W / 2>(acc);
+    detail::fold_lanes<W / 2>(acc);  // positive terms: ~log2(W) ulp
     double r = double(acc[0]);
     for (Index c = full; c < d; ++c) {
       const T a = s[c], b = sh[c];
@@ -95,15 +95,6 @@ struct CpuExecutor {
       s[c] = kFull ? b : blend(a, b, g);
     }
     return r;
-  }
-
-  /// acc[0] = Σ_w acc[w], folded as a tree in T (positive terms: ~log2(W) ulp), unrolled at compile time.
-  template <Index H, class T>
-  static void fold_lanes(T* acc) {
-    if constexpr (H > 0) {
-      for (Index w = 0; w < H; ++w) acc[w] += acc[w + H];
-      fold_lanes<H / 2>(acc);
-    }
   }
 };
 

@@ -223,7 +223,7 @@ void test_beta(const BetaCase& c, bool per_head) {
   // fp64: double sums in another order. fp32: the CPU sums k in blocks of eight in T and its layer form multiplies
   // q by k̄ in T lanes (the device does all of it in double): T rounding, ~1e-7 relative
   if (sizeof(T) == 4)
-    xe.report(what, 1e-11, 1e-6 * (1 + xmax));  // host check of these cases: NMSE <= 9e-14, max 9.5e-7
+    xe.report(what, 1e-11, 1e-6 * (1 + xmax));  // host check of these cases: NMSE <= 1.2e-13, max 1.0e-6
   else
     xe.report(what, 1e-20, 1e-12 * (1 + xmax));
   std::snprintf(what, sizeof what, "%s beta   %s N=%lld K=%lld L=%lld H=%lld dh=%lld%s", tn,
