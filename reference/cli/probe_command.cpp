@@ -4,6 +4,7 @@
 // ttt3r's, the drift ‖x̂_t − x̂_start‖ inside it (pure drift: the camera is still; scaled by the Sim(3) alignment
 // when ground truth exists), the ATE, and the horizons 1/β̄ and 1/(α_min·β̄). Outputs: a table on stdout,
 // probe.svg (four panels), probe.json, probe.csv, and each rule's run outputs in <out>/<rule>/.
+#include <algorithm>
 #include <CLI/CLI.hpp>
 #include <cmath>
 #include <cstdio>
@@ -160,12 +161,14 @@ void add_probe_command(CLI::App& app) {
     // Table.
     std::printf("redundancy-injection probe: %zu input frames + %zu copies of the last (frames %zu-%zu)\n", n_input,
                 opt->copies, seg0, seg1 - 1);
-    std::printf("%-22s %9s %9s %9s %11s %9s %10s %10s %8s %10s\n", "rule", "beta_pre", "beta_seg", "alpha_min", "update_seg",
-                "vs_ttt3r", "drift_max", "ate_rmse", "1/beta", "1/(a*b)");
+    int name_width = 22;  // the rule column fits the longest spec
+    for (const auto& r : reports) name_width = std::max(name_width, static_cast<int>(r.rule.size()));
+    std::printf("%-*s %9s %9s %9s %11s %9s %10s %10s %8s %10s\n", name_width, "rule", "beta_pre", "beta_seg", "alpha_min",
+                "update_seg", "vs_ttt3r", "drift_max", "ate_rmse", "1/beta", "1/(a*b)");
     for (const auto& r : reports)
-      std::printf("%-22s %9.4f %9.4f %9.4f %11.4g %9.3f %10.4g %10.4g %8.2f %10.2f\n", r.rule.c_str(), r.before.beta_mean,
-                  r.on.beta_mean, r.on.alpha_min, r.on.update_norm_mean, r.ratio, r.drift_max, r.ate, r.on.horizon_beta,
-                  r.on.horizon_afg);
+      std::printf("%-*s %9.4f %9.4f %9.4f %11.4g %9.3f %10.4g %10.4g %8.2f %10.2f\n", name_width, r.rule.c_str(),
+                  r.before.beta_mean, r.on.beta_mean, r.on.alpha_min, r.on.update_norm_mean, r.ratio, r.drift_max, r.ate,
+                  r.on.horizon_beta, r.on.horizon_afg);
     try {
       std::vector<ev::ProbeCurve> curves;
       nlohmann::ordered_json j;
