@@ -8,6 +8,53 @@
 
 namespace afg::ref {
 
+BackendBuffer& BackendBuffer::operator=(BackendBuffer&& o) noexcept {
+  if (this != &o) {
+    reset();
+    be_ = o.be_, p_ = o.p_, n_ = o.n_;
+    o.be_ = nullptr, o.p_ = nullptr, o.n_ = 0;
+  }
+  return *this;
+}
+
+void BackendBuffer::reset() noexcept {
+  if (be_ != nullptr && p_ != nullptr) {
+    try {
+      be_->release(p_);
+    } catch (...) {  // a destructor must not throw; the memory is the backend's to reclaim
+    }
+  }
+  be_ = nullptr;
+  p_ = nullptr;
+  n_ = 0;
+}
+
+float* BackendBuffer::ensure(const Backend& be, std::size_t n) {
+  if (be_ != &be) reset();
+  if (p_ != nullptr && n_ >= n) return p_;
+  float* q = be.allocate(n);
+  if (p_ != nullptr && n_ > 0) {
+    try {
+      be.copy(q, p_, n_);
+    } catch (...) {
+      be.release(q);
+      throw;
+    }
+  }
+  reset();
+  be_ = &be;
+  p_ = q;
+  n_ = n;
+  return p_;
+}
+
+const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch) {
+  if (be.host_memory()) return p;
+  if (scratch.size() < n) scratch.resize(n);
+  be.download(scratch.data(), p, n);
+  return scratch.data();
+}
+
 const Backend& backend_named(const std::string& name) {
   if (name == "cpu") return cpu_backend();
   if (name == "cuda") {

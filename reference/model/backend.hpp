@@ -1,6 +1,14 @@
 // The small set of operations the network is written against; the CPU backend (Eigen + OpenMP) implements it, a CUDA
 // backend can implement it again. All tensors are float32, row-major; "tokens" matrices are [n, C] with a row stride ld.
 //
+// Memory: every float* an op takes is BACKEND memory (allocate / BackendBuffer): host memory on the CPU backend
+// (host_memory() == true), device memory on the CUDA one. Host data enters only through upload and leaves only through
+// download. The exceptions are named: weights (LinearW / NormW / ConvW) and positions (int64 pos arrays) stay host
+// arrays (a device backend caches the weights and copies the positions per call).
+//   allocate    count floats of backend memory, zero-filled;  release frees them (null: nothing)
+//   upload      dst[0, n) = host[0, n)  (backend <- host);  download: host[0, n) = src[0, n)  (host <- backend)
+//   copy        dst[0, n) = src[0, n)   (both backend memory, not overlapping)
+//
 //   linear      Y = X Wᵀ + b                       (accumulate: Y += X Wᵀ + b)
 //   layernorm   Y = (X − mean) / sqrt(var + eps) · w + b per row (biased variance)
 //   gelu        x · ½ (1 + erf(x / √2)) in place (exact GELU)
@@ -11,11 +19,22 @@
 //   conv2d      NCHW cross-correlation, square kernel, stride, zero padding; optional bias
 //   conv_transpose2d with stride == kernel (non-overlapping), w [in, out, k, k]
 //   upsample2x  bilinear ×2, align_corners = True
+// Element ops (in the order of the network's former host loops; the CPU backend keeps their exact arithmetic):
+//   add          x[i] += y[i], i < n
+//   add_row      x[r·ld + j] += v[j], r < rows, j < n              (one vector added to every row)
+//   column_mean  m[j] = float((Σ_r x[r·ld + j], in double, r = 0..rows−1) / rows), j < cols
+//   silu         y[i] = x[i] · 1 / (1 + exp(−x[i]))
+//   modulate     x[r·ld + j] = x[r·ld + j] · (1 + scale[j]) + shift[j], r < rows, j < cols   (adaLN modulation)
+//   relu         y[i] = x[i] > 0 ? x[i] : 0 (y == x allowed)
+//   transpose    y[c·rows + r] = x[r·ld + c], r < rows, c < cols  (tokens [rows, cols] -> channel maps [cols, rows])
+//   crop         y[ch, i, j] = x[ch, i, j] for i < ho, j < wo;  x [c, h, w], y [c, ho, wo], ho <= h, wo <= w
+//   unpatchify   y[ch, gy·p + dy, gx·p + dx] = x[gy·gw + gx, ch·p² + dy·p + dx]; x [gh·gw, c·p²], y [c, gh·p, gw·p]
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "model/weights.hpp"
 
@@ -39,7 +58,52 @@ class Backend {
   virtual void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const = 0;
   // x [c, h, w] -> y [c, 2h, 2w]
   virtual void upsample2x(const float* x, int c, int h, int w, float* y) const = 0;
+
+  // memory
+  virtual bool host_memory() const = 0;
+  virtual float* allocate(std::size_t count) const = 0;
+  virtual void release(float* p) const = 0;
+  virtual void upload(float* dst, const float* host, std::size_t n) const = 0;
+  virtual void download(float* host, const float* src, std::size_t n) const = 0;
+  virtual void copy(float* dst, const float* src, std::size_t n) const = 0;
+
+  // element ops
+  virtual void add(float* x, const float* y, std::size_t n) const = 0;
+  virtual void add_row(float* x, int rows, int ld, const float* v, int n) const = 0;
+  virtual void column_mean(const float* x, int rows, int cols, int ld, float* mean) const = 0;
+  virtual void silu(const float* x, float* y, std::size_t n) const = 0;
+  virtual void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const = 0;
+  virtual void relu(const float* x, float* y, std::size_t n) const = 0;
+  virtual void transpose(const float* x, int rows, int cols, int ld, float* y) const = 0;
+  virtual void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const = 0;
+  virtual void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const = 0;
 };
+
+// Grow-only backend memory (RunBuffers, sessions): ensure(be, n) returns at least n floats of be's memory, keeping the
+// contents and zero-filling the rest when it grows (std::vector::resize semantics), so a buffer sized by the first frame
+// never allocates again. Bound to the backend of its first allocation; a different backend starts a new buffer.
+class BackendBuffer {
+ public:
+  BackendBuffer() = default;
+  ~BackendBuffer() { reset(); }
+  BackendBuffer(const BackendBuffer&) = delete;
+  BackendBuffer& operator=(const BackendBuffer&) = delete;
+  BackendBuffer(BackendBuffer&& o) noexcept : be_(o.be_), p_(o.p_), n_(o.n_) { o.be_ = nullptr, o.p_ = nullptr, o.n_ = 0; }
+  BackendBuffer& operator=(BackendBuffer&& o) noexcept;
+
+  float* ensure(const Backend& be, std::size_t n);
+  float* data() const { return p_; }
+  std::size_t size() const { return n_; }
+  void reset() noexcept;
+
+ private:
+  const Backend* be_ = nullptr;
+  float* p_ = nullptr;
+  std::size_t n_ = 0;
+};
+
+// Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
+const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch);
 
 // The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads).
 const Backend& cpu_backend();

@@ -1,10 +1,12 @@
-// The CPU backend: Eigen GEMMs (row-major maps over the callers' buffers, no copies) and OpenMP loops.
+// The CPU backend: Eigen GEMMs (row-major maps over the callers' buffers, no copies) and OpenMP loops; its memory is host
+// memory (allocate = new float[n]()). The element ops are the network's former host loops, arithmetic unchanged.
 #include <omp.h>
 
 #include <Eigen/Dense>
 #include <unsupported/Eigen/SpecialFunctions>
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <vector>
 
 #include "model/backend.hpp"
@@ -23,6 +25,8 @@ using CVec = Eigen::Map<const Eigen::RowVectorXf>;
 constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins (OpenMP region ~3-5 us)
 constexpr int kQueryBlock = 128;                  // attention processes this many queries per block
 constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per tile (im2col columns of one GEMM)
+
+constexpr std::size_t kParallelElementOps = std::size_t(1) << 16;  // element ops: one thread up to this many
 
 constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
 
@@ -293,6 +297,77 @@ class CpuBackend final : public Backend {
         }
       }
     }
+  }
+  bool host_memory() const override { return true; }
+  float* allocate(std::size_t count) const override { return new float[count](); }
+  void release(float* p) const override { delete[] p; }
+  void upload(float* dst, const float* host, std::size_t n) const override { copy(dst, host, n); }
+  void download(float* host, const float* src, std::size_t n) const override { copy(host, src, n); }
+  void copy(float* dst, const float* src, std::size_t n) const override {
+    if (n != 0 && dst != src) std::memcpy(dst, src, sizeof(float) * n);
+  }
+
+  void add(float* x, const float* y, std::size_t n) const override {
+    const auto m = static_cast<std::ptrdiff_t>(n);
+#pragma omp parallel for schedule(static) if (n > kParallelElementOps)
+    for (std::ptrdiff_t i = 0; i < m; ++i) x[i] += y[i];
+  }
+
+  void add_row(float* x, int rows, int ld, const float* v, int n) const override {
+    for (int r = 0; r < rows; ++r) {
+      float* xr = x + static_cast<std::size_t>(r) * ld;
+      for (int j = 0; j < n; ++j) xr[j] += v[j];
+    }
+  }
+
+  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override {
+    for (int j = 0; j < cols; ++j) {
+      double s = 0.0;
+      for (int r = 0; r < rows; ++r) s += x[static_cast<std::size_t>(r) * ld + j];
+      mean[j] = static_cast<float>(s / rows);
+    }
+  }
+
+  void silu(const float* x, float* y, std::size_t n) const override {
+    for (std::size_t i = 0; i < n; ++i) y[i] = x[i] * (1.0f / (1.0f + std::exp(-x[i])));
+  }
+
+  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override {
+    for (int r = 0; r < rows; ++r)
+      for (int j = 0; j < cols; ++j) {
+        float& e = x[static_cast<std::size_t>(r) * ld + j];
+        e = e * (1.0f + scale[j]) + shift[j];
+      }
+  }
+
+  void relu(const float* x, float* y, std::size_t n) const override {
+    const auto m = static_cast<std::ptrdiff_t>(n);
+#pragma omp parallel for schedule(static) if (n > kParallelElementOps)
+    for (std::ptrdiff_t i = 0; i < m; ++i) y[i] = x[i] > 0.0f ? x[i] : 0.0f;
+  }
+
+  void transpose(const float* x, int rows, int cols, int ld, float* y) const override {
+    for (int r = 0; r < rows; ++r)
+      for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * rows + r] = x[static_cast<std::size_t>(r) * ld + c];
+  }
+
+  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override {
+    for (int ch = 0; ch < c; ++ch)
+      for (int i = 0; i < ho; ++i)
+        std::memcpy(y + (static_cast<std::size_t>(ch) * ho + i) * wo, x + (static_cast<std::size_t>(ch) * h + i) * w,
+                    sizeof(float) * wo);
+  }
+
+  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override {
+    const int pp = p * p, height = gh * p, width = gw * p;
+    for (int gy = 0; gy < gh; ++gy)
+      for (int gx = 0; gx < gw; ++gx) {
+        const float* src = x + static_cast<std::size_t>(gy * gw + gx) * c * pp;
+        for (int cc = 0; cc < c; ++cc)
+          for (int dy = 0; dy < p; ++dy)
+            for (int dx = 0; dx < p; ++dx)
+              y[(static_cast<std::size_t>(cc) * height + gy * p + dy) * width + gx * p + dx] = src[cc * pp + dy * p + dx];
+      }
   }
 };
 

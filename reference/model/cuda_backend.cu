@@ -1,5 +1,6 @@
-// The CUDA backend (see cuda_backend.hpp for the contract and its limitations): weights cached on the device, inputs
-// and outputs copied per call, GEMMs through gemm_rm() (row-major, batched, cuBLAS or the built-in kernel).
+// The CUDA backend (see cuda_backend.hpp for the contract and its limitations): activations are device memory the
+// backend allocates, weights cached on the device, every op enqueued on one stream without waiting (upload / download
+// synchronise), GEMMs through Impl::gemm (row-major, batched, cuBLAS or the built-in kernel).
 #include "model/cuda_backend.hpp"
 
 #include <cuda_fp16.h>
@@ -120,10 +121,11 @@ __global__ void add_channel_bias(float* y, int out, std::size_t hw, const float*
 constexpr int kNormThreads = afg::cuda_detail::kReduceThreads;  // one block per row, block_sum's width
 using afg::cuda_detail::block_sum;
 
-__global__ void layernorm_kernel(const float* x, int d, const float* w, const float* b, float eps, float* y) {
+__global__ void layernorm_kernel(const float* x, long long ldx, int d, const float* w, const float* b, float eps, float* y,
+                                 long long ldy) {
   __shared__ double sh[kNormThreads];
-  const float* xi = x + std::size_t(blockIdx.x) * d;
-  float* yi = y + std::size_t(blockIdx.x) * d;
+  const float* xi = x + std::size_t(blockIdx.x) * ldx;
+  float* yi = y + std::size_t(blockIdx.x) * ldy;
   double s = 0;
   for (int j = threadIdx.x; j < d; j += kNormThreads) s += xi[j];
   const double mean = block_sum(s, sh) / d;
@@ -149,8 +151,9 @@ __global__ void gelu_kernel(float* x, std::size_t count) {
 
 __device__ inline float half_round(float f) { return __half2float(__float2half_rn(f)); }
 
-// one thread per (row, half, j < Q, head); x is [n x heads·hd] contiguous
-__global__ void rope2d_kernel(float* x, int n, int heads, int hd, const long long* pos, const float* inv, bool fp16) {
+// one thread per (row, half, j < Q, head); x is [n x heads·hd], row stride ld
+__global__ void rope2d_kernel(float* x, int n, long long ld, int heads, int hd, const long long* pos, const float* inv,
+                              bool fp16) {
   const int q = hd / 4;
   const std::size_t total = std::size_t(n) * 2 * q * heads;
   for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < total; e += std::size_t(gridDim.x) * blockDim.x) {
@@ -160,7 +163,7 @@ __global__ void rope2d_kernel(float* x, int n, int heads, int hd, const long lon
     const std::size_t i = e / (std::size_t(heads) * q * 2);
     const float f = __fmul_rn(float(pos[2 * i + half]), inv[j]);
     const float c = cosf(f), s = sinf(f);
-    float* t = x + i * std::size_t(heads) * hd + std::size_t(h) * hd + half * (hd / 2);
+    float* t = x + i * std::size_t(ld) + std::size_t(h) * hd + half * (hd / 2);
     float u = t[j], v = t[j + q];
     if (fp16) {
       u = half_round(u);
@@ -252,6 +255,72 @@ __global__ void upsample2x_kernel(const float* x, int c, int h, int w, float sh,
     y[e] = __fadd_rn(__fmul_rn(ly0, top), __fmul_rn(ly1, bot));
   }
 }
+
+// ---- the network's element ops (backend.hpp), grid-stride ----------------------------------------------------------
+#define AFG_GRID_STRIDE(e, total) \
+  for (std::size_t e = blockIdx.x * std::size_t(blockDim.x) + threadIdx.x; e < (total); e += std::size_t(gridDim.x) * blockDim.x)
+
+__global__ void add_kernel(float* x, const float* y, std::size_t n) {
+  AFG_GRID_STRIDE(e, n) x[e] = __fadd_rn(x[e], y[e]);
+}
+
+__global__ void add_row_kernel(float* x, int rows, long long ld, const float* v, int n) {
+  AFG_GRID_STRIDE(e, std::size_t(rows) * n) {
+    const std::size_t r = e / n, j = e % n;
+    x[r * ld + j] = __fadd_rn(x[r * ld + j], v[j]);
+  }
+}
+
+// one thread per column, rows summed in order in double: the CPU backend's arithmetic exactly
+__global__ void column_mean_kernel(const float* x, int rows, int cols, long long ld, float* mean) {
+  AFG_GRID_STRIDE(j, std::size_t(cols)) {
+    double s = 0.0;
+    for (int r = 0; r < rows; ++r) s += x[std::size_t(r) * ld + j];
+    mean[j] = float(s / rows);
+  }
+}
+
+__global__ void silu_kernel(const float* x, float* y, std::size_t n) {
+  AFG_GRID_STRIDE(e, n) y[e] = __fmul_rn(x[e], 1.0f / (1.0f + expf(-x[e])));
+}
+
+__global__ void modulate_kernel(float* x, int rows, int cols, long long ld, const float* shift, const float* scale) {
+  AFG_GRID_STRIDE(e, std::size_t(rows) * cols) {
+    const std::size_t r = e / cols, j = e % cols;
+    float& v = x[r * ld + j];
+    v = __fadd_rn(__fmul_rn(v, __fadd_rn(1.0f, scale[j])), shift[j]);
+  }
+}
+
+__global__ void relu_kernel(const float* x, float* y, std::size_t n) {
+  AFG_GRID_STRIDE(e, n) y[e] = x[e] > 0.0f ? x[e] : 0.0f;
+}
+
+// y[c·rows + r] = x[r·ld + c]
+__global__ void transpose_kernel(const float* x, int rows, int cols, long long ld, float* y) {
+  AFG_GRID_STRIDE(e, std::size_t(rows) * cols) {
+    const std::size_t c = e / rows, r = e % rows;
+    y[e] = x[r * ld + c];
+  }
+}
+
+__global__ void crop_kernel(const float* x, int c, int h, int w, int ho, int wo, float* y) {
+  AFG_GRID_STRIDE(e, std::size_t(c) * ho * wo) {
+    const std::size_t ch = e / (std::size_t(ho) * wo), i = (e / wo) % ho, j = e % wo;
+    y[e] = x[(ch * h + i) * w + j];
+  }
+}
+
+// y [c, gh·p, gw·p] from x [gh·gw, c·p²]; one thread per output pixel
+__global__ void unpatchify_kernel(const float* x, int gh, int gw, int c, int p, float* y) {
+  const int height = gh * p, width = gw * p;
+  AFG_GRID_STRIDE(e, std::size_t(c) * height * width) {
+    const int cc = int(e / (std::size_t(height) * width)), yy = int((e / width) % height), xx = int(e % width);
+    const int gy = yy / p, dy = yy % p, gx = xx / p, dx = xx % p;
+    y[e] = x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(cc) * p * p + dy * p + dx];
+  }
+}
+#undef AFG_GRID_STRIDE
 
 #if AFG_CUDA_CUBLAS
 // cuBLAS is loaded at run time (dlopen), not linked: a build with it runs where libcublas is absent (a GPU machine
@@ -351,22 +420,20 @@ struct CudaBackend::Impl {
     }
     return s.ptr;
   }
-  /// rows x cols floats from host (pitch ld floats) into a contiguous device buffer.
-  float* upload(int slot, const float* host, int rows, int cols, long long ld) {
-    float* d = buffer(slot, std::size_t(rows) * cols);
-    if (rows > 0 && cols > 0)
-      check_cuda(cudaMemcpy2DAsync(d, std::size_t(cols) * sizeof(float), host, std::size_t(ld) * sizeof(float),
-                                   std::size_t(cols) * sizeof(float), rows, cudaMemcpyHostToDevice, stream),
-                 "upload");
-    return d;
-  }
-  /// rows x cols floats from a contiguous device buffer into host (pitch ld floats); waits for the stream.
-  void download(float* host, long long ld, const float* d, int rows, int cols) {
-    if (rows > 0 && cols > 0)
-      check_cuda(cudaMemcpy2DAsync(host, std::size_t(ld) * sizeof(float), d, std::size_t(cols) * sizeof(float),
-                                   std::size_t(cols) * sizeof(float), rows, cudaMemcpyDeviceToHost, stream),
-                 "download");
-    check_cuda(cudaStreamSynchronize(stream), "synchronise");
+  /// Device memory handed out by allocate() (activations), by pointer.
+  std::unordered_map<const float*, std::size_t> allocations;
+  std::size_t allocated_bytes = 0;
+  /// Enqueued launch errors surface here (the ops do not wait for the GPU).
+  void lock_device() { check_cuda(cudaSetDevice(device), "cudaSetDevice"); }
+  void transfer(void* dst, const void* src, std::size_t n, cudaMemcpyKind kind, const char* what);
+  /// Launches `kernel` over `total` elements on the stream, under the mutex (nothing when total is 0).
+  template <class Kernel, class... Args>
+  void launch(const char* what, std::size_t total, Kernel kernel, Args... args) {
+    if (total == 0) return;
+    std::lock_guard<std::mutex> lock(mutex);
+    lock_device();
+    kernel<<<blocks_for(total, kThreads), kThreads, 0, stream>>>(args...);
+    check_launch(what);
   }
 
   void gemm(const GemmArgs& g) {
@@ -431,6 +498,7 @@ CudaBackend::~CudaBackend() {
   impl_->release();
   for (auto& s : impl_->scratch)
     if (s.ptr) cudaFree(s.ptr);
+  for (auto& a : impl_->allocations) cudaFree(const_cast<float*>(a.first));  // buffers outliving the backend
 #if AFG_CUDA_CUBLAS
   if (impl_->blas) cublas().destroy(impl_->blas);
 #endif
@@ -445,60 +513,104 @@ void CudaBackend::clear_weight_cache() const {
 
 std::size_t CudaBackend::device_bytes() const {
   std::lock_guard<std::mutex> lock(impl_->mutex);
-  std::size_t b = impl_->weight_bytes;
+  std::size_t b = impl_->weight_bytes + impl_->allocated_bytes;
   for (const auto& s : impl_->scratch) b += s.count * sizeof(float);
   return b;
 }
 
+// ---- memory -----------------------------------------------------------------------------------------------------
+float* CudaBackend::allocate(std::size_t count) const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  float* p = nullptr;
+  check_cuda(cudaMalloc(&p, std::max<std::size_t>(count, 1) * sizeof(float)),
+             ("cudaMalloc of " + std::to_string(count) + " floats (activations)").c_str());
+  check_cuda(cudaMemsetAsync(p, 0, std::max<std::size_t>(count, 1) * sizeof(float), d.stream), "cudaMemset (allocate)");
+  d.allocations[p] = count;
+  d.allocated_bytes += count * sizeof(float);
+  return p;
+}
+
+void CudaBackend::release(float* p) const {
+  if (p == nullptr) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  const auto it = d.allocations.find(p);
+  if (it == d.allocations.end()) throw ModelError("cuda backend: release of a pointer this backend did not allocate");
+  d.allocated_bytes -= it->second * sizeof(float);
+  d.allocations.erase(it);
+  check_cuda(cudaStreamSynchronize(d.stream), "synchronise before a release");  // queued ops may still use it
+  check_cuda(cudaFree(p), "cudaFree");
+}
+
+// A host <-> device copy that returns when it is complete (download: the host data is ready; upload: the host array
+// may change after return).
+void CudaBackend::Impl::transfer(void* dst, const void* src, std::size_t n, cudaMemcpyKind kind, const char* what) {
+  if (n == 0) return;
+  std::lock_guard<std::mutex> lock(mutex);
+  lock_device();
+  check_cuda(cudaMemcpyAsync(dst, src, n * sizeof(float), kind, stream), what);
+  check_cuda(cudaStreamSynchronize(stream), what);
+}
+
+void CudaBackend::upload(float* dst, const float* host, std::size_t n) const {
+  impl_->transfer(dst, host, n, cudaMemcpyHostToDevice, "upload");
+}
+
+void CudaBackend::download(float* host, const float* src, std::size_t n) const {
+  impl_->transfer(host, src, n, cudaMemcpyDeviceToHost, "download");
+}
+
+void CudaBackend::copy(float* dst, const float* src, std::size_t n) const {
+  if (n == 0 || dst == src) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  check_cuda(cudaMemcpyAsync(dst, src, n * sizeof(float), cudaMemcpyDeviceToDevice, d.stream), "copy");
+}
+
+// ---- the network's ops (device pointers in and out; nothing waits) -------------------------------------------------
 void CudaBackend::linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const {
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const float* W = d.weight(w.w, std::size_t(w.out) * w.in);
   const float* b = d.weight(w.b, std::size_t(w.out));
-  const float* X = d.upload(0, x, n, w.in, ldx);
-  float* Y = accumulate ? d.upload(1, y, n, w.out, ldy) : d.buffer(1, std::size_t(n) * w.out);
   GemmArgs g;  // Y [n x out] = X [n x in] · Wᵀ (W [out x in])
   g.tb = true;
   g.m = n, g.n = w.out, g.k = w.in;
-  g.a = X, g.lda = w.in;
+  g.a = x, g.lda = ldx;
   g.b = W, g.ldb = w.in;
-  g.c = Y, g.ldc = w.out;
+  g.c = y, g.ldc = ldy;
   g.accumulate = accumulate;
   d.gemm(g);
   if (b) {
-    add_row_bias<<<blocks_for(std::size_t(n) * w.out, kThreads), kThreads, 0, d.stream>>>(Y, n, w.out, w.out, b);
+    add_row_bias<<<blocks_for(std::size_t(n) * w.out, kThreads), kThreads, 0, d.stream>>>(y, n, w.out, ldy, b);
     check_launch("linear bias");
   }
-  d.download(y, ldy, Y, n, w.out);
 }
 
 void CudaBackend::layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const {
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const float* W = d.weight(w.w, std::size_t(w.dim));
   const float* B = d.weight(w.b, std::size_t(w.dim));
-  const float* X = d.upload(0, x, n, w.dim, ldx);
-  float* Y = d.buffer(1, std::size_t(n) * w.dim);
-  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(X, w.dim, W, B, eps, Y);
+  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(x, ldx, w.dim, W, B, eps, y, ldy);
   check_launch("layernorm");
-  d.download(y, ldy, Y, n, w.dim);
 }
 
 void CudaBackend::gelu(float* x, std::size_t count) const {
   if (count == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
-  float* X = d.buffer(0, count);
-  check_cuda(cudaMemcpyAsync(X, x, count * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
-  gelu_kernel<<<blocks_for(count, kThreads), kThreads, 0, d.stream>>>(X, count);
+  d.lock_device();
+  gelu_kernel<<<blocks_for(count, kThreads), kThreads, 0, d.stream>>>(x, count);
   check_launch("gelu");
-  check_cuda(cudaMemcpyAsync(x, X, count * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
-  check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
 }
 
 void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
@@ -506,22 +618,21 @@ void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const int q = hd / 4;
   std::vector<float> inv(static_cast<std::size_t>(std::max(q, 1)));
   for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
-  const int cols = heads * hd;
-  float* X = d.upload(0, x, n, cols, ld);
+  // the frequencies and the (host) positions: device copies for this call; the scratch slots are stream-ordered, and a
+  // pageable host source is staged before cudaMemcpyAsync returns
   float* I = d.buffer(2, inv.size());
   static_assert(sizeof(long long) == sizeof(std::int64_t), "int64 positions");
   long long* P = reinterpret_cast<long long*>(d.buffer(3, std::size_t(n) * 4));  // 2n int64 = 4n floats
   check_cuda(cudaMemcpyAsync(I, inv.data(), inv.size() * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
   check_cuda(cudaMemcpyAsync(P, pos, std::size_t(n) * 2 * sizeof(std::int64_t), cudaMemcpyHostToDevice, d.stream),
              "upload");
-  rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(X, n, heads, hd, P, I,
-                                                                                                 fp16);
+  rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(x, n, ld, heads, hd, P,
+                                                                                                 I, fp16);
   check_launch("rope2d");
-  d.download(x, ld, X, n, cols);
 }
 
 void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk,
@@ -529,12 +640,7 @@ void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, co
   if (nq == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
-  const int C = heads * hd;
-  const float* Q = d.upload(0, q, nq, C, ldq);
-  const float* K = d.upload(2, k, nk, C, ldk);
-  const float* V = d.upload(3, v, nk, C, ldv);
-  float* O = d.buffer(1, std::size_t(nq) * C);
+  d.lock_device();
   const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
   const std::size_t per_query = std::size_t(heads) * std::max(nk, 1);
   const int block = static_cast<int>(std::max<std::size_t>(1, std::min<std::size_t>(nq, kAttentionScoreFloats / per_query)));
@@ -544,8 +650,8 @@ void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, co
     GemmArgs s;  // S_h [bn x nk] = Q_h [bn x hd] · K_hᵀ, heads batched (column offset h·hd)
     s.tb = true;
     s.m = bn, s.n = nk, s.k = hd;
-    s.a = Q + std::size_t(q0) * C, s.lda = C, s.sa = hd;
-    s.b = K, s.ldb = C, s.sb = hd;
+    s.a = q + std::size_t(q0) * ldq, s.lda = ldq, s.sa = hd;
+    s.b = k, s.ldb = ldk, s.sb = hd;
     s.c = S, s.ldc = nk, s.sc = (long long)bn * nk;
     s.batch = heads;
     d.gemm(s);
@@ -554,32 +660,29 @@ void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, co
     GemmArgs o;  // O_h [bn x hd] = P_h [bn x nk] · V_h [nk x hd]
     o.m = bn, o.n = hd, o.k = nk;
     o.a = S, o.lda = nk, o.sa = (long long)bn * nk;
-    o.b = V, o.ldb = C, o.sb = hd;
-    o.c = O + std::size_t(q0) * C, o.ldc = C, o.sc = hd;
+    o.b = v, o.ldb = ldv, o.sb = hd;
+    o.c = out + std::size_t(q0) * ldo, o.ldc = ldo, o.sc = hd;
     o.batch = heads;
     d.gemm(o);
   }
-  d.download(out, ldo, O, nq, C);
 }
 
 void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const int k = c.kh;
   const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   const int kk = c.in * k * k;
   const std::size_t hw_out = std::size_t(ho) * wo;
   const float* W = d.weight(c.w, std::size_t(c.out) * kk);
   const float* B = d.weight(c.b, std::size_t(c.out));
-  const float* X = d.upload(0, x, c.in, h * w, std::size_t(h) * w);
-  float* Y = d.buffer(1, std::size_t(c.out) * hw_out);
   GemmArgs g;  // Y [out x cols] = W [out x kk] · Col [kk x cols]
   g.m = c.out, g.k = kk;
   g.a = W, g.lda = kk;
   g.ldc = (long long)hw_out;
   if (k == 1 && stride == 1 && pad == 0) {
-    g.n = int(hw_out), g.b = X, g.ldb = (long long)hw_out, g.c = Y;
+    g.n = int(hw_out), g.b = x, g.ldb = (long long)hw_out, g.c = y;
     d.gemm(g);
   } else {
     const int rows_per_tile = std::max<int>(1, static_cast<int>(kConvColumnFloats / (std::size_t(kk) * wo)));
@@ -587,59 +690,85 @@ void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int strid
       const int nr = std::min(rows_per_tile, ho - r0);
       const std::size_t cols = std::size_t(nr) * wo;
       float* col = d.buffer(2, std::size_t(kk) * cols);
-      im2col_kernel<<<blocks_for(std::size_t(kk) * cols, kThreads), kThreads, 0, d.stream>>>(X, h, w, k, stride, pad, wo,
+      im2col_kernel<<<blocks_for(std::size_t(kk) * cols, kThreads), kThreads, 0, d.stream>>>(x, h, w, k, stride, pad, wo,
                                                                                             r0, nr, kk, col);
       check_launch("im2col");
-      g.n = int(cols), g.b = col, g.ldb = (long long)cols, g.c = Y + std::size_t(r0) * wo;
+      g.n = int(cols), g.b = col, g.ldb = (long long)cols, g.c = y + std::size_t(r0) * wo;
       d.gemm(g);
     }
   }
   if (B) {
-    add_channel_bias<<<blocks_for(std::size_t(c.out) * hw_out, kThreads), kThreads, 0, d.stream>>>(Y, c.out, hw_out, B);
+    add_channel_bias<<<blocks_for(std::size_t(c.out) * hw_out, kThreads), kThreads, 0, d.stream>>>(y, c.out, hw_out, B);
     check_launch("conv2d bias");
   }
-  d.download(y, (long long)hw_out, Y, c.out, int(hw_out));
 }
 
 void CudaBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const int k = c.kh, kk = k * k;
   const std::size_t hw = std::size_t(h) * w;
   const float* W = d.weight(c.w, std::size_t(c.in) * c.out * kk);
   const float* B = d.weight(c.b, std::size_t(c.out));
-  const float* X = d.upload(0, x, c.in, int(hw), (long long)hw);
   float* T = d.buffer(2, std::size_t(c.out) * kk * hw);
-  float* Y = d.buffer(1, std::size_t(c.out) * kk * hw);
   GemmArgs g;  // T [out·kk x hw] = Wᵀ (W [in x out·kk]) · X [in x hw]
   g.ta = true;
   g.m = c.out * kk, g.n = int(hw), g.k = c.in;
   g.a = W, g.lda = (long long)c.out * kk;
-  g.b = X, g.ldb = (long long)hw;
+  g.b = x, g.ldb = (long long)hw;
   g.c = T, g.ldc = (long long)hw;
   d.gemm(g);
-  convt_scatter<<<blocks_for(std::size_t(c.out) * kk * hw, kThreads), kThreads, 0, d.stream>>>(T, c.out, h, w, k, B, Y);
+  convt_scatter<<<blocks_for(std::size_t(c.out) * kk * hw, kThreads), kThreads, 0, d.stream>>>(T, c.out, h, w, k, B, y);
   check_launch("conv_transpose2d scatter");
-  const std::size_t total = std::size_t(c.out) * kk * hw;
-  check_cuda(cudaMemcpyAsync(y, Y, total * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
-  check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
 }
 
 void CudaBackend::upsample2x(const float* x, int c, int h, int w, float* y) const {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  check_cuda(cudaSetDevice(d.device), "cudaSetDevice");
+  d.lock_device();
   const int ho = 2 * h, wo = 2 * w;
   const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
   const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
-  const std::size_t in = std::size_t(c) * h * w, total = std::size_t(c) * ho * wo;
-  float* X = d.buffer(0, in);
-  float* Y = d.buffer(1, total);
-  check_cuda(cudaMemcpyAsync(X, x, in * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
-  upsample2x_kernel<<<blocks_for(total, kThreads), kThreads, 0, d.stream>>>(X, c, h, w, sh, sw, Y);
+  const std::size_t total = std::size_t(c) * ho * wo;
+  upsample2x_kernel<<<blocks_for(total, kThreads), kThreads, 0, d.stream>>>(x, c, h, w, sh, sw, y);
   check_launch("upsample2x");
-  check_cuda(cudaMemcpyAsync(y, Y, total * sizeof(float), cudaMemcpyDeviceToHost, d.stream), "download");
+}
+
+// ---- element ops ------------------------------------------------------------------------------------------------
+void CudaBackend::add(float* x, const float* y, std::size_t n) const {
+  impl_->launch("add", n, add_kernel, x, y, n);
+}
+void CudaBackend::add_row(float* x, int rows, int ld, const float* v, int n) const {
+  impl_->launch("add_row", std::size_t(rows) * n, add_row_kernel, x, rows, (long long)ld, v, n);
+}
+void CudaBackend::column_mean(const float* x, int rows, int cols, int ld, float* mean) const {
+  impl_->launch("column_mean", std::size_t(cols), column_mean_kernel, x, rows, cols, (long long)ld, mean);
+}
+void CudaBackend::silu(const float* x, float* y, std::size_t n) const {
+  impl_->launch("silu", n, silu_kernel, x, y, n);
+}
+void CudaBackend::modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const {
+  impl_->launch("modulate", std::size_t(rows) * cols, modulate_kernel, x, rows, cols, (long long)ld, shift,
+                  scale);
+}
+void CudaBackend::relu(const float* x, float* y, std::size_t n) const {
+  impl_->launch("relu", n, relu_kernel, x, y, n);
+}
+void CudaBackend::transpose(const float* x, int rows, int cols, int ld, float* y) const {
+  impl_->launch("transpose", std::size_t(rows) * cols, transpose_kernel, x, rows, cols, (long long)ld, y);
+}
+void CudaBackend::crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const {
+  impl_->launch("crop", std::size_t(c) * ho * wo, crop_kernel, x, c, h, w, ho, wo, y);
+}
+void CudaBackend::unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const {
+  impl_->launch("unpatchify", std::size_t(c) * gh * p * gw * p, unpatchify_kernel, x, gh, gw, c, p, y);
+}
+
+void CudaBackend::synchronize() const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
   check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
 }
 

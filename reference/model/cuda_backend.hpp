@@ -8,16 +8,24 @@
 //                     [heads x block x K], the block sized so that S stays <= 64 MiB
 //   conv2d            im2col on the device + GEMM (1x1 convolutions: GEMM on the input directly)
 //   conv_transpose2d  GEMM + scatter;  upsample2x: one thread per output pixel
+//   element ops       add, add_row, column_mean (one thread per column, rows in order in double: the CPU's sum),
+//                     silu, modulate, relu, transpose, crop, unpatchify: grid-stride kernels
 //
-// Limitations, plainly: the Backend interface passes host pointers, so every call copies its inputs to the device
-// and its outputs back and waits for the GPU (one synchronisation per call). That makes this backend a parity
-// and correctness tool, not a fast one; a device-resident network (one stream per frame) needs a device-pointer
-// interface in model/network.* first. Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and
+// Memory: activations are device memory from allocate() (cudaMalloc, zero-filled); every op takes device pointers and
+// is enqueued on the backend's one stream without waiting for the GPU, so a frame runs as one stream of kernels. Only
+// upload and download synchronise (download: the host data is ready on return; upload: the host array may change after
+// return), as does release (queued ops may still read the memory). The host edges of the network (model/network.hpp)
+// are therefore the image, the outputs, probes, the attention observer's q and k (the gate library is host code) and
+// the session's S / Ŝ around the rule: each a download or upload, i.e. a synchronisation point.
+// Limitations, plainly: positions (int64) stay host arrays and are copied to the device per rope2d call (a small
+// pageable copy, which the driver may make synchronous with the host); the rope frequencies are recomputed and copied per call; the per-frame syncs
+// above remain (the observer downloads q and k of every decoder layer when a rule observes attention); no second
+// stream, no graph capture, no fp16/TF32. Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and
 // cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
 // re-uploaded when its size or 8 probed values differ (memory reused for other weights, e.g. a second model loaded
 // after the first was freed), which catches reuse in practice but is no proof: call clear_weight_cache() when a
-// model is dropped. Calls are serialised by a
-// mutex (safe to share between threads, no concurrency). CUDA errors throw ModelError naming the operation.
+// model is dropped. Calls are serialised by a mutex (safe to share between threads, no concurrency). CUDA errors throw
+// ModelError naming the operation; an error of an enqueued kernel surfaces at the next synchronising call.
 // Results match the CPU backend up to float summation order and the device's erf/exp/sin/cos (a few ulps).
 #pragma once
 
@@ -52,9 +60,29 @@ class CudaBackend final : public Backend {
   void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override;
   void upsample2x(const float* x, int c, int h, int w, float* y) const override;
 
+  bool host_memory() const override { return false; }
+  float* allocate(std::size_t count) const override;
+  void release(float* p) const override;
+  void upload(float* dst, const float* host, std::size_t n) const override;
+  void download(float* host, const float* src, std::size_t n) const override;
+  void copy(float* dst, const float* src, std::size_t n) const override;
+
+  void add(float* x, const float* y, std::size_t n) const override;
+  void add_row(float* x, int rows, int ld, const float* v, int n) const override;
+  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override;
+  void silu(const float* x, float* y, std::size_t n) const override;
+  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override;
+  void relu(const float* x, float* y, std::size_t n) const override;
+  void transpose(const float* x, int rows, int cols, int ld, float* y) const override;
+  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override;
+  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override;
+
+  /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
+  void synchronize() const;
+
   /// Frees the cached device copies of the weights.
   void clear_weight_cache() const;
-  /// Bytes of device memory held (weights + scratch).
+  /// Bytes of device memory held (weights + scratch + allocate()d activations).
   std::size_t device_bytes() const;
   /// "cublas" or "builtin": the GEMM this instance runs.
   const char* gemm_name() const;

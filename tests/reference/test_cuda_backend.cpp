@@ -1,5 +1,7 @@
 // The CUDA backend (model/cuda_backend.hpp) against the CPU backend:
-//   every op on seeded inputs (strided rows, accumulate, fp16 RoPE, several query blocks, 1x1 / 3x3 / strided
+//   memory: allocate zero-fills, upload / copy / download round trip exactly;
+//   every op on device buffers (allocated and filled through the backend, results downloaded) against the CPU backend
+//   on the same host inputs, seeded (strided rows, accumulate, fp16 RoPE, several query blocks, 1x1 / 3x3 / strided
 //   convolutions, with and without bias), max |error| and NMSE = Σ(cuda − cpu)² / Σ cpu² <= 1e-7 per tensor;
 //   the golden tiny models (golden_linear, golden_dpt), every rule of rules.json: each tensor of the CUDA trace
 //   against the CPU trace (NMSE <= 1e-7) and each core tensor against the golden trace with the CPU parity tolerance
@@ -12,6 +14,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <algorithm>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -34,6 +37,19 @@ std::vector<const CudaBackend*> engines() {
   return {&automatic, &builtin};
 }
 std::string tag(const CudaBackend* g, const std::string& what) { return what + " [" + g->gemm_name() + "]"; }
+
+/// A device copy of a host vector, through the backend's memory (allocate + upload).
+float* on_device(const CudaBackend* g, BackendBuffer& b, const std::vector<float>& host) {
+  float* d = b.ensure(*g, host.size());
+  g->upload(d, host.data(), host.size());
+  return d;
+}
+/// n floats of device memory back on the host.
+std::vector<float> on_host(const CudaBackend* g, const float* d, std::size_t n) {
+  std::vector<float> h(n);
+  g->download(h.data(), d, n);
+  return h;
+}
 
 std::vector<float> seeded(std::size_t n, std::uint64_t seed, float scale = 1.0f) {
   return afg_test::noise_as<float>(n, seed, scale);
@@ -66,6 +82,29 @@ void expect_close(const std::vector<float>& got, const std::vector<float>& want,
 
 }  // namespace
 
+TEST_CASE("memory: device buffers, zero fill, upload / copy / download exact") {
+  for (const CudaBackend* g : engines()) {
+    CHECK_FALSE(g->host_memory());
+    const auto x = seeded(1000, 30);
+    BackendBuffer a, b;
+    float* da = on_device(g, a, x);
+    float* db = b.ensure(*g, 1200);
+    CHECK(on_host(g, db, 1200) == std::vector<float>(1200, 0.0f));
+    g->copy(db + 100, da, 1000);
+    const auto back = on_host(g, db, 1200);
+    CHECK(std::equal(x.begin(), x.end(), back.begin() + 100));
+    CHECK(back[99] == 0.0f);
+    CHECK(back[1100] == 0.0f);
+    float* grown = a.ensure(*g, 3000);  // grows keeping the contents, zero past them
+    const auto gb = on_host(g, grown, 3000);
+    CHECK(std::equal(x.begin(), x.end(), gb.begin()));
+    CHECK(gb[2999] == 0.0f);
+    std::vector<float> scratch;
+    CHECK(host_view(*g, grown, 1000, scratch) == scratch.data());
+    CHECK(std::equal(x.begin(), x.end(), scratch.begin()));
+  }
+}
+
 TEST_CASE("linear: strided rows, bias, accumulate") {
   for (const CudaBackend* g : engines()) {
     g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
@@ -73,11 +112,14 @@ TEST_CASE("linear: strided rows, bias, accumulate") {
     const auto w = seeded(std::size_t(out) * in, 1, 0.1f), b = seeded(out, 2);
     LinearW lw{w.data(), b.data(), out, in};
     const auto x = seeded(std::size_t(n) * ldx, 3);
+    BackendBuffer dx, dy;
+    const float* X = on_device(g, dx, x);
     for (bool acc : {false, true}) {
-      auto y0 = seeded(std::size_t(n) * ldy, 4), y1 = y0;
+      auto y0 = seeded(std::size_t(n) * ldy, 4);
+      float* Y = on_device(g, dy, y0);
       cpu().linear(x.data(), n, ldx, lw, y0.data(), ldy, acc);
-      g->linear(x.data(), n, ldx, lw, y1.data(), ldy, acc);
-      expect_close(y1, y0, tag(g, acc ? "linear accumulate" : "linear"));  // padding columns included: must stay equal
+      g->linear(X, n, ldx, lw, Y, ldy, acc);
+      expect_close(on_host(g, Y, y0.size()), y0, tag(g, acc ? "linear accumulate" : "linear"));  // padding included
     }
   }
 }
@@ -90,14 +132,18 @@ TEST_CASE("layernorm, gelu") {
     NormW nw{w.data(), b.data(), d};
     auto x = seeded(std::size_t(n) * ld, 7, 3.0f);
     for (std::size_t i = 0; i < x.size(); ++i) x[i] += 2.0f;  // a mean to subtract
-    std::vector<float> y0(std::size_t(n) * ld, 0.0f), y1 = y0;
+    std::vector<float> y0(std::size_t(n) * ld, 0.0f);
+    BackendBuffer dx, dy, dg;
+    const float* X = on_device(g, dx, x);
+    float* Y = on_device(g, dy, y0);
     cpu().layernorm(x.data(), n, ld, nw, 1e-6f, y0.data(), ld);
-    g->layernorm(x.data(), n, ld, nw, 1e-6f, y1.data(), ld);
-    expect_close(y1, y0, tag(g, "layernorm"));
-    auto g0 = seeded(10007, 8, 4.0f), g1 = g0;
+    g->layernorm(X, n, ld, nw, 1e-6f, Y, ld);
+    expect_close(on_host(g, Y, y0.size()), y0, tag(g, "layernorm"));
+    auto g0 = seeded(10007, 8, 4.0f);
+    float* G = on_device(g, dg, g0);
     cpu().gelu(g0.data(), g0.size());
-    g->gelu(g1.data(), g1.size());
-    expect_close(g1, g0, tag(g, "gelu"));
+    g->gelu(G, g0.size());
+    expect_close(on_host(g, G, g0.size()), g0, tag(g, "gelu"));
   }
 }
 
@@ -108,10 +154,12 @@ TEST_CASE("rope2d fp32 and fp16") {
     std::vector<std::int64_t> pos(std::size_t(2 * n));
     for (int i = 0; i < 2 * n; ++i) pos[std::size_t(i)] = (i * 7) % 23 - 4;
     for (bool fp16 : {false, true}) {
-      auto x0 = seeded(std::size_t(n) * ld, 9), x1 = x0;
+      auto x0 = seeded(std::size_t(n) * ld, 9);
+      BackendBuffer dx;
+      float* X = on_device(g, dx, x0);
       cpu().rope2d(x0.data(), n, ld, heads, hd, pos.data(), 100.0f, fp16);
-      g->rope2d(x1.data(), n, ld, heads, hd, pos.data(), 100.0f, fp16);
-      expect_close(x1, x0, tag(g, fp16 ? "rope2d fp16" : "rope2d"));
+      g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, fp16);  // positions: a host array
+      expect_close(on_host(g, X, x0.size()), x0, tag(g, fp16 ? "rope2d fp16" : "rope2d"));
     }
   }
 }
@@ -121,10 +169,14 @@ TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block")
     g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int nq = 300, nk = 41, heads = 4, hd = 8, C = heads * hd, ld = 3 * C;
     const auto qkv = seeded(std::size_t(nq) * ld, 10, 2.0f), kv = seeded(std::size_t(nk) * ld, 11, 2.0f);
-    std::vector<float> o0(std::size_t(nq) * (C + 3), 0.5f), o1 = o0;
+    std::vector<float> o0(std::size_t(nq) * (C + 3), 0.5f);
+    BackendBuffer dq, dkv, dout;
+    const float* Q = on_device(g, dq, qkv);
+    const float* KV = on_device(g, dkv, kv);
+    float* O = on_device(g, dout, o0);
     cpu().attention(qkv.data(), ld, kv.data() + C, ld, kv.data() + 2 * C, ld, nq, nk, heads, hd, o0.data(), C + 3);
-    g->attention(qkv.data(), ld, kv.data() + C, ld, kv.data() + 2 * C, ld, nq, nk, heads, hd, o1.data(), C + 3);
-    expect_close(o1, o0, tag(g, "attention"));
+    g->attention(Q, ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C + 3);
+    expect_close(on_host(g, O, o0.size()), o0, tag(g, "attention"));
   }
 }
 
@@ -133,6 +185,8 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
     g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int in = 6, out = 10, h = 19, w = 23;
     const auto x = seeded(std::size_t(in) * h * w, 12);
+    BackendBuffer dx, dy;
+    const float* X = on_device(g, dx, x);
     struct Case {
       int k, stride, pad;
       bool bias;
@@ -143,23 +197,101 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
       const auto wt = seeded(std::size_t(out) * in * c.k * c.k, 13, 0.3f), b = seeded(out, 14);
       ConvW cw{wt.data(), c.bias ? b.data() : nullptr, out, in, c.k, c.k};
       const int ho = (h + 2 * c.pad - c.k) / c.stride + 1, wo = (w + 2 * c.pad - c.k) / c.stride + 1;
-      std::vector<float> y0(std::size_t(out) * ho * wo), y1(y0.size());
+      std::vector<float> y0(std::size_t(out) * ho * wo);
+      float* Y = dy.ensure(*g, y0.size());
       cpu().conv2d(x.data(), h, w, cw, c.stride, c.pad, y0.data());
-      g->conv2d(x.data(), h, w, cw, c.stride, c.pad, y1.data());
-      expect_close(y1, y0, tag(g, c.name));
+      g->conv2d(X, h, w, cw, c.stride, c.pad, Y);
+      expect_close(on_host(g, Y, y0.size()), y0, tag(g, c.name));
     }
     for (int k : {2, 4}) {
       const auto wt = seeded(std::size_t(in) * out * k * k, 15, 0.3f), b = seeded(out, 16);
       ConvW cw{wt.data(), b.data(), out, in, k, k};
-      std::vector<float> y0(std::size_t(out) * h * k * w * k), y1(y0.size());
+      std::vector<float> y0(std::size_t(out) * h * k * w * k);
+      float* Y = dy.ensure(*g, y0.size());
       cpu().conv_transpose2d(x.data(), h, w, cw, y0.data());
-      g->conv_transpose2d(x.data(), h, w, cw, y1.data());
-      expect_close(y1, y0, tag(g, k == 2 ? "conv_transpose2d k=2" : "conv_transpose2d k=4"));
+      g->conv_transpose2d(X, h, w, cw, Y);
+      expect_close(on_host(g, Y, y0.size()), y0, tag(g, k == 2 ? "conv_transpose2d k=2" : "conv_transpose2d k=4"));
     }
-    std::vector<float> u0(std::size_t(in) * 4 * h * w), u1(u0.size());
+    std::vector<float> u0(std::size_t(in) * 4 * h * w);
+    float* U = dy.ensure(*g, u0.size());
     cpu().upsample2x(x.data(), in, h, w, u0.data());
-    g->upsample2x(x.data(), in, h, w, u1.data());
-    expect_close(u1, u0, tag(g, "upsample2x"));
+    g->upsample2x(X, in, h, w, U);
+    expect_close(on_host(g, U, u0.size()), u0, tag(g, "upsample2x"));
+  }
+}
+
+TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, relu, transpose, crop, unpatchify") {
+  const CudaBackend* g = engines().front();  // no GEMM in these ops
+  const int rows = 37, cols = 50, ld = 53;
+  const auto x = seeded(std::size_t(rows) * ld, 20, 2.0f), y = seeded(std::size_t(rows) * ld, 21, 2.0f);
+  const auto v = seeded(cols, 22), v2 = seeded(cols, 23);
+  BackendBuffer bx, by, bv, bv2, bo;
+  {
+    auto want = x;
+    float* X = on_device(g, bx, x);
+    cpu().add(want.data(), y.data(), want.size());
+    g->add(X, on_device(g, by, y), want.size());
+    CHECK(on_host(g, X, want.size()) == want);  // one float addition per element: exact
+  }
+  {
+    auto want = x;
+    float* X = on_device(g, bx, x);
+    cpu().add_row(want.data(), rows, ld, v.data(), cols);
+    g->add_row(X, rows, ld, on_device(g, bv, v), cols);
+    CHECK(on_host(g, X, want.size()) == want);
+  }
+  {
+    std::vector<float> want(cols);
+    cpu().column_mean(x.data(), rows, cols, ld, want.data());
+    float* M = bo.ensure(*g, cols);
+    g->column_mean(on_device(g, bx, x), rows, cols, ld, M);
+    CHECK(on_host(g, M, cols) == want);  // the same double sum in the same order
+  }
+  {
+    std::vector<float> want(x.size());
+    cpu().silu(x.data(), want.data(), x.size());
+    float* S = bo.ensure(*g, x.size());
+    g->silu(on_device(g, bx, x), S, x.size());
+    expect_close(on_host(g, S, x.size()), want, "silu");
+  }
+  {
+    auto want = x;
+    float* X = on_device(g, bx, x);
+    cpu().modulate(want.data(), rows, cols, ld, v.data(), v2.data());
+    g->modulate(X, rows, cols, ld, on_device(g, bv, v), on_device(g, bv2, v2));
+    CHECK(on_host(g, X, want.size()) == want);  // unfused multiply and add, as the CPU
+  }
+  {
+    std::vector<float> want(x.size());
+    cpu().relu(x.data(), want.data(), x.size());
+    float* R = bo.ensure(*g, x.size());
+    g->relu(on_device(g, bx, x), R, x.size());
+    CHECK(on_host(g, R, x.size()) == want);
+  }
+  {
+    std::vector<float> want(std::size_t(rows) * cols);
+    cpu().transpose(x.data(), rows, cols, ld, want.data());
+    float* T = bo.ensure(*g, want.size());
+    g->transpose(on_device(g, bx, x), rows, cols, ld, T);
+    CHECK(on_host(g, T, want.size()) == want);
+  }
+  {
+    const int c = 3, h = 11, w = 13, ho = 7, wo = 12;
+    const auto m = seeded(std::size_t(c) * h * w, 24);
+    std::vector<float> want(std::size_t(c) * ho * wo);
+    cpu().crop(m.data(), c, h, w, ho, wo, want.data());
+    float* C = bo.ensure(*g, want.size());
+    g->crop(on_device(g, bx, m), c, h, w, ho, wo, C);
+    CHECK(on_host(g, C, want.size()) == want);
+  }
+  {
+    const int gh = 3, gw = 5, c = 4, p = 4;
+    const auto t = seeded(std::size_t(gh) * gw * c * p * p, 25);
+    std::vector<float> want(t.size());
+    cpu().unpatchify(t.data(), gh, gw, c, p, want.data());
+    float* U = bo.ensure(*g, want.size());
+    g->unpatchify(on_device(g, bx, t), gh, gw, c, p, U);
+    CHECK(on_host(g, U, want.size()) == want);
   }
 }
 

@@ -206,3 +206,106 @@ TEST_CASE("vec_math: exp_f32 within 2 ulp of exp; softmax_row the same on any al
     CHECK(std::equal(ref.begin(), ref.end(), buf.begin() + off));
   }
 }
+
+TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, BackendBuffer grows keeping contents") {
+  CHECK(be().host_memory());
+  float* p = be().allocate(5);
+  for (int i = 0; i < 5; ++i) CHECK(p[i] == 0.0f);
+  const float host[5] = {1, 2, 3, 4, 5};
+  be().upload(p, host, 5);
+  float* q = be().allocate(5);
+  be().copy(q, p, 4);
+  float back[5] = {9, 9, 9, 9, 9};
+  be().download(back, q, 5);
+  CHECK(back[0] == 1.0f);
+  CHECK(back[3] == 4.0f);
+  CHECK(back[4] == 0.0f);  // not copied: still the zero fill
+  be().release(p);
+  be().release(q);
+  be().release(nullptr);
+  BackendBuffer b;
+  CHECK(b.data() == nullptr);
+  float* d = b.ensure(be(), 3);
+  d[0] = 7, d[1] = 8, d[2] = 9;
+  CHECK(b.ensure(be(), 2) == d);  // smaller: the same memory
+  float* e = b.ensure(be(), 6);  // grows: the old values kept, the new ones zero
+  CHECK(b.size() == 6);
+  CHECK(e[0] == 7.0f);
+  CHECK(e[2] == 9.0f);
+  CHECK(e[3] == 0.0f);
+  CHECK(e[5] == 0.0f);
+  BackendBuffer moved(std::move(b));
+  CHECK(b.data() == nullptr);
+  CHECK(moved.data() == e);
+  std::vector<float> scratch;
+  CHECK(host_view(be(), e, 6, scratch) == e);  // host memory: no copy
+  CHECK(scratch.empty());
+}
+
+TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
+  float x[6] = {1, 2, 3, 4, 5, 6};
+  const float y[6] = {10, 20, 30, 40, 50, 60};
+  be().add(x, y, 5);
+  CHECK(x[0] == 11.0f);
+  CHECK(x[4] == 55.0f);
+  CHECK(x[5] == 6.0f);  // past n: untouched
+  float m[6] = {1, 2, 0, 3, 4, 0};  // [2 x 2], ld 3 (a pad column)
+  const float v[2] = {10, -1};
+  be().add_row(m, 2, 3, v, 2);
+  CHECK(m[0] == 11.0f);
+  CHECK(m[1] == 1.0f);
+  CHECK(m[2] == 0.0f);
+  CHECK(m[3] == 13.0f);
+  CHECK(m[4] == 3.0f);
+  const float c[6] = {1, 2, 100, 4, 7, 100};  // [2 x 2], ld 3
+  float mean[2];
+  be().column_mean(c, 2, 2, 3, mean);
+  CHECK(mean[0] == 2.5f);
+  CHECK(mean[1] == 4.5f);
+  const float big[3] = {16777216.0f, 1.0f, 1.0f};  // float sums would lose the ones: the sum is in double
+  float bm;
+  be().column_mean(big, 3, 1, 1, &bm);
+  CHECK(bm == static_cast<float>((16777216.0 + 2.0) / 3.0));
+  const float s[3] = {0, 1, -2};
+  float so[3];
+  be().silu(s, so, 3);
+  CHECK(so[0] == 0.0f);
+  CHECK(so[1] == doctest::Approx(1.0 / (1.0 + std::exp(-1.0))).epsilon(1e-6));
+  CHECK(so[2] == doctest::Approx(-2.0 / (1.0 + std::exp(2.0))).epsilon(1e-6));
+  float t[6] = {1, 2, 9, 3, 4, 9};  // [2 x 2], ld 3
+  const float shift[2] = {0.5f, -1}, scale[2] = {1, -0.5f};
+  be().modulate(t, 2, 2, 3, shift, scale);
+  CHECK(t[0] == 2.5f);   // 1 * 2 + 0.5
+  CHECK(t[1] == 0.0f);   // 2 * 0.5 - 1
+  CHECK(t[2] == 9.0f);   // pad column untouched
+  CHECK(t[3] == 6.5f);   // 3 * 2 + 0.5
+  CHECK(t[4] == 1.0f);   // 4 * 0.5 - 1
+  float r[4] = {-1, 2, 0, -0.5f};
+  float ro[4];
+  be().relu(r, ro, 4);
+  CHECK(ro[0] == 0.0f);
+  CHECK(ro[1] == 2.0f);
+  CHECK(ro[3] == 0.0f);
+  be().relu(r, r, 4);  // in place
+  CHECK(r[0] == 0.0f);
+  CHECK(r[1] == 2.0f);
+}
+
+TEST_CASE("layout ops: transpose, crop, unpatchify") {
+  const float x[8] = {1, 2, 3, 0, 4, 5, 6, 0};  // [2 x 3], ld 4
+  float y[6];
+  be().transpose(x, 2, 3, 4, y);  // [3 x 2]
+  const float want[6] = {1, 4, 2, 5, 3, 6};
+  for (int i = 0; i < 6; ++i) CHECK(y[i] == want[i]);
+  const float m[18] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14, 15, 16, 17, 18, 19};  // [2, 3, 3]
+  float c[8];
+  be().crop(m, 2, 3, 3, 2, 2, c);  // [2, 2, 2]
+  const float wc[8] = {1, 2, 4, 5, 11, 12, 14, 15};
+  for (int i = 0; i < 8; ++i) CHECK(c[i] == wc[i]);
+  // 1 x 2 grid of 2x2 patches, 2 channels: token k holds (ch, dy, dx) row-major
+  const float tok[16] = {1, 2, 3, 4, 5, 6, 7, 8, 11, 12, 13, 14, 15, 16, 17, 18};
+  float map[16];
+  be().unpatchify(tok, 1, 2, 2, 2, map);  // [2, 2, 4]
+  const float wm[16] = {1, 2, 11, 12, 3, 4, 13, 14, 5, 6, 15, 16, 7, 8, 17, 18};
+  for (int i = 0; i < 16; ++i) CHECK(map[i] == wm[i]);
+}
