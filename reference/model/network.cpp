@@ -12,33 +12,9 @@ namespace {
 
 using Shape = std::vector<std::int64_t>;
 
-float* ensure(std::vector<float>& v, std::size_t n) {
-  if (v.size() < n) v.resize(n);
-  return v.data();
-}
-
-void add_inplace(float* x, const float* y, std::size_t n) {
-  const auto m = static_cast<std::ptrdiff_t>(n);
-#pragma omp parallel for schedule(static) if (n > (1u << 16))
-  for (std::ptrdiff_t i = 0; i < m; ++i) x[i] += y[i];
-}
-
-// Taps allocate nothing when no probe is attached (names stay in SSO buffers or literals; shapes are initializer lists).
-void rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> s) {
-  if (p != nullptr) p->record(name, d, Shape(s));
-}
-void rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> s) {
-  if (p != nullptr) p->record(name, d, Shape(s));
-}
-
-// Records a [n, heads*hd] head-interleaved matrix (row stride ld) as [heads, n, hd].
-void rec_heads(Probe* p, const std::string& name, const float* d, int n, int ld, int heads, int hd) {
-  if (p == nullptr) return;
-  std::vector<float> t(static_cast<std::size_t>(heads) * n * hd);
-  for (int h = 0; h < heads; ++h)
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < hd; ++j) t[(static_cast<std::size_t>(h) * n + i) * hd + j] = d[static_cast<std::size_t>(i) * ld + h * hd + j];
-  p->record(name, t.data(), {heads, n, hd});
+// Floats spanned by n rows of `cols` at row stride ld (the last row need not be padded to ld).
+std::size_t span(int n, int ld, int cols) {
+  return n > 0 ? static_cast<std::size_t>(n - 1) * ld + static_cast<std::size_t>(cols) : 0;
 }
 
 // The v third of a fused qkv Linear [3C, C] (single-token attention only needs proj(v)).
@@ -47,9 +23,33 @@ LinearW v_part(const LinearW& qkv) {
   return LinearW{qkv.w + static_cast<std::size_t>(2) * c * c, qkv.b + 2 * c, c, c};
 }
 
-float sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
-
 }  // namespace
+
+// Taps allocate nothing when no probe is attached (names stay in SSO buffers or literals; shapes are initializer lists).
+// The data is handed to the probe on the host (downloaded into a scratch vector on a device backend).
+void Network::rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> s) const {
+  if (p == nullptr) return;
+  std::size_t n = 1;
+  for (auto v : s) n *= static_cast<std::size_t>(v);
+  std::vector<float> scratch;
+  p->record(name, host_view(be_, d, n, scratch), Shape(s));
+}
+
+// Records a [n, heads*hd] head-interleaved matrix (row stride ld) as [heads, n, hd].
+void Network::rec_heads(Probe* p, const std::string& name, const float* d, int n, int ld, int heads, int hd) const {
+  if (p == nullptr) return;
+  std::vector<float> scratch;
+  const float* hst = host_view(be_, d, span(n, ld, heads * hd), scratch);
+  std::vector<float> t(static_cast<std::size_t>(heads) * n * hd);
+  for (int h = 0; h < heads; ++h)
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < hd; ++j) t[(static_cast<std::size_t>(h) * n + i) * hd + j] = hst[static_cast<std::size_t>(i) * ld + h * hd + j];
+  p->record(name, t.data(), {heads, n, hd});
+}
+
+void Network::rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> s) const {
+  if (p != nullptr) rec(p, std::string(name), d, s);
+}
 
 void Network::grid(int height, int width, int& gh, int& gw) const {
   const int p = config().patch_size;
@@ -61,7 +61,7 @@ void Network::grid(int height, int width, int& gh, int& gw) const {
 }
 
 void Network::mlp(const MlpW& m, const float* x, int n, int ld, RunBuffers& rb, float* y) const {
-  float* h = ensure(rb.h, static_cast<std::size_t>(n) * m.fc1.out);
+  float* h = rb.h.ensure(be_, static_cast<std::size_t>(n) * m.fc1.out);
   be_.linear(x, n, ld, m.fc1, h, m.fc1.out);
   be_.gelu(h, static_cast<std::size_t>(n) * m.fc1.out);
   be_.linear(h, n, m.fc1.out, m.fc2, y, m.fc2.out);
@@ -73,27 +73,35 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, H = c.enc_num_heads, hd = c.enc_head_dim();
-  // patch embedding = Linear over flattened (c, dy, dx) patches
-  float* patches = ensure(rb.h, static_cast<std::size_t>(K) * 3 * pp);
+  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host (into backend memory directly
+  // when that is host memory), then uploaded
+  const std::size_t patch_floats = static_cast<std::size_t>(K) * 3 * pp;
+  float* patches = rb.h.ensure(be_, patch_floats);
+  float* gather = patches;
+  if (!be_.host_memory()) {
+    if (rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
+    gather = rb.host_patches.data();
+  }
   for (int gy = 0; gy < gh; ++gy)
     for (int gx = 0; gx < gw; ++gx) {
       const int k = gy * gw + gx;
       pos[2 * k] = gy;
       pos[2 * k + 1] = gx;
-      float* dst = patches + static_cast<std::size_t>(k) * 3 * pp;
+      float* dst = gather + static_cast<std::size_t>(k) * 3 * pp;
       for (int ch = 0; ch < 3; ++ch)
         for (int dy = 0; dy < p; ++dy)
           std::memcpy(dst + ch * pp + dy * p, img + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p,
                       sizeof(float) * p);
     }
+  if (gather != patches) be_.upload(patches, gather, patch_floats);
   const LinearW pe{w_.patch_embed.w, w_.patch_embed.b, E, 3 * pp};
-  float* x = ensure(rb.x, static_cast<std::size_t>(K) * E);
+  float* x = rb.x.ensure(be_, static_cast<std::size_t>(K) * E);
   be_.linear(patches, K, 3 * pp, pe, x, E);
   rec(probe, "patch_embed.out", x, {K, E});
-  float* t = ensure(rb.t, static_cast<std::size_t>(K) * E);
-  float* qkv = ensure(rb.qkv, static_cast<std::size_t>(K) * 3 * E);
-  float* a = ensure(rb.a, static_cast<std::size_t>(K) * E);
-  float* o = ensure(rb.o, static_cast<std::size_t>(K) * E);
+  float* t = rb.t.ensure(be_, static_cast<std::size_t>(K) * E);
+  float* qkv = rb.qkv.ensure(be_, static_cast<std::size_t>(K) * 3 * E);
+  float* a = rb.a.ensure(be_, static_cast<std::size_t>(K) * E);
+  float* o = rb.o.ensure(be_, static_cast<std::size_t>(K) * E);
   for (std::size_t i = 0; i < w_.enc_blocks.size(); ++i) {
     const EncBlockW& b = w_.enc_blocks[i];
     const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
@@ -108,11 +116,11 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
     be_.attention(qkv, 3 * E, qkv + E, 3 * E, qkv + 2 * E, 3 * E, K, K, H, hd, a, E);
     be_.linear(a, K, E, b.attn.proj, o, E);
     rec(probe, pre + ".attn_out", o, {K, E});
-    add_inplace(x, o, static_cast<std::size_t>(K) * E);
+    be_.add(x, o, static_cast<std::size_t>(K) * E);
     be_.layernorm(x, K, E, b.norm2, c.layernorm_eps, t, E);
     mlp(b.mlp, t, K, E, rb, o);
     rec(probe, pre + ".mlp_out", o, {K, E});
-    add_inplace(x, o, static_cast<std::size_t>(K) * E);
+    be_.add(x, o, static_cast<std::size_t>(K) * E);
     rec(probe, pre + ".out", x, {K, E});
   }
   be_.layernorm(x, K, E, w_.enc_norm, c.layernorm_eps, feat, E);
@@ -121,7 +129,17 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
 
 void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) const {
   const ModelConfig& c = config();
-  be_.linear(w_.register_tokens, c.state_size, c.enc_embed_dim, w_.decoder_embed_state, state, c.dec_embed_dim);
+  const std::size_t nd = static_cast<std::size_t>(c.state_size) * c.dec_embed_dim;
+  if (be_.host_memory()) {
+    be_.linear(w_.register_tokens, c.state_size, c.enc_embed_dim, w_.decoder_embed_state, state, c.dec_embed_dim);
+  } else {
+    BackendBuffer tokens, out;
+    float* t = tokens.ensure(be_, static_cast<std::size_t>(c.state_size) * c.enc_embed_dim);
+    be_.upload(t, w_.register_tokens, static_cast<std::size_t>(c.state_size) * c.enc_embed_dim);
+    float* s = out.ensure(be_, nd);
+    be_.linear(t, c.state_size, c.enc_embed_dim, w_.decoder_embed_state, s, c.dec_embed_dim);
+    be_.download(state, s, nd);
+  }
   const int width = c.state_pos_width();
   for (int i = 0; i < c.state_size; ++i) {
     state_pos[2 * i] = c.state_pe_2d ? i / width : i;
@@ -136,10 +154,10 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   const int C = b.norm1.dim, H = b.attn.heads, hd = C / H;
   const float eps = config().layernorm_eps;
   const std::size_t nc = static_cast<std::size_t>(n) * C, mc = static_cast<std::size_t>(m) * C;
-  float* t = ensure(rb.t, nc);
-  float* qkv = ensure(rb.qkv, 3 * nc);
-  float* a = ensure(rb.a, nc);
-  float* o = ensure(rb.o, nc);
+  float* t = rb.t.ensure(be_, nc);
+  float* qkv = rb.qkv.ensure(be_, 3 * nc);
+  float* a = rb.a.ensure(be_, nc);
+  float* o = rb.o.ensure(be_, nc);
   // self-attention
   be_.layernorm(x, n, C, b.norm1, eps, t, C);
   be_.linear(t, n, C, b.attn.qkv, qkv, 3 * C);
@@ -152,15 +170,15 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   be_.attention(qkv, 3 * C, qkv + C, 3 * C, qkv + 2 * C, 3 * C, n, n, H, hd, a, C);
   be_.linear(a, n, C, b.attn.proj, o, C);
   rec(probe, pre + ".self_out", o, {n, C});
-  add_inplace(x, o, nc);
+  be_.add(x, o, nc);
   // cross-attention to the other stream
-  float* yn = ensure(rb.y, mc);
+  float* yn = rb.y.ensure(be_, mc);
   be_.layernorm(y, m, C, b.norm_y, eps, yn, C);
   rec(probe, pre + ".norm_y", yn, {m, C});
   be_.layernorm(x, n, C, b.norm2, eps, t, C);
-  float* q = ensure(rb.q, nc);
-  float* k = ensure(rb.k, mc);
-  float* v = ensure(rb.v, mc);
+  float* q = rb.q.ensure(be_, nc);
+  float* k = rb.k.ensure(be_, mc);
+  float* v = rb.v.ensure(be_, mc);
   be_.linear(t, n, C, b.cross.projq, q, C);
   be_.linear(yn, m, C, b.cross.projk, k, C);
   be_.linear(yn, m, C, b.cross.projv, v, C);
@@ -168,17 +186,20 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   if (ypos != nullptr) be_.rope2d(k, m, C, H, hd, ypos, config().rope_base, false);
   rec_heads(probe, pre + ".cross_q_rope", q, n, C, H, hd);
   rec_heads(probe, pre + ".cross_k_rope", k, m, C, H, hd);
-  if (observer != nullptr)
-    observer->observe_layer(layer, q, C, n, k, C, m, H, hd);
+  if (observer != nullptr) {  // the gate library reads host memory
+    const float* hq = host_view(be_, q, nc, rb.host_q);
+    const float* hk = host_view(be_, k, mc, rb.host_k);
+    observer->observe_layer(layer, hq, C, n, hk, C, m, H, hd);
+  }
   be_.attention(q, C, k, C, v, C, n, m, H, hd, a, C);
   be_.linear(a, n, C, b.cross.proj, o, C);
   rec(probe, pre + ".cross_out", o, {n, C});
-  add_inplace(x, o, nc);
+  be_.add(x, o, nc);
   // MLP
   be_.layernorm(x, n, C, b.norm3, eps, t, C);
   mlp(b.mlp, t, n, C, rb, o);
   rec(probe, pre + ".mlp_out", o, {n, C});
-  add_inplace(x, o, nc);
+  be_.add(x, o, nc);
   rec(probe, pre + ".out", x, {n, C});
 }
 
@@ -186,24 +207,24 @@ void Network::inquire(const float* g, const float* mem, RunBuffers& rb, float* p
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
   const float eps = c.layernorm_eps;
-  float* x = ensure(rb.img2, P);  // one token, 2D wide
+  float* x = rb.img2.ensure(be_, P);  // one token, 2D wide
   be_.linear(g, 1, c.enc_embed_dim, w_.proj_q, x, D);
-  std::memcpy(x + D, w_.masked_token, sizeof(float) * D);
+  be_.upload(x + D, w_.masked_token, D);
   rec(probe, "pose_ret.inquire.in", x, {1, P});
-  float* t = ensure(rb.t, static_cast<std::size_t>(M) * P);
-  float* a = ensure(rb.a, P);
-  float* o = ensure(rb.o, P);
-  float* yn = ensure(rb.y, static_cast<std::size_t>(M) * P);
-  float* q = ensure(rb.q, P);
-  float* k = ensure(rb.k, static_cast<std::size_t>(M) * P);
-  float* v = ensure(rb.v, static_cast<std::size_t>(M) * P);
+  float* t = rb.t.ensure(be_, static_cast<std::size_t>(M) * P);
+  float* a = rb.a.ensure(be_, P);
+  float* o = rb.o.ensure(be_, P);
+  float* yn = rb.y.ensure(be_, static_cast<std::size_t>(M) * P);
+  float* q = rb.q.ensure(be_, P);
+  float* k = rb.k.ensure(be_, static_cast<std::size_t>(M) * P);
+  float* v = rb.v.ensure(be_, static_cast<std::size_t>(M) * P);
   for (std::size_t i = 0; i < w_.read_blocks.size(); ++i) {
     const DecBlockW& b = w_.read_blocks[i];
     // self-attention over one token: softmax = 1, the branch is proj(v)
     be_.layernorm(x, 1, P, b.norm1, eps, t, P);
     be_.linear(t, 1, P, v_part(b.attn.qkv), a, P);
     be_.linear(a, 1, P, b.attn.proj, o, P);
-    add_inplace(x, o, P);
+    be_.add(x, o, P);
     // cross-attention to the memory (no RoPE)
     be_.layernorm(mem, M, P, b.norm_y, eps, yn, P);
     be_.layernorm(x, 1, P, b.norm2, eps, t, P);
@@ -212,13 +233,13 @@ void Network::inquire(const float* g, const float* mem, RunBuffers& rb, float* p
     be_.linear(yn, M, P, b.cross.projv, v, P);
     be_.attention(q, P, k, P, v, P, 1, M, Hm, P / Hm, a, P);
     be_.linear(a, 1, P, b.cross.proj, o, P);
-    add_inplace(x, o, P);
+    be_.add(x, o, P);
     be_.layernorm(x, 1, P, b.norm3, eps, t, P);
     mlp(b.mlp, t, 1, P, rb, o);
-    add_inplace(x, o, P);
+    be_.add(x, o, P);
     if (probe != nullptr) rec(probe, "pose_ret.read." + std::to_string(i) + ".out", x, {1, P});
   }
-  std::memcpy(pose, x + D, sizeof(float) * D);
+  be_.copy(pose, x + D, D);
 }
 
 void Network::update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
@@ -227,34 +248,34 @@ void Network::update_memory(const float* mem, const float* g, const float* pose_
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
   const float eps = c.layernorm_eps;
   const std::size_t mp = static_cast<std::size_t>(M) * P;
-  float* feat = ensure(rb.img2, P);
+  float* feat = rb.img2.ensure(be_, P);
   be_.linear(g, 1, c.enc_embed_dim, w_.proj_q, feat, D);
-  std::memcpy(feat + D, pose_out, sizeof(float) * D);
+  be_.copy(feat + D, pose_out, D);
   rec(probe, "pose_ret.update.feat", feat, {1, P});
   float* x = mem_new;
-  std::memcpy(x, mem, sizeof(float) * mp);
-  float* t = ensure(rb.t, mp);
-  float* qkv = ensure(rb.qkv, 3 * mp);
-  float* a = ensure(rb.a, mp);
-  float* o = ensure(rb.o, mp);
-  float* yn = ensure(rb.y, P);
-  float* v = ensure(rb.v, P);
-  float* cv = ensure(rb.q, P);
+  be_.copy(x, mem, mp);
+  float* t = rb.t.ensure(be_, mp);
+  float* qkv = rb.qkv.ensure(be_, 3 * mp);
+  float* a = rb.a.ensure(be_, mp);
+  float* o = rb.o.ensure(be_, mp);
+  float* yn = rb.y.ensure(be_, P);
+  float* v = rb.v.ensure(be_, P);
+  float* cv = rb.q.ensure(be_, P);
   for (std::size_t i = 0; i < w_.write_blocks.size(); ++i) {
     const DecBlockW& b = w_.write_blocks[i];
     be_.layernorm(x, M, P, b.norm1, eps, t, P);
     be_.linear(t, M, P, b.attn.qkv, qkv, 3 * P);
     be_.attention(qkv, 3 * P, qkv + P, 3 * P, qkv + 2 * P, 3 * P, M, M, Hm, P / Hm, a, P);
     be_.linear(a, M, P, b.attn.proj, o, P);
-    add_inplace(x, o, mp);
+    be_.add(x, o, mp);
     // cross-attention to one key: softmax = 1, every slot receives proj(v)
     be_.layernorm(feat, 1, P, b.norm_y, eps, yn, P);
     be_.linear(yn, 1, P, b.cross.projv, v, P);
     be_.linear(v, 1, P, b.cross.proj, cv, P);
-    for (int r = 0; r < M; ++r) add_inplace(x + static_cast<std::size_t>(r) * P, cv, P);
+    be_.add_row(x, M, P, cv, P);
     be_.layernorm(x, M, P, b.norm3, eps, t, P);
     mlp(b.mlp, t, M, P, rb, o);
-    add_inplace(x, o, mp);
+    be_.add(x, o, mp);
     if (probe != nullptr) rec(probe, "pose_ret.write." + std::to_string(i) + ".out", x, {M, P});
   }
 }
@@ -265,31 +286,26 @@ void Network::decode(const float* state, const std::int64_t* state_pos, const fl
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, N = c.state_size, n = 1 + K;
   const std::size_t nd = static_cast<std::size_t>(n) * D, sd = static_cast<std::size_t>(N) * D;
-  float* img = ensure(rb.img, nd);
-  float* img2 = ensure(rb.img2, nd);
-  float* st = ensure(rb.st, sd);
-  float* st2 = ensure(rb.st2, sd);
+  float* img = rb.img.ensure(be_, nd);
+  float* img2 = rb.img2.ensure(be_, nd);
+  float* st = rb.st.ensure(be_, sd);
+  float* st2 = rb.st2.ensure(be_, sd);
   if (rb.ipos.size() < static_cast<std::size_t>(2 * n)) rb.ipos.resize(2 * n);
   rb.ipos[0] = rb.ipos[1] = -1;
   std::memcpy(rb.ipos.data() + 2, pos, sizeof(std::int64_t) * 2 * K);
-  std::memcpy(img, pose_in, sizeof(float) * D);
+  be_.copy(img, pose_in, D);
   be_.linear(feat, K, c.enc_embed_dim, w_.decoder_embed, img + D, D);
   rec(probe, "decoder_embed.out", img + D, {K, D});
-  float* xbar = ensure(rb.routing, D);
-  for (int j = 0; j < D; ++j) {
-    double s = 0.0;
-    for (int k = 0; k < K; ++k) s += img[static_cast<std::size_t>(1 + k) * D + j];
-    xbar[j] = static_cast<float>(s / K);
-  }
-  std::memcpy(st, state, sizeof(float) * sd);
+  be_.column_mean(img + D, K, D, D, rb.routing.ensure(be_, D));
+  be_.copy(st, state, sd);
   const bool dpt = c.head_type == HeadType::Dpt;
   if (dpt && rb.hooks.size() < 2) rb.hooks.resize(2);
   for (int l = 0; l < c.dec_depth; ++l) {
     const std::string ls = probe != nullptr ? std::to_string(l) : std::string();
-    std::memcpy(st2, st, sizeof(float) * sd);
+    be_.copy(st2, st, sd);
     decoder_block(w_.dec_blocks_state[l], st2, N, img, n, state_pos, rb.ipos.data(), rb, l, observer, probe,
                   probe != nullptr ? "dec_state." + ls : std::string());
-    std::memcpy(img2, img, sizeof(float) * nd);
+    be_.copy(img2, img, nd);
     decoder_block(w_.dec_blocks[l], img2, n, st, N, rb.ipos.data(), state_pos, rb, l, nullptr, probe,
                   probe != nullptr ? "dec_img." + ls : std::string());
     std::swap(st, st2);
@@ -297,12 +313,12 @@ void Network::decode(const float* state, const std::int64_t* state_pos, const fl
     if (dpt)
       for (int hk = 1; hk <= 2; ++hk)
         if (c.dpt.hooks[hk] == l + 1) {
-          float* dst = ensure(rb.hooks[hk - 1], static_cast<std::size_t>(K) * D);
-          std::memcpy(dst, img + D, sizeof(float) * K * D);
+          float* dst = rb.hooks[hk - 1].ensure(be_, static_cast<std::size_t>(K) * D);
+          be_.copy(dst, img + D, static_cast<std::size_t>(K) * D);
         }
   }
   be_.layernorm(st, N, D, w_.dec_norm_state, c.layernorm_eps, state_new, D);
-  float* last = ensure(rb.dec_last, nd);
+  float* last = rb.dec_last.ensure(be_, nd);
   be_.layernorm(img, n, D, w_.dec_norm, c.layernorm_eps, last, D);
 }
 
@@ -323,30 +339,28 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
   out.conf.resize(HW);
   out.rgb.resize(c.rgb_head ? static_cast<std::size_t>(HW) * 3 : 0);
   // pose head
-  mlp(w_.pose_head, pose_out, 1, D, rb, out.pose_raw.data());
-  rec(probe, "pose_head.raw", out.pose_raw.data(), {7});
+  float* pose_raw = rb.pose_raw.ensure(be_, 7);
+  mlp(w_.pose_head, pose_out, 1, D, rb, pose_raw);
+  be_.download(out.pose_raw.data(), pose_raw, 7);
+  if (probe != nullptr) probe->record("pose_head.raw", out.pose_raw.data(), {7});
   postprocess_pose(out.pose_raw.data(), out.camera_pose.data());
   // final_transform: pose-modulated image tokens
   const std::size_t kd = static_cast<std::size_t>(K) * D;
-  float* x = ensure(rb.cross, kd);
-  std::memcpy(x, tokens, sizeof(float) * kd);
-  float* silu = ensure(rb.silu, D);
-  float* mod = ensure(rb.mod, 2 * static_cast<std::size_t>(D));
-  for (int j = 0; j < D; ++j) silu[j] = pose_out[j] * sigmoid(pose_out[j]);
-  float* t = ensure(rb.t, kd);
-  float* qkv = ensure(rb.qkv, 3 * kd);
-  float* a = ensure(rb.a, kd);
-  float* o = ensure(rb.o, kd);
+  float* x = rb.cross.ensure(be_, kd);
+  be_.copy(x, tokens, kd);
+  float* silu = rb.silu.ensure(be_, D);
+  float* mod = rb.mod.ensure(be_, 2 * static_cast<std::size_t>(D));
+  be_.silu(pose_out, silu, D);
+  float* t = rb.t.ensure(be_, kd);
+  float* qkv = rb.qkv.ensure(be_, 3 * kd);
+  float* a = rb.a.ensure(be_, kd);
+  float* o = rb.o.ensure(be_, kd);
   auto modln = [&](const ModNormW& mn, const std::string& pre) {
     be_.linear(silu, 1, D, mn.mod, mod, 2 * D);
     rec(probe, pre + ".shift", mod, {D});
     rec(probe, pre + ".scale", mod + D, {D});
     be_.layernorm(x, K, D, mn.norm, eps, t, D);
-    for (int i = 0; i < K; ++i)
-      for (int j = 0; j < D; ++j) {
-        float& e = t[static_cast<std::size_t>(i) * D + j];
-        e = e * (1.0f + mod[D + j]) + mod[j];
-      }
+    be_.modulate(t, K, D, D, mod, mod + D);
     rec(probe, pre + ".out", t, {K, D});
   };
   for (std::size_t bi = 0; bi < w_.final_transform.size(); ++bi) {
@@ -359,57 +373,56 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
     be_.rope2d(qkv + D, K, 3 * D, H, hd, pos, c.rope_base, false);
     be_.attention(qkv, 3 * D, qkv + D, 3 * D, qkv + 2 * D, 3 * D, K, K, H, hd, a, D);
     be_.linear(a, K, D, b.attn.proj, o, D);
-    add_inplace(x, o, kd);
+    be_.add(x, o, kd);
     modln(b.norm2, pre + ".norm2");
     mlp(b.mlp, t, K, D, rb, o);
-    add_inplace(x, o, kd);
+    be_.add(x, o, kd);
     rec(probe, pre + ".out", x, {K, D});
   }
   rec(probe, "final_transform.out", x, {K, D});
   const float* cross = x;
+  // a [ch, H, W] head map on the host, for postprocess
+  auto on_host = [&](const float* map, int ch) {
+    return host_view(be_, map, static_cast<std::size_t>(ch) * HW, rb.host_map);
+  };
 
   if (c.head_type == HeadType::Linear) {
     const int p = c.patch_size, pp = p * p;
-    auto shuffle = [&](const MlpW& m, const float* in, int ch, const char* name, std::vector<float>& mapbuf) {
-      float* tok = ensure(rb.map4, static_cast<std::size_t>(K) * ch * pp);
+    auto shuffle = [&](const MlpW& m, const float* in, int ch, const char* name, BackendBuffer& mapbuf) {
+      float* tok = rb.map4.ensure(be_, static_cast<std::size_t>(K) * ch * pp);
       mlp(m, in, K, D, rb, tok);
       if (probe != nullptr) rec(probe, "head." + std::string(name) + ".out", tok, {K, ch * pp});
-      float* map = ensure(mapbuf, static_cast<std::size_t>(ch) * HW);
-      for (int gy = 0; gy < gh; ++gy)
-        for (int gx = 0; gx < gw; ++gx) {
-          const float* src = tok + static_cast<std::size_t>(gy * gw + gx) * ch * pp;
-          for (int cc = 0; cc < ch; ++cc)
-            for (int dy = 0; dy < p; ++dy)
-              for (int dx = 0; dx < p; ++dx)
-                map[(static_cast<std::size_t>(cc) * height + gy * p + dy) * width + gx * p + dx] = src[cc * pp + dy * p + dx];
-        }
+      float* map = mapbuf.ensure(be_, static_cast<std::size_t>(ch) * HW);
+      be_.unpatchify(tok, gh, gw, ch, p, map);
       return map;
     };
     float* raw_self = shuffle(w_.lin_proj, tokens, 4, "proj", rb.map);
     rec(probe, "head.raw_self", raw_self, {4, height, width});
-    postprocess_pts_conf(raw_self, height, width, true, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
+    postprocess_pts_conf(on_host(raw_self, 4), height, width, true, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
                          out.conf_self.data());
     if (c.rgb_head) {
       float* raw_rgb = shuffle(w_.lin_rgb, tokens, 3, "rgb_proj", rb.map2);
       rec(probe, "head.raw_rgb", raw_rgb, {3, height, width});
-      postprocess_rgb(raw_rgb, height, width, out.rgb.data());
+      postprocess_rgb(on_host(raw_rgb, 3), height, width, out.rgb.data());
     }
     float* raw_cross = shuffle(w_.lin_cross, cross, 4, "cross_proj", rb.map3);
     rec(probe, "head.raw_cross", raw_cross, {4, height, width});
-    postprocess_pts_conf(raw_cross, height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
+    postprocess_pts_conf(on_host(raw_cross, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());
   } else {
     const float* layers[4] = {feat, rb.hooks[0].data(), rb.hooks[1].data(), tokens};
-    float* m = ensure(rb.map, static_cast<std::size_t>(std::max(4, c.dpt.channels_self)) * HW);
+    float* m = rb.map.ensure(be_, static_cast<std::size_t>(std::max(4, c.dpt.channels_self)) * HW);
     dpt_head(w_.dpt_self, layers, gh, gw, rb, m, probe, "dpt_self");
-    postprocess_pts_conf(m, height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(), out.conf_self.data());
+    postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
+                         out.conf_self.data());
     if (c.rgb_head) {
       dpt_head(w_.dpt_rgb, layers, gh, gw, rb, m, probe, "dpt_rgb");
-      postprocess_rgb(m, height, width, out.rgb.data());
+      postprocess_rgb(on_host(m, 3), height, width, out.rgb.data());
     }
     const float* layers_cross[4] = {feat, rb.hooks[0].data(), rb.hooks[1].data(), cross};
     dpt_head(w_.dpt_cross, layers_cross, gh, gw, rb, m, probe, "dpt_cross");
-    postprocess_pts_conf(m, height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(), out.conf.data());
+    postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
+                         out.conf.data());
   }
 }
 

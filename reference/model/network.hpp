@@ -10,9 +10,15 @@
 //   heads          pose_raw = Mlp(pose_out), camera_pose = postprocess_pose(pose_raw);
 //                  cross = final_transform(dec_L[1:], pose_out); linear or DPT head; postprocess (exp depth, exp conf, rgb)
 // RunBuffers only grow: after the first frame of a given size no allocation happens (constant memory).
+// Memory: activations live in the backend's memory (model/backend.hpp: host on the CPU backend, device on the CUDA one).
+// Pointers named "backend" below are backend memory; "host" ones are host memory. Host edges: the image (patchified on
+// the host, then uploaded), positions (int64, host), the weights used as activations (register_tokens, memory,
+// masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host), probes and the attention
+// observer (given host data: downloaded into host scratch when the backend's memory is not the host's).
 #pragma once
 
 #include <cstdint>
+#include <initializer_list>
 #include <string>
 #include <vector>
 
@@ -50,14 +56,15 @@ struct HeadOutputs {
 };
 
 struct RunBuffers {
-  std::vector<float> x, t, qkv, q, k, v, a, o, h, y, y2;   // token work buffers
-  std::vector<float> img, img2, st, st2, dec_last;        // decoder streams
-  std::vector<float> routing;                             // [D] mean over patches of decoder_embed(feat) (MeMix x̄)
-  std::vector<std::vector<float>> hooks;                  // DPT inputs taken from the image stream
-  std::vector<float> cross, map, map2, map3, map4;        // heads
-  std::vector<float> silu, mod;                           // final_transform modulation [D], [2D]
-  std::vector<std::int64_t> ipos;                         // [(-1,-1); pos]
-  std::vector<std::vector<float>> dpt_layers;             // DPT per-level maps
+  BackendBuffer x, t, qkv, q, k, v, a, o, h, y, y2;       // token work buffers
+  BackendBuffer img, img2, st, st2, dec_last;             // decoder streams
+  BackendBuffer routing;                                  // [D] mean over patches of decoder_embed(feat) (MeMix x̄)
+  std::vector<BackendBuffer> hooks;                       // DPT inputs taken from the image stream
+  BackendBuffer cross, map, map2, map3, map4;             // heads
+  BackendBuffer silu, mod, pose_raw;                      // final_transform modulation [D], [2D]; pose head [7]
+  std::vector<std::int64_t> ipos;                         // [(-1,-1); pos] (host)
+  std::vector<BackendBuffer> dpt_layers;                  // DPT per-level maps
+  std::vector<float> host_patches, host_map, host_q, host_k;  // host scratch: patchified image, a head map, observer q/k
 };
 
 class Network {
@@ -69,23 +76,25 @@ class Network {
 
   // Patch grid of an image (throws ConfigError unless H and W are positive multiples of the patch size).
   void grid(int height, int width, int& gh, int& gw) const;
-  // img [3, H, W] -> feat [K, E], pos [K, 2]
+  // img [3, H, W] (host) -> feat [K, E] (backend), pos [K, 2] (host)
   void encode(const float* img, int height, int width, RunBuffers& rb, float* feat, std::int64_t* pos, Probe* probe) const;
-  // S_0 = decoder_embed_state(register_tokens) [N, D], positions [N, 2], mem_0 [M, 2D]
+  // S_0 = decoder_embed_state(register_tokens) [N, D], positions [N, 2], mem_0 [M, 2D]; all three host arrays
   void initial_state(float* state, std::int64_t* state_pos, float* mem) const;
-  // pose [D] = inquire(g [E], mem [M, 2D])
+  // pose [D] = inquire(g [E], mem [M, 2D]); backend memory
   void inquire(const float* g, const float* mem, RunBuffers& rb, float* pose, Probe* probe) const;
   // Both decoder streams; state_new [N, D]; rb.dec_last [1+K, D] after dec_norm (row 0 = pose_out); DPT hooks kept in rb.
+  // state, feat, pose_in, state_new: backend memory; state_pos, pos: host.
   void decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos, int tokens,
               const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer, Probe* probe) const;
-  // mem_new [M, 2D] = update_mem(mem, g, pose_out)
+  // mem_new [M, 2D] = update_mem(mem, g, pose_out); backend memory
   void update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
                      Probe* probe) const;
   // Pose head, final_transform and the pixel head, from rb.dec_last (and the DPT hooks) of the frame just decoded.
+  // feat: backend memory; pos and out: host.
   void heads(const float* feat, const std::int64_t* pos, int height, int width, RunBuffers& rb, HeadOutputs& out,
              Probe* probe) const;
 
-  // Shared pieces (also unit-tested on their own).
+  // Shared pieces (also unit-tested on their own); x, y: backend memory, positions host.
   void decoder_block(const DecBlockW& b, float* x, int n, const float* y, int m, const std::int64_t* xpos,
                      const std::int64_t* ypos, RunBuffers& rb, int layer, AttentionObserver* observer, Probe* probe,
                      const std::string& prefix) const;
@@ -94,6 +103,9 @@ class Network {
  private:
   void dpt_head(const DptW& d, const float* const layers[4], int gh, int gw, RunBuffers& rb, float* out, Probe* probe,
                 const std::string& prefix) const;
+  void rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> shape) const;
+  void rec_heads(Probe* p, const std::string& name, const float* d, int n, int ld, int heads, int hd) const;
+  void rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> shape) const;
   const Weights& w_;
   const Backend& be_;
 };

@@ -100,6 +100,7 @@ Session::~Session() = default;
 void Session::restart_chunk() {
   std::memcpy(state_.data(), model_->initial_state().data(), sizeof(float) * state_.size());
   std::memcpy(mem_.data(), model_->initial_memory().data(), sizeof(float) * mem_.size());
+  mem_on_backend_ = false;
   if (gate_tokens_ >= 0) rule_.reset(gate_);
   first_of_chunk_ = true;
   chunk_frames_ = 0;
@@ -138,8 +139,20 @@ const FrameResult& Session::step(const FrameInput& frame) {
   return result_;
 }
 
+// Backend memory for a host vector: the vector itself on a host-memory backend, else `b` (grown to the vector's size).
+float* Session::mirror(BackendBuffer& b, std::vector<float>& host) {
+  const Backend& be = model_->network().backend();
+  return be.host_memory() ? host.data() : b.ensure(be, host.size());
+}
+
+// host = d (nothing to do when d is the host vector itself).
+void Session::to_host(std::vector<float>& host, const float* d) {
+  if (d != host.data()) model_->network().backend().download(host.data(), d, host.size());
+}
+
 void Session::run(const FrameInput& frame, bool overlap) {
   const Network& net = model_->network();
+  const Backend& be = net.backend();
   const ModelConfig& c = model_->config();
   int gh, gw;
   net.grid(frame.height, frame.width, gh, gw);
@@ -180,39 +193,58 @@ void Session::run(const FrameInput& frame, bool overlap) {
   auto seconds = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); };
   StepTimings& tm = r.timings;
   const auto t0 = Clock::now();
-  // encoder and global feature
-  net.encode(frame.image, frame.height, frame.width, rb_, r.feat.data(), r.pos.data(), probe);
-  for (int j = 0; j < E; ++j) {
-    double s = 0.0;
-    for (int k = 0; k < K; ++k) s += r.feat[static_cast<std::size_t>(k) * E + j];
-    r.g[j] = static_cast<float>(s / K);
+  // Activations in the backend's memory (on the CPU backend the host vectors themselves); host copies of FrameResult's
+  // tensors downloaded at the edges. The rule updates the host S; it is uploaded before each decode.
+  float* feat = mirror(dev_.feat, r.feat);
+  float* g = mirror(dev_.g, r.g);
+  float* pose_in = mirror(dev_.pose_in, r.pose_in);
+  float* state = mirror(dev_.state, state_);
+  float* state_new = mirror(dev_.state_new, r.state_new);
+  float* mem = mirror(dev_.mem, mem_);
+  float* mem_after = mirror(dev_.mem_after, r.mem_after);
+  if (!mem_on_backend_) {
+    if (mem != mem_.data()) be.upload(mem, mem_.data(), mem_.size());
+    mem_on_backend_ = true;
   }
+  // encoder and global feature
+  net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
+  be.column_mean(feat, K, E, E, g);
+  to_host(r.feat, feat);
+  to_host(r.g, g);
   const auto t1 = Clock::now();
   // pose token
   r.bypass = first_of_chunk_;
-  if (first_of_chunk_) std::memcpy(r.pose_in.data(), model_->weights().pose_token, sizeof(float) * D);
-  else net.inquire(r.g.data(), mem_.data(), rb_, r.pose_in.data(), probe);
+  if (first_of_chunk_) be.upload(pose_in, model_->weights().pose_token, D);
+  else net.inquire(g, mem, rb_, pose_in, probe);
+  to_host(r.pose_in, pose_in);
   const auto t2 = Clock::now();
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
-  net.decode(state_.data(), model_->state_pos().data(), r.feat.data(), r.pos.data(), K, r.pose_in.data(), rb_,
-             r.state_new.data(), observer_.get(), probe);
-  std::memcpy(r.pose_out.data(), rb_.dec_last.data(), sizeof(float) * D);
+  if (state != state_.data()) be.upload(state, state_.data(), state_.size());
+  net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
+  to_host(r.state_new, state_new);
+  be.download(r.pose_out.data(), rb_.dec_last.data(), D);
   const auto t3 = Clock::now();
   // heads (before the state update)
-  net.heads(r.feat.data(), r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
+  net.heads(feat, r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
   const auto t4 = Clock::now();
-  // memory
-  net.update_memory(mem_.data(), r.g.data(), r.pose_out.data(), rb_, r.mem_after.data(), probe);
+  // memory (pose_out read where decode left it: row 0 of rb.dec_last)
+  net.update_memory(mem, g, rb_.dec_last.data(), rb_, mem_after, probe);
+  to_host(r.mem_after, mem_after);
   const auto t5 = Clock::now();
-  if (frame.update) std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
-  else std::memcpy(r.mem_after.data(), mem_.data(), sizeof(float) * mem_.size());
-  // state update through the rule
+  if (frame.update) {
+    std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
+    if (mem != mem_.data()) be.copy(mem, mem_after, mem_.size());
+  } else {
+    std::memcpy(r.mem_after.data(), mem_.data(), sizeof(float) * mem_.size());
+  }
+  // state update through the rule (host)
+  const float* routing = host_view(be, rb_.routing.data(), static_cast<std::size_t>(D), routing_);
   afg::FrameSignals<float> sig;
   sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
   sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);
   sig.patch_features = afg::MatrixView<const float>(r.feat.data(), K, E);
-  sig.routing_query = afg::VectorView<const float>(rb_.routing.data(), D);
+  sig.routing_query = afg::VectorView<const float>(routing, D);
   sig.update = frame.update;
   r.report = rule_.update(gate_, afg::MatrixView<float>(state_.data(), N, D),
                           afg::MatrixView<const float>(r.state_new.data(), N, D), sig);

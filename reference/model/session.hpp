@@ -10,6 +10,8 @@
 //   initial values; the next chunk starts with the closing frame again (TTT3R demo's overlap view, outputs dropped) and
 //   its camera poses are left-multiplied by the closing frame's pose (camera_to_world chains over chunks).
 // Memory: every buffer is sized by the first frame of a given image size and reused: constant memory over any length.
+// Activations live in the backend's memory (model/network.hpp); S and the memory have host copies (state(), memory(),
+// FrameResult), and the rule updates the host S (uploaded before the next decode) on a device backend.
 // Thread safety: a Model is immutable; each Session is used by one thread at a time; sessions share one Model.
 #pragma once
 
@@ -117,6 +119,13 @@ class Session {
   class Observer;
   void run(const FrameInput& frame, bool overlap);
   void restart_chunk();
+  float* mirror(BackendBuffer& b, std::vector<float>& host);
+  void to_host(std::vector<float>& host, const float* d);
+
+  // Backend copies of the per-frame tensors (used only when the backend's memory is not host memory).
+  struct BackendCopies {
+    BackendBuffer feat, g, pose_in, state, state_new, mem, mem_after;
+  };
 
   std::shared_ptr<const Model> model_;
   afg::AnyRule<float> rule_;
@@ -126,6 +135,8 @@ class Session {
   std::unique_ptr<Observer> observer_;
   std::vector<float> state_, mem_, routing_;
   RunBuffers rb_;
+  BackendCopies dev_;
+  bool mem_on_backend_ = false;  // dev_.mem holds mem_ (device backends; re-uploaded after a reset)
   FrameResult result_;
   std::vector<float> overlap_image_;
   bool pending_overlap_ = false;
