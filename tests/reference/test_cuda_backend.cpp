@@ -100,7 +100,8 @@ TEST_CASE("memory: device buffers, zero fill, upload / copy / download exact") {
     CHECK(std::equal(x.begin(), x.end(), gb.begin()));
     CHECK(gb[2999] == 0.0f);
     std::vector<float> scratch;
-    CHECK(host_view(*g, grown, 1000, scratch) == scratch.data());
+    const float* view = host_view(*g, grown, 1000, scratch);
+    CHECK(view == scratch.data());
     CHECK(std::equal(x.begin(), x.end(), scratch.begin()));
   }
 }

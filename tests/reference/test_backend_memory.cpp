@@ -1,0 +1,307 @@
+// The network's host edges (model/network.hpp, model/session.hpp) on a backend whose memory is not the host's, without a
+// GPU: FenceBackend runs the CPU backend's ops on memory it maps itself and keeps that memory PROT_NONE outside its own
+// calls, so any host read or write of an activation (a missed download / upload) faults; every op also checks that
+// each activation pointer lies inside its allocations and that upload / download host pointers lie outside them.
+//   golden_linear, golden_dpt, rules cut3r, ttt3r, afg-pose, ttt3r+memix (and a reset run): the trace through FenceBackend == the CPU
+//   trace, byte for byte; probes on two frames: every tensor recorded on host memory and bitwise the CPU's.
+#include <doctest/doctest.h>
+#include <sys/mman.h>
+#include <unistd.h>
+
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "golden.hpp"
+#include "model/session.hpp"
+#include "model/trace.hpp"
+
+using namespace afg::ref;
+
+namespace {
+
+std::size_t span(int n, int ld, int cols) {
+  return n > 0 ? static_cast<std::size_t>(n - 1) * ld + static_cast<std::size_t>(cols) : 0;
+}
+
+class FenceBackend final : public Backend {
+ public:
+  const char* name() const override { return "fence"; }
+  bool host_memory() const override { return false; }
+
+  float* allocate(std::size_t count) const override {
+    std::lock_guard<std::mutex> lock(m_);
+    const std::size_t bytes = round_up(std::max<std::size_t>(count, 1) * sizeof(float));
+    void* p = mmap(nullptr, bytes, PROT_NONE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);  // zero-filled on first access
+    if (p == MAP_FAILED) throw std::runtime_error("fence: mmap failed");
+    regions_[static_cast<float*>(p)] = Region{count, bytes};
+    return static_cast<float*>(p);
+  }
+  void release(float* p) const override {
+    if (p == nullptr) return;
+    std::lock_guard<std::mutex> lock(m_);
+    const auto it = regions_.find(p);
+    if (it == regions_.end()) fail("release of a pointer it did not allocate");
+    munmap(p, it->second.bytes);
+    regions_.erase(it);
+  }
+  void upload(float* dst, const float* host, std::size_t n) const override {
+    Op op(*this, "upload");
+    dev(dst, n, op), hst(host, n, op);
+    cpu().copy(dst, host, n);
+  }
+  void download(float* host, const float* src, std::size_t n) const override {
+    Op op(*this, "download");
+    dev(src, n, op), hst(host, n, op);
+    cpu().copy(host, src, n);
+  }
+  void copy(float* dst, const float* src, std::size_t n) const override {
+    Op op(*this, "copy");
+    dev(dst, n, op), dev(src, n, op);
+    cpu().copy(dst, src, n);
+  }
+
+  void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool acc) const override {
+    Op op(*this, "linear");
+    dev(x, span(n, ldx, w.in), op), dev(y, span(n, ldy, w.out), op);
+    cpu().linear(x, n, ldx, w, y, ldy, acc);
+  }
+  void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override {
+    Op op(*this, "layernorm");
+    dev(x, span(n, ldx, w.dim), op), dev(y, span(n, ldy, w.dim), op);
+    cpu().layernorm(x, n, ldx, w, eps, y, ldy);
+  }
+  void gelu(float* x, std::size_t count) const override {
+    Op op(*this, "gelu");
+    dev(x, count, op);
+    cpu().gelu(x, count);
+  }
+  void rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+    Op op(*this, "rope2d");
+    dev(x, span(n, ld, heads * hd), op);
+    cpu().rope2d(x, n, ld, heads, hd, pos, base, fp16);
+  }
+  void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int heads,
+                 int hd, float* out, int ldo) const override {
+    Op op(*this, "attention");
+    const int c = heads * hd;
+    dev(q, span(nq, ldq, c), op), dev(k, span(nk, ldk, c), op), dev(v, span(nk, ldv, c), op);
+    dev(out, span(nq, ldo, c), op);
+    cpu().attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, hd, out, ldo);
+  }
+  void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
+    Op op(*this, "conv2d");
+    const std::size_t ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kh) / stride + 1;
+    dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * ho * wo, op);
+    cpu().conv2d(x, h, w, c, stride, pad, y);
+  }
+  void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override {
+    Op op(*this, "conv_transpose2d");
+    dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * h * w * c.kh * c.kh, op);
+    cpu().conv_transpose2d(x, h, w, c, y);
+  }
+  void upsample2x(const float* x, int c, int h, int w, float* y) const override {
+    Op op(*this, "upsample2x");
+    dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * 4 * h * w, op);
+    cpu().upsample2x(x, c, h, w, y);
+  }
+  void add(float* x, const float* y, std::size_t n) const override {
+    Op op(*this, "add");
+    dev(x, n, op), dev(y, n, op);
+    cpu().add(x, y, n);
+  }
+  void add_row(float* x, int rows, int ld, const float* v, int n) const override {
+    Op op(*this, "add_row");
+    dev(x, span(rows, ld, n), op), dev(v, std::size_t(n), op);
+    cpu().add_row(x, rows, ld, v, n);
+  }
+  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override {
+    Op op(*this, "column_mean");
+    dev(x, span(rows, ld, cols), op), dev(mean, std::size_t(cols), op);
+    cpu().column_mean(x, rows, cols, ld, mean);
+  }
+  void silu(const float* x, float* y, std::size_t n) const override {
+    Op op(*this, "silu");
+    dev(x, n, op), dev(y, n, op);
+    cpu().silu(x, y, n);
+  }
+  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override {
+    Op op(*this, "modulate");
+    dev(x, span(rows, ld, cols), op), dev(shift, std::size_t(cols), op), dev(scale, std::size_t(cols), op);
+    cpu().modulate(x, rows, cols, ld, shift, scale);
+  }
+  void relu(const float* x, float* y, std::size_t n) const override {
+    Op op(*this, "relu");
+    dev(x, n, op), dev(y, n, op);
+    cpu().relu(x, y, n);
+  }
+  void transpose(const float* x, int rows, int cols, int ld, float* y) const override {
+    Op op(*this, "transpose");
+    dev(x, span(rows, ld, cols), op), dev(y, std::size_t(rows) * cols, op);
+    cpu().transpose(x, rows, cols, ld, y);
+  }
+  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override {
+    Op op(*this, "crop");
+    dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * ho * wo, op);
+    cpu().crop(x, c, h, w, ho, wo, y);
+  }
+  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override {
+    Op op(*this, "unpatchify");
+    const std::size_t n = std::size_t(gh) * gw * c * p * p;
+    dev(x, n, op), dev(y, n, op);
+    cpu().unpatchify(x, gh, gw, c, p, y);
+  }
+
+  /// True when [p, p + n) lies in memory this backend handed out.
+  bool owns(const float* p, std::size_t n) const {
+    std::lock_guard<std::mutex> lock(m_);
+    return owns_locked(p, n);
+  }
+  std::size_t ops() const { return ops_; }
+
+ private:
+  struct Region {
+    std::size_t count, bytes;
+  };
+  /// One op: the memory is readable and writable for its duration only (no nesting: ops do not call ops).
+  class Op {
+   public:
+    Op(const FenceBackend& b, const char* what) : b_(b), what_(what), lock_(b.m_) { b_.protect(PROT_READ | PROT_WRITE); }
+    ~Op() { b_.protect(PROT_NONE); }
+    const char* what() const { return what_; }
+
+   private:
+    const FenceBackend& b_;
+    const char* what_;
+    std::lock_guard<std::mutex> lock_;
+  };
+  static const Backend& cpu() { return cpu_backend(); }
+  static std::size_t round_up(std::size_t b) {
+    const auto page = static_cast<std::size_t>(sysconf(_SC_PAGESIZE));
+    return (b + page - 1) / page * page;
+  }
+  [[noreturn]] static void fail(const std::string& what) { throw std::logic_error("fence backend: " + what); }
+  bool owns_locked(const float* p, std::size_t n) const {
+    auto it = regions_.upper_bound(p);
+    if (it == regions_.begin()) return false;
+    --it;
+    return p >= it->first && p + n <= it->first + it->second.count;
+  }
+  void dev(const float* p, std::size_t n, const Op& op) const {
+    if (n != 0 && !owns_locked(p, n)) fail(std::string(op.what()) + ": expected backend memory, got a host pointer");
+    ++ops_;
+  }
+  void hst(const float* p, std::size_t n, const Op& op) const {
+    if (n != 0 && owns_locked(p, 1)) fail(std::string(op.what()) + ": expected a host pointer, got backend memory");
+    (void)n;
+  }
+  void protect(int prot) const {
+    for (const auto& r : regions_)
+      if (mprotect(r.first, r.second.bytes, prot) != 0) fail("mprotect failed");
+  }
+  mutable std::mutex m_;
+  mutable std::map<float*, Region, std::less<>> regions_;
+  mutable std::size_t ops_ = 0;
+};
+
+const FenceBackend& fence() {
+  static const FenceBackend b;
+  return b;
+}
+
+// Records every tap on the host, and refuses backend memory.
+struct HostRecorder : Probe {
+  std::map<std::string, std::vector<float>> seen;
+  int backend_pointers = 0;
+  void record(const std::string& name, const float* d, const std::vector<std::int64_t>& s) override {
+    std::size_t n = 1;
+    for (auto v : s) n *= static_cast<std::size_t>(v);
+    if (fence().owns(d, 1)) ++backend_pointers;
+    else seen[name].assign(d, d + n);
+  }
+};
+
+void check_set(const std::string& set) {
+  const std::string dir = afg::test::golden_dir(set);
+  const auto on_cpu = Model::load(dir, cpu_backend());
+  const auto on_fence = Model::load(dir, fence());
+  const SafeTensors inputs = SafeTensors::open(dir + "/inputs.safetensors");
+  std::ifstream f(dir + "/rules.json");
+  REQUIRE(f.good());
+  const auto rules = nlohmann::json::parse(f);
+  const std::size_t ops_before = fence().ops();
+  int runs = 0;
+  // the host edges do not depend on the rule beyond these: full write, β from the observed attention, the MeMix
+  // routing query (rb.routing), and a reset run (memory re-uploaded, overlap frame)
+  const char* kRules[] = {"cut3r", "ttt3r", "afg-pose", "ttt3r+memix"};
+  for (const char* key : kRules) {
+    REQUIRE(rules.contains(key));
+    for (int reset : {0, 2}) {
+      if (reset != 0 && std::string(key) != "ttt3r+memix") continue;
+      TraceOptions opt;
+      opt.rule = rules[key].get<std::string>();
+      opt.session.reset_interval = reset;
+      INFO(set << " rule " << opt.rule << " reset " << reset);
+      const auto a = run_trace(on_fence, inputs, opt).to_bytes();
+      const auto b = run_trace(on_cpu, inputs, opt).to_bytes();
+      CHECK(a.size() == b.size());
+      CHECK(a == b);
+      ++runs;
+    }
+  }
+  CHECK(runs == 5);
+  CHECK(fence().ops() > ops_before);  // the fence ran the network's ops
+  // probes: two frames, every tap handed over on host memory, bitwise the CPU's
+  HostRecorder rf, rc;
+  Session sf(on_fence, "afg-pose"), sc(on_cpu, "afg-pose");
+  sf.set_probe(&rf);
+  sc.set_probe(&rc);
+  const auto frames = input_frames(inputs);
+  REQUIRE(frames.size() >= 2);
+  for (std::size_t t = 0; t < 2; ++t) {  // frame 1 also runs inquire (frame 0 bypasses it)
+    const auto img = inputs.f32(frames[t]);
+    const FrameInput in{img.data, static_cast<int>(img.shape[1]), static_cast<int>(img.shape[2]), true};
+    sf.step(in);
+    sc.step(in);
+  }
+  CHECK(rf.backend_pointers == 0);
+  CHECK(rc.seen.size() > 20);
+  CHECK(rf.seen.size() == rc.seen.size());
+  int equal = 0;
+  for (const auto& [name, v] : rc.seen) {
+    INFO(set << " tap " << name);
+    const auto it = rf.seen.find(name);
+    REQUIRE(it != rf.seen.end());
+    CHECK(it->second == v);
+    equal += it->second == v;
+  }
+  MESSAGE(set << ": " << runs << " traces byte-identical through the fence backend, " << equal << " probe taps equal");
+}
+
+}  // namespace
+
+TEST_CASE("fence backend: a host access to its memory faults, pointers are checked") {
+  BackendBuffer b;
+  float* p = b.ensure(fence(), 4);
+  const float host[4] = {1, 2, 3, 4};
+  fence().upload(p, host, 4);
+  float back[4] = {};
+  fence().download(back, p, 4);
+  CHECK(back[3] == 4.0f);
+  CHECK(fence().owns(p, 4));
+  CHECK_FALSE(fence().owns(p, 5));
+  CHECK_FALSE(fence().owns(host, 1));
+  CHECK_THROWS_AS(fence().add(back, p, 4), std::logic_error);       // a host pointer where backend memory belongs
+  CHECK_THROWS_AS(fence().upload(p, p + 1, 2), std::logic_error);   // backend memory where a host pointer belongs
+  std::vector<float> scratch;
+  const float* view = host_view(fence(), p, 4, scratch);
+  CHECK(view == scratch.data());  // a download into the scratch
+  CHECK(scratch[0] == 1.0f);
+}
+
+TEST_CASE("host edges: golden_linear through a backend whose memory is not the host's") { check_set("golden_linear"); }
+TEST_CASE("host edges: golden_dpt through a backend whose memory is not the host's") { check_set("golden_dpt"); }
