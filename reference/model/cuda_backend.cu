@@ -423,7 +423,8 @@ struct CudaBackend::Impl {
   /// Device memory handed out by allocate() (activations), by pointer.
   std::unordered_map<const float*, std::size_t> allocations;
   std::size_t allocated_bytes = 0;
-  /// Enqueued launch errors surface here (the ops do not wait for the GPU).
+  /// Every call runs on this backend's device (the ops do not wait for the GPU: an enqueued kernel's error surfaces
+  /// at the next synchronising call).
   void lock_device() { check_cuda(cudaSetDevice(device), "cudaSetDevice"); }
   void transfer(void* dst, const void* src, std::size_t n, cudaMemcpyKind kind, const char* what);
   /// Launches `kernel` over `total` elements on the stream, under the mutex (nothing when total is 0).
