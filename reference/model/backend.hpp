@@ -1,5 +1,5 @@
-// The small set of operations the network is written against; the CPU backend (Eigen + OpenMP) implements it, a CUDA
-// backend can implement it again. All tensors are float32, row-major; "tokens" matrices are [n, C] with a row stride ld.
+// The small set of operations the network is written against; the CPU backend (Eigen + OpenMP) and the CUDA backend
+// (model/cuda_backend.hpp) implement it. All tensors are float32, row-major; "tokens" matrices are [n, C] with a row stride ld.
 //
 // Memory: every float* an op takes is BACKEND memory (allocate / BackendBuffer): host memory on the CPU backend
 // (host_memory() == true), device memory on the CUDA one. Host data enters only through upload and leaves only through
