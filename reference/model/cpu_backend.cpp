@@ -321,11 +321,13 @@ class CpuBackend final : public Backend {
   }
 
   void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override {
-    for (int j = 0; j < cols; ++j) {
-      double s = 0.0;
-      for (int r = 0; r < rows; ++r) s += x[static_cast<std::size_t>(r) * ld + j];
-      mean[j] = static_cast<float>(s / rows);
+    // row by row (contiguous reads); each column still sums r = 0..rows-1 in order, so the result is unchanged
+    std::vector<double> s(static_cast<std::size_t>(cols), 0.0);
+    for (int r = 0; r < rows; ++r) {
+      const float* xr = x + static_cast<std::size_t>(r) * ld;
+      for (int j = 0; j < cols; ++j) s[static_cast<std::size_t>(j)] += xr[j];
     }
+    for (int j = 0; j < cols; ++j) mean[j] = static_cast<float>(s[static_cast<std::size_t>(j)] / rows);
   }
 
   void silu(const float* x, float* y, std::size_t n) const override {
