@@ -48,6 +48,11 @@ float* BackendBuffer::ensure(const Backend& be, std::size_t n) {
   return p_;
 }
 
+double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n) {
+  static_assert(sizeof(double) == 2 * sizeof(float), "backend_doubles: a double is two floats");
+  return reinterpret_cast<double*>(b.ensure(be, 2 * n));
+}
+
 const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch) {
   if (be.host_memory()) return p;
   if (scratch.size() < n) scratch.resize(n);

@@ -29,6 +29,11 @@
 //   transpose    y[c·rows + r] = x[r·ld + c], r < rows, c < cols  (tokens [rows, cols] -> channel maps [cols, rows])
 //   crop         y[ch, i, j] = x[ch, i, j] for i < ho, j < wo;  x [c, h, w], y [c, ho, wo], ho <= h, wo <= w
 //   unpatchify   y[ch, gy·p + dy, gx·p + dx] = x[gy·gw + gx, ch·p² + dy·p + dx]; x [gh·gw, c·p²], y [c, gh·p, gw·p]
+// The gate's reduction (so that a device backend keeps q and k where they are):
+//   attention_mean  x[j] (+)= Σ_c q[j·ldq + c] · k̄[c] / sqrt(hd),  k̄[c] = (1/m) Σ_r k[r·ldk + c],  j < n, c < cols:
+//                   one layer's β contribution, all heads fused (afg/gate/attention_mean.hpp); x is n doubles of
+//                   backend memory (backend_doubles); accumulate = false writes x. CPU: the library's layer form
+//                   (layer_contribution_nothrow, bitwise the host rule's); CUDA: afg::attention_mean_layer (double).
 #pragma once
 
 #include <cstddef>
@@ -77,6 +82,10 @@ class Backend {
   virtual void transpose(const float* x, int rows, int cols, int ld, float* y) const = 0;
   virtual void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const = 0;
   virtual void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const = 0;
+
+  // the gate's reduction
+  virtual void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
+                              double* x, bool accumulate) const = 0;
 };
 
 // Grow-only backend memory (RunBuffers, sessions): ensure(be, n) returns at least n floats of be's memory, keeping the
@@ -101,6 +110,9 @@ class BackendBuffer {
   float* p_ = nullptr;
   std::size_t n_ = 0;
 };
+
+// n doubles in a BackendBuffer (2n floats; allocate()d memory is aligned for double on every backend).
+double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n);
 
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
 const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch);

@@ -9,6 +9,8 @@
 #include <cstring>
 #include <vector>
 
+#include "afg/gate/attention_mean.hpp"
+#include "afg/update/cpu.hpp"
 #include "model/backend.hpp"
 #include "model/fp16.hpp"
 #include "model/vec_math.hpp"
@@ -370,6 +372,23 @@ class CpuBackend final : public Backend {
             for (int dx = 0; dx < p; ++dx)
               y[(static_cast<std::size_t>(cc) * height + gy * p + dy) * width + gx * p + dx] = src[cc * pp + dy * p + dx];
       }
+  }
+
+  // the library's layer form, as the host rule runs it (the result does not depend on the thread count)
+  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
+                      double* x, bool accumulate) const override {
+    thread_local std::vector<double> kbar, contrib;
+    thread_local std::vector<float> kbar_t;
+    kbar.resize(static_cast<std::size_t>(cols));
+    kbar_t.resize(static_cast<std::size_t>(cols));
+    contrib.resize(static_cast<std::size_t>(n));
+    const int threads = static_cast<afg::Index>(n) * cols >= afg::CpuExecutor::kDefaultParallelThreshold
+                            ? omp_get_max_threads() : 1;
+    // a non-finite value stays in x: the rule's observe_attention_sums rejects it
+    (void)afg::detail::layer_contribution_nothrow(afg::MatrixView<const float>(q, n, cols, ldq),
+                                                  afg::MatrixView<const float>(k, m, cols, ldk), head_dim, kbar.data(),
+                                                  kbar_t.data(), contrib.data(), threads);
+    for (int j = 0; j < n; ++j) x[j] = accumulate ? x[j] + contrib[static_cast<std::size_t>(j)] : contrib[static_cast<std::size_t>(j)];
   }
 };
 

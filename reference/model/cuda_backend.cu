@@ -766,6 +766,20 @@ void CudaBackend::unpatchify(const float* x, int gh, int gw, int c, int p, float
   impl_->launch("unpatchify", std::size_t(c) * gh * p * gw * p, unpatchify_kernel, x, gh, gw, c, p, y);
 }
 
+void CudaBackend::attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols,
+                                 int head_dim, double* x, bool accumulate) const {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  double* kbar = reinterpret_cast<double*>(d.buffer(5, 2 * std::size_t(cols)));  // cols doubles
+  // no flag: a non-finite value stays in x, and the rule's observe_attention_sums rejects it on the host
+  const afg::Status s = afg::attention_mean_layer(afg::device_matrix(q, n, cols, ldq), afg::device_matrix(k, m, cols, ldk),
+                                                  head_dim, kbar, x, accumulate, nullptr, d.stream);
+  if (s != afg::Status::ok)
+    throw ModelError(std::string("CUDA attention_mean: ") + afg::to_string(s) + " (n " + std::to_string(n) + ", m " +
+                     std::to_string(m) + ", cols " + std::to_string(cols) + ", head_dim " + std::to_string(head_dim) + ")");
+}
+
 void CudaBackend::synchronize() const {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);

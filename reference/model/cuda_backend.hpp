@@ -10,16 +10,18 @@
 //   conv_transpose2d  GEMM + scatter;  upsample2x: one thread per output pixel
 //   element ops       add, add_row, column_mean (one thread per column, rows in order in double: the CPU's sum),
 //                     silu, modulate, relu, transpose, crop, unpatchify: grid-stride kernels
+//   attention_mean    afg::attention_mean_layer (afg/gate/cuda.cuh): k̄ and ⟨q_j, k̄⟩ in double, x stays on the device
 //
 // Memory: activations are device memory from allocate() (cudaMalloc, zero-filled); every op takes device pointers and
 // is enqueued on the backend's one stream without waiting for the GPU, so a frame runs as one stream of kernels. Only
 // upload and download synchronise (download: the host data is ready on return; upload: the host array may change after
 // return), as does release (queued ops may still read the memory). The host edges of the network (model/network.hpp)
-// are therefore the image, the outputs, probes, the attention observer's q and k (the gate library is host code) and
-// the session's S / Ŝ around the rule: each a download or upload, i.e. a synchronisation point.
+// are therefore the image, the outputs, probes, the β sums (N doubles per frame: q and k stay on the device, except
+// for a rule that forms the logits itself, TTSA3R, whose observer downloads them per layer) and the session's S / Ŝ
+// around the rule (the rule is host code): each a download or upload, i.e. a synchronisation point.
 // Limitations, plainly: positions (int64) stay host arrays and are copied to the device per rope2d call (a small
-// pageable copy, which the driver may make synchronous with the host); the rope frequencies are recomputed and copied per call; the per-frame syncs
-// above remain (the observer downloads q and k of every decoder layer when a rule observes attention); no second
+// pageable copy, which the driver may make synchronous with the host); the rope frequencies are recomputed and
+// copied per call; the per-frame syncs above remain; no second
 // stream, no graph capture, no fp16/TF32. Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and
 // cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
 // re-uploaded when its size or 8 probed values differ (memory reused for other weights, e.g. a second model loaded
@@ -76,6 +78,8 @@ class CudaBackend final : public Backend {
   void transpose(const float* x, int rows, int cols, int ld, float* y) const override;
   void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override;
   void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override;
+  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
+                      double* x, bool accumulate) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const;

@@ -186,11 +186,7 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   if (ypos != nullptr) be_.rope2d(k, m, C, H, hd, ypos, config().rope_base, false);
   rec_heads(probe, pre + ".cross_q_rope", q, n, C, H, hd);
   rec_heads(probe, pre + ".cross_k_rope", k, m, C, H, hd);
-  if (observer != nullptr) {  // the gate library reads host memory
-    const float* hq = host_view(be_, q, nc, rb.host_q);
-    const float* hk = host_view(be_, k, mc, rb.host_k);
-    observer->observe_layer(layer, hq, C, n, hk, C, m, H, hd);
-  }
+  if (observer != nullptr) observer->observe_layer(layer, q, C, n, k, C, m, H, hd);
   be_.attention(q, C, k, C, v, C, n, m, H, hd, a, C);
   be_.linear(a, n, C, b.cross.proj, o, C);
   rec(probe, pre + ".cross_out", o, {n, C});

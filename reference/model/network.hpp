@@ -13,8 +13,8 @@
 // Memory: activations live in the backend's memory (model/backend.hpp: host on the CPU backend, device on the CUDA one).
 // Pointers named "backend" below are backend memory; "host" ones are host memory. Host edges: the image (patchified on
 // the host, then uploaded), positions (int64, host), the weights used as activations (register_tokens, memory,
-// masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host), probes and the attention
-// observer (given host data: downloaded into host scratch when the backend's memory is not the host's).
+// masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host) and probes. The attention
+// observer is handed backend memory: it reduces q and k on the backend or downloads them itself (model/session.cpp).
 #pragma once
 
 #include <cstdint>
@@ -34,12 +34,13 @@ class Probe {
   virtual void record(const std::string& name, const float* data, const std::vector<std::int64_t>& shape) = 0;
 };
 
-// Receives the state stream's cross-attention q and k of each decoder layer, after RoPE, all heads fused.
+// Receives the state stream's cross-attention q and k of each decoder layer, after RoPE, all heads fused, in the
+// backend's memory (valid for the call only).
 class AttentionObserver {
  public:
   virtual ~AttentionObserver() = default;
   /// All heads of one decoder layer: q [nq x heads*hd] (row stride ldq), k [nk x heads*hd] (row stride ldk, pose
-  /// key first); head h is columns h*hd .. (h+1)*hd.
+  /// key first); head h is columns h*hd .. (h+1)*hd. Backend memory.
   virtual void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
                              int hd) = 0;
 };
@@ -64,7 +65,7 @@ struct RunBuffers {
   BackendBuffer silu, mod, pose_raw;                      // final_transform modulation [D], [2D]; pose head [7]
   std::vector<std::int64_t> ipos;                         // [(-1,-1); pos] (host)
   std::vector<BackendBuffer> dpt_layers;                  // DPT per-level maps
-  std::vector<float> host_patches, host_map, host_q, host_k;  // host scratch: patchified image, a head map, observer q/k
+  std::vector<float> host_patches, host_map;  // host scratch: patchified image, a head map
 };
 
 class Network {

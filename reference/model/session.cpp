@@ -68,18 +68,54 @@ std::shared_ptr<const Model> Model::random(const std::string& preset, std::uint6
 }
 
 // Forwards the state stream's cross-attention to the rule (afg computes β from the mean key; no N x K logits here).
+// On a host-memory backend, or for a rule that reads q and k itself (TTSA3R), the rule observes each layer's q and k
+// on the host (downloaded first on a device backend). Otherwise q and k stay in the backend's memory: the backend adds
+// each layer's mean-key contribution to x [N] (doubles in backend memory), and finish() hands the rule the sums of
+// all observed layers, one download of N doubles per frame instead of (N + K)·C floats per layer.
 class Session::Observer : public AttentionObserver {
  public:
-  Observer(const afg::AnyRule<float>& rule, afg::GateState<float>& st) : rule_(rule), st_(st) {}
+  Observer(const Backend& be, const afg::AnyRule<float>& rule, afg::GateState<float>& st)
+      : be_(be), rule_(rule), st_(st), on_backend_(!be.host_memory() && !rule.needs().attention_logits) {}
+  void begin_frame() { layers_ = 0; }
   void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
                      int hd) override {
-    rule_.observe_attention_layer(st_, layer, afg::MatrixView<const float>(q, nq, heads * hd, ldq),
-                                  afg::MatrixView<const float>(k, nk, heads * hd, ldk));
+    const int C = heads * hd;
+    if (!on_backend_) {
+      const float* hq = host_view(be_, q, span(nq, ldq, C), host_q_);
+      const float* hk = host_view(be_, k, span(nk, ldk, C), host_k_);
+      rule_.observe_attention_layer(st_, layer, afg::MatrixView<const float>(hq, nq, C, ldq),
+                                    afg::MatrixView<const float>(hk, nk, C, ldk));
+      return;
+    }
+    if (layer != layers_)
+      throw ModelError("Session: expected decoder layer " + std::to_string(layers_) + " next, got layer " +
+                       std::to_string(layer));
+    double* x = backend_doubles(x_, be_, static_cast<std::size_t>(nq));
+    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, x, layers_ > 0);
+    tokens_ = nq;
+    keys_ = nk;
+    ++layers_;
+  }
+  /// After the decoder: the backend's sums to the rule (nothing to do on the host path).
+  void finish() {
+    if (!on_backend_ || layers_ == 0) return;
+    host_x_.resize(static_cast<std::size_t>(tokens_));
+    be_.download(reinterpret_cast<float*>(host_x_.data()), x_.data(), 2 * host_x_.size());
+    rule_.observe_attention_sums(st_, 0, layers_, afg::VectorView<const double>(host_x_.data(), tokens_), keys_);
   }
 
  private:
+  static std::size_t span(int n, int ld, int cols) {
+    return n > 0 ? static_cast<std::size_t>(n - 1) * ld + static_cast<std::size_t>(cols) : 0;
+  }
+  const Backend& be_;
   const afg::AnyRule<float>& rule_;
   afg::GateState<float>& st_;
+  const bool on_backend_;
+  BackendBuffer x_;                    // x [N] doubles, backend memory
+  std::vector<double> host_x_;
+  std::vector<float> host_q_, host_k_;  // host copies of q, k (host path on a device backend)
+  int layers_ = 0, tokens_ = 0, keys_ = 0;
 };
 
 Session::Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options)
@@ -182,7 +218,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
     shape.heads = c.state_dec_num_heads;
     shape.head_dim = c.state_head_dim();
     gate_ = rule_.make_state(shape);
-    observer_ = std::make_unique<Observer>(rule_, gate_);
+    observer_ = std::make_unique<Observer>(model_->network().backend(), rule_, gate_);
     gate_tokens_ = K;
     if (chunk_frames_ > 0 && !first_of_chunk_) {
       // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
@@ -220,8 +256,10 @@ void Session::run(const FrameInput& frame, bool overlap) {
   const auto t2 = Clock::now();
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
+  observer_->begin_frame();
   if (state != state_.data()) be.upload(state, state_.data(), state_.size());
   net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
+  observer_->finish();
   to_host(r.state_new, state_new);
   be.download(r.pose_out.data(), rb_.dec_last.data(), D);
   const auto t3 = Clock::now();

@@ -3,7 +3,8 @@
 // Session::step(frame), per frame t of a chunk (docs/gate-rules.md; golden README "Algorithm as executed"):
 //   feat, pos = encode(img);  g = mean_k feat
 //   pose_in   = pose_token (first frame of a chunk) | inquire(g, mem)
-//   Ŝ, dec    = decode(S, feat, pose_in)      -- the rule observes the state stream's cross-attention q, k per (l, h)
+//   Ŝ, dec    = decode(S, feat, pose_in)      -- the rule observes the state stream's cross-attention q, k per layer
+//                                              (on a device backend: the backend's mean-key sums, once per frame)
 //   outputs   = heads(dec)                     -- computed before the state/memory update of frame t
 //   S        += G ⊙ (Ŝ − S)                    -- G from the afg rule (u = frame.update); mem = update_mem(...) iff u
 //   reset every R frames (R = reset_interval > 0): after the R-th frame of a chunk S, mem and the rule return to their

@@ -2,8 +2,9 @@
 // GPU: FenceBackend runs the CPU backend's ops on memory it maps itself and keeps that memory PROT_NONE outside its own
 // calls, so any host read or write of an activation (a missed download / upload) faults; every op also checks that
 // each activation pointer lies inside its allocations and that upload / download host pointers lie outside them.
-//   golden_linear, golden_dpt, rules cut3r, ttt3r, afg-pose, ttt3r+memix (and a reset run): the trace through FenceBackend == the CPU
-//   trace, byte for byte; probes on two frames: every tensor recorded on host memory and bitwise the CPU's.
+//   golden_linear, golden_dpt, rules cut3r, ttt3r, afg-pose, ttt3r+memix (and a reset run), ttsa3r: the trace through
+//   FenceBackend == the CPU trace, byte for byte (β from the backend's attention_mean sums, or for ttsa3r from q and k
+//   downloaded per layer); probes on two frames: every tensor recorded on host memory and bitwise the CPU's.
 #include <doctest/doctest.h>
 #include <sys/mman.h>
 #include <unistd.h>
@@ -57,6 +58,7 @@ class FenceBackend final : public Backend {
   void download(float* host, const float* src, std::size_t n) const override {
     Op op(*this, "download");
     dev(src, n, op), hst(host, n, op);
+    downloaded_ += n;
     cpu().copy(host, src, n);
   }
   void copy(float* dst, const float* src, std::size_t n) const override {
@@ -156,12 +158,21 @@ class FenceBackend final : public Backend {
     cpu().unpatchify(x, gh, gw, c, p, y);
   }
 
+  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int hd, double* x,
+                      bool accumulate) const override {
+    Op op(*this, "attention_mean");
+    dev(q, span(n, ldq, cols), op), dev(k, span(m, ldk, cols), op);
+    dev(reinterpret_cast<const float*>(x), 2 * static_cast<std::size_t>(n), op);
+    cpu().attention_mean(q, ldq, n, k, ldk, m, cols, hd, x, accumulate);
+  }
+
   /// True when [p, p + n) lies in memory this backend handed out.
   bool owns(const float* p, std::size_t n) const {
     std::lock_guard<std::mutex> lock(m_);
     return owns_locked(p, n);
   }
   std::size_t ops() const { return ops_; }
+  std::size_t downloaded() const { return downloaded_; }  ///< floats downloaded so far
 
  private:
   struct Region {
@@ -206,6 +217,7 @@ class FenceBackend final : public Backend {
   mutable std::mutex m_;
   mutable std::map<float*, Region, std::less<>> regions_;
   mutable std::size_t ops_ = 0;
+  mutable std::size_t downloaded_ = 0;
 };
 
 const FenceBackend& fence() {
@@ -237,7 +249,10 @@ void check_set(const std::string& set) {
   int runs = 0;
   // the host edges do not depend on the rule beyond these: full write, β from the observed attention, the MeMix
   // routing query (rb.routing), and a reset run (memory re-uploaded, overlap frame)
-  const char* kRules[] = {"cut3r", "ttt3r", "afg-pose", "ttt3r+memix"};
+  // ttsa3r forms the patch logits itself: its q and k are downloaded per layer (the observer's host path); every other
+  // rule hands the backend's mean-key sums over (one download of N doubles per frame)
+  const char* kRules[] = {"cut3r", "ttt3r", "afg-pose", "ttt3r+memix", "ttsa3r"};
+  std::map<std::string, std::size_t> downloaded;
   for (const char* key : kRules) {
     REQUIRE(rules.contains(key));
     for (int reset : {0, 2}) {
@@ -246,14 +261,22 @@ void check_set(const std::string& set) {
       opt.rule = rules[key].get<std::string>();
       opt.session.reset_interval = reset;
       INFO(set << " rule " << opt.rule << " reset " << reset);
+      const std::size_t before = fence().downloaded();
       const auto a = run_trace(on_fence, inputs, opt).to_bytes();
+      if (reset == 0) downloaded[key] = fence().downloaded() - before;
       const auto b = run_trace(on_cpu, inputs, opt).to_bytes();
       CHECK(a.size() == b.size());
       CHECK(a == b);
       ++runs;
     }
   }
-  CHECK(runs == 5);
+  // the q and k that stayed on the backend: ttsa3r downloads them, ttt3r does not (same frames, same other edges)
+  const ModelConfig& c = on_cpu->config();
+  const std::size_t n_frames = input_frames(inputs).size(), C = static_cast<std::size_t>(c.dec_embed_dim);
+  const std::size_t qk_per_frame = static_cast<std::size_t>(c.dec_depth) * C * static_cast<std::size_t>(c.state_size);
+  CHECK(downloaded["ttsa3r"] >= downloaded["ttt3r"] + n_frames * qk_per_frame);  // at least q of every layer
+  MESSAGE(set << ": floats downloaded per trace: ttt3r " << downloaded["ttt3r"] << ", ttsa3r " << downloaded["ttsa3r"]);
+  CHECK(runs == 6);
   CHECK(fence().ops() > ops_before);  // the fence ran the network's ops
   // probes: two frames, every tap handed over on host memory, bitwise the CPU's
   HostRecorder rf, rc;

@@ -221,6 +221,27 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
   }
 }
 
+TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, against the CPU backend") {
+  const CudaBackend* g = engines().front();
+  const int n = 37, m = 29, heads = 4, hd = 12, cols = heads * hd, ldq = 53, ldk = 50;
+  std::vector<double> want(n), got(n);
+  BackendBuffer bq, bk, bx;
+  double* X = backend_doubles(bx, *g, n);
+  for (int layer = 0; layer < 2; ++layer) {
+    const auto q = seeded(std::size_t(n) * ldq, 40 + layer), k = seeded(std::size_t(m) * ldk, 50 + layer);
+    cpu().attention_mean(q.data(), ldq, n, k.data(), ldk, m, cols, hd, want.data(), layer > 0);
+    g->attention_mean(on_device(g, bq, q), ldq, n, on_device(g, bk, k), ldk, m, cols, hd, X, layer > 0);
+  }
+  g->download(reinterpret_cast<float*>(got.data()), reinterpret_cast<const float*>(X), 2 * std::size_t(n));
+  // the device sums in double, the CPU multiplies in float lanes: equal to float rounding
+  double worst = 0;
+  for (int j = 0; j < n; ++j) {
+    CHECK(got[j] == doctest::Approx(want[j]).epsilon(1e-6).scale(1.0));
+    worst = std::max(worst, std::abs(got[j] - want[j]));
+  }
+  std::printf("  %-40s max_abs=%.3e\n", "attention_mean (2 layers)", worst);
+}
+
 TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, relu, transpose, crop, unpatchify") {
   const CudaBackend* g = engines().front();  // no GEMM in these ops
   const int rows = 37, cols = 50, ld = 53;

@@ -42,6 +42,10 @@ class AnyRule {
                                const CpuExecutor& exec = {}) const {
     impl_->observe_attention_layer(st, l, q, k, exec);
   }
+  void observe_attention_sums(GateState<T>& st, Index first, Index count, VectorView<const double> x,
+                              Index keys) const {
+    impl_->observe_attention_sums(st, first, count, x, keys);
+  }
   void observe_logits(GateState<T>& st, Index l, Index h, MatrixView<const T> logits) const {
     impl_->observe_logits(st, l, h, logits);
   }
@@ -68,6 +72,7 @@ class AnyRule {
     virtual void observe_attention(GateState<T>&, Index, Index, MatrixView<const T>, MatrixView<const T>) const = 0;
     virtual void observe_attention_layer(GateState<T>&, Index, MatrixView<const T>, MatrixView<const T>,
                                          const CpuExecutor&) const = 0;
+    virtual void observe_attention_sums(GateState<T>&, Index, Index, VectorView<const double>, Index) const = 0;
     virtual void observe_logits(GateState<T>&, Index, Index, MatrixView<const T>) const = 0;
     virtual FrameReport update(GateState<T>&, MatrixView<T>, MatrixView<const T>, const FrameSignals<T>&,
                                const UpdateOptions&) const = 0;
@@ -87,6 +92,10 @@ class AnyRule {
     void observe_attention_layer(GateState<T>& st, Index l, MatrixView<const T> q, MatrixView<const T> k,
                                  const CpuExecutor& e) const override {
       rule.observe_attention_layer(st, l, q, k, e);
+    }
+    void observe_attention_sums(GateState<T>& st, Index first, Index count, VectorView<const double> x,
+                                Index keys) const override {
+      rule.observe_attention_sums(st, first, count, x, keys);
     }
     void observe_logits(GateState<T>& st, Index l, Index h, MatrixView<const T> lg) const override {
       rule.observe_logits(st, l, h, lg);

@@ -80,7 +80,8 @@ __global__ void novelty_alpha_kernel(const T* n, T tau, T temperature, T floor, 
 }
 
 /// Column means of k in double: block (32 columns x 32 row groups), each thread sums rows r ≡ ty (mod 32) of its
-/// column, then one thread per column adds the 32 partial sums in order. Raises *flag on a non-finite mean.
+/// column, then one thread per column adds the 32 partial sums in order. Raises *flag (when not null) on a
+/// non-finite mean.
 template <class T>
 __global__ void column_mean_kernel(MatrixView<const T, Device> k, double inv_rows, double* kbar, int* flag) {
   __shared__ double part[32][33];
@@ -95,15 +96,15 @@ __global__ void column_mean_kernel(MatrixView<const T, Device> k, double inv_row
     for (int y = 0; y < 32; ++y) t += part[y][threadIdx.x];
     t *= inv_rows;
     kbar[c] = t;
-    if (!isfinite(t)) atomicOr(flag, 1);
+    if (flag != nullptr && !isfinite(t)) atomicOr(flag, 1);
   }
 }
 
-/// One warp per row j: sum[j] += scale · ⟨q_j, k̄⟩ in double (k̄ staged in shared memory when `staged`, C doubles;
-/// read from global memory otherwise). Raises *flag on a non-finite contribution.
+/// One warp per row j: sum[j] (+)= scale · ⟨q_j, k̄⟩ in double (k̄ staged in shared memory when `staged`, C
+/// doubles; read from global memory otherwise). Raises *flag (when not null) on a non-finite contribution.
 template <class T>
 __global__ void row_dot_kernel(MatrixView<const T, Device> q, const double* kbar, double scale, double* sum, int* flag,
-                               bool staged) {
+                               bool staged, bool accumulate) {
   extern __shared__ double kbar_s[];
   const Index C = q.cols();
   if (staged)
@@ -118,8 +119,8 @@ __global__ void row_dot_kernel(MatrixView<const T, Device> q, const double* kbar
     for (int off = 16; off > 0; off /= 2) acc += __shfl_down_sync(0xffffffffu, acc, off);
     if (lane == 0) {
       const double v = acc * scale;
-      if (!isfinite(v)) atomicOr(flag, 1);
-      sum[j] += v;
+      if (flag != nullptr && !isfinite(v)) atomicOr(flag, 1);
+      sum[j] = accumulate ? sum[j] + v : v;
     }
   }
 }
@@ -165,6 +166,29 @@ Status novelty_alpha(const T* n, const NoveltyParams& params, T* alpha_out, cuda
   if (!(params.temperature > 0) || !std::isfinite(params.tau)) return Status::invalid_argument;
   cuda_detail::novelty_alpha_kernel<T>
       <<<1, 1, 0, stream>>>(n, T(params.tau), T(params.temperature), T(params.floor), alpha_out);
+  return cuda_detail::launched();
+}
+
+/// One layer's mean-key β contribution, all heads fused, q [N x H·dh], k [K x H·dh]:
+///   x_j (+)= ⟨q_j, k̄⟩ / sqrt(dh) in double,   k̄ = the column means of k, into `kbar` (H·dh doubles of device memory)
+/// (accumulate = false writes x). `flag` (one device int, may be null) is raised on a non-finite k̄ or dot.
+/// Returns empty_view / shape_mismatch / invalid_argument (dh < 1 or not dividing H·dh) before launching anything.
+template <class T>
+Status attention_mean_layer(MatrixView<const T, Device> q, MatrixView<const T, Device> k, Index head_dim, double* kbar,
+                            double* x, bool accumulate, int* flag, cudaStream_t stream = nullptr) noexcept {
+  if (q.empty() || k.empty() || kbar == nullptr || x == nullptr) return Status::empty_view;
+  const Index C = q.cols(), N = q.rows();
+  if (k.cols() != C) return Status::shape_mismatch;
+  if (head_dim < 1 || C % head_dim != 0) return Status::invalid_argument;
+  const unsigned col_blocks = unsigned((C + 31) / 32);
+  cuda_detail::column_mean_kernel<T><<<col_blocks, dim3(32, 32), 0, stream>>>(k, 1.0 / double(k.rows()), kbar, flag);
+  if (cuda_detail::launched() != Status::ok) return Status::device_error;
+  constexpr int kThreads = 256, kRowsPerBlock = kThreads / 32;
+  const Index blocks = (N + kRowsPerBlock - 1) / kRowsPerBlock;
+  const bool staged = sizeof(double) * std::size_t(C) <= 48 * 1024;  // the default shared-memory limit
+  cuda_detail::row_dot_kernel<T><<<unsigned(blocks < 65535 ? blocks : 65535), kThreads,
+                                   staged ? sizeof(double) * std::size_t(C) : 0, stream>>>(
+      q, kbar, 1.0 / std::sqrt(double(head_dim)), x, flag, staged, accumulate);
   return cuda_detail::launched();
 }
 
@@ -214,19 +238,9 @@ class DeviceBetaAccumulator {
     if (sum_ == nullptr || q.empty() || k.empty()) return Status::empty_view;
     const Index C = q.cols();
     if (q.rows() != tokens_ || k.cols() != C || C > max_columns_) return Status::shape_mismatch;
-    if (head_dim < 1 || C % head_dim != 0) return Status::invalid_argument;
-    const unsigned col_blocks = unsigned((C + 31) / 32);
-    cuda_detail::column_mean_kernel<T><<<col_blocks, dim3(32, 32), 0, stream>>>(k, 1.0 / double(k.rows()), kbar_, flag_);
-    if (cuda_detail::launched() != Status::ok) return Status::device_error;
-    constexpr int kThreads = 256, kRowsPerBlock = kThreads / 32;
-    const Index blocks = (tokens_ + kRowsPerBlock - 1) / kRowsPerBlock;
-    const bool staged = sizeof(double) * std::size_t(C) <= 48 * 1024;  // the default shared-memory limit
-    cuda_detail::row_dot_kernel<T><<<unsigned(blocks < 65535 ? blocks : 65535), kThreads,
-                                     staged ? sizeof(double) * std::size_t(C) : 0, stream>>>(
-        q, kbar_, 1.0 / std::sqrt(double(head_dim)), sum_, flag_, staged);
-    if (cuda_detail::launched() != Status::ok) return Status::device_error;
-    observed_ += C / head_dim;
-    return Status::ok;
+    const Status s = attention_mean_layer(q, k, head_dim, kbar_, sum_, true, flag_, stream);
+    if (s == Status::ok) observed_ += C / head_dim;
+    return s;
   }
 
   /// One (layer, head): q [N x dh], k [K x dh].

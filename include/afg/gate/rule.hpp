@@ -143,6 +143,36 @@ class GateRule {
     for (Index h = 0; h < H; ++h) token_.observe(st, l, h, q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh));
   }
 
+  /// Layers [first, first + count) observed elsewhere (a device, another process), all heads each: x [N] with
+  ///   x_j = Σ_{l in the layers} Σ_h ⟨q^{(l)}_{h,j}, k̄^{(l)}_h⟩ / sqrt(dh)   (in double),   K = `keys` keys per layer,
+  /// what observe_attention_layer would add for those layers (afg/gate/cuda.cuh's DeviceBetaAccumulator sums exactly
+  /// this). For rules whose token gate reads q and k itself (needs().attention_logits, TTSA3R) it throws: the sums
+  /// cannot stand in for them. Checks everything before it accumulates anything.
+  void observe_attention_sums(GateState<T>& st, Index first, Index count, VectorView<const double> x,
+                              Index keys) const {
+    const GateShape& s = st.shape;
+    const Index H = s.heads;
+    if (needs().attention_logits)
+      throw Error(detail::cat("afg: observe_attention_sums: rule '", spec(),
+                              "' reads the attention's q and k itself; expected observe_attention(_layer), got sums"));
+    detail::require_shape(count >= 1, "observe_attention_sums", "at least one layer", detail::cat(count));
+    detail::require_shape(x.size() == s.tokens, "attention sums x", detail::cat("N = ", s.tokens, " values"),
+                          detail::cat(x.size()));
+    for (Index l = first; l < first + count; ++l)
+      for (Index h = 0; h < H; ++h) detail::check_observation(st, l, h, "observe_attention_sums");
+    detail::check_keys(st, keys, "attention sums (keys per layer)");
+    for (Index j = 0; j < s.tokens; ++j)
+      if (!std::isfinite(x[j]))
+        throw NumericError(detail::cat("attention sums x of layers ", first, "..", first + count - 1),
+                           "finite values", detail::cat(x[j], " at token ", j));
+    double* sum = st.attention.logit_mean_sum.data();
+    for (Index j = 0; j < s.tokens; ++j) sum[j] += x[j];
+    for (Index l = first; l < first + count; ++l)
+      for (Index h = 0; h < H; ++h) st.attention.seen[std::size_t(l * H + h)] = 1;
+    st.attention.observed += count * H;
+    st.attention.keys = keys;
+  }
+
   /// The logits form: one (layer, head) of pre-softmax logits [N x K] (pose key first), for models that hold them.
   void observe_logits(GateState<T>& st, Index l, Index h, MatrixView<const T> logits) const {
     detail::accumulate_logits(st, l, h, logits);

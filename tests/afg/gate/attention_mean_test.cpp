@@ -2,6 +2,7 @@
 // observation checks, and β accumulated for every rule.
 #include <doctest/doctest.h>
 
+#include <string>
 #include <type_traits>
 
 #include "../common.hpp"
@@ -26,6 +27,19 @@ std::vector<long double> beta_by_definition(const Frame<T>& fr) {
       }
   for (auto& v : x) v = 1.0L / (1.0L + std::exp(-v / (long double)(s.layers * s.heads * s.keys())));
   return x;
+}
+
+/// Layer l's per-head matrices [rows x dh] side by side: [rows x H·dh], head h in columns h·dh .. (h+1)·dh.
+template <class T>
+std::vector<T> fused_heads(const std::vector<std::vector<T>>& per_head, afg::Index l, const afg::GateShape& s,
+                           afg::Index rows) {
+  const afg::Index H = s.heads, dh = s.head_dim;
+  std::vector<T> out(std::size_t(rows * H * dh));
+  for (afg::Index h = 0; h < H; ++h)
+    for (afg::Index j = 0; j < rows; ++j)
+      for (afg::Index c = 0; c < dh; ++c)
+        out[std::size_t(j * H * dh + h * dh + c)] = per_head[std::size_t(l * H + h)][std::size_t(j * dh + c)];
+  return out;
 }
 }  // namespace
 
@@ -99,13 +113,9 @@ TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form; seria
   auto per_head = rule.make_state(shape), serial = rule.make_state(shape), threaded = rule.make_state(shape);
   for (auto* st : {&per_head, &serial, &threaded}) rule.begin_frame(*st);
   for (afg::Index l = 0; l < shape.layers; ++l) {
-    std::vector<T> qf(std::size_t(N * H * dh)), kf(std::size_t(K * H * dh));
+    const auto qf = fused_heads(fr.q, l, shape, N), kf = fused_heads(fr.k, l, shape, K);
     for (afg::Index h = 0; h < H; ++h) {
       const auto i = std::size_t(l * H + h);
-      for (afg::Index j = 0; j < N; ++j)
-        for (afg::Index c = 0; c < dh; ++c) qf[std::size_t(j * H * dh + h * dh + c)] = fr.q[i][std::size_t(j * dh + c)];
-      for (afg::Index j = 0; j < K; ++j)
-        for (afg::Index c = 0; c < dh; ++c) kf[std::size_t(j * H * dh + h * dh + c)] = fr.k[i][std::size_t(j * dh + c)];
       rule.observe_attention(per_head, l, h, cmat(fr.q[i], N, dh), cmat(fr.k[i], K, dh));
     }
     afg::CpuExecutor one, two;
@@ -184,5 +194,62 @@ TEST_CASE("β is accumulated and exposed for every rule, also those that do not 
     const auto rep = f1.run(rule, st, S);
     REQUIRE(rep.has_beta);
     for (afg::Index j = 0; j < shape.tokens; ++j) CHECK(st.beta()[j] == ref.beta()[j]);
+  }
+}
+
+TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the layer form's β bitwise; bad sums throw",
+                   T, float, double) {
+  const afg::GateShape shape = afg_test::small_shape();
+  const afg::AnyRule<T> rule = afg::make_rule<T>("ttt3r");
+  const Frame<T> fr(shape, 9);
+  const afg::Index H = shape.heads, dh = shape.head_dim, N = shape.tokens, K = shape.keys(), L = shape.layers;
+  auto layer = rule.make_state(shape), summed = rule.make_state(shape);
+  rule.begin_frame(layer);
+  rule.begin_frame(summed);
+  // what a device accumulates: x = Σ_l (layer l's contribution), each from the library's layer form
+  std::vector<double> x(std::size_t(N), 0.0), kbar(std::size_t(H * dh));
+  std::vector<T> kbar_t(std::size_t(H * dh));
+  std::vector<double> contrib(static_cast<std::size_t>(N));
+  for (afg::Index l = 0; l < L; ++l) {
+    const auto qf = fused_heads(fr.q, l, shape, N), kf = fused_heads(fr.k, l, shape, K);
+    rule.observe_attention_layer(layer, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh));
+    REQUIRE(afg::detail::layer_contribution_nothrow(cmat(qf, N, H * dh), cmat(kf, K, H * dh), dh, kbar.data(),
+                                                    kbar_t.data(), contrib.data(), 1));
+    for (afg::Index j = 0; j < N; ++j) x[std::size_t(j)] += contrib[std::size_t(j)];
+  }
+  const afg::VectorView<const double> xv(x.data(), N);
+  // bad sums first: nothing is accumulated by a call that throws
+  std::vector<double> bad = x;
+  bad[3] = std::numeric_limits<double>::quiet_NaN();
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L, afg::VectorView<const double>(bad.data(), N), K),
+                  afg::NumericError);
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L, afg::VectorView<const double>(x.data(), N - 1), K),
+                  afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L + 1, xv, K), afg::ShapeError);  // layer L does not exist
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, 0, xv, K), afg::ShapeError);
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L, xv, K + 1), afg::ShapeError);  // K = 1 + P
+  CHECK(summed.attention.observed == 0);
+  CHECK(std::all_of(summed.attention.logit_mean_sum.begin(), summed.attention.logit_mean_sum.end(),
+                    [](double v) { return v == 0.0; }));
+  rule.observe_attention_sums(summed, 0, L, xv, K);
+  CHECK(summed.attention.observed == L * H);
+  CHECK(summed.attention.logit_mean_sum == layer.attention.logit_mean_sum);
+  CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, 1, xv, K), afg::ShapeError);  // layer 0 a second time
+  // the frame completes like the layer form's: same β, same state
+  std::vector<T> S1(std::size_t(N * shape.channels), T(0.5)), S2 = S1, Sh(S1.size(), T(-1));
+  afg::FrameSignals<T> sig;
+  rule.update(layer, afg::MatrixView<T>(S1.data(), N, shape.channels), cmat(Sh, N, shape.channels), sig);
+  rule.update(summed, afg::MatrixView<T>(S2.data(), N, shape.channels), cmat(Sh, N, shape.channels), sig);
+  CHECK(S1 == S2);
+  CHECK(summed.beta_values == layer.beta_values);
+  // a rule that forms the logits itself (TTSA3R) refuses sums, saying so
+  const afg::AnyRule<T> ttsa = afg::make_rule<T>("ttsa3r");
+  auto st = ttsa.make_state(shape);
+  ttsa.begin_frame(st);
+  try {
+    ttsa.observe_attention_sums(st, 0, L, xv, K);
+    FAIL("expected an afg::Error");
+  } catch (const afg::Error& e) {
+    CHECK(std::string(e.what()).find("reads the attention's q and k itself") != std::string::npos);
   }
 }
