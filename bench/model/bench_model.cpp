@@ -1,12 +1,14 @@
 // CUT3R-512 dimensions (encoder 1024/24/16, decoder 768/12/12, state 768 x 768 with 16 heads, memory 256 x 1536,
 // DPT 256/128/[96,192,384,768]), seeded random weights, one 512x384 frame at a time, float32.
 // Reports seconds per frame (mean of the timed frames after one warm-up frame), frames per second, the
-// per-component split, peak RSS, and the fp32 GEMM rate of the same backend in the same binary (how close the
+// per-component split, peak RSS, and the GEMM rate of the same backend in the same binary (how close the
 // step is to its compute limit).
 //   afg_bench_model        the CPU backend:  OMP_NUM_THREADS=2 ./afg_bench_model --benchmark_counters_tabular=true
-//   afg_bench_model_cuda   (AFG_ENABLE_CUDA builds) the same on the CUDA backend, rules ttt3r and afg-pose, plus the
-//                          device memory the backend holds after the frames (weights + scratch); every benchmark
-//                          reports an error and skips where no CUDA device is present.
+//   afg_bench_model_cuda   (AFG_ENABLE_CUDA builds) the same on the CUDA backend, rules ttt3r and afg-pose, GEMMs in
+//                          fp32 and fp16 (CudaPrecision; fp32 accumulation), plus the device memory each backend holds
+//                          after its frames (weights + scratch + activations: device_GB, and its growth over the timed
+//                          frames: device_growth_MB, 0 for constant memory); every benchmark reports an error and skips
+//                          where no CUDA device is present.
 #include <benchmark/benchmark.h>
 
 #include <chrono>
@@ -36,12 +38,20 @@ double vm_hwm_gb() {
 }
 
 #if AFG_BENCH_CUDA
-const char* const kDevice = "cuda";
-const Backend& bench_backend() { return cuda_backend(); }
+using Precision = CudaPrecision;
+const Backend& bench_backend(Precision p) { return cuda_backend(p); }
 #else
-const char* const kDevice = "cpu";
-const Backend& bench_backend() { return cpu_backend(); }
+enum class Precision { fp32 };
+const Backend& bench_backend(Precision) { return cpu_backend(); }
 #endif
+std::string device_label(Precision p) {
+#if AFG_BENCH_CUDA
+  return std::string("cuda ") + to_string(p);
+#else
+  (void)p;
+  return "cpu fp32";
+#endif
+}
 
 /// Skips the benchmark (with the reason) where the backend cannot run here; true when it can.
 bool backend_usable(benchmark::State& state) {
@@ -55,9 +65,22 @@ bool backend_usable(benchmark::State& state) {
   return true;
 }
 
-const std::shared_ptr<const Model>& model512() {
-  static const auto m = Model::random("cut3r-512", 2024, bench_backend());
-  return m;
+/// Device bytes the backend holds (0 on the CPU backend).
+double device_bytes(Precision p) {
+#if AFG_BENCH_CUDA
+  return double(static_cast<const CudaBackend&>(bench_backend(p)).device_bytes());
+#else
+  (void)p;
+  return 0;
+#endif
+}
+
+/// The model on the backend of precision p (one per precision: each backend caches its own weights).
+const std::shared_ptr<const Model>& model512(Precision p) {
+  static std::shared_ptr<const Model> m[4];
+  auto& slot = m[static_cast<int>(p)];
+  if (!slot) slot = Model::random("cut3r-512", 2024, bench_backend(p));
+  return slot;
 }
 
 std::vector<float> image(int t) {
@@ -70,13 +93,14 @@ std::vector<float> image(int t) {
   return img;
 }
 
-void BM_Frame(benchmark::State& state, const char* rule) {
+void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
   if (!backend_usable(state)) return;
-  const auto& model = model512();
+  const auto& model = model512(precision);
   Session s(model, rule);
   std::vector<std::vector<float>> frames;
   for (int t = 0; t < 4; ++t) frames.push_back(image(t));
   s.step({frames[0].data(), kH, kW, true});  // warm-up: sizes every buffer
+  const double bytes_after_warmup = device_bytes(precision);
   StepTimings sum;
   double wall = 0;
   int n = 0;
@@ -100,42 +124,56 @@ void BM_Frame(benchmark::State& state, const char* rule) {
   state.counters["fps"] = n / wall;
   state.counters["peak_rss_GB"] = vm_hwm_gb();
 #if AFG_BENCH_CUDA
-  state.counters["device_GB"] = static_cast<const CudaBackend&>(bench_backend()).device_bytes() / 1e9;
+  state.counters["device_GB"] = device_bytes(precision) / 1e9;
+  state.counters["device_growth_MB"] = (device_bytes(precision) - bytes_after_warmup) / 1e6;
+#else
+  (void)bytes_after_warmup;
 #endif
-  state.SetLabel(kDevice);
+  state.SetLabel(device_label(precision));
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
 }
 
-// The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of fp32 GEMM on this machine.
-void BM_Gemm(benchmark::State& state) {
+// The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of its GEMM on this machine (X and Y in the
+// backend's memory, as inside the model; W the host weights the backend caches on first use).
+void BM_Gemm(benchmark::State& state, Precision precision) {
   if (!backend_usable(state)) return;
+  const Backend& be = bench_backend(precision);
   const int n = static_cast<int>(state.range(0)), in = static_cast<int>(state.range(1)),
             out = static_cast<int>(state.range(2));
-  std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
-      b(out, 0.f), y(static_cast<std::size_t>(n) * out);
+  const std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
+      b(out, 0.f);
+  BackendBuffer bx, by;
+  float* X = bx.ensure(be, x.size());
+  float* Y = by.ensure(be, static_cast<std::size_t>(n) * out);
+  be.upload(X, x.data(), x.size());
   const LinearW lw{w.data(), b.data(), out, in};
+  std::vector<float> one(1);
   for (auto _ : state) {
-    bench_backend().linear(x.data(), n, in, lw, y.data(), out);
+    be.linear(X, n, in, lw, Y, out);
+    be.download(one.data(), Y, 1);  // waits for the GEMM (a device backend enqueues it)
     benchmark::ClobberMemory();
   }
   state.counters["GFLOP/s"] =
       benchmark::Counter(2.0 * n * in * out * state.iterations() / 1e9, benchmark::Counter::kIsRate);
+  state.SetLabel(device_label(precision));
+}
+
+void gemm_shapes(benchmark::internal::Benchmark* b) {
+  b->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 
 }  // namespace
 
-BENCHMARK(BM_Gemm)
-    ->Args({768, 768, 768})
-    ->Args({768, 1024, 3072})
-    ->Args({769, 768, 3072})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
+BENCHMARK_CAPTURE(BM_Gemm, fp32, Precision::fp32)->Apply(gemm_shapes);
 #if AFG_BENCH_CUDA
-BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK_CAPTURE(BM_Frame, afg_pose, "afg-pose")->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Gemm, fp16, Precision::fp16)->Apply(gemm_shapes);
+BENCHMARK_CAPTURE(BM_Frame, ttt3r_fp32, "ttt3r", Precision::fp32)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp32, "afg-pose", Precision::fp32)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, ttt3r_fp16, "ttt3r", Precision::fp16)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp16, "afg-pose", Precision::fp16)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 #else
-BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
-BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r")->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 #endif
 
 BENCHMARK_MAIN();

@@ -60,17 +60,21 @@ const float* host_view(const Backend& be, const float* p, std::size_t n, std::ve
   return scratch.data();
 }
 
+// "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend (model/cuda_backend.hpp).
 const Backend& backend_named(const std::string& name) {
   if (name == "cpu") return cpu_backend();
-  if (name == "cuda") {
+  static const char* const kCuda[] = {"cuda", "cuda-tf32", "cuda-fp16", "cuda-bf16"};
+  for (int p = 0; p < 4; ++p)
+    if (name == kCuda[p]) {
 #if AFG_REFERENCE_HAS_CUDA
-    if (!cuda_device_available()) throw ModelError("--device cuda: no usable CUDA device on this machine");
-    return cuda_backend();
+      if (!cuda_device_available()) throw ModelError("--device " + name + ": no usable CUDA device on this machine");
+      return cuda_backend(static_cast<CudaPrecision>(p));
 #else
-    throw ModelError("--device cuda: this build has no CUDA backend (configure with -DAFG_ENABLE_CUDA=ON where nvcc is)");
+      throw ModelError("--device " + name +
+                       ": this build has no CUDA backend (configure with -DAFG_ENABLE_CUDA=ON where nvcc is)");
 #endif
-  }
-  throw ModelError("unknown device '" + name + "' (expected cpu or cuda)");
+    }
+  throw ModelError("unknown device '" + name + "' (expected cpu, cuda, cuda-tf32, cuda-fp16 or cuda-bf16)");
 }
 
 }  // namespace afg::ref

@@ -3,6 +3,7 @@
 // synchronise), GEMMs through Impl::gemm (row-major, batched, cuBLAS or the built-in kernel).
 #include "model/cuda_backend.hpp"
 
+#include <cuda_bf16.h>
 #include <cuda_fp16.h>
 #include <cuda_runtime.h>
 #if AFG_CUDA_CUBLAS
@@ -39,12 +40,15 @@ unsigned blocks_for(std::size_t n, unsigned threads) {
 // ---- GEMM -------------------------------------------------------------------------------------------------------
 // Row-major C[m x n] (ldc) = op(A)[m x k] · op(B)[k x n] (+ C when accumulate), batched over z with element strides:
 // A(i, p) = ta ? a[p·lda + i] : a[i·lda + p], B(p, j) = tb ? b[j·ldb + p] : b[p·ldb + j].
+// a16 / b16: the operand already in 16 bits (cached weights; reduced precisions only, a / b then unused).
 struct GemmArgs {
   bool ta = false, tb = false;
   int m = 0, n = 0, k = 0;
   const float* a = nullptr;
+  const void* a16 = nullptr;
   long long lda = 0, sa = 0;
   const float* b = nullptr;
+  const void* b16 = nullptr;
   long long ldb = 0, sb = 0;
   float* c = nullptr;
   long long ldc = 0, sc = 0;
@@ -320,6 +324,13 @@ __global__ void unpatchify_kernel(const float* x, int gh, int gw, int c, int p, 
     y[e] = x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(cc) * p * p + dy * p + dx];
   }
 }
+__device__ inline __half to_16bit(float v, __half*) { return __float2half_rn(v); }
+__device__ inline __nv_bfloat16 to_16bit(float v, __nv_bfloat16*) { return __float2bfloat16_rn(v); }
+// y[i] = x[i] rounded to 16 bits (round to nearest even), i < n
+template <class H>
+__global__ void to_16bit_kernel(const float* x, std::size_t n, H* y) {
+  AFG_GRID_STRIDE(i, n) y[i] = to_16bit(x[i], static_cast<H*>(nullptr));
+}
 #undef AFG_GRID_STRIDE
 
 #if AFG_CUDA_CUBLAS
@@ -331,6 +342,12 @@ struct Cublas {
   decltype(&cublasSetStream_v2) set_stream = nullptr;
   decltype(&cublasSetMathMode) set_math_mode = nullptr;
   decltype(&cublasSgemmStridedBatched) sgemm_strided_batched = nullptr;
+  // the reduced precisions (spelled out: the header overloads the name with a cudaDataType compute type)
+  using GemmStridedBatchedEx = cublasStatus_t (*)(cublasHandle_t, cublasOperation_t, cublasOperation_t, int, int, int,
+                                                  const void*, const void*, cudaDataType, int, long long, const void*,
+                                                  cudaDataType, int, long long, const void*, void*, cudaDataType, int,
+                                                  long long, int, cublasComputeType_t, cublasGemmAlgo_t);
+  GemmStridedBatchedEx gemm_strided_batched_ex = nullptr;
   bool ok() const { return create && destroy && set_stream && set_math_mode && sgemm_strided_batched; }
 };
 
@@ -345,6 +362,8 @@ const Cublas& cublas() {
     a.set_stream = reinterpret_cast<decltype(a.set_stream)>(dlsym(lib, "cublasSetStream_v2"));
     a.set_math_mode = reinterpret_cast<decltype(a.set_math_mode)>(dlsym(lib, "cublasSetMathMode"));
     a.sgemm_strided_batched = reinterpret_cast<decltype(a.sgemm_strided_batched)>(dlsym(lib, "cublasSgemmStridedBatched"));
+    a.gemm_strided_batched_ex =
+        reinterpret_cast<Cublas::GemmStridedBatchedEx>(dlsym(lib, "cublasGemmStridedBatchedEx"));
     return a;
   }();
   return api;
@@ -361,6 +380,8 @@ constexpr std::size_t kConvColumnFloats = std::size_t(1) << 24;      // im2col t
 struct CudaBackend::Impl {
   int device = 0;
   cudaStream_t stream = nullptr;
+  CudaPrecision precision = CudaPrecision::fp32;
+  bool sixteen_bit() const { return precision == CudaPrecision::fp16 || precision == CudaPrecision::bf16; }
 #if AFG_CUDA_CUBLAS
   cublasHandle_t blas = nullptr;
 #endif
@@ -379,12 +400,15 @@ struct CudaBackend::Impl {
     return std::memcmp(now, probe, sizeof now) == 0;
   }
   std::unordered_map<const float*, Cached> weights;
+  std::unordered_map<const float*, Cached> weights16;  // GEMM weights in 16 bits (fp16 / bf16): ptr holds 16-bit values
   std::size_t weight_bytes = 0;
   struct Scratch {
     float* ptr = nullptr;
     std::size_t count = 0;
   };
-  Scratch scratch[6];
+  // slots: 2 im2col / conv_transpose, 3 rope positions, 4 attention scores, 5 attention_mean k̄ and the 16-bit weight
+  // staging, 6 / 7 the 16-bit copies of GEMM operands A / B
+  Scratch scratch[8];
 
   /// The device copy of `count` floats of host weights (uploaded on first use).
   const float* weight(const float* host, std::size_t count) {
@@ -406,6 +430,43 @@ struct CudaBackend::Impl {
     check_cuda(cudaMemcpyAsync(c.ptr, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
     return c.ptr;
   }
+  /// The 16-bit device copy of `count` floats of host GEMM weights (fp16 / bf16; uploaded through a staging buffer and
+  /// rounded on the device on first use; no fp32 copy is kept).
+  const void* weight16(const float* host, std::size_t count) {
+    if (host == nullptr || count == 0) return nullptr;
+    auto it = weights16.find(host);
+    if (it != weights16.end() && it->second.count == count && same_probe(host, count, it->second.probe))
+      return it->second.ptr;
+    if (it != weights16.end()) {
+      weight_bytes -= it->second.count * 2;
+      cudaFree(it->second.ptr);
+      weights16.erase(it);
+    }
+    float* staging = buffer(5, count);
+    Cached c;
+    check_cuda(cudaMalloc(&c.ptr, count * 2), "cudaMalloc (16-bit weights)");
+    c.count = count;
+    take_probe(host, count, c.probe);
+    weights16[host] = c;
+    weight_bytes += count * 2;
+    check_cuda(cudaMemcpyAsync(staging, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
+    round_to_16bit(staging, count, c.ptr);
+    return c.ptr;
+  }
+  /// y[0, n) = x[0, n) rounded to this backend's 16-bit type (device memory, on the stream).
+  void round_to_16bit(const float* x, std::size_t n, void* y) {
+    if (precision == CudaPrecision::fp16)
+      to_16bit_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(x, n, static_cast<__half*>(y));
+    else
+      to_16bit_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(x, n, static_cast<__nv_bfloat16*>(y));
+    check_launch("round to 16 bits");
+  }
+  /// A GEMM weight for the operand slot of GemmArgs: fp32 (`*w32`) or, for fp16 / bf16, 16 bits (`*w16`).
+  void gemm_weight(const float* host, std::size_t count, const float** w32, const void** w16) {
+    if (sixteen_bit()) *w16 = weight16(host, count);
+    else *w32 = weight(host, count);
+  }
+
   /// Grow-only device scratch slot of at least `count` floats.
   float* buffer(int slot, std::size_t count) {
     Scratch& s = scratch[slot];
@@ -440,6 +501,10 @@ struct CudaBackend::Impl {
   void gemm(const GemmArgs& g) {
     if (g.m == 0 || g.n == 0 || g.batch == 0) return;
 #if AFG_CUDA_CUBLAS
+    if (blas != nullptr && sixteen_bit()) {
+      gemm16(g);
+      return;
+    }
     if (blas != nullptr) {
       // row-major C = op(A) op(B)  <=>  column-major Cᵀ = op(B)ᵀ op(A)ᵀ: swap the operands, keep the flags
       const float one = 1.0f, beta = g.accumulate ? 1.0f : 0.0f;
@@ -459,32 +524,93 @@ struct CudaBackend::Impl {
     check_launch("gemm kernel");
   }
 
+#if AFG_CUDA_CUBLAS
+  /// Elements an operand spans: rows x cols at row stride ld, `batch` times at element stride `stride`.
+  static std::size_t span(int rows, int cols, long long ld, long long stride, int batch) {
+    return std::size_t(batch - 1) * std::size_t(stride) + std::size_t(rows - 1) * std::size_t(ld) + std::size_t(cols);
+  }
+  /// The fp16 / bf16 GEMM: operands rounded to 16 bits (a cached weight as is, an activation into slot 6 / 7 over the
+  /// span it occupies, strides kept), fp32 accumulation and output.
+  void gemm16(const GemmArgs& g) {
+    if (cublas().gemm_strided_batched_ex == nullptr)
+      throw ModelError("cuda backend: this libcublas has no cublasGemmStridedBatchedEx (needed by fp16 / bf16)");
+    const void* A = g.a16;
+    if (A == nullptr) {  // op(A) [m x k] stored [k x m] when ta
+      const std::size_t n = span(g.ta ? g.k : g.m, g.ta ? g.m : g.k, g.lda, g.sa, g.batch);
+      void* a16 = buffer(6, (n + 1) / 2);
+      round_to_16bit(g.a, n, a16);
+      A = a16;
+    }
+    const void* B = g.b16;
+    if (B == nullptr) {  // op(B) [k x n] stored [n x k] when tb
+      const std::size_t n = span(g.tb ? g.n : g.k, g.tb ? g.k : g.n, g.ldb, g.sb, g.batch);
+      void* b16 = buffer(7, (n + 1) / 2);
+      round_to_16bit(g.b, n, b16);
+      B = b16;
+    }
+    const cudaDataType t = precision == CudaPrecision::fp16 ? CUDA_R_16F : CUDA_R_16BF;
+    const float one = 1.0f, beta = g.accumulate ? 1.0f : 0.0f;
+    // row-major C = op(A) op(B)  <=>  column-major Cᵀ = op(B)ᵀ op(A)ᵀ (as the fp32 path)
+    const cublasStatus_t s = cublas().gemm_strided_batched_ex(
+        blas, g.tb ? CUBLAS_OP_T : CUBLAS_OP_N, g.ta ? CUBLAS_OP_T : CUBLAS_OP_N, g.n, g.m, g.k, &one, B, t, int(g.ldb),
+        g.sb, A, t, int(g.lda), g.sa, &beta, g.c, CUDA_R_32F, int(g.ldc), g.sc, g.batch, CUBLAS_COMPUTE_32F,
+        CUBLAS_GEMM_DEFAULT);
+    if (s != CUBLAS_STATUS_SUCCESS)
+      throw ModelError("cuda backend: cublasGemmStridedBatchedEx (" + std::string(to_string(precision)) +
+                       ") failed (status " + std::to_string(int(s)) + ")");
+  }
+#endif
+
   void release() {
     for (auto& kv : weights) cudaFree(kv.second.ptr);
+    for (auto& kv : weights16) cudaFree(kv.second.ptr);
     weights.clear();
+    weights16.clear();
     weight_bytes = 0;
   }
 };
 
-CudaBackend::CudaBackend(int device, CudaGemm gemm) : impl_(std::make_unique<Impl>()) {
+const char* to_string(CudaPrecision p) noexcept {
+  switch (p) {
+    case CudaPrecision::fp32: return "fp32";
+    case CudaPrecision::tf32: return "tf32";
+    case CudaPrecision::fp16: return "fp16";
+    case CudaPrecision::bf16: return "bf16";
+  }
+  return "?";
+}
+
+CudaBackend::CudaBackend(int device, CudaGemm gemm, CudaPrecision precision) : impl_(std::make_unique<Impl>()) {
   int count = 0;
   const cudaError_t e = cudaGetDeviceCount(&count);
   if (e != cudaSuccess || count <= device || device < 0)
     throw ModelError("cuda backend: expected CUDA device " + std::to_string(device) + ", got " +
                      (e != cudaSuccess ? std::string(cudaGetErrorString(e)) : std::to_string(count) + " device(s)"));
   impl_->device = device;
+  impl_->precision = precision;
   check_cuda(cudaSetDevice(device), "cudaSetDevice");
   check_cuda(cudaStreamCreateWithFlags(&impl_->stream, cudaStreamNonBlocking), "cudaStreamCreate");
 #if AFG_CUDA_CUBLAS
   if (gemm == CudaGemm::automatic && cublas().ok()) {  // else the built-in GEMM
     if (cublas().create(&impl_->blas) != CUBLAS_STATUS_SUCCESS) throw ModelError("cuda backend: cublasCreate failed");
     cublas().set_stream(impl_->blas, impl_->stream);
-    cublas().set_math_mode(impl_->blas, CUBLAS_DEFAULT_MATH);  // full fp32, no TF32
+    // full fp32 unless TF32 was asked for (fp16 / bf16 name their compute type per call: CUBLAS_COMPUTE_32F)
+    cublas().set_math_mode(impl_->blas,
+                           precision == CudaPrecision::tf32 ? CUBLAS_TF32_TENSOR_OP_MATH : CUBLAS_DEFAULT_MATH);
   }
 #else
   (void)gemm;
 #endif
+  if (precision != CudaPrecision::fp32 && std::string(gemm_name()) != "cublas") {
+    const std::string why = std::string("cuda backend: precision ") + to_string(precision) +
+                            " needs cuBLAS, this backend runs the built-in fp32 GEMM";
+    cudaStreamDestroy(impl_->stream);
+    impl_->stream = nullptr;
+    throw ModelError(why);
+  }
 }
+
+CudaPrecision CudaBackend::precision() const { return impl_->precision; }
 
 const char* CudaBackend::gemm_name() const {
 #if AFG_CUDA_CUBLAS
@@ -578,13 +704,13 @@ void CudaBackend::linear(const float* x, int n, int ldx, const LinearW& w, float
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
-  const float* W = d.weight(w.w, std::size_t(w.out) * w.in);
   const float* b = d.weight(w.b, std::size_t(w.out));
   GemmArgs g;  // Y [n x out] = X [n x in] · Wᵀ (W [out x in])
   g.tb = true;
   g.m = n, g.n = w.out, g.k = w.in;
   g.a = x, g.lda = ldx;
-  g.b = W, g.ldb = w.in;
+  d.gemm_weight(w.w, std::size_t(w.out) * w.in, &g.b, &g.b16);
+  g.ldb = w.in;
   g.c = y, g.ldc = ldy;
   g.accumulate = accumulate;
   d.gemm(g);
@@ -676,11 +802,11 @@ void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int strid
   const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   const int kk = c.in * k * k;
   const std::size_t hw_out = std::size_t(ho) * wo;
-  const float* W = d.weight(c.w, std::size_t(c.out) * kk);
   const float* B = d.weight(c.b, std::size_t(c.out));
   GemmArgs g;  // Y [out x cols] = W [out x kk] · Col [kk x cols]
   g.m = c.out, g.k = kk;
-  g.a = W, g.lda = kk;
+  d.gemm_weight(c.w, std::size_t(c.out) * kk, &g.a, &g.a16);
+  g.lda = kk;
   g.ldc = (long long)hw_out;
   if (k == 1 && stride == 1 && pad == 0) {
     g.n = int(hw_out), g.b = x, g.ldb = (long long)hw_out, g.c = y;
@@ -710,13 +836,13 @@ void CudaBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c,
   d.lock_device();
   const int k = c.kh, kk = k * k;
   const std::size_t hw = std::size_t(h) * w;
-  const float* W = d.weight(c.w, std::size_t(c.in) * c.out * kk);
   const float* B = d.weight(c.b, std::size_t(c.out));
   float* T = d.buffer(2, std::size_t(c.out) * kk * hw);
   GemmArgs g;  // T [out·kk x hw] = Wᵀ (W [in x out·kk]) · X [in x hw]
   g.ta = true;
   g.m = c.out * kk, g.n = int(hw), g.k = c.in;
-  g.a = W, g.lda = (long long)c.out * kk;
+  d.gemm_weight(c.w, std::size_t(c.in) * c.out * kk, &g.a, &g.a16);
+  g.lda = (long long)c.out * kk;
   g.b = x, g.ldb = (long long)hw;
   g.c = T, g.ldc = (long long)hw;
   d.gemm(g);
@@ -792,9 +918,13 @@ bool cuda_device_available() noexcept {
   return cudaGetDeviceCount(&n) == cudaSuccess && n > 0;
 }
 
-const Backend& cuda_backend() {
-  static const CudaBackend backend(0);
-  return backend;
+const Backend& cuda_backend(CudaPrecision precision) {
+  static std::mutex m;
+  static std::unique_ptr<const CudaBackend> backends[4];
+  std::lock_guard<std::mutex> lock(m);
+  auto& b = backends[static_cast<int>(precision)];
+  if (!b) b = std::make_unique<const CudaBackend>(0, CudaGemm::automatic, precision);
+  return *b;
 }
 
 }  // namespace afg::ref

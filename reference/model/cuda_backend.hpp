@@ -21,9 +21,8 @@
 // around the rule (the rule is host code): each a download or upload, i.e. a synchronisation point.
 // Limitations, plainly: positions (int64) stay host arrays and are copied to the device per rope2d call (a small
 // pageable copy, which the driver may make synchronous with the host); the rope frequencies are recomputed and
-// copied per call; the per-frame syncs above remain; no second
-// stream, no graph capture, no fp16/TF32. Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and
-// cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
+// copied per call; the per-frame syncs above remain; no second stream, no graph capture; fp16 / bf16 / TF32 for the
+// GEMMs only (CudaPrecision). Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
 // re-uploaded when its size or 8 probed values differ (memory reused for other weights, e.g. a second model loaded
 // after the first was freed), which catches reuse in practice but is no proof: call clear_weight_cache() when a
 // model is dropped. Calls are serialised by a mutex (safe to share between threads, no concurrency). CUDA errors throw
@@ -41,10 +40,18 @@ namespace afg::ref {
 /// else the built-in kernel; builtin = always the built-in kernel.
 enum class CudaGemm { automatic, builtin };
 
+/// The GEMM inputs (every other op stays fp32): fp32 (the default, parity with the CPU backend); tf32 (tensor cores on
+/// fp32 storage: cuBLAS's TF32 math mode); fp16 / bf16 (both operands rounded to 16 bits, fp32 accumulation and fp32
+/// output: cublasGemmStridedBatchedEx; the GEMM weights are held in 16 bits only, activations converted per GEMM).
+/// Anything but fp32 needs cuBLAS: the constructor throws ModelError with the built-in GEMM.
+enum class CudaPrecision { fp32, tf32, fp16, bf16 };
+const char* to_string(CudaPrecision p) noexcept;
+
 class CudaBackend final : public Backend {
  public:
-  /// Uses CUDA device `device`; throws ModelError when there is none.
-  explicit CudaBackend(int device = 0, CudaGemm gemm = CudaGemm::automatic);
+  /// Uses CUDA device `device`; throws ModelError when there is none (or `precision` needs a cuBLAS it lacks).
+  explicit CudaBackend(int device = 0, CudaGemm gemm = CudaGemm::automatic,
+                       CudaPrecision precision = CudaPrecision::fp32);
   ~CudaBackend() override;
   CudaBackend(const CudaBackend&) = delete;
   CudaBackend& operator=(const CudaBackend&) = delete;
@@ -90,6 +97,7 @@ class CudaBackend final : public Backend {
   std::size_t device_bytes() const;
   /// "cublas" or "builtin": the GEMM this instance runs.
   const char* gemm_name() const;
+  CudaPrecision precision() const;
 
  private:
   struct Impl;
@@ -99,7 +107,8 @@ class CudaBackend final : public Backend {
 /// True when a CUDA device is present and usable by this build's runtime.
 bool cuda_device_available() noexcept;
 
-/// The process-wide CUDA backend on device 0 (created on first call; throws ModelError without a device).
-const Backend& cuda_backend();
+/// The process-wide CUDA backend on device 0 for each precision (created on first call; throws ModelError without a
+/// device, or for a reduced precision without cuBLAS).
+const Backend& cuda_backend(CudaPrecision precision = CudaPrecision::fp32);
 
 }  // namespace afg::ref

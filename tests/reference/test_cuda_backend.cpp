@@ -23,6 +23,7 @@
 #include "../afg/common.hpp"
 #include "golden.hpp"
 #include "model/cuda_backend.hpp"
+#include "model/error.hpp"
 #include "model/trace.hpp"
 
 using namespace afg::ref;
@@ -221,6 +222,77 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
   }
 }
 
+/// Checks NMSE <= bound (a reduced-precision GEMM against the fp32 CPU), and prints it.
+void expect_nmse(const std::vector<float>& got, const std::vector<float>& want, double bound, const std::string& what) {
+  REQUIRE(got.size() == want.size());
+  const Err e = errors(got.data(), want.data(), got.size());
+  std::printf("  %-40s max_abs=%.3e nmse=%.3e (bound %.0e)\n", what.c_str(), e.max_abs, e.nmse, bound);
+  CHECK_MESSAGE(e.nmse <= bound, what << ": NMSE " << e.nmse << " > " << bound);
+}
+
+TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, conv_transpose2d against the CPU") {
+  // the built-in GEMM is fp32 only: asking it for another precision is an error, not a silent fp32 run
+  CHECK_THROWS_AS(CudaBackend(0, CudaGemm::builtin, CudaPrecision::fp16), ModelError);
+  if (std::string(engines().front()->gemm_name()) != "cublas") {
+    MESSAGE("no cuBLAS in this build / on this machine: the reduced precisions are not run");
+    return;
+  }
+  // 16-bit operands, fp32 accumulation: relative rounding 2^-11 (tf32, fp16) or 2^-8 (bf16) per operand
+  const struct {
+    CudaPrecision p;
+    double bound;
+  } kCases[] = {{CudaPrecision::tf32, 1e-5}, {CudaPrecision::fp16, 1e-5}, {CudaPrecision::bf16, 1e-3}};
+  for (const auto& c : kCases) {
+    const CudaBackend g(0, CudaGemm::automatic, c.p);
+    CHECK(g.precision() == c.p);
+    const std::string p = to_string(c.p);
+    {  // linear, strided, accumulate
+      const int n = 77, in = 96, out = 130, ldx = 100, ldy = 140;
+      const auto w = seeded(std::size_t(out) * in, 1, 0.1f), b = seeded(out, 2), x = seeded(std::size_t(n) * ldx, 3);
+      const LinearW lw{w.data(), b.data(), out, in};
+      BackendBuffer dx, dy;
+      for (bool acc : {false, true}) {
+        auto y0 = seeded(std::size_t(n) * ldy, 4);
+        float* Y = on_device(&g, dy, y0);
+        cpu().linear(x.data(), n, ldx, lw, y0.data(), ldy, acc);
+        g.linear(on_device(&g, dx, x), n, ldx, lw, Y, ldy, acc);
+        expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "linear " + p + (acc ? " accumulate" : ""));
+      }
+    }
+    {  // attention: batched GEMMs with a column offset per head
+      const int nq = 300, nk = 41, heads = 4, hd = 8, C = heads * hd, ld = 3 * C;
+      const auto qkv = seeded(std::size_t(nq) * ld, 10, 2.0f), kv = seeded(std::size_t(nk) * ld, 11, 2.0f);
+      std::vector<float> o0(std::size_t(nq) * C);
+      BackendBuffer dq, dkv, dout;
+      const float* KV = on_device(&g, dkv, kv);
+      float* O = dout.ensure(g, o0.size());
+      cpu().attention(qkv.data(), ld, kv.data() + C, ld, kv.data() + 2 * C, ld, nq, nk, heads, hd, o0.data(), C);
+      g.attention(on_device(&g, dq, qkv), ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C);
+      expect_nmse(on_host(&g, O, o0.size()), o0, c.bound, "attention " + p);
+    }
+    {  // conv2d 3x3 (im2col) and conv_transpose2d: the weight as the A operand (transposed for the latter)
+      const int in = 6, out = 10, h = 19, w = 23;
+      const auto x = seeded(std::size_t(in) * h * w, 12);
+      const auto wt = seeded(std::size_t(out) * in * 9, 13, 0.3f), b = seeded(out, 14);
+      const ConvW cw{wt.data(), b.data(), out, in, 3, 3};
+      std::vector<float> y0(std::size_t(out) * h * w);
+      BackendBuffer dx, dy;
+      const float* X = on_device(&g, dx, x);
+      float* Y = dy.ensure(g, y0.size());
+      cpu().conv2d(x.data(), h, w, cw, 1, 1, y0.data());
+      g.conv2d(X, h, w, cw, 1, 1, Y);
+      expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "conv2d 3x3 " + p);
+      const auto wtt = seeded(std::size_t(in) * out * 16, 15, 0.3f);
+      const ConvW ct{wtt.data(), b.data(), out, in, 4, 4};
+      std::vector<float> t0(std::size_t(out) * h * 4 * w * 4);
+      float* T = dy.ensure(g, t0.size());
+      cpu().conv_transpose2d(x.data(), h, w, ct, t0.data());
+      g.conv_transpose2d(X, h, w, ct, T);
+      expect_nmse(on_host(&g, T, t0.size()), t0, c.bound, "conv_transpose2d 4x4 " + p);
+    }
+  }
+}
+
 TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, against the CPU backend") {
   const CudaBackend* g = engines().front();
   const int n = 37, m = 29, heads = 4, hd = 12, cols = heads * hd, ldq = 53, ldk = 50;
@@ -378,7 +450,49 @@ void golden_set(const std::string& set) {
   std::printf("  %-14s %d tensors: worst NMSE cuda vs cpu %.3e, worst max|cuda-golden|/max(1,max|golden|) %.3e\n",
               set.c_str(), tensors, worst_nmse, worst_gold);
 }
+
+/// Every rule's trace with the GEMMs in `precision` (a backend of its own) against the fp32 CPU trace: NMSE per
+/// tensor <= bound; prints the worst.
+void golden_set_reduced(const std::string& set, CudaPrecision precision, double bound) {
+  if (std::string(engines().front()->gemm_name()) != "cublas") {
+    MESSAGE("no cuBLAS: " << to_string(precision) << " not run");
+    return;
+  }
+  const std::string dir = golden_dir(set);
+  const CudaBackend g(0, CudaGemm::automatic, precision);
+  const auto on_cpu = Model::load(dir, cpu_backend());
+  const auto on_gpu = Model::load(dir, g);
+  const SafeTensors inputs = SafeTensors::open(dir + "/inputs.safetensors");
+  std::ifstream f(dir + "/rules.json");
+  REQUIRE(f.good());
+  const auto rules = nlohmann::json::parse(f);
+  double worst = 0;
+  std::string worst_name;
+  for (auto it = rules.begin(); it != rules.end(); ++it) {
+    TraceOptions opt;
+    opt.rule = it.value().get<std::string>();
+    const auto a = SafeTensors::from_bytes(run_trace(on_gpu, inputs, opt).to_bytes(), "cuda trace");
+    const auto b = SafeTensors::from_bytes(run_trace(on_cpu, inputs, opt).to_bytes(), "cpu trace");
+    for (const auto& name : b.names()) {
+      if (b.info(name).dtype == DType::I64) continue;
+      INFO(set << " " << to_string(precision) << " rule " << opt.rule << " tensor " << name);
+      REQUIRE(a.contains(name));
+      const auto x = a.f32(name), y = b.f32(name);
+      REQUIRE(x.numel() == y.numel());
+      const Err e = errors(x.data, y.data, static_cast<std::size_t>(y.numel()));
+      CHECK_MESSAGE(e.nmse <= bound, name << ": NMSE (cuda " << to_string(precision) << " vs cpu fp32) " << e.nmse);
+      if (e.nmse > worst) worst = e.nmse, worst_name = opt.rule + " " + name;
+    }
+  }
+  std::printf("  %-14s %s: worst NMSE vs the fp32 CPU %.3e (%s), bound %.0e\n", set.c_str(), to_string(precision),
+              worst, worst_name.c_str(), bound);
+}
 }  // namespace
+
+TEST_CASE("golden sets with fp16 GEMMs: every traced tensor near the fp32 CPU trace") {
+  golden_set_reduced("golden_linear", CudaPrecision::fp16, 1e-3);
+  golden_set_reduced("golden_dpt", CudaPrecision::fp16, 1e-3);
+}
 
 TEST_CASE("golden_linear through the CUDA backend") { golden_set("golden_linear"); }
 TEST_CASE("golden_dpt through the CUDA backend") { golden_set("golden_dpt"); }
