@@ -96,7 +96,9 @@ std::vector<float> image(int t) {
 void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
   if (!backend_usable(state)) return;
   const auto& model = model512(precision);
-  Session s(model, rule);
+  SessionOptions opt;
+  opt.full_result = false;  // as afg run: outputs, poses and gates reach the host, S stays on a device
+  Session s(model, rule, opt);
   std::vector<std::vector<float>> frames;
   for (int t = 0; t < 4; ++t) frames.push_back(image(t));
   s.step({frames[0].data(), kH, kW, true});  // warm-up: sizes every buffer

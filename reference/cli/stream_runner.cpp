@@ -212,6 +212,7 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
   try {
     afg::ref::SessionOptions so;
     so.reset_interval = cfg.reset_interval;
+    so.full_result = false;  // the run writes outputs, poses and gates: no state tensors to download from a device
     afg::ref::Session session(model, cfg.custom_rule ? *cfg.custom_rule : afg::make_rule<float>(cfg.rule), so);
     ev::PreprocessOptions po;
     po.size = cfg.size;

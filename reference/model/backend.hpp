@@ -29,11 +29,15 @@
 //   transpose    y[c·rows + r] = x[r·ld + c], r < rows, c < cols  (tokens [rows, cols] -> channel maps [cols, rows])
 //   crop         y[ch, i, j] = x[ch, i, j] for i < ho, j < wo;  x [c, h, w], y [c, ho, wo], ho <= h, wo <= w
 //   unpatchify   y[ch, gy·p + dy, gx·p + dx] = x[gy·gw + gx, ch·p² + dy·p + dx]; x [gh·gw, c·p²], y [c, gh·p, gw·p]
-// The gate's reduction (so that a device backend keeps q and k where they are):
+// The gate's device side (so that a device backend keeps q, k and S where they are):
 //   attention_mean  x[j] (+)= Σ_c q[j·ldq + c] · k̄[c] / sqrt(hd),  k̄[c] = (1/m) Σ_r k[r·ldk + c],  j < n, c < cols:
 //                   one layer's β contribution, all heads fused (afg/gate/attention_mean.hpp); x is n doubles of
 //                   backend memory (backend_doubles); accumulate = false writes x. CPU: the library's layer form
 //                   (layer_contribution_nothrow, bitwise the host rule's); CUDA: afg::attention_mean_layer (double).
+//   all_finite      no NaN/Inf in a and b, both [rows, cols] contiguous (the answer reaches the host: a device synchronises)
+//   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] contiguous, G [rows] (all backend memory); returns the applied
+//                   update's norms (afg::UpdateNorms, S before the update). CPU: afg::CpuExecutor, bitwise the host rule's;
+//                   CUDA: per-row ‖ŝ − s‖² in double summed in row order, then afg::apply_gated_update.
 #pragma once
 
 #include <cstddef>
@@ -41,6 +45,7 @@
 #include <string>
 #include <vector>
 
+#include "afg/update/element.hpp"
 #include "model/weights.hpp"
 
 namespace afg::ref {
@@ -86,6 +91,8 @@ class Backend {
   // the gate's reduction
   virtual void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
                               double* x, bool accumulate) const = 0;
+  virtual bool all_finite(const float* a, const float* b, int rows, int cols) const = 0;
+  virtual afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const = 0;
 };
 
 // Grow-only backend memory (RunBuffers, sessions): ensure(be, n) returns at least n floats of be's memory, keeping the

@@ -390,6 +390,13 @@ class CpuBackend final : public Backend {
                                                   kbar_t.data(), contrib.data(), threads);
     for (int j = 0; j < n; ++j) x[j] = accumulate ? x[j] + contrib[static_cast<std::size_t>(j)] : contrib[static_cast<std::size_t>(j)];
   }
+  bool all_finite(const float* a, const float* b, int rows, int cols) const override {
+    return afg::CpuExecutor{}.all_finite(afg::MatrixView<const float>(a, rows, cols),
+                                         afg::MatrixView<const float>(b, rows, cols));
+  }
+  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
+    return afg::CpuExecutor{}(afg::MatrixView<float>(S, rows, cols), afg::MatrixView<const float>(S_hat, rows, cols), G);
+  }
 };
 
 }  // namespace

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "afg/gate/cuda.cuh"
+#include "afg/update/cuda.cuh"
 #include "model/error.hpp"
 
 namespace afg::ref {
@@ -324,6 +325,48 @@ __global__ void unpatchify_kernel(const float* x, int gh, int gw, int c, int p, 
     y[e] = x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(cc) * p * p + dy * p + dx];
   }
 }
+// *flag = 1 when a[i] or b[i] is NaN/Inf, i < n
+__global__ void non_finite_kernel(const float* a, const float* b, std::size_t n, int* flag) {
+  bool bad = false;
+  AFG_GRID_STRIDE(i, n) bad = bad || !isfinite(a[i]) || !isfinite(b[i]);
+  if (bad) atomicOr(flag, 1);
+}
+
+constexpr int kRowThreads = 256;
+// one block per row j (grid-stride over rows): r[j] = Σ_c (ŝ − s)² in double (fixed tree order)
+__global__ void row_square_kernel(const float* S, const float* S_hat, int rows, int cols, double* r) {
+  __shared__ double part[kRowThreads];
+  for (int j = blockIdx.x; j < rows; j += gridDim.x) {
+    const float* s = S + std::size_t(j) * cols;
+    const float* sh = S_hat + std::size_t(j) * cols;
+    double acc = 0;
+    for (int c = threadIdx.x; c < cols; c += kRowThreads) {
+      const double e = double(sh[c]) - double(s[c]);
+      acc += e * e;
+    }
+    part[threadIdx.x] = acc;
+    __syncthreads();
+    for (int w = kRowThreads / 2; w > 0; w /= 2) {
+      if (int(threadIdx.x) < w) part[threadIdx.x] += part[threadIdx.x + w];
+      __syncthreads();
+    }
+    if (threadIdx.x == 0) r[j] = part[0];
+    __syncthreads();
+  }
+}
+// one thread: out = {Σ_j G_j² r_j, Σ_j G_j sqrt(r_j)} over rows with G_j != 0, in row order (the CPU executor's sums)
+__global__ void update_norms_kernel(const double* r, const float* G, int rows, double* out) {
+  double sq = 0, pt = 0;
+  for (int j = 0; j < rows; ++j) {
+    const double g = double(G[j]);
+    if (g == 0) continue;
+    sq += g * g * r[j];
+    pt += g * sqrt(r[j]);
+  }
+  out[0] = sq;
+  out[1] = pt;
+}
+
 __device__ inline __half to_16bit(float v, __half*) { return __float2half_rn(v); }
 __device__ inline __nv_bfloat16 to_16bit(float v, __nv_bfloat16*) { return __float2bfloat16_rn(v); }
 // y[i] = x[i] rounded to 16 bits (round to nearest even), i < n
@@ -904,6 +947,42 @@ void CudaBackend::attention_mean(const float* q, int ldq, int n, const float* k,
   if (s != afg::Status::ok)
     throw ModelError(std::string("CUDA attention_mean: ") + afg::to_string(s) + " (n " + std::to_string(n) + ", m " +
                      std::to_string(m) + ", cols " + std::to_string(cols) + ", head_dim " + std::to_string(head_dim) + ")");
+}
+
+bool CudaBackend::all_finite(const float* a, const float* b, int rows, int cols) const {
+  const std::size_t n = std::size_t(rows) * cols;
+  if (n == 0) return true;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  int* flag = reinterpret_cast<int*>(d.buffer(5, 1));
+  check_cuda(cudaMemsetAsync(flag, 0, sizeof(int), d.stream), "all_finite (clear)");
+  non_finite_kernel<<<blocks_for(n, kThreads), kThreads, 0, d.stream>>>(a, b, n, flag);
+  check_launch("all_finite");
+  int h = 0;
+  check_cuda(cudaMemcpyAsync(&h, flag, sizeof(int), cudaMemcpyDeviceToHost, d.stream), "all_finite (read back)");
+  check_cuda(cudaStreamSynchronize(d.stream), "all_finite (read back)");
+  return h == 0;
+}
+
+afg::UpdateNorms CudaBackend::gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const {
+  if (rows == 0 || cols == 0) return {};
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.lock_device();
+  double* r = reinterpret_cast<double*>(d.buffer(5, 2 * std::size_t(rows) + 4));  // r [rows], then the two norms
+  double* norms = r + rows;
+  row_square_kernel<<<unsigned(std::min(rows, 65535)), kRowThreads, 0, d.stream>>>(S, S_hat, rows, cols, r);
+  check_launch("gated_update (row norms)");
+  update_norms_kernel<<<1, 1, 0, d.stream>>>(r, G, rows, norms);
+  check_launch("gated_update (norms)");
+  const afg::Status st = afg::apply_gated_update(afg::device_matrix(S, rows, cols), afg::device_matrix(S_hat, rows, cols),
+                                                 afg::VectorView<const float, afg::Device>(G, rows), d.stream);
+  if (st != afg::Status::ok) throw ModelError(std::string("cuda backend: gated_update: ") + afg::to_string(st));
+  double h[2] = {0, 0};
+  check_cuda(cudaMemcpyAsync(h, norms, sizeof h, cudaMemcpyDeviceToHost, d.stream), "gated_update (read back)");
+  check_cuda(cudaStreamSynchronize(d.stream), "gated_update (read back)");
+  return {h[0], h[1]};
 }
 
 void CudaBackend::synchronize() const {

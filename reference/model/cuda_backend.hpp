@@ -11,6 +11,9 @@
 //   element ops       add, add_row, column_mean (one thread per column, rows in order in double: the CPU's sum),
 //                     silu, modulate, relu, transpose, crop, unpatchify: grid-stride kernels
 //   attention_mean    afg::attention_mean_layer (afg/gate/cuda.cuh): k̄ and ⟨q_j, k̄⟩ in double, x stays on the device
+//   all_finite        a flag raised by any NaN/Inf, read back (one synchronisation)
+//   gated_update      per-row ‖ŝ − s‖² in double (one block per row), the two norms summed in row order by one block,
+//                     then afg::apply_gated_update (afg/update/cuda.cuh); the two doubles read back (one synchronisation)
 //
 // Memory: activations are device memory from allocate() (cudaMalloc, zero-filled); every op takes device pointers and
 // is enqueued on the backend's one stream without waiting for the GPU, so a frame runs as one stream of kernels. Only
@@ -87,6 +90,8 @@ class CudaBackend final : public Backend {
   void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override;
   void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
                       double* x, bool accumulate) const override;
+  bool all_finite(const float* a, const float* b, int rows, int cols) const override;
+  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const;

@@ -129,6 +129,7 @@ Session::Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, S
   state_ = model_->initial_state();
   mem_ = model_->initial_memory();
   base_ = identity4();
+  update_on_backend_ = !model_->network().backend().host_memory() && !needs_.candidate;
 }
 
 Session::~Session() = default;
@@ -136,7 +137,8 @@ Session::~Session() = default;
 void Session::restart_chunk() {
   std::memcpy(state_.data(), model_->initial_state().data(), sizeof(float) * state_.size());
   std::memcpy(mem_.data(), model_->initial_memory().data(), sizeof(float) * mem_.size());
-  mem_on_backend_ = false;
+  state_on_host_ = mem_on_host_ = true;
+  state_on_backend_ = mem_on_backend_ = false;
   if (gate_tokens_ >= 0) rule_.reset(gate_);
   first_of_chunk_ = true;
   chunk_frames_ = 0;
@@ -175,15 +177,39 @@ const FrameResult& Session::step(const FrameInput& frame) {
   return result_;
 }
 
-// Backend memory for a host vector: the vector itself on a host-memory backend, else `b` (grown to the vector's size).
-float* Session::mirror(BackendBuffer& b, std::vector<float>& host) {
+// Backend memory of n floats for a host vector: the vector itself (resized to n) on a host-memory backend, else `b`
+// (grown to n; the host vector is sized when something is downloaded into it).
+float* Session::mirror(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
   const Backend& be = model_->network().backend();
-  return be.host_memory() ? host.data() : b.ensure(be, host.size());
+  if (be.host_memory()) {
+    host.resize(n);
+    return host.data();
+  }
+  backend_sizes_[&host] = n;
+  return b.ensure(be, n);
 }
 
-// host = d (nothing to do when d is the host vector itself).
+// host = d, sized to what mirror() gave d (nothing to copy when d is the host vector itself).
 void Session::to_host(std::vector<float>& host, const float* d) {
-  if (d != host.data()) model_->network().backend().download(host.data(), d, host.size());
+  if (d == host.data()) return;
+  host.resize(backend_sizes_.at(&host));
+  model_->network().backend().download(host.data(), d, host.size());
+}
+
+// The current S / memory on the host (downloaded first when the backend's copy is the newer one).
+std::vector<float>& Session::host_state() const {
+  if (!state_on_host_) {
+    model_->network().backend().download(state_.data(), dev_.state.data(), state_.size());
+    state_on_host_ = true;
+  }
+  return state_;
+}
+std::vector<float>& Session::host_memory_copy() const {
+  if (!mem_on_host_) {
+    model_->network().backend().download(mem_.data(), dev_.mem.data(), mem_.size());
+    mem_on_host_ = true;
+  }
+  return mem_;
 }
 
 void Session::run(const FrameInput& frame, bool overlap) {
@@ -197,16 +223,10 @@ void Session::run(const FrameInput& frame, bool overlap) {
   r.height = frame.height;
   r.width = frame.width;
   r.tokens = K;
-  r.feat.resize(static_cast<std::size_t>(K) * E);
   r.pos.resize(2 * static_cast<std::size_t>(K));
-  r.g.resize(E);
-  r.pose_in.resize(D);
   r.pose_out.resize(D);
-  r.state_new.resize(static_cast<std::size_t>(N) * D);
   r.beta.resize(N);
   r.gate.resize(N);
-  r.state_after.resize(state_.size());
-  r.mem_after.resize(mem_.size());
   if (gate_tokens_ != K) {  // (re)size the gate state for this patch count
     afg::GateShape shape;
     shape.tokens = N;
@@ -230,14 +250,18 @@ void Session::run(const FrameInput& frame, bool overlap) {
   StepTimings& tm = r.timings;
   const auto t0 = Clock::now();
   // Activations in the backend's memory (on the CPU backend the host vectors themselves); host copies of FrameResult's
-  // tensors downloaded at the edges. The rule updates the host S; it is uploaded before each decode.
-  float* feat = mirror(dev_.feat, r.feat);
-  float* g = mirror(dev_.g, r.g);
-  float* pose_in = mirror(dev_.pose_in, r.pose_in);
-  float* state = mirror(dev_.state, state_);
-  float* state_new = mirror(dev_.state_new, r.state_new);
-  float* mem = mirror(dev_.mem, mem_);
-  float* mem_after = mirror(dev_.mem_after, r.mem_after);
+  // tensors downloaded at the edges (on a device backend with full_result = false only those the rule reads). S: the
+  // host rule updates the host S (uploaded before the next decode), or update_elsewhere has the backend update it in
+  // place (device backends, rules that do not read Ŝ on the host: S then stays on the device).
+  const bool device = !be.host_memory(), lean = device && !options_.full_result;
+  const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
+  float* feat = mirror(dev_.feat, r.feat, KE);
+  float* g = mirror(dev_.g, r.g, E);
+  float* pose_in = mirror(dev_.pose_in, r.pose_in, D);
+  float* state = mirror(dev_.state, state_, ND);
+  float* state_new = mirror(dev_.state_new, r.state_new, ND);
+  float* mem = mirror(dev_.mem, mem_, mem_.size());
+  float* mem_after = mirror(dev_.mem_after, r.mem_after, mem_.size());
   if (!mem_on_backend_) {
     if (mem != mem_.data()) be.upload(mem, mem_.data(), mem_.size());
     mem_on_backend_ = true;
@@ -245,7 +269,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   // encoder and global feature
   net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
   be.column_mean(feat, K, E, E, g);
-  to_host(r.feat, feat);
+  if (!lean || needs_.patch_features) to_host(r.feat, feat);
   to_host(r.g, g);
   const auto t1 = Clock::now();
   // pose token
@@ -257,35 +281,53 @@ void Session::run(const FrameInput& frame, bool overlap) {
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
   observer_->begin_frame();
-  if (state != state_.data()) be.upload(state, state_.data(), state_.size());
+  if (!state_on_backend_) {
+    if (state != state_.data()) be.upload(state, state_.data(), ND);
+    state_on_backend_ = true;
+  }
   net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
   observer_->finish();
-  to_host(r.state_new, state_new);
+  if (!lean || !update_on_backend_) to_host(r.state_new, state_new);
   be.download(r.pose_out.data(), rb_.dec_last.data(), D);
   const auto t3 = Clock::now();
   // heads (before the state update)
   net.heads(feat, r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
   const auto t4 = Clock::now();
-  // memory (pose_out read where decode left it: row 0 of rb.dec_last)
+  // memory (pose_out read where decode left it: row 0 of rb.dec_last); the backend's copy is the current one
   net.update_memory(mem, g, rb_.dec_last.data(), rb_, mem_after, probe);
-  to_host(r.mem_after, mem_after);
+  if (!lean) to_host(r.mem_after, mem_after);
   const auto t5 = Clock::now();
   if (frame.update) {
-    std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
     if (mem != mem_.data()) be.copy(mem, mem_after, mem_.size());
-  } else {
-    std::memcpy(r.mem_after.data(), mem_.data(), sizeof(float) * mem_.size());
+    if (!lean) std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
+    mem_on_host_ = !lean;
+  } else if (!lean) {
+    std::memcpy(r.mem_after.data(), host_memory_copy().data(), sizeof(float) * mem_.size());
   }
-  // state update through the rule (host)
-  const float* routing = host_view(be, rb_.routing.data(), static_cast<std::size_t>(D), routing_);
+  // state update through the rule
+  const float* routing =
+      device && !needs_.routing_query ? nullptr : host_view(be, rb_.routing.data(), static_cast<std::size_t>(D), routing_);
   afg::FrameSignals<float> sig;
   sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
   sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);
-  sig.patch_features = afg::MatrixView<const float>(r.feat.data(), K, E);
-  sig.routing_query = afg::VectorView<const float>(routing, D);
+  if (!r.feat.empty()) sig.patch_features = afg::MatrixView<const float>(r.feat.data(), K, E);
+  if (routing != nullptr) sig.routing_query = afg::VectorView<const float>(routing, D);
   sig.update = frame.update;
-  r.report = rule_.update(gate_, afg::MatrixView<float>(state_.data(), N, D),
-                          afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
+  if (update_on_backend_) {
+    if (!be.all_finite(state, state_new, N, D))
+      throw afg::NumericError(std::string("afg: state S or candidate state Ŝ (") + be.name() +
+                              " memory): expected finite values, got NaN or Inf");
+    float* G = dev_.gate.ensure(be, static_cast<std::size_t>(N));
+    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* host_G) {
+      be.upload(G, host_G, static_cast<std::size_t>(N));
+      return be.gated_update(state, state_new, G, N, D);
+    });
+    state_on_host_ = false;
+  } else {
+    r.report = rule_.update(gate_, afg::MatrixView<float>(host_state().data(), N, D),
+                            afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
+    state_on_backend_ = state == state_.data();  // a device copy is stale now
+  }
   const auto t6 = Clock::now();
   tm.encoder = seconds(t0, t1);
   tm.pose_retriever = seconds(t1, t2) + seconds(t4, t5);
@@ -293,7 +335,17 @@ void Session::run(const FrameInput& frame, bool overlap) {
   tm.heads = seconds(t3, t4);
   tm.gate = seconds(t5, t6);
   tm.total = seconds(t0, t6);
-  std::memcpy(r.state_after.data(), state_.data(), sizeof(float) * state_.size());
+  if (!lean) {
+    r.state_after.resize(ND);
+    if (state_on_host_) std::memcpy(r.state_after.data(), state_.data(), sizeof(float) * ND);
+    else be.download(r.state_after.data(), state, ND);
+  }
+  if (lean) {  // left empty rather than stale
+    if (!needs_.patch_features) r.feat.clear();
+    if (update_on_backend_) r.state_new.clear();
+    r.state_after.clear();
+    r.mem_after.clear();
+  }
   const auto beta = gate_.beta();
   for (int j = 0; j < N; ++j) r.beta[j] = beta.size() == N ? beta[j] : 1.0f;
   const auto gate = gate_.gate();

@@ -4,7 +4,9 @@
 // each activation pointer lies inside its allocations and that upload / download host pointers lie outside them.
 //   golden_linear, golden_dpt, rules cut3r, ttt3r, afg-pose, ttt3r+memix (and a reset run), ttsa3r: the trace through
 //   FenceBackend == the CPU trace, byte for byte (β from the backend's attention_mean sums, or for ttsa3r from q and k
-//   downloaded per layer); probes on two frames: every tensor recorded on host memory and bitwise the CPU's.
+//   downloaded per layer; S updated on the backend by gated_update except for ttt3r+memix / ttsa3r); probes on two
+//   frames: every tensor recorded on host memory and bitwise the CPU's. full_result = false: S stays on the backend,
+//   the big tensors are not downloaded, results bitwise the CPU's. A skipped case measures the transfers at CUT3R-512.
 #include <doctest/doctest.h>
 #include <sys/mman.h>
 #include <unistd.h>
@@ -164,6 +166,19 @@ class FenceBackend final : public Backend {
     dev(q, span(n, ldq, cols), op), dev(k, span(m, ldk, cols), op);
     dev(reinterpret_cast<const float*>(x), 2 * static_cast<std::size_t>(n), op);
     cpu().attention_mean(q, ldq, n, k, ldk, m, cols, hd, x, accumulate);
+  }
+
+  bool all_finite(const float* a, const float* b, int rows, int cols) const override {
+    Op op(*this, "all_finite");
+    const std::size_t n = static_cast<std::size_t>(rows) * cols;
+    dev(a, n, op), dev(b, n, op);
+    return cpu().all_finite(a, b, rows, cols);
+  }
+  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
+    Op op(*this, "gated_update");
+    const std::size_t n = static_cast<std::size_t>(rows) * cols;
+    dev(S, n, op), dev(S_hat, n, op), dev(G, static_cast<std::size_t>(rows), op);
+    return cpu().gated_update(S, S_hat, G, rows, cols);
   }
 
   /// True when [p, p + n) lies in memory this backend handed out.
@@ -327,4 +342,69 @@ TEST_CASE("fence backend: a host access to its memory faults, pointers are check
 }
 
 TEST_CASE("host edges: golden_linear through a backend whose memory is not the host's") { check_set("golden_linear"); }
+
+TEST_CASE("full_result = false on a device backend: S stays there, the big tensors are not downloaded, results equal") {
+  const std::string dir = afg::test::golden_dir("golden_linear");
+  const auto on_cpu = Model::load(dir, cpu_backend());
+  const auto on_fence = Model::load(dir, fence());
+  const SafeTensors inputs = SafeTensors::open(dir + "/inputs.safetensors");
+  const auto frames = input_frames(inputs);
+  const ModelConfig& c = on_cpu->config();
+  const std::size_t ND = static_cast<std::size_t>(c.state_size) * c.dec_embed_dim;
+  for (const std::string rule : {"ttt3r", "afg-pose", "ttt3r+memix"}) {  // memix reads Ŝ: its S update stays on the host
+    INFO(rule);
+    SessionOptions lean_opt;
+    lean_opt.full_result = false;
+    Session full(on_fence, rule), lean(on_fence, rule, lean_opt), cpu(on_cpu, rule, lean_opt);
+    std::size_t full_floats = 0, lean_floats = 0;
+    for (const auto& name : frames) {
+      const auto img = inputs.f32(name);
+      const FrameInput in{img.data, static_cast<int>(img.shape[1]), static_cast<int>(img.shape[2]), true};
+      std::size_t before = fence().downloaded();
+      const FrameResult& a = full.step(in);
+      full_floats += fence().downloaded() - before;
+      before = fence().downloaded();
+      const FrameResult& b = lean.step(in);
+      lean_floats += fence().downloaded() - before;
+      const FrameResult& r = cpu.step(in);
+      CHECK(a.out.pts3d_self == r.out.pts3d_self);
+      CHECK(b.out.pts3d_self == r.out.pts3d_self);
+      CHECK(b.camera_to_world == r.camera_to_world);
+      CHECK(b.gate == r.gate);
+      CHECK(b.report.update_norm == r.report.update_norm);
+      CHECK(b.state_after.empty());  // left empty, not stale
+      CHECK(b.mem_after.empty());
+      CHECK(a.state_after == r.state_after);  // the CPU backend fills them either way
+    }
+    CHECK(lean.state() == cpu.state());  // downloaded on demand when the device's copy is newer
+    CHECK(lean.memory() == cpu.memory());
+    CHECK(full.state() == cpu.state());
+    // per frame at least Ŝ and S after (and for S on the device, no Ŝ at all) fewer floats
+    CHECK(lean_floats + frames.size() * ND <= full_floats);
+    MESSAGE("golden_linear " << rule << ": floats downloaded over " << frames.size() << " frames: full_result "
+                             << full_floats << ", lean " << lean_floats);
+  }
+}
 TEST_CASE("host edges: golden_dpt through a backend whose memory is not the host's") { check_set("golden_dpt"); }
+
+// The transfer volume at CUT3R-512 size (512x384, random weights; ~6 min on two cores): skipped by default, run with
+//   afg_ref_test_backend_memory -tc='*CUT3R-512*' --no-skip
+TEST_CASE("transfers per frame at CUT3R-512 size" * doctest::skip()) {
+  const auto model = Model::random("cut3r-512", 7, fence());
+  const int h = 384, w = 512;
+  std::vector<float> img(3 * static_cast<std::size_t>(h) * w);
+  for (std::size_t i = 0; i < img.size(); ++i) img[i] = static_cast<float>((i * 2654435761u) % 1000) / 500.0f - 1.0f;
+  for (const bool full : {true, false})
+    for (const char* rule : {"ttt3r", "ttsa3r"}) {
+      SessionOptions opt;
+      opt.full_result = full;
+      Session s(model, rule, opt);
+      s.step({img.data(), h, w, true});  // frame 0 (bypass)
+      const std::size_t before = fence().downloaded();
+      s.step({img.data(), h, w, true});
+      const std::size_t floats = fence().downloaded() - before;
+      MESSAGE("CUT3R-512 " << std::string(rule) << (full ? " full_result" : " lean") << ": " << floats << " floats ("
+                           << floats * 4 / 1e6 << " MB) downloaded in frame 1");
+      CHECK(floats > 0);
+    }
+}

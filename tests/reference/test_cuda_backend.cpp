@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <limits>
 #include <cstdlib>
 #include <algorithm>
 #include <fstream>
@@ -291,6 +292,33 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       expect_nmse(on_host(&g, T, t0.size()), t0, c.bound, "conv_transpose2d 4x4 " + p);
     }
   }
+}
+
+TEST_CASE("all_finite and gated_update (S in device memory) against the CPU backend") {
+  const CudaBackend* g = engines().front();
+  const int rows = 77, cols = 96;
+  const auto S = seeded(std::size_t(rows) * cols, 60), S_hat = seeded(std::size_t(rows) * cols, 61);
+  std::vector<float> G(rows);
+  for (int j = 0; j < rows; ++j) G[j] = j % 7 == 0 ? 0.0f : j % 5 == 0 ? 1.0f : 0.1f + 0.8f * float(j) / rows;
+  BackendBuffer bs, bh, bg;
+  float* dS = on_device(g, bs, S);
+  const float* dH = on_device(g, bh, S_hat);
+  CHECK(g->all_finite(dS, dH, rows, cols));
+  auto bad = S_hat;
+  bad[1234] = std::numeric_limits<float>::quiet_NaN();
+  BackendBuffer bb;
+  CHECK_FALSE(g->all_finite(dS, on_device(g, bb, bad), rows, cols));
+  bad[1234] = -std::numeric_limits<float>::infinity();
+  CHECK_FALSE(g->all_finite(on_device(g, bb, bad), dH, rows, cols));
+  auto want = S;
+  const afg::UpdateNorms cn = cpu().gated_update(want.data(), S_hat.data(), G.data(), rows, cols);
+  const afg::UpdateNorms dn = g->gated_update(dS, dH, on_device(g, bg, G), rows, cols);
+  expect_close(on_host(g, dS, want.size()), want, "gated_update");
+  CHECK(dn.squared == doctest::Approx(cn.squared).epsilon(1e-6));
+  CHECK(dn.per_token_sum == doctest::Approx(cn.per_token_sum).epsilon(1e-6));
+  const auto after = on_host(g, dS, want.size());
+  for (int c = 0; c < cols; ++c) CHECK(after[std::size_t(7) * cols + c] == S[std::size_t(7) * cols + c]);  // G = 0
+  for (int c = 0; c < cols; ++c) CHECK(after[std::size_t(5) * cols + c] == S_hat[std::size_t(5) * cols + c]);  // G = 1
 }
 
 TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, against the CPU backend") {

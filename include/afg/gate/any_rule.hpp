@@ -8,6 +8,7 @@
 // only run-time fusions use DynamicFusion / AnyFrameGate for their members. Copies share the immutable rule.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <string_view>
@@ -53,6 +54,11 @@ class AnyRule {
                      const UpdateOptions& opts = {}) const {
     return impl_->update(st, S, S_hat, sig, opts);
   }
+  /// GateRule::update_elsewhere: G_t here, apply(G) performs the update where S lives (one call per frame).
+  FrameReport update_elsewhere(GateState<T>& st, const FrameSignals<T>& sig,
+                               const std::function<UpdateNorms(const T*)>& apply) const {
+    return impl_->update_elsewhere(st, sig, apply);
+  }
   void reset(GateState<T>& st) const { impl_->reset(st); }
 
   /// The concrete rule, if it is an R (else nullptr).
@@ -76,6 +82,8 @@ class AnyRule {
     virtual void observe_logits(GateState<T>&, Index, Index, MatrixView<const T>) const = 0;
     virtual FrameReport update(GateState<T>&, MatrixView<T>, MatrixView<const T>, const FrameSignals<T>&,
                                const UpdateOptions&) const = 0;
+    virtual FrameReport update_elsewhere(GateState<T>&, const FrameSignals<T>&,
+                                         const std::function<UpdateNorms(const T*)>&) const = 0;
     virtual void reset(GateState<T>&) const = 0;
   };
   template <class R>
@@ -103,6 +111,10 @@ class AnyRule {
     FrameReport update(GateState<T>& st, MatrixView<T> S, MatrixView<const T> S_hat, const FrameSignals<T>& sig,
                        const UpdateOptions& o) const override {
       return rule.update(st, S, S_hat, sig, o);
+    }
+    FrameReport update_elsewhere(GateState<T>& st, const FrameSignals<T>& sig,
+                                 const std::function<UpdateNorms(const T*)>& apply) const override {
+      return rule.update_elsewhere(st, sig, apply);
     }
     void reset(GateState<T>& st) const override { rule.reset(st); }
     R rule;

@@ -52,6 +52,7 @@ class BottomKMask {
   RuleNeeds needs() const noexcept {
     RuleNeeds n;
     n.routing_query = true;
+    n.candidate = true;  // scores ⟨Ŝ_j, x̄⟩
     return n;
   }
   void check(const GateState<T>& st, const FrameSignals<T>& sig) const {

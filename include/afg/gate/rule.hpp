@@ -186,13 +186,41 @@ class GateRule {
     check_sized(st);
     detail::check_matrix(MatrixView<const T>(S), s.tokens, s.channels, "state S");
     detail::check_matrix(S_hat, s.tokens, s.channels, "candidate state Ŝ");
-    if (!st.in_frame) {  // update() without begin_frame(): a frame with no observations
-      detail::clear_accumulators(st);
-      st.bypass_frame = st.fresh;
-    }
     if (opts.check_finite && !opts.executor.all_finite(MatrixView<const T>(S), S_hat)) {
       detail::check_finite(MatrixView<const T>(S), "state S");  // names the first bad element
       detail::check_finite(S_hat, "candidate state Ŝ");
+    }
+    return gate_and_apply(st, S_hat, sig, [&](const T* G) { return opts.executor(S, S_hat, G); });
+  }
+
+  /// The same frame with S and Ŝ where the caller keeps them (a device): α_t, β_t and G_t [N] are formed here, then
+  /// apply(const T* G) -> UpdateNorms performs S ← S + G ⊙ (Ŝ − S) there (G on the host, N values; apply must not
+  /// throw once called, and the caller checks S and Ŝ for NaN/Inf before). Rules that read Ŝ on the host
+  /// (needs().candidate: TTSA3R, MeMix) throw: use update(). Throws (and changes nothing) on a bad signal.
+  template <class Apply>
+  FrameReport update_elsewhere(GateState<T>& st, const FrameSignals<T>& sig, Apply&& apply) const {
+    check_sized(st);
+    if (needs().candidate)
+      throw Error(detail::cat("afg: update_elsewhere: rule '", spec(),
+                              "' reads the candidate state Ŝ on the host; expected update() with host views"));
+    return gate_and_apply(st, MatrixView<const T>(), sig, apply);
+  }
+
+  /// The next frame is the first of a new chunk (bypass). Remembered features are kept.
+  void reset(GateState<T>& st) const noexcept {
+    st.fresh = true;
+    st.in_frame = false;
+  }
+
+ private:
+  /// The rest of a frame once S and Ŝ are checked: the gates' checks, G_t, apply(G), the commits and the report.
+  template <class Apply>
+  FrameReport gate_and_apply(GateState<T>& st, MatrixView<const T> S_hat, const FrameSignals<T>& sig,
+                             Apply&& apply) const {
+    const GateShape& s = st.shape;
+    if (!st.in_frame) {  // update() without begin_frame(): a frame with no observations
+      detail::clear_accumulators(st);
+      st.bypass_frame = st.fresh;
     }
     frame_.check(st, sig);
     token_.check(st, S_hat, sig);
@@ -213,7 +241,7 @@ class GateRule {
     }
     if (!sig.update) std::fill(G, G + N, T(0));
     if (sig.update) mask_.apply(st, S_hat, sig, G);
-    const UpdateNorms norms = opts.executor(S, S_hat, G);
+    const UpdateNorms norms = apply(static_cast<const T*>(G));
 
     frame_.commit(st, sig);
     token_.commit(st, S_hat, sig);
@@ -243,13 +271,6 @@ class GateRule {
     return r;
   }
 
-  /// The next frame is the first of a new chunk (bypass). Remembered features are kept.
-  void reset(GateState<T>& st) const noexcept {
-    st.fresh = true;
-    st.in_frame = false;
-  }
-
- private:
   void check_sized(const GateState<T>& st) const {
     const RuleNeeds n = needs(), h = st.sized_for;
     const bool ok = (!n.image_feature || h.image_feature) && (!n.pose_feature || h.pose_feature) &&

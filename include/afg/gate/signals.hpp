@@ -35,6 +35,7 @@ struct RuleNeeds {
   bool patch_features = false;    ///< f_t [P x E]            (TTSA3R)
   bool routing_query = false;     ///< x̄_t [d]               (MeMix)
   bool previous_candidate = false;///< the rule keeps Ŝ_{t-1} in its state (TTSA3R)
+  bool candidate = false;         ///< the rule reads Ŝ_t on the host (TTSA3R, MeMix's routing scores): update() only
 
   RuleNeeds& operator|=(const RuleNeeds& o) noexcept {
     image_feature |= o.image_feature;
@@ -44,6 +45,7 @@ struct RuleNeeds {
     patch_features |= o.patch_features;
     routing_query |= o.routing_query;
     previous_candidate |= o.previous_candidate;
+    candidate |= o.candidate;
     return *this;
   }
 };

@@ -74,6 +74,7 @@ struct TtsaGate {
     n.attention_logits = true;
     n.patch_features = true;
     n.previous_candidate = true;
+    n.candidate = true;
     return n;
   }
 

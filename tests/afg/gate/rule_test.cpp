@@ -147,3 +147,72 @@ TEST_CASE("update without begin_frame is a frame without observations") {
   CHECK(r.update_norm == doctest::Approx(std::sqrt(30.0)));
   CHECK(r.update_norm_per_token == doctest::Approx((std::sqrt(5.0) + 5.0) / 2));
 }
+
+TEST_CASE("update_elsewhere: G formed here, the update applied by the caller, frame by frame the same as update()") {
+  const auto shape = afg_test::small_shape();
+  for (const char* spec : {"cut3r", "ttt3r", "afg-pose", "afg-img:tau=0.5", "fixed:0.3", "or(img,pose)"}) {
+    INFO(spec);
+    const auto rule = afg::make_rule<double>(spec);
+    auto here = rule.make_state(shape), there = rule.make_state(shape);
+    std::vector<double> S1(std::size_t(shape.tokens * shape.channels), 0.25), S2 = S1;
+    int applied = 0;
+    for (std::uint64_t t = 0; t < 5; ++t) {
+      if (t == 3) rule.reset(here), rule.reset(there);
+      const Frame<double> fr(shape, 10 + t);
+      const bool update = t != 2;  // frame 2 is read-only (G = 0)
+      const auto a = fr.run(rule, here, S1, update);
+      rule.begin_frame(there);
+      for (afg::Index l = 0; l < shape.layers; ++l)
+        for (afg::Index h = 0; h < shape.heads; ++h) {
+          const auto i = std::size_t(l * shape.heads + h);
+          rule.observe_attention(there, l, h, afg_test::cmat(fr.q[i], shape.tokens, shape.head_dim),
+                                 afg_test::cmat(fr.k[i], shape.keys(), shape.head_dim));
+        }
+      const auto b = rule.update_elsewhere(there, fr.signals(update), [&](const double* G) {
+        ++applied;
+        return afg::CpuExecutor{}(afg_test::mat(S2, shape.tokens, shape.channels), fr.candidate(), G);
+      });
+      CHECK(S1 == S2);
+      CHECK(a.bypass == b.bypass);
+      CHECK(a.alpha == b.alpha);
+      CHECK(a.gate_mean == b.gate_mean);
+      CHECK(a.update_norm == b.update_norm);
+      CHECK(here.gate_values == there.gate_values);
+    }
+    CHECK(applied == 5);
+  }
+  // a bad signal throws before apply is called; the state is as before
+  const auto afg_pose = afg::make_rule<double>("afg-pose");
+  auto st = afg_pose.make_state(shape);
+  const Frame<double> fr(shape, 1);
+  std::vector<double> S(std::size_t(shape.tokens * shape.channels), 0.0);
+  fr.run(afg_pose, st, S);
+  auto sig = fr.signals();
+  std::vector<double> bad_pose(std::size_t(shape.pose_feature_dim), 0.5);
+  bad_pose[1] = std::numeric_limits<double>::infinity();
+  sig.pose_feature = afg_test::cvec(bad_pose);
+  bool called = false;
+  const auto frame_before = st.frame;
+  CHECK_THROWS_AS(afg_pose.update_elsewhere(st, sig, [&](const double*) {
+    called = true;
+    return afg::UpdateNorms{};
+  }),
+                  afg::NumericError);
+  CHECK_FALSE(called);
+  CHECK(st.frame == frame_before);
+  // rules that read Ŝ on the host refuse, naming the rule
+  for (const char* spec : {"ttsa3r", "memix", "ttt3r+memix"}) {
+    INFO(spec);
+    const auto r = afg::make_rule<double>(spec);
+    auto s2 = r.make_state(shape);
+    CHECK(r.needs().candidate);
+    try {
+      r.update_elsewhere(s2, fr.signals(), [](const double*) { return afg::UpdateNorms{}; });
+      FAIL("expected an afg::Error");
+    } catch (const afg::Error& e) {
+      CHECK(std::string(e.what()).find("reads the candidate state") != std::string::npos);
+      CHECK(std::string(e.what()).find(r.spec()) != std::string::npos);
+    }
+    CHECK(s2.frame == 0);
+  }
+}
