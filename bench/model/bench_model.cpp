@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "model/error.hpp"
 #include "model/session.hpp"
 #if AFG_BENCH_CUDA
 #include "model/cuda_backend.hpp"
@@ -53,15 +54,22 @@ std::string device_label(Precision p) {
 #endif
 }
 
-/// Skips the benchmark (with the reason) where the backend cannot run here; true when it can.
-bool backend_usable(benchmark::State& state) {
+/// Skips the benchmark (with the reason) where the backend of precision p cannot run here (no device; a reduced
+/// precision without cuBLAS); true when it can.
+bool backend_usable(benchmark::State& state, Precision p) {
 #if AFG_BENCH_CUDA
   if (!cuda_device_available()) {
     state.SkipWithError("no usable CUDA device on this machine (afg_bench_model_cuda needs one)");
     return false;
   }
+  try {
+    (void)bench_backend(p);
+  } catch (const ModelError& e) {
+    state.SkipWithError(e.what());
+    return false;
+  }
 #endif
-  (void)state;
+  (void)state, (void)p;
   return true;
 }
 
@@ -94,7 +102,7 @@ std::vector<float> image(int t) {
 }
 
 void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
-  if (!backend_usable(state)) return;
+  if (!backend_usable(state, precision)) return;
   const auto& model = model512(precision);
   SessionOptions opt;
   opt.full_result = false;  // as afg run: outputs, poses and gates reach the host, S stays on a device
@@ -138,7 +146,7 @@ void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
 // The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of its GEMM on this machine (X and Y in the
 // backend's memory, as inside the model; W the host weights the backend caches on first use).
 void BM_Gemm(benchmark::State& state, Precision precision) {
-  if (!backend_usable(state)) return;
+  if (!backend_usable(state, precision)) return;
   const Backend& be = bench_backend(precision);
   const int n = static_cast<int>(state.range(0)), in = static_cast<int>(state.range(1)),
             out = static_cast<int>(state.range(2));
