@@ -453,48 +453,49 @@ struct CudaBackend::Impl {
   // staging, 6 / 7 the 16-bit copies of GEMM operands A / B
   Scratch scratch[8];
 
+  /// The device copy of `count` host weights in `cache` (`bytes` per value): the cached one while its size and probe
+  /// still match, else a new allocation (a stale entry freed first) that the caller fills; `fresh` says which.
+  float* cache_entry(std::unordered_map<const float*, Cached>& cache, const float* host, std::size_t count,
+                     std::size_t bytes, bool& fresh) {
+    fresh = false;
+    auto it = cache.find(host);
+    if (it != cache.end() && it->second.count == count && same_probe(host, count, it->second.probe))
+      return it->second.ptr;
+    if (it != cache.end()) {
+      weight_bytes -= it->second.count * bytes;
+      cudaFree(it->second.ptr);
+      cache.erase(it);
+    }
+    Cached c;
+    check_cuda(cudaMalloc(&c.ptr, count * bytes), "cudaMalloc (weights)");
+    c.count = count;
+    take_probe(host, count, c.probe);
+    cache[host] = c;
+    weight_bytes += count * bytes;
+    fresh = true;
+    return c.ptr;
+  }
   /// The device copy of `count` floats of host weights (uploaded on first use).
   const float* weight(const float* host, std::size_t count) {
     if (host == nullptr || count == 0) return nullptr;
-    auto it = weights.find(host);
-    if (it != weights.end() && it->second.count == count && same_probe(host, count, it->second.probe))
-      return it->second.ptr;
-    if (it != weights.end()) {
-      weight_bytes -= it->second.count * sizeof(float);
-      cudaFree(it->second.ptr);
-      weights.erase(it);
-    }
-    Cached c;
-    check_cuda(cudaMalloc(&c.ptr, count * sizeof(float)), "cudaMalloc (weights)");
-    c.count = count;
-    take_probe(host, count, c.probe);
-    weights[host] = c;
-    weight_bytes += count * sizeof(float);
-    check_cuda(cudaMemcpyAsync(c.ptr, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
-    return c.ptr;
+    bool fresh = false;
+    float* p = cache_entry(weights, host, count, sizeof(float), fresh);
+    if (fresh)
+      check_cuda(cudaMemcpyAsync(p, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
+    return p;
   }
   /// The 16-bit device copy of `count` floats of host GEMM weights (fp16 / bf16; uploaded through a staging buffer and
   /// rounded on the device on first use; no fp32 copy is kept).
   const void* weight16(const float* host, std::size_t count) {
     if (host == nullptr || count == 0) return nullptr;
-    auto it = weights16.find(host);
-    if (it != weights16.end() && it->second.count == count && same_probe(host, count, it->second.probe))
-      return it->second.ptr;
-    if (it != weights16.end()) {
-      weight_bytes -= it->second.count * 2;
-      cudaFree(it->second.ptr);
-      weights16.erase(it);
+    bool fresh = false;
+    float* p = cache_entry(weights16, host, count, 2, fresh);
+    if (fresh) {
+      float* staging = buffer(5, count);
+      check_cuda(cudaMemcpyAsync(staging, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
+      round_to_16bit(staging, count, p);
     }
-    float* staging = buffer(5, count);
-    Cached c;
-    check_cuda(cudaMalloc(&c.ptr, count * 2), "cudaMalloc (16-bit weights)");
-    c.count = count;
-    take_probe(host, count, c.probe);
-    weights16[host] = c;
-    weight_bytes += count * 2;
-    check_cuda(cudaMemcpyAsync(staging, host, count * sizeof(float), cudaMemcpyHostToDevice, stream), "weight upload");
-    round_to_16bit(staging, count, c.ptr);
-    return c.ptr;
+    return p;
   }
   /// y[0, n) = x[0, n) rounded to this backend's 16-bit type (device memory, on the stream).
   void round_to_16bit(const float* x, std::size_t n, void* y) {
