@@ -573,25 +573,24 @@ struct CudaBackend::Impl {
   static std::size_t span(int rows, int cols, long long ld, long long stride, int batch) {
     return std::size_t(batch - 1) * std::size_t(stride) + std::size_t(rows - 1) * std::size_t(ld) + std::size_t(cols);
   }
+  /// A GEMM operand in 16 bits: `cached` (a weight) as is, else x rounded into scratch `slot` over the span it occupies
+  /// (strides kept).
+  const void* operand16(const void* cached, const float* x, int rows, int cols, long long ld, long long stride,
+                        int batch, int slot) {
+    if (cached != nullptr) return cached;
+    const std::size_t n = span(rows, cols, ld, stride, batch);
+    void* y = buffer(slot, (n + 1) / 2);
+    round_to_16bit(x, n, y);
+    return y;
+  }
   /// The fp16 / bf16 GEMM: operands rounded to 16 bits (a cached weight as is, an activation into slot 6 / 7 over the
   /// span it occupies, strides kept), fp32 accumulation and output.
   void gemm16(const GemmArgs& g) {
     if (cublas().gemm_strided_batched_ex == nullptr)
       throw ModelError("cuda backend: this libcublas has no cublasGemmStridedBatchedEx (needed by fp16 / bf16)");
-    const void* A = g.a16;
-    if (A == nullptr) {  // op(A) [m x k] stored [k x m] when ta
-      const std::size_t n = span(g.ta ? g.k : g.m, g.ta ? g.m : g.k, g.lda, g.sa, g.batch);
-      void* a16 = buffer(6, (n + 1) / 2);
-      round_to_16bit(g.a, n, a16);
-      A = a16;
-    }
-    const void* B = g.b16;
-    if (B == nullptr) {  // op(B) [k x n] stored [n x k] when tb
-      const std::size_t n = span(g.tb ? g.n : g.k, g.tb ? g.k : g.n, g.ldb, g.sb, g.batch);
-      void* b16 = buffer(7, (n + 1) / 2);
-      round_to_16bit(g.b, n, b16);
-      B = b16;
-    }
+    // op(A) [m x k] is stored [k x m] when ta, op(B) [k x n] stored [n x k] when tb
+    const void* A = operand16(g.a16, g.a, g.ta ? g.k : g.m, g.ta ? g.m : g.k, g.lda, g.sa, g.batch, 6);
+    const void* B = operand16(g.b16, g.b, g.tb ? g.n : g.k, g.tb ? g.k : g.n, g.ldb, g.sb, g.batch, 7);
     const cudaDataType t = precision == CudaPrecision::fp16 ? CUDA_R_16F : CUDA_R_16BF;
     const float one = 1.0f, beta = g.accumulate ? 1.0f : 0.0f;
     // row-major C = op(A) op(B)  <=>  column-major Cᵀ = op(B)ᵀ op(A)ᵀ (as the fp32 path)
