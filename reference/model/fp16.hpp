@@ -5,6 +5,13 @@
 #include <cstdint>
 #include <cstring>
 
+#if defined(__F16C__) && !defined(__CUDACC__)
+#include <immintrin.h>
+#define AFG_REF_F16C 1  // the x86 conversion instructions (vcvtps2ph / vcvtph2ps) are available
+#else
+#define AFG_REF_F16C 0
+#endif
+
 namespace afg::ref {
 
 inline float half_bits_to_float(std::uint16_t h) {
@@ -60,7 +67,19 @@ inline std::uint16_t float_to_half_bits(float f) {
   return static_cast<std::uint16_t>(sign | r);
 }
 
-inline float round_to_half(float f) { return half_bits_to_float(float_to_half_bits(f)); }
+/// float(half(f)) through the bit routines above.
+inline float round_to_half_soft(float f) { return half_bits_to_float(float_to_half_bits(f)); }
+
+/// float(half(f)), round to nearest even. With F16C one vcvtps2ph / vcvtph2ps pair (the encoder rounds every q/k
+/// element twice per layer: the bit routines cost ~4% of a CUT3R-512 frame); the same IEEE conversion, checked
+/// against round_to_half_soft on 2^24 inputs spread over every exponent (tests/reference/test_safetensors.cpp).
+inline float round_to_half(float f) {
+#if AFG_REF_F16C
+  return _cvtsh_ss(_cvtss_sh(f, _MM_FROUND_TO_NEAREST_INT));
+#else
+  return round_to_half_soft(f);
+#endif
+}
 
 inline float bf16_bits_to_float(std::uint16_t h) {
   const std::uint32_t bits = static_cast<std::uint32_t>(h) << 16;

@@ -2,8 +2,11 @@
 // FormatError (naming the file, the tensor and the byte offset) for every kind of broken file -- never a crash.
 #include <doctest/doctest.h>
 
+#include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <string>
 
 #include "golden.hpp"
@@ -81,16 +84,33 @@ TEST_CASE("safetensors: F16 and BF16 are widened to F32") {
 }
 
 TEST_CASE("fp16 rounding: round to nearest even, subnormals, overflow") {
-  CHECK(round_to_half(1.0f) == 1.0f);
-  CHECK(round_to_half(1.0f + 1.0f / 4096) == 1.0f);                      // below half an ulp (2^-10)
-  CHECK(round_to_half(1.0f + 1.0f / 2048) == 1.0f);                      // tie -> even
-  CHECK(round_to_half(1.0f + 3.0f / 2048) == 1.0f + 2.0f / 1024);        // tie -> even (up)
-  CHECK(round_to_half(0.1f) == 0.0999755859375f);
-  CHECK(round_to_half(65504.0f) == 65504.0f);
-  CHECK(std::isinf(round_to_half(65520.0f)));
-  CHECK(round_to_half(5.96046448e-08f) == 5.96046448e-08f);              // smallest subnormal 2^-24
-  CHECK(round_to_half(2.0e-8f) == 0.0f);
-  CHECK(round_to_half(-3.0e-5f) == -503.0f * 5.9604644775390625e-08f);  // subnormal: 503.3 steps of 2^-24
+  for (float (*round)(float) : {&round_to_half, &round_to_half_soft}) {
+    CHECK(round(1.0f) == 1.0f);
+    CHECK(round(1.0f + 1.0f / 4096) == 1.0f);                      // below half an ulp (2^-10)
+    CHECK(round(1.0f + 1.0f / 2048) == 1.0f);                      // tie -> even
+    CHECK(round(1.0f + 3.0f / 2048) == 1.0f + 2.0f / 1024);        // tie -> even (up)
+    CHECK(round(0.1f) == 0.0999755859375f);
+    CHECK(round(65504.0f) == 65504.0f);
+    CHECK(std::isinf(round(65520.0f)));
+    CHECK(round(5.96046448e-08f) == 5.96046448e-08f);              // smallest subnormal 2^-24
+    CHECK(round(2.0e-8f) == 0.0f);
+    CHECK(round(-3.0e-5f) == -503.0f * 5.9604644775390625e-08f);  // subnormal: 503.3 steps of 2^-24
+    CHECK(std::isnan(round(std::numeric_limits<float>::quiet_NaN())));
+  }
+}
+
+TEST_CASE("fp16 rounding: the F16C instructions and the bit routines agree on 2^24 inputs over every exponent") {
+  MESSAGE(std::string(AFG_REF_F16C ? "round_to_half uses F16C" : "no F16C in this build: round_to_half is the bit routine"));
+  std::size_t mismatches = 0;
+  for (std::uint32_t i = 0; i < (1u << 24); ++i) {
+    const std::uint32_t bits = (i << 8) | ((i * 37u) & 0xffu);  // every high 24-bit pattern, varied low bits
+    float f;
+    std::memcpy(&f, &bits, 4);
+    const float a = round_to_half(f), b = round_to_half_soft(f);
+    const bool same = std::isnan(a) ? std::isnan(b) : std::memcmp(&a, &b, 4) == 0;  // bitwise (keeps -0)
+    mismatches += same ? 0 : 1;
+  }
+  CHECK(mismatches == 0);
 }
 
 TEST_CASE("safetensors: hostile and broken files fail with file, tensor and offset") {
