@@ -13,6 +13,7 @@ class App;
 }
 
 namespace afg::ref {
+class Backend;
 class Model;
 }
 
@@ -30,6 +31,7 @@ struct ModelOptions {
   std::string device = "cpu";  // cpu | cuda (model/backend.hpp backend_named)
 };
 void add_model_options(CLI::App& cmd, ModelOptions& opt);
-std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt);  // throws afg::ref::ModelError
+// The model on `backend` (null: the one --device names); throws afg::ref::ModelError.
+std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt, const afg::ref::Backend* backend = nullptr);
 
 }  // namespace afg::cli

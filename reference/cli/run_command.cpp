@@ -10,6 +10,8 @@
 #include "cli/stream_commands.hpp"
 #include "cli/stream_runner.hpp"
 #include "eval/frame_source.hpp"
+#include "eval/svg_plot.hpp"
+#include "model/profiling_backend.hpp"
 
 namespace afg::cli {
 
@@ -19,7 +21,7 @@ void add_run_command(CLI::App& app) {
     RunConfig run;
     std::string input;
     std::size_t stride = 1, max_frames = 0;
-    bool no_depth = false, no_ply = false, quiet = false;
+    bool no_depth = false, no_ply = false, quiet = false, profile = false;
   };
   auto opt = std::make_shared<Options>();
   CLI::App* cmd = app.add_subcommand("run", "stream a sequence through the reference model with one gate rule");
@@ -48,9 +50,11 @@ void add_run_command(CLI::App& app) {
   cmd->add_flag("--no-depth", opt->no_depth, "do not write depth/*.png and depth/*.npy");
   cmd->add_flag("--no-ply", opt->no_ply, "do not write points.ply");
   cmd->add_flag("--quiet", opt->quiet, "no progress line (it is shown only on a terminal anyway)");
+  cmd->add_flag("--profile", opt->profile,
+                "time every backend op over the frames (model loading excluded): a table on stdout and profile.csv");
   cmd->footer(
       "Outputs: trajectory.txt (TUM), poses_kitti.txt, focal.txt, gates.csv, gates.svg, depth/ (16-bit mm PNG + .npy),\n"
-      "points.ply, groundtruth.txt (when the input has it), summary.json.\n"
+      "points.ply, groundtruth.txt (when the input has it), summary.json; with --profile, profile.csv.\n"
       "Random weights show the gate mechanics, not the geometry; a converted checkpoint gives real reconstructions.\n"
       "Examples:\n"
       "  afg run --random tiny --input synthetic:room,frames=60,size=64x48 --size 64 --rule afg-img --out out/\n"
@@ -62,10 +66,13 @@ void add_run_command(CLI::App& app) {
     } catch (const afg::SpecError& e) {
       throw CLI::ValidationError("--rule", e.what());  // a usage error: exit 2
     }
+    std::unique_ptr<afg::ref::ProfilingBackend> profiler;  // declared first: outlives the model bound to it
     std::shared_ptr<const afg::ref::Model> model;
     std::unique_ptr<afg::eval::FrameSource> src;
     try {
-      model = load_model(opt->model);
+      if (opt->profile) profiler = std::make_unique<afg::ref::ProfilingBackend>(afg::ref::backend_named(opt->model.device));
+      model = load_model(opt->model, profiler.get());
+      if (profiler) profiler->reset();
       afg::eval::SourceOptions so;
       so.stride = opt->stride;
       so.max_frames = opt->max_frames;
@@ -87,6 +94,15 @@ void add_run_command(CLI::App& app) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }
     std::cout << "afg run: " << r.frames_done << " frames in " << r.seconds << " s -> " << cfg.out << "\n";
+    if (profiler) {
+      const auto frames = static_cast<long long>(r.frames_done);
+      std::cout << afg::ref::profile_table(profiler->profile(), frames);
+      try {
+        afg::eval::write_text_file(cfg.out + "/profile.csv", afg::ref::profile_csv(profiler->profile(), frames));
+      } catch (const std::exception& e) {
+        throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
+      }
+    }
     if (!r.error.empty())
       throw CLI::RuntimeError("afg run: stopped after " + std::to_string(r.frames_done) + " frames: " + r.error, 1);
     if (r.interrupted) throw CLI::RuntimeError("afg run: interrupted after " + std::to_string(r.frames_done) + " frames", 130);

@@ -38,6 +38,7 @@
 //   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] contiguous, G [rows] (all backend memory); returns the applied
 //                   update's norms (afg::UpdateNorms, S before the update). CPU: afg::CpuExecutor, bitwise the host rule's;
 //                   CUDA: per-row ‖ŝ − s‖² in double summed in row order, then afg::apply_gated_update.
+// synchronize waits for the queued ops (a no-op on the CPU). model/profiling_backend.hpp times every op of another backend.
 #pragma once
 
 #include <cstddef>
@@ -93,6 +94,9 @@ class Backend {
                               double* x, bool accumulate) const = 0;
   virtual bool all_finite(const float* a, const float* b, int rows, int cols) const = 0;
   virtual afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const = 0;
+
+  /// Waits until every op queued so far has finished (a device backend queues them; the CPU's ops return done).
+  virtual void synchronize() const {}
 };
 
 // Grow-only backend memory (RunBuffers, sessions): ensure(be, n) returns at least n floats of be's memory, keeping the

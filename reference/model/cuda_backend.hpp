@@ -94,7 +94,7 @@ class CudaBackend final : public Backend {
   afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
-  void synchronize() const;
+  void synchronize() const override;
 
   /// Frees the cached device copies of the weights.
   void clear_weight_cache() const;

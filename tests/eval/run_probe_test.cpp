@@ -90,6 +90,38 @@ TEST_CASE("a 30-frame synthetic run writes every output file") {
   CHECK(e.out.find("ate_rmse: ") != std::string::npos);
 }
 
+TEST_CASE("--profile prints the per-op table and writes profile.csv with one row per op that ran") {
+  TempDir dir;
+  const std::string o = dir.file("run");
+  const Result r = run_afg(dir, "run --random tiny --input synthetic:room,frames=4,size=64x48 --size 64 --rule ttt3r "
+                                "--no-ply --no-depth --profile --out '" + o + "'");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(r.out.find("GFLOP/s") != std::string::npos);
+  CHECK(r.out.find("all ops") != std::string::npos);
+  std::istringstream csv(slurp(o + "/profile.csv"));
+  std::string line;
+  REQUIRE(std::getline(csv, line));
+  CHECK(line == "op,calls,seconds,seconds_per_frame,share,gflops_per_s");
+  bool linear = false;
+  double share = 0;
+  while (std::getline(csv, line)) {
+    std::istringstream row(line);
+    std::string op, calls, seconds, per_frame, sh;
+    std::getline(row, op, ',');
+    std::getline(row, calls, ',');
+    std::getline(row, seconds, ',');
+    std::getline(row, per_frame, ',');
+    std::getline(row, sh, ',');
+    CHECK(std::stoll(calls) > 0);
+    CHECK(std::fabs(std::stod(per_frame) - std::stod(seconds) / 4) <= 1e-6);  // both printed to 1e-6
+    share += std::stod(sh);
+    linear = linear || op == "linear";
+  }
+  CHECK(linear);
+  CHECK(share == doctest::Approx(1.0).epsilon(0.01));  // the shares cover every op
+}
+
 TEST_CASE("a corrupt image stops the run cleanly, keeping what was written") {
   TempDir dir;
   namespace fs = std::filesystem;

@@ -1,0 +1,166 @@
+#include "model/profiling_backend.hpp"
+
+#include <algorithm>
+#include <cstdio>
+
+namespace afg::ref {
+
+namespace {
+constexpr const char* kOpNames[] = {
+    "linear", "layernorm", "gelu", "rope2d", "attention", "conv2d", "conv_transpose2d", "upsample2x",
+    "allocate", "release", "upload", "download", "copy",
+    "add", "add_row", "column_mean", "silu", "modulate", "relu", "transpose", "crop", "unpatchify",
+    "attention_mean", "all_finite", "gated_update"};
+double d(long long v) { return static_cast<double>(v); }
+}  // namespace
+
+void ProfilingBackend::charge(Op op, double flops, std::chrono::steady_clock::time_point t0) const {
+  if (!inner_.host_memory()) inner_.synchronize();
+  OpProfile& s = stats_[op];
+  s.calls += 1;
+  s.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  s.flops += flops;
+}
+
+std::vector<OpProfile> ProfilingBackend::profile() const {
+  static_assert(sizeof(kOpNames) / sizeof(kOpNames[0]) == kOpCount, "one name per op");
+  std::vector<OpProfile> out;
+  for (int op = 0; op < kOpCount; ++op)
+    if (stats_[op].calls > 0) {
+      out.push_back(stats_[op]);
+      out.back().op = kOpNames[op];
+    }
+  std::stable_sort(out.begin(), out.end(), [](const OpProfile& a, const OpProfile& b) { return a.seconds > b.seconds; });
+  return out;
+}
+
+namespace {
+struct Row {
+  double seconds_per_frame, share, gflops;
+};
+/// Per-op figures: time per frame (frames > 0), share of the summed time, GFLOP/s (0 for the ops that count none).
+std::vector<Row> rows_of(const std::vector<OpProfile>& profile, long long frames, double& total) {
+  total = 0;
+  for (const auto& p : profile) total += p.seconds;
+  std::vector<Row> rows;
+  for (const auto& p : profile)
+    rows.push_back({p.seconds / (frames > 0 ? d(frames) : 1.0), total > 0 ? p.seconds / total : 0.0,
+                    p.flops > 0 && p.seconds > 0 ? p.flops / p.seconds * 1e-9 : 0.0});
+  return rows;
+}
+}  // namespace
+
+std::string profile_csv(const std::vector<OpProfile>& profile, long long frames) {
+  double total = 0;
+  const auto rows = rows_of(profile, frames, total);
+  std::string out = "op,calls,seconds,seconds_per_frame,share,gflops_per_s\n";
+  char line[192];
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    std::snprintf(line, sizeof line, "%s,%lld,%.6f,%.6f,%.4f,%.2f\n", profile[i].op.c_str(), profile[i].calls,
+                  profile[i].seconds, rows[i].seconds_per_frame, rows[i].share, rows[i].gflops);
+    out += line;
+  }
+  return out;
+}
+
+std::string profile_table(const std::vector<OpProfile>& profile, long long frames) {
+  double total = 0;
+  const auto rows = rows_of(profile, frames, total);
+  char line[192];
+  std::snprintf(line, sizeof line, "%-18s %9s %10s %10s %7s %9s\n", "op", "calls", "seconds", "s/frame", "share", "GFLOP/s");
+  std::string out = line;
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    std::snprintf(line, sizeof line, "%-18s %9lld %10.4f %10.4f %6.1f%% %9.1f\n", profile[i].op.c_str(), profile[i].calls,
+                  profile[i].seconds, rows[i].seconds_per_frame, 100 * rows[i].share, rows[i].gflops);
+    out += line;
+  }
+  std::snprintf(line, sizeof line, "%-18s %9s %10.4f %10.4f\n", "all ops", "", total, total / (frames > 0 ? d(frames) : 1.0));
+  return out + line;
+}
+
+void ProfilingBackend::reset() {
+  for (auto& s : stats_) s = OpProfile{};
+}
+
+void ProfilingBackend::linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const {
+  timed(kLinear, 2 * d(n) * w.in * w.out, [&] { inner_.linear(x, n, ldx, w, y, ldy, accumulate); });
+}
+void ProfilingBackend::layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const {
+  timed(kLayernorm, 0, [&] { inner_.layernorm(x, n, ldx, w, eps, y, ldy); });
+}
+void ProfilingBackend::gelu(float* x, std::size_t count) const {
+  timed(kGelu, 0, [&] { inner_.gelu(x, count); });
+}
+void ProfilingBackend::rope2d(float* x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
+                              bool fp16) const {
+  timed(kRope2d, 0, [&] { inner_.rope2d(x, n, ld, heads, head_dim, pos, base, fp16); });
+}
+void ProfilingBackend::attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk,
+                                 int heads, int head_dim, float* out, int ldo) const {
+  timed(kAttention, 4 * d(nq) * nk * head_dim * heads,
+        [&] { inner_.attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim, out, ldo); });
+}
+void ProfilingBackend::conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const {
+  const double ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
+  timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * ho * wo, [&] { inner_.conv2d(x, h, w, c, stride, pad, y); });
+}
+void ProfilingBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const {
+  timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * h * w, [&] { inner_.conv_transpose2d(x, h, w, c, y); });
+}
+void ProfilingBackend::upsample2x(const float* x, int c, int h, int w, float* y) const {
+  timed(kUpsample2x, 0, [&] { inner_.upsample2x(x, c, h, w, y); });
+}
+float* ProfilingBackend::allocate(std::size_t count) const {
+  return timed(kAllocate, 0, [&] { return inner_.allocate(count); });
+}
+void ProfilingBackend::release(float* p) const {
+  timed(kRelease, 0, [&] { inner_.release(p); });
+}
+void ProfilingBackend::upload(float* dst, const float* host, std::size_t n) const {
+  timed(kUpload, 0, [&] { inner_.upload(dst, host, n); });
+}
+void ProfilingBackend::download(float* host, const float* src, std::size_t n) const {
+  timed(kDownload, 0, [&] { inner_.download(host, src, n); });
+}
+void ProfilingBackend::copy(float* dst, const float* src, std::size_t n) const {
+  timed(kCopy, 0, [&] { inner_.copy(dst, src, n); });
+}
+void ProfilingBackend::add(float* x, const float* y, std::size_t n) const {
+  timed(kAdd, 0, [&] { inner_.add(x, y, n); });
+}
+void ProfilingBackend::add_row(float* x, int rows, int ld, const float* v, int n) const {
+  timed(kAddRow, 0, [&] { inner_.add_row(x, rows, ld, v, n); });
+}
+void ProfilingBackend::column_mean(const float* x, int rows, int cols, int ld, float* mean) const {
+  timed(kColumnMean, 0, [&] { inner_.column_mean(x, rows, cols, ld, mean); });
+}
+void ProfilingBackend::silu(const float* x, float* y, std::size_t n) const {
+  timed(kSilu, 0, [&] { inner_.silu(x, y, n); });
+}
+void ProfilingBackend::modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const {
+  timed(kModulate, 0, [&] { inner_.modulate(x, rows, cols, ld, shift, scale); });
+}
+void ProfilingBackend::relu(const float* x, float* y, std::size_t n) const {
+  timed(kRelu, 0, [&] { inner_.relu(x, y, n); });
+}
+void ProfilingBackend::transpose(const float* x, int rows, int cols, int ld, float* y) const {
+  timed(kTranspose, 0, [&] { inner_.transpose(x, rows, cols, ld, y); });
+}
+void ProfilingBackend::crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const {
+  timed(kCrop, 0, [&] { inner_.crop(x, c, h, w, ho, wo, y); });
+}
+void ProfilingBackend::unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const {
+  timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, gh, gw, c, p, y); });
+}
+void ProfilingBackend::attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols,
+                                      int head_dim, double* x, bool accumulate) const {
+  timed(kAttentionMean, (2 * d(n) + d(m)) * cols, [&] { inner_.attention_mean(q, ldq, n, k, ldk, m, cols, head_dim, x, accumulate); });
+}
+bool ProfilingBackend::all_finite(const float* a, const float* b, int rows, int cols) const {
+  return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b, rows, cols); });
+}
+afg::UpdateNorms ProfilingBackend::gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const {
+  return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G, rows, cols); });
+}
+
+}  // namespace afg::ref
