@@ -449,7 +449,7 @@ struct CudaBackend::Impl {
     float* ptr = nullptr;
     std::size_t count = 0;
   };
-  // slots: 2 im2col / conv_transpose, 3 rope positions, 4 attention scores, 5 attention_mean k̄ and the 16-bit weight
+  // slots: 2 im2col / conv_transpose, 3 unused, 4 attention scores, 5 attention_mean k̄ and the 16-bit weight
   // staging, 6 / 7 the 16-bit copies of GEMM operands A / B
   Scratch scratch[8];
 
@@ -509,6 +509,57 @@ struct CudaBackend::Impl {
   void gemm_weight(const float* host, std::size_t count, const float** w32, const void** w16) {
     if (sixteen_bit()) *w16 = weight16(host, count);
     else *w32 = weight(host, count);
+  }
+
+  /// RoPE tables on the device, keyed by content: the frequencies 1 / base^(j/q) and one host position array. A
+  /// sequence uses a few position arrays (the encoder's patches, the decoder's tokens), the same every frame: each is
+  /// uploaded once, and a rope2d call costs a host compare of its positions instead of two host-to-device copies.
+  struct RopeTable {
+    std::vector<std::int64_t> pos;
+    float base = 0;
+    int q = 0;
+    float* inv = nullptr;
+    long long* P = nullptr;
+  };
+  static constexpr std::size_t kRopeTables = 8;
+  std::vector<RopeTable> rope_tables;  // at most kRopeTables, the most recently used last
+  const RopeTable& rope_table(const std::int64_t* pos, int n, float base, int q) {
+    const std::size_t count = std::size_t(n) * 2;
+    for (std::size_t i = 0; i < rope_tables.size(); ++i) {
+      const RopeTable& t = rope_tables[i];
+      if (t.base == base && t.q == q && t.pos.size() == count &&
+          std::memcmp(t.pos.data(), pos, count * sizeof(std::int64_t)) == 0) {
+        std::rotate(rope_tables.begin() + std::ptrdiff_t(i), rope_tables.begin() + std::ptrdiff_t(i) + 1, rope_tables.end());
+        return rope_tables.back();
+      }
+    }
+    if (rope_tables.size() == kRopeTables) {  // evict the least recently used; queued kernels may still read it
+      check_cuda(cudaStreamSynchronize(stream), "synchronise before a RoPE table is replaced");
+      free_rope_table(rope_tables.front());
+      rope_tables.erase(rope_tables.begin());
+    }
+    RopeTable t;
+    t.pos.assign(pos, pos + count);
+    t.base = base;
+    t.q = q;
+    std::vector<float> inv(std::size_t(std::max(q, 1)));
+    for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
+    static_assert(sizeof(long long) == sizeof(std::int64_t), "int64 positions");
+    check_cuda(cudaMalloc(&t.inv, inv.size() * sizeof(float)), "cudaMalloc (RoPE frequencies)");
+    check_cuda(cudaMalloc(&t.P, std::max<std::size_t>(count, 1) * sizeof(long long)), "cudaMalloc (RoPE positions)");
+    rope_tables.push_back(t);  // owned from here: freed by release() whatever fails next
+    weight_bytes += inv.size() * sizeof(float) + count * sizeof(long long);
+    // synchronous copies: the host arrays are gone when this returns (once per table, not per call)
+    check_cuda(cudaMemcpy(t.inv, inv.data(), inv.size() * sizeof(float), cudaMemcpyHostToDevice), "upload (RoPE)");
+    check_cuda(cudaMemcpy(t.P, pos, count * sizeof(long long), cudaMemcpyHostToDevice), "upload (RoPE)");
+    return rope_tables.back();
+  }
+  void free_rope_table(RopeTable& t) {
+    weight_bytes -= std::max(t.q, 1) * sizeof(float) + t.pos.size() * sizeof(long long);
+    if (t.inv) cudaFree(t.inv);
+    if (t.P) cudaFree(t.P);
+    t.inv = nullptr;
+    t.P = nullptr;
   }
 
   /// Grow-only device scratch slot of at least `count` floats.
@@ -607,8 +658,10 @@ struct CudaBackend::Impl {
   void release() {
     for (auto& kv : weights) cudaFree(kv.second.ptr);
     for (auto& kv : weights16) cudaFree(kv.second.ptr);
+    for (auto& t : rope_tables) free_rope_table(t);
     weights.clear();
     weights16.clear();
+    rope_tables.clear();
     weight_bytes = 0;
   }
 };
@@ -790,18 +843,9 @@ void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
   const int q = hd / 4;
-  std::vector<float> inv(static_cast<std::size_t>(std::max(q, 1)));
-  for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
-  // the frequencies and the (host) positions: device copies for this call; the scratch slots are stream-ordered, and a
-  // pageable host source is staged before cudaMemcpyAsync returns
-  float* I = d.buffer(2, inv.size());
-  static_assert(sizeof(long long) == sizeof(std::int64_t), "int64 positions");
-  long long* P = reinterpret_cast<long long*>(d.buffer(3, std::size_t(n) * 4));  // 2n int64 = 4n floats
-  check_cuda(cudaMemcpyAsync(I, inv.data(), inv.size() * sizeof(float), cudaMemcpyHostToDevice, d.stream), "upload");
-  check_cuda(cudaMemcpyAsync(P, pos, std::size_t(n) * 2 * sizeof(std::int64_t), cudaMemcpyHostToDevice, d.stream),
-             "upload");
-  rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(x, n, ld, heads, hd, P,
-                                                                                                 I, fp16);
+  const Impl::RopeTable& t = d.rope_table(pos, n, base, q);  // the frequencies and positions, uploaded once
+  rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(x, n, ld, heads, hd, t.P,
+                                                                                                 t.inv, fp16);
   check_launch("rope2d");
 }
 

@@ -164,6 +164,19 @@ TEST_CASE("rope2d fp32 and fp16") {
       g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, fp16);  // positions: a host array
       expect_close(on_host(g, X, x0.size()), x0, tag(g, fp16 ? "rope2d fp16" : "rope2d"));
     }
+    // the device keeps RoPE tables by content: the same positions again (a cached table), then new values in the same
+    // host array (a new table), then more distinct arrays than it keeps (eviction) — each call the CPU's
+    for (int round = 0; round < 12; ++round) {
+      if (round > 0) pos[std::size_t(round % 2 == 0 ? 0 : 2 * n - 1)] += round;  // rounds 1..11: new content
+      auto x0 = seeded(std::size_t(n) * ld, 20 + round);
+      BackendBuffer dx;
+      float* X = on_device(g, dx, x0);
+      for (int again = 0; again < 2; ++again) {  // the second call reuses the table the first uploaded
+        cpu().rope2d(x0.data(), n, ld, heads, hd, pos.data(), 100.0f, false);
+        g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, false);
+        expect_close(on_host(g, X, x0.size()), x0, tag(g, "rope2d, tables by content"));
+      }
+    }
   }
 }
 
