@@ -9,6 +9,8 @@
 //                          after its frames (weights + scratch + activations: device_GB, and its growth over the timed
 //                          frames: device_growth_MB, 0 for constant memory); every benchmark reports an error and skips
 //                          where no CUDA device is present.
+//   BM_Sgemm (CPU binary)  the CPU backend's GEMM kernel (model/cpu_gemm.hpp) against Eigen's on the model's shapes,
+//                          one thread, the two timed alternately on the same operands: counter vs_eigen = t(Eigen) / t(ours).
 #include <benchmark/benchmark.h>
 
 #include <chrono>
@@ -18,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
 #include "model/session.hpp"
 #if AFG_BENCH_CUDA
@@ -172,8 +175,49 @@ void gemm_shapes(benchmark::internal::Benchmark* b) {
   b->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 
+// One thread: model/cpu_gemm.hpp's sgemm and Eigen's GEMM on the same op(A) [m, k] · op(B) [k, n], timed alternately.
+void BM_Sgemm(benchmark::State& state) {
+  const int m = static_cast<int>(state.range(0)), n = static_cast<int>(state.range(1)), k = static_cast<int>(state.range(2));
+  const bool bt = state.range(3) != 0;
+  std::vector<float> A(static_cast<std::size_t>(m) * k), B(static_cast<std::size_t>(k) * n), C(static_cast<std::size_t>(m) * n);
+  for (std::size_t i = 0; i < A.size(); ++i) A[i] = static_cast<float>(i % 97) * 0.01f - 0.5f;
+  for (std::size_t i = 0; i < B.size(); ++i) B[i] = static_cast<float>(i % 89) * 0.01f - 0.4f;
+  const std::ptrdiff_t ldb = bt ? k : n;
+  double ours = 0, eigen = 0;
+  for (auto _ : state) {
+    const auto t0 = std::chrono::steady_clock::now();
+    sgemm({m, n, k}, A.data(), k, false, B.data(), ldb, bt, C.data(), n, false);
+    benchmark::ClobberMemory();
+    const auto t1 = std::chrono::steady_clock::now();
+    sgemm_eigen({m, n, k}, A.data(), k, false, B.data(), ldb, bt, C.data(), n, false);
+    benchmark::ClobberMemory();
+    const auto t2 = std::chrono::steady_clock::now();
+    ours += std::chrono::duration<double>(t1 - t0).count();
+    eigen += std::chrono::duration<double>(t2 - t1).count();
+    state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
+  }
+  const double flops = 2.0 * m * n * k * static_cast<double>(state.iterations());
+  state.counters["GFLOP/s"] = flops / ours * 1e-9;
+  state.counters["eigen_GFLOP/s"] = flops / eigen * 1e-9;
+  state.counters["vs_eigen"] = eigen / ours;
+  state.SetLabel(sgemm_kernel_name());
+}
+
+void sgemm_shapes(benchmark::internal::Benchmark* b) {
+  b->ArgNames({"m", "n", "k", "bt"});
+  b->Args({768, 3072, 1024, 1})   // encoder fc1: X · Wᵀ
+      ->Args({768, 1024, 4096, 1})  // encoder fc2
+      ->Args({768, 768, 768, 1})    // decoder projections
+      ->Args({256, 512, 2304, 0})   // DPT 3x3 conv tile: W · col (256 channels, 512 pixels)
+      ->Args({140, 768, 64, 1})     // attention block: Q_h · K_hᵀ
+      ->Args({140, 64, 768, 0})     // attention block: P · V_h
+      ->Unit(benchmark::kMillisecond)
+      ->UseManualTime();
+}
+
 }  // namespace
 
+BENCHMARK(BM_Sgemm)->Apply(sgemm_shapes);
 BENCHMARK_CAPTURE(BM_Gemm, fp32, Precision::fp32)->Apply(gemm_shapes);
 #if AFG_BENCH_CUDA
 BENCHMARK_CAPTURE(BM_Gemm, fp16, Precision::fp16)->Apply(gemm_shapes);

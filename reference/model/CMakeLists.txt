@@ -10,6 +10,7 @@ add_library(afg_reference STATIC
   random_weights.cpp
   backend.cpp
   cpu_backend.cpp
+  cpu_gemm.cpp
   profiling_backend.cpp
   network.cpp
   dpt_head.cpp

@@ -1,4 +1,4 @@
-// The CPU backend: Eigen GEMMs (row-major maps over the callers' buffers, no copies) and OpenMP loops; its memory is host
+// The CPU backend: GEMMs through model/cpu_gemm.hpp (packed AVX-512 kernel, or Eigen) and OpenMP loops; its memory is host
 // memory (allocate = new float[n]()). The element ops are the network's former host loops, arithmetic unchanged.
 #include <omp.h>
 
@@ -12,6 +12,7 @@
 #include "afg/gate/attention_mean.hpp"
 #include "afg/update/cpu.hpp"
 #include "model/backend.hpp"
+#include "model/cpu_gemm.hpp"
 #include "model/fp16.hpp"
 #include "model/vec_math.hpp"
 
@@ -20,40 +21,35 @@ namespace afg::ref {
 namespace {
 
 using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using CMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
 using MMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
 using CVec = Eigen::Map<const Eigen::RowVectorXf>;
 
 constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins (OpenMP region ~3-5 us)
-constexpr int kQueryBlock = 128;                  // attention processes this many queries per block
+constexpr int kQueryBlock = 140;  // attention: queries per block (10 register tiles of the GEMM kernel: 128 left 2 rows of 14)
 constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per tile (im2col columns of one GEMM)
 
 constexpr std::size_t kParallelElementOps = std::size_t(1) << 16;  // element ops: one thread up to this many
 
 constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
 
-// C (= or +=) A * B, with the columns of C (and B) split over the OpenMP threads for large products. Eigen's own
-// OpenMP is disabled (EIGEN_DONT_PARALLELIZE): its heuristic also parallelises tiny products, which costs more than it
-// gives on 2 cores.
-template <class MA, class MB, class MC>
-void gemm(const MA& A, const MB& B, MC& C, bool accumulate) {
-  const Eigen::Index cols = C.cols();
-  const double macs = double(A.rows()) * double(A.cols()) * double(cols);
+// C (= or +=) op(A) · op(B) (model/cpu_gemm.hpp), with the columns of C split over the OpenMP threads for large
+// products (each thread packs its own panels; inside a parallel region, one thread).
+void gemm(GemmShape s, const float* A, std::ptrdiff_t lda, bool at, const float* B, std::ptrdiff_t ldb, bool bt, float* C,
+          std::ptrdiff_t ldc, bool accumulate) {
+  const double macs = double(s.m) * double(s.k) * double(s.n);
   const int threads = omp_in_parallel() ? 1 : omp_get_max_threads();
-  if (threads <= 1 || macs < kParallelMacs || cols < 32) {
-    if (accumulate) C.noalias() += A * B;
-    else C.noalias() = A * B;
+  if (threads <= 1 || macs < kParallelMacs || s.n < 64) {
+    sgemm(s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
     return;
   }
 #pragma omp parallel num_threads(threads)
   {
     const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    // column ranges aligned to 16 floats
-    const Eigen::Index step = ((cols + nt - 1) / nt + 15) / 16 * 16;
-    const Eigen::Index c0 = std::min<Eigen::Index>(cols, step * t), c1 = std::min<Eigen::Index>(cols, c0 + step);
+    const int step = ((s.n + nt - 1) / nt + 31) / 32 * 32;  // column ranges in whole register tiles
+    const int c0 = std::min(s.n, step * t), c1 = std::min(s.n, c0 + step);
     if (c1 > c0) {
-      if (accumulate) C.middleCols(c0, c1 - c0).noalias() += A * B.middleCols(c0, c1 - c0);
-      else C.middleCols(c0, c1 - c0).noalias() = A * B.middleCols(c0, c1 - c0);
+      const float* Bc = bt ? B + static_cast<std::ptrdiff_t>(c0) * ldb : B + c0;
+      sgemm({s.m, c1 - c0, s.k}, A, lda, at, Bc, ldb, bt, C + c0, ldc, accumulate);
     }
   }
 }
@@ -110,12 +106,9 @@ class CpuBackend final : public Backend {
 
   void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const override {
     if (n == 0) return;
-    CMap X(x, n, w.in, Eigen::OuterStride<>(ldx));
-    CMap W(w.w, w.out, w.in, Eigen::OuterStride<>(w.in));
-    MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
-    const auto Wt = W.transpose();
-    gemm(X, Wt, Y, accumulate);
+    gemm({n, w.out, w.in}, x, ldx, false, w.w, w.in, true, y, ldy, accumulate);  // Y = X · Wᵀ
     if (w.b == nullptr) return;
+    MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
     const CVec b(w.b, w.out);
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * w.out > kParallelElems)
     for (int i = 0; i < n; ++i) Y.row(i) += b;
@@ -209,20 +202,17 @@ class CpuBackend final : public Backend {
     for (int t = 0; t < tasks; ++t) {
       const int h = t / blocks, b = t % blocks;
       const int q0 = b * kQueryBlock, bn = std::min(kQueryBlock, nq - q0);
-      CMap Q(q + static_cast<std::size_t>(q0) * ldq + h * hd, bn, hd, Eigen::OuterStride<>(ldq));
-      CMap K(k + h * hd, nk, hd, Eigen::OuterStride<>(ldk));
-      CMap V(v + h * hd, nk, hd, Eigen::OuterStride<>(ldv));
-      MMap O(out + static_cast<std::size_t>(q0) * ldo + h * hd, bn, hd, Eigen::OuterStride<>(ldo));
+      const float* Q = q + static_cast<std::size_t>(q0) * ldq + h * hd;
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
-      MMap S(sbuf, bn, nk, Eigen::OuterStride<>(nk));
-      S.noalias() = Q * K.transpose();
+      sgemm({bn, nk, hd}, Q, ldq, false, k + h * hd, ldk, true, sbuf, nk, false);  // S = Q_h · K_hᵀ
       // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
         for (int j = 0; j < nk; ++j) r[j] *= scale;
         softmax_row(r, nk);
       }
-      O.noalias() = S * V;
+      sgemm({bn, hd, nk}, sbuf, nk, false, v + h * hd, ldv, false, out + static_cast<std::size_t>(q0) * ldo + h * hd, ldo,
+            false);  // O_h = P · V_h
     }
   }
 
@@ -236,18 +226,17 @@ class CpuBackend final : public Backend {
     const Eigen::Index P = static_cast<Eigen::Index>(ho) * wo, HW = static_cast<Eigen::Index>(h) * w;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is
     const Eigen::Index tiles = (P + kConvTile - 1) / kConvTile, tile = (P + tiles - 1) / tiles;
-    CMap Wt(c.w, c.out, kk, Eigen::OuterStride<>(kk));
     const bool par = static_cast<double>(c.out) * kk * P > kParallelMacs && tiles > 1;
 #pragma omp parallel for schedule(static) if (par)
     for (Eigen::Index t = 0; t < tiles; ++t) {
       const Eigen::Index p0 = t * tile, n = std::min(tile, P - p0);
       MMap Y(y + p0, c.out, n, Eigen::OuterStride<>(P));
       if (direct) {
-        Y.noalias() = Wt * CMap(x + p0, kk, n, Eigen::OuterStride<>(HW));
+        sgemm({c.out, int(n), kk}, c.w, kk, false, x + p0, HW, false, y + p0, P, false);  // Y = W · X
       } else {
         float* col = scratch_floats(1, static_cast<std::size_t>(kk) * n);
         im2col_tile(x, h, w, c.in, k, stride, pad, wo, p0, n, col);
-        Y.noalias() = Wt * CMap(col, kk, n, Eigen::OuterStride<>(n));
+        sgemm({c.out, int(n), kk}, c.w, kk, false, col, n, false, y + p0, P, false);  // Y = W · col
       }
       if (c.b != nullptr) Y.colwise() += Eigen::Map<const Eigen::VectorXf>(c.b, c.out);
     }
@@ -257,11 +246,8 @@ class CpuBackend final : public Backend {
     const int k = c.kh, kk = k * k;
     const Eigen::Index hw = static_cast<Eigen::Index>(h) * w;
     float* t = scratch_floats(1, static_cast<std::size_t>(c.out) * kk * hw);
-    CMap Wt(c.w, c.in, static_cast<Eigen::Index>(c.out) * kk, Eigen::OuterStride<>(static_cast<Eigen::Index>(c.out) * kk));
-    CMap X(x, c.in, hw, Eigen::OuterStride<>(hw));
-    MMap T(t, static_cast<Eigen::Index>(c.out) * kk, hw, Eigen::OuterStride<>(hw));
-    const auto WtT = Wt.transpose();
-    gemm(WtT, X, T, false);
+    const int rows = c.out * kk;  // T [out·k·k, hw] = Wᵀ · X, W [in, out·k·k], X [in, hw]
+    gemm({rows, static_cast<int>(hw), c.in}, c.w, rows, true, x, hw, false, t, hw, false);
     const int wo = w * k;
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c.out) * kk * hw > kParallelElems)
     for (int o = 0; o < c.out; ++o) {
