@@ -1,7 +1,10 @@
 // Benchmarks of the gate library (Google Benchmark). Every ratio is measured inside one benchmark run, against a
 // baseline on the same working set, because single-thread speed drifts by up to ~30% from minute to minute here.
 //
-//   BM_Update/<rule>/N/d/threads   S ← S + G ⊙ (Ŝ − S) through CpuExecutor with the G pattern of each rule kind;
+// Every array is 64-byte aligned (Floats), as Eigen and the model's CPU backend allocate them; BM_Update's offset
+// argument shifts S and Ŝ by that many floats (4: the 16-byte alignment of a large std::vector<float>), where every
+// 512-bit access of both the update and the stream spans two cache lines.
+//   BM_Update/<rule>/N/d/threads/offset   S ← S + G ⊙ (Ŝ − S) through CpuExecutor with the G pattern of each rule kind;
 //                                  counter vs_stream = t(stream) / t(update) for the in-place stream
 //                                  a += s·(b − a) over the same arrays (>= 0.95 is the target at N = d = 768)
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
@@ -29,8 +32,21 @@ namespace {
 using Clock = std::chrono::steady_clock;
 using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-std::vector<float> filled(std::size_t n, float lo, float hi, unsigned seed) {
-  std::vector<float> v(n);
+template <class T>
+struct Aligned64 {
+  using value_type = T;
+  Aligned64() = default;
+  template <class U>
+  Aligned64(const Aligned64<U>&) {}
+  T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
+  void deallocate(T* p, std::size_t) { ::operator delete(p, std::align_val_t(64)); }
+  bool operator==(const Aligned64&) const { return true; }
+  bool operator!=(const Aligned64&) const { return false; }
+};
+using Floats = std::vector<float, Aligned64<float>>;
+
+Floats filled(std::size_t n, float lo, float hi, unsigned seed) {
+  Floats v(n);
   unsigned x = seed * 2654435761u + 1;
   for (auto& e : v) {
     x = x * 1664525u + 1013904223u;
@@ -70,8 +86,8 @@ void triad(float* __restrict a, const float* __restrict b, const float* __restri
 
 enum class GatePattern { cut3r, ttt3r, afg, memix };
 
-std::vector<float> gate_pattern(GatePattern p, afg::Index N) {
-  std::vector<float> G(std::size_t(N), 1.0f);
+Floats gate_pattern(GatePattern p, afg::Index N) {
+  Floats G(std::size_t(N), 1.0f);
   if (p == GatePattern::ttt3r) G = filled(std::size_t(N), 0.2f, 0.55f, 3);
   if (p == GatePattern::afg) {
     G = filled(std::size_t(N), 0.2f, 0.55f, 3);
@@ -85,19 +101,22 @@ std::vector<float> gate_pattern(GatePattern p, afg::Index N) {
 void BM_Update(benchmark::State& state, GatePattern pattern) {
   const afg::Index N = state.range(0), d = state.range(1);
   const int threads = int(state.range(2));
-  std::vector<float> S = filled(std::size_t(N * d), -1, 1, 1), S_hat = filled(std::size_t(N * d), -1, 1, 2);
-  const std::vector<float> G = gate_pattern(pattern, N);
+  const std::size_t offset = std::size_t(state.range(3));
+  Floats S_buf = filled(std::size_t(N * d) + offset, -1, 1, 1), S_hat_buf = filled(std::size_t(N * d) + offset, -1, 1, 2);
+  float* const S = S_buf.data() + offset;
+  const float* const S_hat = S_hat_buf.data() + offset;
+  const Floats G = gate_pattern(pattern, N);
   afg::CpuExecutor exec;
   exec.threads = threads;
-  const auto Sv = afg::host_matrix(S.data(), N, d);
-  const auto Hv = afg::host_matrix<const float>(S_hat.data(), N, d);
+  const auto Sv = afg::host_matrix(S, N, d);
+  const auto Hv = afg::host_matrix<const float>(S_hat, N, d);
   double t_update = 0, t_stream = 0;
   std::int64_t n = 0;
   for (auto _ : state) {
     const auto t0 = Clock::now();
     benchmark::DoNotOptimize(exec(Sv, Hv, G.data()));
     const auto t1 = Clock::now();
-    stream(S.data(), S_hat.data(), 0.3f, N * d, threads);
+    stream(S, S_hat, 0.3f, N * d, threads);
     benchmark::ClobberMemory();
     const auto t2 = Clock::now();
     t_update += std::chrono::duration<double>(t1 - t0).count();
@@ -113,7 +132,7 @@ void BM_Update(benchmark::State& state, GatePattern pattern) {
 void BM_Stream(benchmark::State& state) {
   const afg::Index n = state.range(0) * state.range(1);
   const int threads = int(state.range(2));
-  std::vector<float> a = filled(std::size_t(n), -1, 1, 1), b = filled(std::size_t(n), -1, 1, 2);
+  Floats a = filled(std::size_t(n), -1, 1, 1), b = filled(std::size_t(n), -1, 1, 2);
   for (auto _ : state) {
     stream(a.data(), b.data(), 0.3f, n, threads);
     benchmark::ClobberMemory();
@@ -124,7 +143,7 @@ void BM_Stream(benchmark::State& state) {
 void BM_Triad(benchmark::State& state) {
   const afg::Index n = state.range(0) * state.range(1);
   const int threads = int(state.range(2));
-  std::vector<float> a(static_cast<std::size_t>(n)), b = filled(std::size_t(n), -1, 1, 1), c = filled(std::size_t(n), -1, 1, 2);
+  Floats a(static_cast<std::size_t>(n)), b = filled(std::size_t(n), -1, 1, 1), c = filled(std::size_t(n), -1, 1, 2);
   for (auto _ : state) {
     triad(a.data(), b.data(), c.data(), 0.3f, n, threads);
     benchmark::ClobberMemory();
@@ -135,8 +154,9 @@ void BM_Triad(benchmark::State& state) {
 void update_args(benchmark::internal::Benchmark* b) {
   for (const auto& [N, d] : std::vector<std::pair<int, int>>{{16, 48}, {64, 128}, {256, 256}, {768, 768},
                                                              {1024, 1024}, {4096, 1024}})
-    for (int threads : {1, 0}) b->Args({N, d, threads});
-  b->ArgNames({"N", "d", "threads"});
+    for (int threads : {1, 0}) b->Args({N, d, threads, 0});
+  b->Args({768, 768, 1, 4});  // the same arrays 16 bytes off a cache line
+  b->ArgNames({"N", "d", "threads", "offset"});
   b->UseManualTime();
 }
 
@@ -153,8 +173,8 @@ void BM_RuleUpdate(benchmark::State& state, const char* spec, bool check_finite)
   shape.heads = 1;
   shape.head_dim = 1;
   auto st = rule.make_state(shape);
-  std::vector<float> S = filled(std::size_t(N * d), -1, 1, 1), S_hat = filled(std::size_t(N * d), -1, 1, 2);
-  const std::vector<float> g = filled(std::size_t(E), -1, 1, 3), p = filled(std::size_t(D), -1, 1, 4),
+  Floats S = filled(std::size_t(N * d), -1, 1, 1), S_hat = filled(std::size_t(N * d), -1, 1, 2);
+  const Floats g = filled(std::size_t(E), -1, 1, 3), p = filled(std::size_t(D), -1, 1, 4),
                            x = filled(std::size_t(d), -1, 1, 5), logit = filled(std::size_t(N), -1, 1, 6);
   afg::FrameSignals<float> sig;
   sig.image_feature = afg::host_vector(g.data(), E);
@@ -176,7 +196,7 @@ void BM_RuleUpdate(benchmark::State& state, const char* spec, bool check_finite)
 void BM_Beta(benchmark::State& state, bool cached, bool layer_form, int threads) {
   const afg::Index L = 12, H = 16, N = 768, K = 577, dh = 48;
   const afg::Index layers_stored = cached ? 1 : L;
-  std::vector<std::vector<float>> q, k;  // per layer, fused heads [N x H*dh], [K x H*dh]
+  std::vector<Floats> q, k;  // per layer, fused heads [N x H*dh], [K x H*dh]
   for (afg::Index l = 0; l < layers_stored; ++l) {
     q.push_back(filled(std::size_t(N * H * dh), -1, 1, unsigned(10 + l)));
     k.push_back(filled(std::size_t(K * H * dh), -1, 1, unsigned(100 + l)));
@@ -250,7 +270,7 @@ void BM_Alpha(benchmark::State& state, const char* spec) {
   shape.image_feature_dim = 1024;
   shape.pose_feature_dim = 768;
   auto st = rule.make_state(shape);
-  const std::vector<float> g0 = filled(1024, -1, 1, 1), g1 = filled(1024, -1, 1, 2), p0 = filled(768, -1, 1, 3),
+  const Floats g0 = filled(1024, -1, 1, 1), g1 = filled(1024, -1, 1, 2), p0 = filled(768, -1, 1, 3),
                            p1 = filled(768, -1, 1, 4);
   std::vector<float> S{0}, S_hat{1};
   afg::FrameSignals<float> sig[2];
