@@ -1,5 +1,5 @@
 // The CPU backend: GEMMs through model/cpu_gemm.hpp (packed AVX-512 kernel, or Eigen) and OpenMP loops; its memory is host
-// memory (allocate = new float[n]()). The element ops are the network's former host loops, arithmetic unchanged.
+// memory (allocate: 64-byte aligned, zero-filled). The element ops are the network's former host loops, arithmetic unchanged.
 #include <omp.h>
 
 #include <Eigen/Dense>
@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <new>
 #include <vector>
 
 #include "afg/gate/attention_mean.hpp"
@@ -287,8 +288,16 @@ class CpuBackend final : public Backend {
     }
   }
   bool host_memory() const override { return true; }
-  float* allocate(std::size_t count) const override { return new float[count](); }
-  void release(float* p) const override { delete[] p; }
+  // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
+  // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
+  float* allocate(std::size_t count) const override {
+    auto* p = static_cast<float*>(::operator new[](std::max<std::size_t>(count, 1) * sizeof(float), std::align_val_t(64)));
+    std::fill(p, p + count, 0.0f);
+    return p;
+  }
+  void release(float* p) const override {
+    if (p != nullptr) ::operator delete[](p, std::align_val_t(64));
+  }
   void upload(float* dst, const float* host, std::size_t n) const override { copy(dst, host, n); }
   void download(float* host, const float* src, std::size_t n) const override { copy(host, src, n); }
   void copy(float* dst, const float* src, std::size_t n) const override {

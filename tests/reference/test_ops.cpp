@@ -1,6 +1,8 @@
 // Backend ops, DPT blocks and postprocess on small hand-checked values.
 #include <doctest/doctest.h>
 
+#include <cstdint>
+
 #include <algorithm>
 #include <cmath>
 #include <vector>
@@ -211,6 +213,12 @@ TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, Bac
   CHECK(be().host_memory());
   float* p = be().allocate(5);
   for (int i = 0; i < 5; ++i) CHECK(p[i] == 0.0f);
+  for (std::size_t n : {std::size_t(1), std::size_t(5), std::size_t(1) << 20}) {  // 64-byte aligned, small and large
+    float* a = be().allocate(n);
+    CHECK(reinterpret_cast<std::uintptr_t>(a) % 64 == 0);
+    CHECK(a[n - 1] == 0.0f);
+    be().release(a);
+  }
   const float host[5] = {1, 2, 3, 4, 5};
   be().upload(p, host, 5);
   float* q = be().allocate(5);
