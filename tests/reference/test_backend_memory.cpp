@@ -403,7 +403,7 @@ TEST_CASE("transfers per frame at CUT3R-512 size" * doctest::skip()) {
       const std::size_t before = fence().downloaded();
       s.step({img.data(), h, w, true});
       const std::size_t floats = fence().downloaded() - before;
-      MESSAGE("CUT3R-512 " << std::string(rule) << (full ? " full_result" : " lean") << ": " << floats << " floats ("
+      MESSAGE("CUT3R-512 " << std::string(rule) << std::string(full ? " full_result" : " lean") << ": " << floats << " floats ("
                            << floats * 4 / 1e6 << " MB) downloaded in frame 1");
       CHECK(floats > 0);
     }
