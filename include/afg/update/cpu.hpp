@@ -1,8 +1,11 @@
 // afg/update/cpu.hpp — the CPU executor of S ← S + G ⊙ (Ŝ − S) (G per row, broadcast over the d columns).
 //
 // One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
-// (W lane sums in T, folded as a tree per row, so the loop vectorises without reassociation flags). Rows with
-// g = 0 are skipped.
+// (W = 64 / sizeof(T) lane sums in T, folded as a tree per row, so no reassociation flag is needed). Rows with
+// g = 0 are skipped. With GCC or Clang the row loop is written on 64-byte vector types and prefetches both rows
+// kPrefetchBytes ahead (the state lives in L3, where the hardware prefetcher alone leaves the loop waiting;
+// the compilers' vectorisers treat a prefetch as a memory clobber, hence the vector types); elsewhere it is the
+// plain loop. Both compute the same lanes in the same order: the results are bitwise the same.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
 // small sizes run on the calling thread with no OpenMP call at all).
 #pragma once
@@ -15,6 +18,12 @@
 
 #if AFG_HAS_OPENMP
 #include <omp.h>
+#endif
+
+#if defined(__GNUC__) || defined(__clang__)
+#define AFG_CPU_VECTOR_TYPES 1  ///< GCC/Clang vector types: CpuExecutor::row_vector is the row loop
+#else
+#define AFG_CPU_VECTOR_TYPES 0
 #endif
 
 namespace afg {
@@ -71,25 +80,68 @@ struct CpuExecutor {
   /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).
   template <class T>
   static double update_row(T* s, const T* sh, Index d, T g) {
-    return g == T(1) ? row_kernel<true>(s, sh, d, g) : row_kernel<false>(s, sh, d, g);
+#if AFG_CPU_VECTOR_TYPES
+    return g == T(1) ? row_vector<true>(s, sh, d, g) : row_vector<false>(s, sh, d, g);
+#else
+    return g == T(1) ? row_plain<true>(s, sh, d, g) : row_plain<false>(s, sh, d, g);
+#endif
   }
 
- private:
+  /// The row loop in plain C++ (the compilers vectorise it; no prefetch).
   template <bool kFull, class T>
-  static double row_kernel(T* __restrict s, const T* __restrict sh, Index d, T g) {
+  static double row_plain(T* __restrict s, const T* __restrict sh, Index d, T g) {
     constexpr Index W = 64 / Index(sizeof(T));
     const Index full = d - d % W;
-    T acc[W] = {};
+    T lane[W] = {};
     for (Index c = 0; c < full; c += W)
       for (Index w = 0; w < W; ++w) {
         const T a = s[c + w], b = sh[c + w];
         const T e = b - a;
-        acc[w] += e * e;
+        lane[w] += e * e;
         s[c + w] = kFull ? b : blend(a, b, g);
       }
-    detail::fold_lanes<W / 2>(acc);  // positive terms: ~log2(W) ulp
-    double r = double(acc[0]);
-    for (Index c = full; c < d; ++c) {
+    return fold_and_tail<kFull>(lane, s, sh, full, d, g);
+  }
+
+#if AFG_CPU_VECTOR_TYPES
+  static constexpr Index kPrefetchBytes = 1536;  ///< 24 cache lines ahead (bench/gate BM_Update, its README)
+
+  /// The same lanes in the same order on 64-byte vector types, with the prefetches.
+  template <bool kFull, class T>
+  static double row_vector(T* __restrict s, const T* __restrict sh, Index d, T g) {
+    constexpr Index W = 64 / Index(sizeof(T));
+    typedef T Lanes __attribute__((vector_size(64)));
+    const Index full = d - d % W;
+    Lanes acc = {};
+    for (Index c = 0; c < full; c += W) {
+      __builtin_prefetch(reinterpret_cast<const char*>(s + c) + kPrefetchBytes, 1, 3);
+      __builtin_prefetch(reinterpret_cast<const char*>(sh + c) + kPrefetchBytes, 0, 3);
+      Lanes a, b;
+      __builtin_memcpy(&a, s + c, sizeof a);
+      __builtin_memcpy(&b, sh + c, sizeof b);
+      const Lanes e = b - a;
+      acc += e * e;
+      if constexpr (kFull) {
+        __builtin_memcpy(s + c, &b, sizeof b);
+      } else {
+        const Lanes out = a + g * e;  // blend(a, b, g), lane by lane
+        __builtin_memcpy(s + c, &out, sizeof out);
+      }
+    }
+    T lane[W];
+    __builtin_memcpy(lane, &acc, sizeof lane);
+    return fold_and_tail<kFull>(lane, s, sh, full, d, g);
+  }
+#endif
+
+ private:
+  /// The lane sums folded as a tree (positive terms: ~log2(W) ulp), then the columns past the last full W.
+  template <bool kFull, class T>
+  static double fold_and_tail(T* lane, T* s, const T* sh, Index from, Index d, T g) {
+    constexpr Index W = 64 / Index(sizeof(T));
+    detail::fold_lanes<W / 2>(lane);
+    double r = double(lane[0]);
+    for (Index c = from; c < d; ++c) {
       const T a = s[c], b = sh[c];
       r += double(b - a) * double(b - a);
       s[c] = kFull ? b : blend(a, b, g);

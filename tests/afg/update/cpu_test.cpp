@@ -56,6 +56,25 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
   }
 }
 
+#if AFG_CPU_VECTOR_TYPES
+TEST_CASE_TEMPLATE("the vector-type row loop (with prefetches) is bitwise the plain row loop", T, float, double) {
+  for (const afg::Index d : {1, 7, 8, 15, 16, 17, 53, 768, 1029}) {
+    const auto S0 = afg_test::noise_as<T>(std::size_t(d), 4), S_hat = afg_test::noise_as<T>(std::size_t(d), 5);
+    for (const T g : {T(0.37), T(1)}) {
+      std::vector<T> plain = S0, vec = S0;
+      const double r_plain = g == T(1) ? afg::CpuExecutor::row_plain<true>(plain.data(), S_hat.data(), d, g)
+                                       : afg::CpuExecutor::row_plain<false>(plain.data(), S_hat.data(), d, g);
+      const double r_vec = g == T(1) ? afg::CpuExecutor::row_vector<true>(vec.data(), S_hat.data(), d, g)
+                                     : afg::CpuExecutor::row_vector<false>(vec.data(), S_hat.data(), d, g);
+      INFO("d = " << d << ", g = " << g);
+      CHECK(vec == plain);
+      CHECK(r_vec == r_plain);
+      CHECK(r_vec > 0);
+    }
+  }
+}
+#endif
+
 TEST_CASE_TEMPLATE("the executor's finite check finds one NaN or Inf anywhere in either matrix, serial and threaded", T,
                    float, double) {
   const afg::Index N = 37, d = 53, stride = 61;
