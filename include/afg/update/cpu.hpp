@@ -2,10 +2,12 @@
 //
 // One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
 // (W = 64 / sizeof(T) lane sums in T, folded as a tree per row, so no reassociation flag is needed). Rows with
-// g = 0 are skipped. With GCC or Clang the row loop is written on 64-byte vector types and prefetches both rows
-// kPrefetchBytes ahead (the state lives in L3, where the hardware prefetcher alone leaves the loop waiting;
-// the compilers' vectorisers treat a prefetch as a memory clobber, hence the vector types); elsewhere it is the
-// plain loop. Both compute the same lanes in the same order: the results are bitwise the same.
+// g = 0 are skipped. With GCC or Clang the row loop is written on 64-byte vector types and, while S and Ŝ fit
+// in prefetch_max_bytes (the cache-resident case: a 768 x 768 state lives in L3, where the hardware prefetcher
+// alone leaves the loop waiting), prefetches both rows kPrefetchBytes ahead; the compilers' vectorisers treat a
+// prefetch as a memory clobber, hence the vector types. Larger states stream from DRAM, where the hardware
+// prefetcher does better alone. Elsewhere the row loop is the plain one. Every variant computes the same lanes
+// in the same order: the results are bitwise the same.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
 // small sizes run on the calling thread with no OpenMP call at all).
 #pragma once
@@ -32,15 +34,17 @@ struct CpuExecutor {
   static constexpr Index kDefaultParallelThreshold = Index(1) << 17;
   Index parallel_threshold = kDefaultParallelThreshold;  ///< elements from which OpenMP threads are used
   int threads = 0;                                        ///< 0: OpenMP's default; 1: never parallel
+  Index prefetch_max_bytes = Index(16) << 20;             ///< S and Ŝ together up to this: the row loop prefetches
 
   /// Applies the update in place; returns the applied-update norms. Views must already be checked.
   template <class T>
   UpdateNorms operator()(MatrixView<T> S, MatrixView<const T> S_hat, const T* G) const {
     const Index N = S.rows(), d = S.cols();
+    const bool prefetch = 2 * N * d * Index(sizeof(T)) <= prefetch_max_bytes;
     double sq = 0, pt = 0;
     auto row = [&](Index j, double& squared, double& per_token) {
       if (G[j] == T(0)) return;
-      const double r = update_row(S.row(j), S_hat.row(j), d, G[j]);
+      const double r = update_row(S.row(j), S_hat.row(j), d, G[j], prefetch);
       squared += double(G[j]) * double(G[j]) * r;
       per_token += double(G[j]) * std::sqrt(r);
     };
@@ -79,10 +83,12 @@ struct CpuExecutor {
 
   /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).
   template <class T>
-  static double update_row(T* s, const T* sh, Index d, T g) {
+  static double update_row(T* s, const T* sh, Index d, T g, bool prefetch) {
 #if AFG_CPU_VECTOR_TYPES
-    return g == T(1) ? row_vector<true>(s, sh, d, g) : row_vector<false>(s, sh, d, g);
+    if (prefetch) return g == T(1) ? row_vector<true, true>(s, sh, d, g) : row_vector<false, true>(s, sh, d, g);
+    return g == T(1) ? row_vector<true, false>(s, sh, d, g) : row_vector<false, false>(s, sh, d, g);
 #else
+    (void)prefetch;
     return g == T(1) ? row_plain<true>(s, sh, d, g) : row_plain<false>(s, sh, d, g);
 #endif
   }
@@ -106,16 +112,18 @@ struct CpuExecutor {
 #if AFG_CPU_VECTOR_TYPES
   static constexpr Index kPrefetchBytes = 1536;  ///< 24 cache lines ahead (bench/gate BM_Update, its README)
 
-  /// The same lanes in the same order on 64-byte vector types, with the prefetches.
-  template <bool kFull, class T>
+  /// The same lanes in the same order on 64-byte vector types, with or without the prefetches.
+  template <bool kFull, bool kPrefetch, class T>
   static double row_vector(T* __restrict s, const T* __restrict sh, Index d, T g) {
     constexpr Index W = 64 / Index(sizeof(T));
     typedef T Lanes __attribute__((vector_size(64)));
     const Index full = d - d % W;
     Lanes acc = {};
     for (Index c = 0; c < full; c += W) {
-      __builtin_prefetch(reinterpret_cast<const char*>(s + c) + kPrefetchBytes, 1, 3);
-      __builtin_prefetch(reinterpret_cast<const char*>(sh + c) + kPrefetchBytes, 0, 3);
+      if constexpr (kPrefetch) {
+        __builtin_prefetch(reinterpret_cast<const char*>(s + c) + kPrefetchBytes, 1, 3);
+        __builtin_prefetch(reinterpret_cast<const char*>(sh + c) + kPrefetchBytes, 0, 3);
+      }
       Lanes a, b;
       __builtin_memcpy(&a, s + c, sizeof a);
       __builtin_memcpy(&b, sh + c, sizeof b);

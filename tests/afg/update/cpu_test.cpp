@@ -38,6 +38,7 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
     std::vector<T> S = S0;
     afg::CpuExecutor exec;
     exec.parallel_threshold = threshold;
+    if (threshold == 0) exec.prefetch_max_bytes = 0;  // threaded without the prefetches, serial with them
     const auto norms = exec(afg::host_matrix(S.data(), N, d, stride), cmat(S_hat, N, d), G.data());
     bool close = true, exact_where_required = true;
     for (afg::Index j = 0; j < N; ++j)
@@ -50,25 +51,30 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
     CHECK(close);
     CHECK(exact_where_required);
     if (first.empty()) first = S;
-    CHECK(S == first);  // serial and threaded run the same row code: bitwise equal
+    CHECK(S == first);  // serial and threaded, with and without prefetches: bitwise equal
     CHECK(norms.squared == doctest::Approx(sq).epsilon(1e-6));
     CHECK(norms.per_token_sum == doctest::Approx(pt).epsilon(1e-6));
   }
 }
 
 #if AFG_CPU_VECTOR_TYPES
-TEST_CASE_TEMPLATE("the vector-type row loop (with prefetches) is bitwise the plain row loop", T, float, double) {
+TEST_CASE_TEMPLATE("the vector-type row loop, with and without prefetches, is bitwise the plain row loop", T, float, double) {
   for (const afg::Index d : {1, 7, 8, 15, 16, 17, 53, 768, 1029}) {
     const auto S0 = afg_test::noise_as<T>(std::size_t(d), 4), S_hat = afg_test::noise_as<T>(std::size_t(d), 5);
     for (const T g : {T(0.37), T(1)}) {
       std::vector<T> plain = S0, vec = S0;
       const double r_plain = g == T(1) ? afg::CpuExecutor::row_plain<true>(plain.data(), S_hat.data(), d, g)
                                        : afg::CpuExecutor::row_plain<false>(plain.data(), S_hat.data(), d, g);
-      const double r_vec = g == T(1) ? afg::CpuExecutor::row_vector<true>(vec.data(), S_hat.data(), d, g)
-                                     : afg::CpuExecutor::row_vector<false>(vec.data(), S_hat.data(), d, g);
+      std::vector<T> fetched = S0;
+      const double r_vec = g == T(1) ? afg::CpuExecutor::row_vector<true, false>(vec.data(), S_hat.data(), d, g)
+                                     : afg::CpuExecutor::row_vector<false, false>(vec.data(), S_hat.data(), d, g);
+      const double r_fetched = g == T(1) ? afg::CpuExecutor::row_vector<true, true>(fetched.data(), S_hat.data(), d, g)
+                                         : afg::CpuExecutor::row_vector<false, true>(fetched.data(), S_hat.data(), d, g);
       INFO("d = " << d << ", g = " << g);
       CHECK(vec == plain);
+      CHECK(fetched == plain);
       CHECK(r_vec == r_plain);
+      CHECK(r_fetched == r_plain);
       CHECK(r_vec > 0);
     }
   }
@@ -82,6 +88,7 @@ TEST_CASE_TEMPLATE("the executor's finite check finds one NaN or Inf anywhere in
   for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
     afg::CpuExecutor exec;
     exec.parallel_threshold = threshold;
+    if (threshold == 0) exec.prefetch_max_bytes = 0;  // threaded without the prefetches, serial with them
     exec.threads = 2;
     auto check = [&](const std::vector<T>& a, const std::vector<T>& b) {
       return exec.all_finite(afg::host_matrix<const T>(a.data(), N, d, stride), cmat(b, N, d));
