@@ -110,7 +110,7 @@ struct CpuExecutor {
   }
 
 #if AFG_CPU_VECTOR_TYPES
-  static constexpr Index kPrefetchBytes = 1536;  ///< 24 cache lines ahead (bench/gate BM_Update, its README)
+  static constexpr Index kPrefetchBytes = 1536;  ///< 24 cache lines ahead (README.md, Performance: BM_Update)
 
   /// The same lanes in the same order on 64-byte vector types, with or without the prefetches.
   template <bool kFull, bool kPrefetch, class T>
