@@ -13,6 +13,7 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
 
 #include "afg/gate/math.hpp"
 #include "afg/tensor/view.hpp"
@@ -81,9 +82,9 @@ struct CpuExecutor {
     return !bad;
   }
 
-  /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update).
+  /// One row: s ← gated_update(s, ŝ, g); returns ‖ŝ − s‖² (s before the update); prefetch: see prefetch_max_bytes.
   template <class T>
-  static double update_row(T* s, const T* sh, Index d, T g, bool prefetch) {
+  static double update_row(T* s, const T* sh, Index d, T g, bool prefetch = false) {
 #if AFG_CPU_VECTOR_TYPES
     if (prefetch) return g == T(1) ? row_vector<true, true>(s, sh, d, g) : row_vector<false, true>(s, sh, d, g);
     return g == T(1) ? row_vector<true, false>(s, sh, d, g) : row_vector<false, false>(s, sh, d, g);
@@ -120,9 +121,9 @@ struct CpuExecutor {
     const Index full = d - d % W;
     Lanes acc = {};
     for (Index c = 0; c < full; c += W) {
-      if constexpr (kPrefetch) {
-        __builtin_prefetch(reinterpret_cast<const char*>(s + c) + kPrefetchBytes, 1, 3);
-        __builtin_prefetch(reinterpret_cast<const char*>(sh + c) + kPrefetchBytes, 0, 3);
+      if constexpr (kPrefetch) {  // addresses past the arrays' ends are fine for a prefetch, not for pointer arithmetic
+        __builtin_prefetch(reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(s + c) + kPrefetchBytes), 1, 3);
+        __builtin_prefetch(reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(sh + c) + kPrefetchBytes), 0, 3);
       }
       Lanes a, b;
       __builtin_memcpy(&a, s + c, sizeof a);
