@@ -62,10 +62,9 @@ TEST_CASE_TEMPLATE("the vector-type row loop, with and without prefetches, is bi
   for (const afg::Index d : {1, 7, 8, 15, 16, 17, 53, 768, 1029}) {
     const auto S0 = afg_test::noise_as<T>(std::size_t(d), 4), S_hat = afg_test::noise_as<T>(std::size_t(d), 5);
     for (const T g : {T(0.37), T(1)}) {
-      std::vector<T> plain = S0, vec = S0;
+      std::vector<T> plain = S0, vec = S0, fetched = S0;
       const double r_plain = g == T(1) ? afg::CpuExecutor::row_plain<true>(plain.data(), S_hat.data(), d, g)
                                        : afg::CpuExecutor::row_plain<false>(plain.data(), S_hat.data(), d, g);
-      std::vector<T> fetched = S0;
       const double r_vec = g == T(1) ? afg::CpuExecutor::row_vector<true, false>(vec.data(), S_hat.data(), d, g)
                                      : afg::CpuExecutor::row_vector<false, false>(vec.data(), S_hat.data(), d, g);
       const double r_fetched = g == T(1) ? afg::CpuExecutor::row_vector<true, true>(fetched.data(), S_hat.data(), d, g)
@@ -88,7 +87,6 @@ TEST_CASE_TEMPLATE("the executor's finite check finds one NaN or Inf anywhere in
   for (const afg::Index threshold : {afg::Index(1) << 40, afg::Index(0)}) {
     afg::CpuExecutor exec;
     exec.parallel_threshold = threshold;
-    if (threshold == 0) exec.prefetch_max_bytes = 0;  // threaded without the prefetches, serial with them
     exec.threads = 2;
     auto check = [&](const std::vector<T>& a, const std::vector<T>& b) {
       return exec.all_finite(afg::host_matrix<const T>(a.data(), N, d, stride), cmat(b, N, d));
