@@ -8,6 +8,8 @@
 //                                  counter vs_stream = t(stream) / t(update) for the in-place stream
 //                                  a += s·(b − a) over the same arrays (>= 0.95 is the target at N = d = 768)
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
+//   BM_StreamPrefetched            the stream written as the update's row loop (vector types, prefetches), one thread,
+//                                  alternated with the plain stream: counter vs_stream = t(plain) / t(prefetching)
 //   BM_RuleUpdate/<spec>           a whole rule.update() at 768 x 768 (checks included / check_finite off)
 //   BM_Beta/<streamed|cached>_<head|layer>_<n>T  β for L=12, H=16, N=768, K=577, dh=48: the mean-key form (timed;
 //                                  per head through observe_attention, or per layer through observe_attention_layer
@@ -19,6 +21,7 @@
 #include <benchmark/benchmark.h>
 
 #include <chrono>
+#include <cstdint>
 #include <cstring>
 #include <string>
 #include <vector>
@@ -68,6 +71,28 @@ void stream(float* __restrict a, const float* __restrict b, float s, afg::Index 
   (void)threads;
   for (afg::Index i = 0; i < n; ++i) a[i] += s * (b[i] - a[i]);
 }
+
+#if AFG_CPU_VECTOR_TYPES
+/// The same stream one thread, written as the update's row loop is (64-byte vector types, both arrays prefetched
+/// CpuExecutor::kPrefetchBytes ahead): how much of the update's lead over the plain stream is the prefetch.
+void stream_prefetched(float* __restrict a, const float* __restrict b, float s, afg::Index n) {
+  typedef float Lanes __attribute__((vector_size(64)));
+  const auto ahead = [](const float* p) {
+    return reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(p) + afg::CpuExecutor::kPrefetchBytes);
+  };
+  afg::Index i = 0;
+  for (; i + 16 <= n; i += 16) {
+    __builtin_prefetch(ahead(a + i), 1, 3);
+    __builtin_prefetch(ahead(b + i), 0, 3);
+    Lanes x, y;
+    __builtin_memcpy(&x, a + i, sizeof x);
+    __builtin_memcpy(&y, b + i, sizeof y);
+    x += s * (y - x);
+    __builtin_memcpy(a + i, &x, sizeof x);
+  }
+  for (; i < n; ++i) a[i] += s * (b[i] - a[i]);
+}
+#endif
 
 /// Triad a = b + s·c (its byte count leaves out the write-allocate of a).
 void triad(float* __restrict a, const float* __restrict b, const float* __restrict c, float s, afg::Index n,
@@ -139,6 +164,29 @@ void BM_Stream(benchmark::State& state) {
   }
   state.SetBytesProcessed(std::int64_t(state.iterations()) * n * 3 * std::int64_t(sizeof(float)));
 }
+
+#if AFG_CPU_VECTOR_TYPES
+/// The prefetching stream and the plain one alternated on the same arrays; counter vs_stream = t(plain) / t(prefetching).
+void BM_StreamPrefetched(benchmark::State& state) {
+  const afg::Index n = state.range(0) * state.range(1);
+  Floats a = filled(std::size_t(n), -1, 1, 1), b = filled(std::size_t(n), -1, 1, 2);
+  double t_fetched = 0, t_plain = 0;
+  for (auto _ : state) {
+    const auto t0 = Clock::now();
+    stream_prefetched(a.data(), b.data(), 0.3f, n);
+    benchmark::ClobberMemory();
+    const auto t1 = Clock::now();
+    stream(a.data(), b.data(), 0.3f, n, 1);
+    benchmark::ClobberMemory();
+    const auto t2 = Clock::now();
+    t_fetched += std::chrono::duration<double>(t1 - t0).count();
+    t_plain += std::chrono::duration<double>(t2 - t1).count();
+    state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
+  }
+  state.SetBytesProcessed(std::int64_t(state.iterations()) * n * 3 * std::int64_t(sizeof(float)));
+  state.counters["vs_stream"] = t_plain / t_fetched;
+}
+#endif
 
 void BM_Triad(benchmark::State& state) {
   const afg::Index n = state.range(0) * state.range(1);
@@ -293,6 +341,9 @@ BENCHMARK_CAPTURE(BM_Update, afg, GatePattern::afg)->Apply(update_args);
 BENCHMARK_CAPTURE(BM_Update, memix, GatePattern::memix)->Apply(update_args);
 BENCHMARK(BM_Stream)->Args({768, 768, 1})->Args({768, 768, 0})->ArgNames({"N", "d", "threads"});
 BENCHMARK(BM_Triad)->Args({768, 768, 1})->Args({768, 768, 0})->ArgNames({"N", "d", "threads"});
+#if AFG_CPU_VECTOR_TYPES
+BENCHMARK(BM_StreamPrefetched)->Args({768, 768})->ArgNames({"N", "d"})->UseManualTime();
+#endif
 BENCHMARK_CAPTURE(BM_RuleUpdate, ttt3r, "ttt3r", true);
 BENCHMARK_CAPTURE(BM_RuleUpdate, ttt3r_nocheck, "ttt3r", false);
 BENCHMARK_CAPTURE(BM_RuleUpdate, afg_pose, "afg-pose", true);
