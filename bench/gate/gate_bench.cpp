@@ -21,7 +21,6 @@
 #include <benchmark/benchmark.h>
 
 #include <chrono>
-#include <cstdint>
 #include <cstring>
 #include <string>
 #include <vector>
@@ -77,13 +76,10 @@ void stream(float* __restrict a, const float* __restrict b, float s, afg::Index 
 /// CpuExecutor::kPrefetchBytes ahead): how much of the update's lead over the plain stream is the prefetch.
 void stream_prefetched(float* __restrict a, const float* __restrict b, float s, afg::Index n) {
   typedef float Lanes __attribute__((vector_size(64)));
-  const auto ahead = [](const float* p) {
-    return reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(p) + afg::CpuExecutor::kPrefetchBytes);
-  };
   afg::Index i = 0;
   for (; i + 16 <= n; i += 16) {
-    __builtin_prefetch(ahead(a + i), 1, 3);
-    __builtin_prefetch(ahead(b + i), 0, 3);
+    __builtin_prefetch(afg::CpuExecutor::prefetch_address(a + i), 1, 3);
+    __builtin_prefetch(afg::CpuExecutor::prefetch_address(b + i), 0, 3);
     Lanes x, y;
     __builtin_memcpy(&x, a + i, sizeof x);
     __builtin_memcpy(&y, b + i, sizeof y);

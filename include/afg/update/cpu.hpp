@@ -113,6 +113,12 @@ struct CpuExecutor {
 #if AFG_CPU_VECTOR_TYPES
   static constexpr Index kPrefetchBytes = 1536;  ///< 24 cache lines ahead (README.md, Performance: BM_Update)
 
+  /// The address the row loop prefetches for p, kPrefetchBytes ahead, formed as an integer (an address past an
+  /// array's end is fine for a prefetch, not for pointer arithmetic).
+  static const void* prefetch_address(const void* p) {
+    return reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(p) + std::uintptr_t(kPrefetchBytes));
+  }
+
   /// The same lanes in the same order on 64-byte vector types, with or without the prefetches.
   template <bool kFull, bool kPrefetch, class T>
   static double row_vector(T* __restrict s, const T* __restrict sh, Index d, T g) {
@@ -121,9 +127,9 @@ struct CpuExecutor {
     const Index full = d - d % W;
     Lanes acc = {};
     for (Index c = 0; c < full; c += W) {
-      if constexpr (kPrefetch) {  // addresses past the arrays' ends are fine for a prefetch, not for pointer arithmetic
-        __builtin_prefetch(reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(s + c) + kPrefetchBytes), 1, 3);
-        __builtin_prefetch(reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(sh + c) + kPrefetchBytes), 0, 3);
+      if constexpr (kPrefetch) {
+        __builtin_prefetch(prefetch_address(s + c), 1, 3);
+        __builtin_prefetch(prefetch_address(sh + c), 0, 3);
       }
       Lanes a, b;
       __builtin_memcpy(&a, s + c, sizeof a);
