@@ -310,7 +310,9 @@ void check_set(const std::string& set) {
   CHECK(rc.seen.size() > 20);
   CHECK(rf.seen.size() == rc.seen.size());
   int equal = 0;
-  for (const auto& [name, v] : rc.seen) {
+  for (const auto& tap : rc.seen) {
+    const auto& name = tap.first;  // not a structured binding (Clang 14 cannot capture one in INFO's lambda)
+    const auto& v = tap.second;
     INFO(set << " tap " << name);
     const auto it = rf.seen.find(name);
     REQUIRE(it != rf.seen.end());

@@ -34,7 +34,7 @@ double sigmoid(double x) { return 1.0 / (1.0 + std::exp(-x)); }
 }  // namespace
 
 TEST_CASE_TEMPLATE("raw novelty: α = σ(‖Δf‖ − τ), hand-computed", T, float, double) {
-  NoveltyRig<T> rig(afg::NoveltyGate<T>(afg::FeatureSource::image));
+  NoveltyRig<T> rig{afg::NoveltyGate<T>(afg::FeatureSource::image)};
   CHECK(rig.step({0, 0}).alpha == 1.0);  // first frame
   const auto r = rig.step({3, 4});       // ‖Δ‖ = 5
   CHECK(r.alpha == doctest::Approx(sigmoid(4.0)).epsilon(1e-6));
@@ -94,7 +94,7 @@ TEST_CASE_TEMPLATE("l2 and relative normalisations, hand-computed", T, float, do
 
 TEST_CASE_TEMPLATE("bypass on the first frame and after reset; f_{t-1} is kept across bypass frames", T, float,
                    double) {
-  NoveltyRig<T> rig(afg::NoveltyGate<T>(afg::FeatureSource::image));
+  NoveltyRig<T> rig{afg::NoveltyGate<T>(afg::FeatureSource::image)};
   CHECK(rig.step({1, 1}).bypass);
   CHECK(rig.step({1, 1}).alpha == doctest::Approx(sigmoid(-1)).epsilon(1e-6));
   rig.rule.reset(rig.st);

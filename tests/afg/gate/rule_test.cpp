@@ -38,7 +38,7 @@ TEST_CASE_TEMPLATE("ttt3r replaces the state at frame 0, then G = β", T, float,
 
 TEST_CASE_TEMPLATE("afg: G = α·β as one product per token", T, float, double) {
   const auto shape = afg_test::small_shape();
-  const afg::AfgRule<T> rule(afg::NoveltyGate<T>(afg::FeatureSource::pose));
+  const afg::AfgRule<T> rule{afg::NoveltyGate<T>(afg::FeatureSource::pose)};
   CHECK(rule.spec() == "afg-pose");
   auto st = rule.make_state(shape);
   std::vector<T> S(std::size_t(shape.tokens * shape.channels), T(0));

@@ -41,7 +41,9 @@ TEST_CASE("canonical round trips: make_rule(spec).spec() is canonical and stable
       {"afg-pose+memix", "afg-pose+memix"},
       {"ttsa3r+memix:patches=4", "ttsa3r+memix:patches=4"},
   };
-  for (const auto& [in, canon] : cases) {
+  for (const auto& c : cases) {
+    const auto& in = c.first;  // not a structured binding: Clang 14 cannot capture those in CAPTURE's lambda
+    const auto& canon = c.second;
     CAPTURE(in);
     if (!canon) {
       CHECK_THROWS_AS(afg::make_rule<float>(in), afg::SpecError);
@@ -116,7 +118,9 @@ TEST_CASE("bad specs: SpecError quotes the spec and points at the offending char
       {"ttt3r ", 5},
       {"afg-img:tau=1.0+", 16},
   };
-  for (const auto& [spec, pos] : cases) {
+  for (const auto& c : cases) {
+    const auto& spec = c.first;  // not a structured binding (Clang 14, CAPTURE)
+    const auto& pos = c.second;
     CAPTURE(spec);
     try {
       afg::make_rule<float>(spec);

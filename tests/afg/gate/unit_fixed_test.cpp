@@ -40,7 +40,7 @@ TEST_CASE_TEMPLATE("fixed:1 with unit β equals cut3r", T, float, double) {
 
 TEST_CASE_TEMPLATE("fixed:c: α = T(c) from frame 1 on, G = α·β, a full write at frame 0", T, float, double) {
   const auto shape = afg_test::small_shape();
-  const afg::FixedRule<T> rule(afg::FixedAlpha<T>(0.3));
+  const afg::FixedRule<T> rule{afg::FixedAlpha<T>(0.3)};
   CHECK(rule.spec() == "fixed:0.3");
   auto st = rule.make_state(shape);
   std::vector<T> S(std::size_t(shape.tokens * shape.channels), T(0));
