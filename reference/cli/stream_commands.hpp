@@ -1,4 +1,4 @@
-// `afg run` and `afg probe` (issue 4): the streaming runner and the paper's redundancy-injection probe.
+// `afg run` and `afg probe`: the streaming runner and the paper's redundancy-injection probe.
 //   afg run   --model DIR | --random PRESET  --input PATH --rule SPEC [--size 512|224|N] [--reset-interval R]
 //             [--stride N] [--max-frames N] --out DIR
 //   afg probe --model DIR | --random PRESET  --input PATH [--rule SPEC]... [--copies M] --out DIR

@@ -22,9 +22,9 @@
 // are therefore the image, the outputs, probes, the β sums (N doubles per frame: q and k stay on the device, except
 // for a rule that forms the logits itself, TTSA3R, whose observer downloads them per layer) and the session's S / Ŝ
 // around the rule (the rule is host code): each a download or upload, i.e. a synchronisation point.
-// Limitations, plainly: positions (int64) stay host arrays and are copied to the device per rope2d call (a small
-// pageable copy, which the driver may make synchronous with the host); the rope frequencies are recomputed and
-// copied per call; the per-frame syncs above remain; no second stream, no graph capture; fp16 / bf16 / TF32 for the
+// Limitations, plainly: positions (int64) stay host arrays; rope2d keeps the frequencies 1 / base^(j/q) and each
+// position array on the device keyed by content (a table is uploaded once, a changed or evicted one again); the
+// per-frame syncs above remain; no second stream, no graph capture; fp16 / bf16 / TF32 for the
 // GEMMs only (CudaPrecision). Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
 // re-uploaded when its size or 8 probed values differ (memory reused for other weights, e.g. a second model loaded
 // after the first was freed), which catches reuse in practice but is no proof: call clear_weight_cache() when a
