@@ -541,3 +541,29 @@ class CUT3R(nn.Module):
         if beta is not None:
             out["beta"] = beta
         return out, state_after, mem_next
+
+
+OUT_NAMES = ("pts3d_in_self_view", "conf_self", "rgb", "camera_pose", "pts3d_in_other_view", "conf")
+FRAME_NAMES = ("feat", "pos", "g", "pose_in", "pose_out", "state_new", "beta", "gate", "state_after", "mem_after",
+               "pose_raw")
+
+
+@torch.no_grad()
+def trace(model, frames, rule="cut3r"):
+    """The golden trace layout of a run over frames ([3, H, W] arrays in [-1, 1]): {"init.*", "frameTTT.<core name>"}
+    as numpy arrays, batch dimension dropped (tests/data/README.md)."""
+    was = model.training
+    model.eval()
+    S, mem = model.initial_state(1)
+    out = {"init.state": S[0].numpy().copy(), "init.state_pos": model.state_pos.numpy().copy(),
+           "init.mem": mem[0].numpy().copy()}
+    for t, img in enumerate(frames):
+        o, S, mem = model.step(torch.as_tensor(np.asarray(img, dtype=np.float32))[None], S, mem, t == 0, rule)
+        for k in FRAME_NAMES:
+            v = o[k] if k == "pos" else o[k][0]
+            out[f"frame{t:03d}.{k}"] = v.numpy().copy()
+        for k in OUT_NAMES:
+            if k in o:
+                out[f"frame{t:03d}.out.{k}"] = o[k][0].numpy().copy()
+    model.train(was)
+    return out

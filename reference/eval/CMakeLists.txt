@@ -27,3 +27,9 @@ endif()
 target_compile_features(afg_eval PUBLIC cxx_std_17)
 # stb is third-party C: compile its single implementation unit without the project's warnings.
 set_source_files_properties(stb_impl.cpp PROPERTIES COMPILE_OPTIONS "-w")
+
+# tools/render_scenes.cpp: synthetic sequences (frames, depth, camera-to-world poses) as safetensors files for train/.
+if(TARGET afg_reference)
+  add_executable(afg_render_scenes ${PROJECT_SOURCE_DIR}/tools/render_scenes.cpp)
+  target_link_libraries(afg_render_scenes PRIVATE afg::eval afg::reference afg_project_flags)
+endif()

@@ -1,0 +1,15 @@
+# Tests of the PyTorch port and its training script (train/): Debian's python3-torch, python3-numpy, python3-pytest.
+# run_pytest.py exits 77 (skipped, with the reason) where torch is not importable.
+set(AFG_TORCH_PYTHON /usr/bin/python3 CACHE FILEPATH "Python that imports torch, numpy and pytest (train/ tests)")
+if(NOT EXISTS ${AFG_TORCH_PYTHON})
+  message(STATUS "afg: ${AFG_TORCH_PYTHON} not found; the PyTorch port's tests are not registered")
+  return()
+endif()
+
+foreach(part torch_parity checkpoint_roundtrip)
+  add_test(NAME train.${part}
+           COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
+           WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+  set_tests_properties(train.${part} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600
+                       ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1")
+endforeach()
