@@ -6,10 +6,17 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity checkpoint_roundtrip)
+foreach(part torch_parity checkpoint_roundtrip render_scenes train_resume)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
   set_tests_properties(train.${part} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600
                        ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1")
 endforeach()
+# The renderer's files and the training script need the renderer binary.
+if(TARGET afg_render_scenes)
+  set_property(TEST train.render_scenes train.train_resume APPEND PROPERTY
+               ENVIRONMENT "AFG_RENDER_SCENES=$<TARGET_FILE:afg_render_scenes>")
+else()
+  set_tests_properties(train.render_scenes train.train_resume PROPERTIES DISABLED TRUE)
+endif()

@@ -1,0 +1,393 @@
+#!/usr/bin/python3
+"""Trains a small CUT3R (train/cut3r_torch.py) on the project's synthetic sequences (tools/render_scenes.cpp).
+
+Objective, after CUT3R's training criterion `ConfLoss(Regr3DPoseBatchList(L21, norm_mode='?avg_dis'), alpha=0.2) +
+RGBLoss(MSE)` (CUT3R/CUT3R src/dust3r/losses.py; paper: CUT3R, "Continuous 3D Perception Model with Persistent State"):
+  ground truth  X_i = depth_i · K⁻¹ [u + ½, v + ½, 1] (pixel centres, own camera), valid where depth > 0;
+                self view  P_i = X_i;  cross view  Q_i = T_0⁻¹ T_i X_i  (T_i = camera-to-world: points in camera 0's frame);
+                pose  (t_i, q_i) = absT_quaR(T_0⁻¹ T_i)  (q = [w, x, y, z], w >= 0 as the model outputs it)
+  scale         'avg_dis' over the group: s = Σ ‖p‖ / #valid over the self and cross points of all views of a sequence,
+                separately for the ground truth (s_gt) and the prediction (s_pr, on the ground truth's valid pixels);
+                points and pose translations are divided by their own s ('?': the synthetic data is treated as
+                non-metric, as CUT3R does for datasets without metric scale). s is clipped below at 1e-3.
+  regression    ℓ = ‖P̂/s_pr − P/s_gt‖₂ per valid pixel (L21), likewise for the cross view with Q
+  confidence    per view and per branch: mean over valid pixels of ℓ·c − α·log c (c = conf_self resp. conf, α = 0.2);
+                L_pts = 2 · mean over the 2T view-branches
+  pose          L_pose = mean_i ‖t̂_i/s_pr − t_i/s_gt‖ + mean_i ‖q̂_i − q_i‖
+  rgb           L_rgb = mean (rgb − img)² (img normalised to [−1, 1])
+  total         L = L_pts + L_pose + L_rgb
+Sequences: windows of --frames consecutive frames (random start, stride 1 or 2) run recurrently from the initial
+state with CUT3R's update rule (S_t = Ŝ_t, every frame a full write) and back-propagated through the whole window, so
+the state and the pose memory are trained. Optimiser AdamW (β = (0.9, 0.95), weight decay 0.05 as CUT3R), linear
+warm-up then cosine decay, gradient norm clipped at 1 (ours).
+
+Seeded: the batch of step k depends only on (--seed, k), so a resumed run draws the same batches. Resumable: OUT/last.pth
+(model, optimiser, step, history) is written every --save-every steps and read back on start. Progress: one line
+every --log-every steps (loss terms, steps/s). Curves: OUT/loss.svg. At the end: OUT/model.pth in the released
+checkpoint layout and OUT/model/ (config.json + weights.safetensors) through tools/convert_checkpoint.py.
+"""
+
+import argparse
+import glob
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import cut3r_torch  # noqa: E402
+import safetensors_np  # noqa: E402
+
+# Model sizes ("model" sections of config.json); patch 16, linear head.
+PRESETS = {
+    "tiny": dict(enc=(32, 2, 2), dec=(32, 2, 2), state=16, mem=8),    # smoke tests
+    "small": dict(enc=(96, 4, 4), dec=(64, 4, 4), state=64, mem=16),  # the shipped size (sized for 2 h on 2 cores)
+}
+
+
+def model_config(preset, patch=16):
+    p = PRESETS[preset]
+    (E, Le, He), (D, Ld, Hd) = p["enc"], p["dec"]
+    return {
+        "enc_embed_dim": E, "enc_depth": Le, "enc_num_heads": He, "dec_embed_dim": D, "dec_depth": Ld,
+        "dec_num_heads": Hd, "state_dec_num_heads": Hd, "state_size": p["state"], "state_pe": "2d",
+        "local_mem_size": p["mem"], "ray_enc_depth": 2, "patch_size": patch, "rope": {"base": 100.0},
+        "encoder_qk_fp16_around_rope": True, "mlp_ratio": 4, "layernorm_eps": 1e-6,
+        "pose_retriever": {"dim": 2 * D, "num_heads": Hd, "write_blocks": 2, "read_blocks": 2, "mlp_ratio": 4},
+        "head_type": "linear", "conf_mode": ["exp", 1, "inf"], "rgb_head": True,
+        "final_transform": {"blocks": 2, "num_heads": Hd, "mlp_ratio": 4}, "pose_head_mlp": {"hidden": 4 * D},
+        "linear_head": {"mlp_hidden": 4 * D},
+    }
+
+
+def init_weights(model, seed):
+    """CroCo's init: Linear and patch-embedding Conv xavier-uniform (on the weight viewed [out, -1]) with zero bias,
+    LayerNorm (1, 0); tokens and memory N(0, 0.02). Every parameter is set here, from `seed` alone."""
+    torch.manual_seed(seed)
+    for m in model.modules():
+        if isinstance(m, (torch.nn.Linear, torch.nn.Conv2d, torch.nn.ConvTranspose2d)):
+            torch.nn.init.xavier_uniform_(m.weight.data.view(m.weight.shape[0], -1))
+            if m.bias is not None:
+                torch.nn.init.zeros_(m.bias)
+        elif isinstance(m, torch.nn.LayerNorm):
+            torch.nn.init.ones_(m.weight)
+            torch.nn.init.zeros_(m.bias)
+    for p in (model.pose_token, model.masked_img_token, model.masked_ray_map_token, model.pose_retriever.masked_token,
+              model.pose_retriever.mem, model.register_tokens.weight):
+        torch.nn.init.normal_(p, std=0.02)
+
+
+# ---- data ----------------------------------------------------------------------------------------------------------
+
+class Sequences:
+    """The seed_*.safetensors files of a folder (frames U8 [T,H,W,3], depth F32 [T,H,W], camera_to_world F32 [T,4,4],
+    intrinsics F32 [4]), held in memory."""
+
+    def __init__(self, folder):
+        files = sorted(glob.glob(os.path.join(folder, "seed_*.safetensors")))
+        if not files:
+            raise SystemExit(f"train.py: no seed_*.safetensors in {folder} (write them with afg_render_scenes)")
+        self.seqs = [safetensors_np.read(f) for f in files]
+        shapes = {s["frames"].shape[1:] for s in self.seqs}
+        if len(shapes) != 1:
+            raise SystemExit(f"train.py: {folder}: sequences of different image sizes {sorted(shapes)}")
+        self.T = min(s["frames"].shape[0] for s in self.seqs)
+        self.H, self.W = self.seqs[0]["frames"].shape[1:3]
+
+    def window(self, i, start, frames, stride):
+        s = self.seqs[i]
+        idx = start + stride * np.arange(frames)
+        return s["frames"][idx], s["depth"][idx], s["camera_to_world"][idx], s["intrinsics"]
+
+    def batch(self, rng, batch, frames):
+        out = []
+        for _ in range(batch):
+            stride = int(rng.integers(1, 3)) if self.T >= 2 * frames else 1
+            span = stride * (frames - 1) + 1
+            if span > self.T:
+                raise SystemExit(f"train.py: --frames {frames} needs sequences of >= {span} frames, have {self.T}")
+            out.append(self.window(int(rng.integers(len(self.seqs))), int(rng.integers(self.T - span + 1)), frames, stride))
+        return collate(out)
+
+
+def collate(windows):
+    """-> img [B,T,3,H,W] in [-1,1], pts_self / pts_cross [B,T,H,W,3], valid [B,T,H,W], pose_gt [B,T,7]."""
+    imgs, selfs, crosses, valids, poses = [], [], [], [], []
+    for frames, depth, c2w, k in windows:
+        T, H, W = depth.shape
+        fx, fy, cx, cy = (float(v) for v in k)
+        u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+        rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1)  # [H, W, 3]
+        X = depth[..., None] * rays[None]  # own camera frame
+        rel = np.linalg.inv(c2w[0].astype(np.float64))[None] @ c2w.astype(np.float64)  # T_0⁻¹ T_i
+        Q = np.einsum("tij,thwj->thwi", rel[:, :3, :3], X) + rel[:, None, None, :3, 3]
+        imgs.append((frames.astype(np.float32) / 255.0 - 0.5) / 0.5)
+        selfs.append(X)
+        crosses.append(Q)
+        valids.append(depth > 0)
+        poses.append(np.stack([pose_encoding(r) for r in rel]))
+    img = torch.from_numpy(np.stack(imgs)).permute(0, 1, 4, 2, 3).contiguous()
+    f = lambda a: torch.from_numpy(np.stack(a).astype(np.float32))  # noqa: E731
+    return img, f(selfs), f(crosses), torch.from_numpy(np.stack(valids)), f(poses)
+
+
+def pose_encoding(T):
+    """4x4 camera-to-camera-0 -> [tx, ty, tz, qw, qx, qy, qz] with qw >= 0."""
+    R = T[:3, :3]
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
+    q = np.array([w, x, y, z])
+    return np.concatenate([T[:3, 3], q / np.linalg.norm(q)])
+
+
+# ---- loss ----------------------------------------------------------------------------------------------------------
+
+def avg_dis(pts_list, valid):
+    """Σ ‖p‖ / #valid over a group of [B,T,H,W,3] point maps sharing the mask valid [B,T,H,W] -> [B]."""
+    m = valid.float()
+    total = sum((p.norm(dim=-1) * m).sum(dim=(1, 2, 3)) for p in pts_list)
+    return (total / (len(pts_list) * m.sum(dim=(1, 2, 3)) + 1e-8)).clamp(min=1e-3)
+
+
+def run_sequence(model, img):
+    """The recurrent forward over img [B,T,3,H,W] (cut3r rule); stacked outputs [B, T, ...]."""
+    S, mem = model.initial_state(img.shape[0])
+    outs = []
+    for t in range(img.shape[1]):
+        o, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
+        outs.append(o)
+    keys = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
+    return {k: torch.stack([o[k] for o in outs], 1) for k in keys}
+
+
+def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2):
+    s_gt = avg_dis([gt_self, gt_cross], valid)
+    s_pr = avg_dis([pred["pts3d_in_self_view"], pred["pts3d_in_other_view"]], valid)
+    g = lambda s: s[:, None, None, None, None]  # noqa: E731
+    m = valid.float()
+    n = m.sum(dim=(2, 3)).clamp(min=1)  # [B, T]
+
+    def conf_term(pr, gt, conf):
+        l = (pr / g(s_pr) - gt / g(s_gt)).norm(dim=-1)
+        per_view = ((l * conf - alpha * torch.log(conf)) * m).sum(dim=(2, 3)) / n
+        return per_view.mean(), (l * m).sum() / m.sum().clamp(min=1)
+
+    c_self, l_self = conf_term(pred["pts3d_in_self_view"], gt_self, pred["conf_self"])
+    c_cross, l_cross = conf_term(pred["pts3d_in_other_view"], gt_cross, pred["conf"])
+    pts = (c_self + c_cross) / 2 * 2.0
+    pose = pred["camera_pose"]
+    pose_l = ((pose[..., :3] / s_pr[:, None, None] - pose_gt[..., :3] / s_gt[:, None, None]).norm(dim=-1).mean()
+              + (pose[..., 3:] - pose_gt[..., 3:]).norm(dim=-1).mean())
+    rgb = ((pred["rgb"] - img.permute(0, 1, 3, 4, 2)) ** 2).mean()
+    total = pts + pose_l + rgb
+    return total, {"loss": total.item(), "conf": pts.item(), "self": l_self.item(), "cross": l_cross.item(),
+                   "pose": pose_l.item(), "rgb": rgb.item()}
+
+
+@torch.no_grad()
+def validate(model, data, frames):
+    """Mean losses over fixed windows (frame 0 of each validation sequence) and the depth abs-rel of the self view
+    after per-frame median scaling."""
+    model.eval()
+    rows, absrel = [], []
+    for i in range(len(data.seqs)):
+        img, gs, gc, valid, pg = collate([data.window(i, 0, frames, 1)])
+        pred = run_sequence(model, img)
+        rows.append(criterion(pred, img, gs, gc, valid, pg)[1])
+        z, zg = pred["pts3d_in_self_view"][..., 2], gs[..., 2]
+        for t in range(frames):
+            v = valid[0, t] & (z[0, t] > 0)
+            if v.sum() > 0:
+                a, b = z[0, t][v], zg[0, t][v]
+                a = a * (b.median() / a.median())
+                absrel.append(((a - b).abs() / b).mean().item())
+    model.train()
+    out = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    out["abs_rel"] = float(np.mean(absrel)) if absrel else float("nan")
+    return out
+
+
+# ---- curves --------------------------------------------------------------------------------------------------------
+
+def write_svg(path, series, title):
+    """Line plot of {name: [(step, value)]}, log-scaled y, hand-written SVG."""
+    W, H, L, R, T, B = 720, 420, 70, 150, 40, 50
+    pts = [(s, v) for vals in series.values() for s, v in vals if v > 0 and math.isfinite(v)]
+    if not pts:
+        return
+    x0, x1 = min(s for s, _ in pts), max(max(s for s, _ in pts), min(s for s, _ in pts) + 1)
+    y0, y1 = math.log10(min(v for _, v in pts)), math.log10(max(v for _, v in pts))
+    if y1 - y0 < 1e-6:
+        y0, y1 = y0 - 0.5, y1 + 0.5
+    X = lambda s: L + (s - x0) / (x1 - x0) * (W - L - R)  # noqa: E731
+    Y = lambda v: T + (y1 - math.log10(v)) / (y1 - y0) * (H - T - B)  # noqa: E731
+    colors = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f"]
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">',
+           f'<rect width="{W}" height="{H}" fill="white"/>',
+           f'<text x="{W / 2}" y="20" text-anchor="middle" font-size="14">{title}</text>',
+           f'<rect x="{L}" y="{T}" width="{W - L - R}" height="{H - T - B}" fill="none" stroke="black"/>']
+    for e in range(math.floor(y0), math.ceil(y1) + 1):
+        for m in (1, 2, 5):
+            v = m * 10.0 ** e
+            if y0 <= math.log10(v) <= y1:
+                out.append(f'<line x1="{L}" x2="{W - R}" y1="{Y(v):.1f}" y2="{Y(v):.1f}" stroke="#ddd"/>')
+                out.append(f'<text x="{L - 5}" y="{Y(v) + 4:.1f}" text-anchor="end">{v:g}</text>')
+    for i in range(6):
+        s = x0 + (x1 - x0) * i / 5
+        out.append(f'<text x="{X(s):.1f}" y="{H - B + 18}" text-anchor="middle">{s:.0f}</text>')
+    out.append(f'<text x="{(L + W - R) / 2}" y="{H - 12}" text-anchor="middle">step</text>')
+    for i, (name, vals) in enumerate(series.items()):
+        c = colors[i % len(colors)]
+        good = [(s, v) for s, v in vals if v > 0 and math.isfinite(v)]
+        if len(good) > 1:
+            d = " ".join(f"{X(s):.1f},{Y(v):.1f}" for s, v in good)
+            out.append(f'<polyline points="{d}" fill="none" stroke="{c}" stroke-width="1.5"/>')
+        elif good:
+            out.append(f'<circle cx="{X(good[0][0]):.1f}" cy="{Y(good[0][1]):.1f}" r="3" fill="{c}"/>')
+        out.append(f'<line x1="{W - R + 10}" x2="{W - R + 30}" y1="{T + 10 + 18 * i}" y2="{T + 10 + 18 * i}" '
+                   f'stroke="{c}" stroke-width="2"/>')
+        out.append(f'<text x="{W - R + 35}" y="{T + 14 + 18 * i}">{name}</text>')
+    out.append("</svg>")
+    with open(path + ".tmp", "w") as f:
+        f.write("\n".join(out) + "\n")
+    os.replace(path + ".tmp", path)
+
+
+def smooth(vals, k=20):
+    """Running mean over windows of k logged points."""
+    out = []
+    for i in range(len(vals)):
+        w = vals[max(0, i - k + 1):i + 1]
+        out.append((vals[i][0], sum(v for _, v in w) / len(w)))
+    return out
+
+
+# ---- main ----------------------------------------------------------------------------------------------------------
+
+def lr_at(step, args):
+    if step < args.warmup:
+        return args.lr * (step + 1) / args.warmup
+    p = (step - args.warmup) / max(1, args.steps - args.warmup)
+    return args.min_lr + (args.lr - args.min_lr) * 0.5 * (1 + math.cos(math.pi * min(1.0, p)))
+
+
+def save_state(path, model, opt, step, history, args):
+    tmp = path + ".tmp"
+    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "history": history,
+                "config": model.c.raw, "args": vars(args)}, tmp)
+    os.replace(tmp, path)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", required=True, help="folder of training seed_*.safetensors")
+    ap.add_argument("--val", help="folder of validation seed_*.safetensors")
+    ap.add_argument("--out", required=True, help="output folder (resumed from OUT/last.pth when present)")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=8, help="frames per training window")
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--min-lr", type=float, default=1e-5)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--log-every", type=int, default=10)
+    ap.add_argument("--save-every", type=int, default=200)
+    ap.add_argument("--val-every", type=int, default=500)
+    ap.add_argument("--no-export", action="store_true", help="skip OUT/model.pth and OUT/model/ at the end")
+    ap.add_argument("--stop-after", type=int, help="stop (checkpointed) after this step, as an interrupted run would; "
+                    "the schedule still follows --steps")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    os.makedirs(args.out, exist_ok=True)
+    data = Sequences(args.data)
+    val = Sequences(args.val) if args.val else None
+
+    last = os.path.join(args.out, "last.pth")
+    if os.path.exists(last):
+        ck = torch.load(last, map_location="cpu")
+        model = cut3r_torch.CUT3R(ck["config"])
+        model.load_state_dict(ck["model"])
+        step, history = ck["step"], ck["history"]
+        print(f"resumed {last} at step {step}", flush=True)
+    else:
+        cfg = model_config(args.preset)
+        model = cut3r_torch.CUT3R(cfg)
+        init_weights(model, args.seed)
+        step, history = 0, {"train": [], "val": []}
+        ck = None
+    model.train()
+    params = [p for n, p in model.named_parameters() if not n.startswith(("patch_embed_ray_map", "enc_blocks_ray_map",
+                                                                             "enc_norm_ray_map", "masked_"))]
+    decay = [p for p in params if p.ndim >= 2]
+    no_decay = [p for p in params if p.ndim < 2]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
+                            lr=args.lr, betas=(0.9, 0.95))
+    if ck is not None:
+        opt.load_state_dict(ck["optimizer"])
+    n_params = sum(p.numel() for p in params)
+    print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
+          f"at {data.W}x{data.H}; batch {args.batch} x {args.frames} frames; {args.threads} threads", flush=True)
+
+    t_log, s_log = time.time(), step
+    acc = []
+    stop = min(args.steps, args.stop_after) if args.stop_after else args.steps
+    while step < stop:
+        rng = np.random.default_rng([args.seed, step])
+        img, gs, gc, valid, pg = data.batch(rng, args.batch, args.frames)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, args)
+        pred = run_sequence(model, img)
+        loss, parts = criterion(pred, img, gs, gc, valid, pg)
+        if not math.isfinite(parts["loss"]):
+            raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        step += 1
+        acc.append(parts)
+        if step % args.log_every == 0 or step == args.steps:
+            mean = {k: float(np.mean([a[k] for a in acc])) for k in acc[0]}
+            history["train"].append([step, mean])
+            rate = (step - s_log) / (time.time() - t_log)
+            print(f"step {step:6d}/{args.steps}  loss {mean['loss']:.4f}  conf {mean['conf']:.4f}  self {mean['self']:.4f}  "
+                  f"cross {mean['cross']:.4f}  pose {mean['pose']:.4f}  rgb {mean['rgb']:.4f}  lr {lr_at(step - 1, args):.2e}  "
+                  f"{rate:.3f} steps/s", flush=True)
+            t_log, s_log, acc = time.time(), step, []
+        if val is not None and (step % args.val_every == 0 or step == args.steps):
+            v = validate(model, val, args.frames)
+            history["val"].append([step, v])
+            print(f"val  {step:6d}  loss {v['loss']:.4f}  self {v['self']:.4f}  cross {v['cross']:.4f}  "
+                  f"pose {v['pose']:.4f}  abs_rel {v['abs_rel']:.4f}", flush=True)
+        if step % args.save_every == 0 or step == stop:
+            save_state(last, model, opt, step, history, args)
+            tr = history["train"]
+            series = {k: smooth([(s, m[k]) for s, m in tr]) for k in ("loss", "self", "cross", "pose", "rgb")}
+            for k in ("loss", "abs_rel"):
+                series[f"val {k}"] = [(s, m[k]) for s, m in history["val"]]
+            write_svg(os.path.join(args.out, "loss.svg"), series, f"CUT3R {args.preset}: training loss (running mean)")
+    if step < args.steps:
+        print(f"stopped at step {step} of {args.steps}; run the same command again to resume", flush=True)
+        return
+    with open(os.path.join(args.out, "history.json"), "w") as f:
+        json.dump(history, f)
+    if not args.no_export:
+        ckpt = os.path.join(args.out, "model.pth")
+        model.save_checkpoint(ckpt, (data.H, data.W), {"epoch": step})
+        subprocess.run([sys.executable, os.path.join(os.path.dirname(HERE), "tools", "convert_checkpoint.py"), ckpt,
+                        "--out", os.path.join(args.out, "model"), "--force", "--quiet"], check=True)
+        print(f"wrote {ckpt} and {os.path.join(args.out, 'model')}/", flush=True)
+
+
+if __name__ == "__main__":
+    main()
