@@ -23,7 +23,7 @@ warm-up then cosine decay, gradient norm clipped at 1 (ours).
 
 Seeded: the batch of step k depends only on (--seed, k), so a resumed run draws the same batches. Resumable: OUT/last.pth
 (model, optimiser, step, history) is written every --save-every steps and read back on start. Progress: one line
-every --log-every steps (loss terms, steps/s). Curves: OUT/loss.svg. At the end: OUT/model.pth in the released
+every --log-every steps (loss terms, steps/s, CPU seconds per step). Curves: OUT/loss.svg. At the end: OUT/model.pth in the released
 checkpoint layout and OUT/model/ (config.json + weights.safetensors) through tools/convert_checkpoint.py.
 """
 
@@ -338,7 +338,7 @@ def main(argv=None):
     print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
           f"at {data.W}x{data.H}; batch {args.batch} x {args.frames} frames; {args.threads} threads", flush=True)
 
-    t_log, s_log = time.time(), step
+    t_log, c_log, s_log = time.time(), time.process_time(), step
     acc = []
     stop = min(args.steps, args.stop_after) if args.stop_after else args.steps
     while step < stop:
@@ -360,10 +360,11 @@ def main(argv=None):
             mean = {k: float(np.mean([a[k] for a in acc])) for k in acc[0]}
             history["train"].append([step, mean])
             rate = (step - s_log) / (time.time() - t_log)
+            cpu = (time.process_time() - c_log) / (step - s_log)
             print(f"step {step:6d}/{args.steps}  loss {mean['loss']:.4f}  conf {mean['conf']:.4f}  self {mean['self']:.4f}  "
                   f"cross {mean['cross']:.4f}  pose {mean['pose']:.4f}  rgb {mean['rgb']:.4f}  lr {lr_at(step - 1, args):.2e}  "
-                  f"{rate:.3f} steps/s", flush=True)
-            t_log, s_log, acc = time.time(), step, []
+                  f"{rate:.3f} steps/s  {cpu:.2f} cpu-s/step", flush=True)
+            t_log, c_log, s_log, acc = time.time(), time.process_time(), step, []
         if val is not None and (step % args.val_every == 0 or step == args.steps):
             v = validate(model, val, args.frames)
             history["val"].append([step, v])

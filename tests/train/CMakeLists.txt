@@ -6,7 +6,7 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity checkpoint_roundtrip render_scenes train_resume)
+foreach(part torch_parity checkpoint_roundtrip render_scenes train_resume afg_agreement)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
@@ -19,4 +19,10 @@ if(TARGET afg_render_scenes)
                ENVIRONMENT "AFG_RENDER_SCENES=$<TARGET_FILE:afg_render_scenes>")
 else()
   set_tests_properties(train.render_scenes train.train_resume PROPERTIES DISABLED TRUE)
+endif()
+# Agreement of the two ports on a model of the training script's layout needs the afg tool.
+if(TARGET afg_cli)
+  set_property(TEST train.afg_agreement APPEND PROPERTY ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
+else()
+  set_tests_properties(train.afg_agreement PROPERTIES DISABLED TRUE)
 endif()
