@@ -10,6 +10,8 @@ RGBLoss(MSE)` (CUT3R/CUT3R src/dust3r/losses.py; paper: CUT3R, "Continuous 3D Pe
                 separately for the ground truth (s_gt) and the prediction (s_pr, on the ground truth's valid pixels);
                 points and pose translations are divided by their own s ('?': the synthetic data is treated as
                 non-metric, as CUT3R does for datasets without metric scale). s is clipped below at 1e-3.
+                (DUSt3R's avg_dis; CUT3R's normalize_pointcloud_group also receives the detached log-confidences, and
+                whether it weights by them was not checked here: this normalisation is unweighted.)
   regression    ℓ = ‖P̂/s_pr − P/s_gt‖₂ per valid pixel (L21), likewise for the cross view with Q
   confidence    per view and per branch: mean over valid pixels of ℓ·c − α·log c (c = conf_self resp. conf, α = 0.2);
                 L_pts = 2 · mean over the 2T view-branches
@@ -292,7 +294,7 @@ def main(argv=None):
     ap.add_argument("--val", help="folder of validation seed_*.safetensors")
     ap.add_argument("--out", required=True, help="output folder (resumed from OUT/last.pth when present)")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=2)
     ap.add_argument("--frames", type=int, default=8, help="frames per training window")
     ap.add_argument("--lr", type=float, default=3e-4)

@@ -71,4 +71,4 @@ def test_afg_trace_matches_the_port(folder, rule):
         compared += 1
     print(f"\nafg trace vs PyTorch ({rule}): {compared} tensors; worst: " +
           " ".join(f"{k}={v:.1e}" for k, v in sorted(worst.items())))
-    assert compared >= 3 + T * 16
+    assert compared == 2 + T * 16  # init.state, init.mem; 16 float tensors per frame (positions compared exactly)
