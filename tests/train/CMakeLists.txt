@@ -6,7 +6,7 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity checkpoint_roundtrip render_scenes train_resume afg_agreement)
+foreach(part torch_parity checkpoint_roundtrip train_losses render_scenes train_resume afg_agreement)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
