@@ -13,7 +13,8 @@ RGBLoss(MSE)` (CUT3R/CUT3R src/dust3r/losses.py; paper: CUT3R, "Continuous 3D Pe
                 (DUSt3R's avg_dis; CUT3R's normalize_pointcloud_group also receives the detached log-confidences, and
                 whether it weights by them was not checked here: this normalisation is unweighted.)
   regression    ℓ = ‖P̂/s_pr − P/s_gt‖₂ per valid pixel (L21), likewise for the cross view with Q
-  confidence    per view and per branch: mean over valid pixels of ℓ·c − α·log c (c = conf_self resp. conf, α = 0.2);
+  confidence    per view and per branch: mean over the batch's valid pixels of ℓ·c − α·log c (c = conf_self resp. conf,
+                α = 0.2);
                 L_pts = 2 · mean over the 2T view-branches
   pose          L_pose = mean_i ‖t̂_i/s_pr − t_i/s_gt‖ + mean_i ‖q̂_i − q_i‖
   rgb           L_rgb = mean (rgb − img)² (img normalised to [−1, 1])
@@ -175,11 +176,11 @@ def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2):
     s_pr = avg_dis([pred["pts3d_in_self_view"], pred["pts3d_in_other_view"]], valid)
     g = lambda s: s[:, None, None, None, None]  # noqa: E731
     m = valid.float()
-    n = m.sum(dim=(2, 3)).clamp(min=1)  # [B, T]
+    n = m.sum(dim=(0, 2, 3)).clamp(min=1)  # [T]: valid pixels of view t over the batch
 
     def conf_term(pr, gt, conf):
         l = (pr / g(s_pr) - gt / g(s_gt)).norm(dim=-1)
-        per_view = ((l * conf - alpha * torch.log(conf)) * m).sum(dim=(2, 3)) / n
+        per_view = ((l * conf - alpha * torch.log(conf)) * m).sum(dim=(0, 2, 3)) / n
         return per_view.mean(), (l * m).sum() / m.sum().clamp(min=1)
 
     c_self, l_self = conf_term(pred["pts3d_in_self_view"], gt_self, pred["conf_self"])
