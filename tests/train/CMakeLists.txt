@@ -10,7 +10,7 @@ foreach(part torch_parity checkpoint_roundtrip train_losses render_scenes train_
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
-  set_tests_properties(train.${part} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600
+  set_tests_properties(train.${part} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS train
                        ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1")
 endforeach()
 # The renderer's files and the training script need the renderer binary.
