@@ -1,0 +1,71 @@
+# The Python extension `afg` (pybind11): the gate rules on numpy arrays and torch tensors without copies, and the
+# reference CUT3R port (model, session) on numpy images. docs/python.md describes the API and the install.
+#   cmake --install <build> --component python --prefix ~/.local      (or the prefix of a virtual environment)
+# The interpreter: Python3_EXECUTABLE when given, else the first python3 (PATH, then /usr/bin) that imports numpy,
+# which the module's outputs and the tests need (a PATH shim such as pyenv's may not see the system's packages).
+if(NOT Python3_EXECUTABLE)
+  find_program(_afg_path_python3 NAMES python3 NO_CACHE)
+  foreach(_py ${_afg_path_python3} /usr/bin/python3)
+    if(EXISTS ${_py})
+      execute_process(COMMAND ${_py} -c "import numpy" RESULT_VARIABLE _afg_np OUTPUT_QUIET ERROR_QUIET)
+      if(_afg_np EQUAL 0)
+        set(Python3_EXECUTABLE ${_py} CACHE FILEPATH "The Python of the afg extension")
+        break()
+      endif()
+    endif()
+  endforeach()
+endif()
+find_package(Python3 3.8 COMPONENTS Interpreter Development.Module QUIET)
+find_package(pybind11 2.6 CONFIG QUIET)
+set(_afg_python_default OFF)
+if(Python3_FOUND AND pybind11_FOUND AND TARGET afg_reference AND TARGET afg_eval)
+  set(_afg_python_default ON)
+endif()
+option(AFG_BUILD_PYTHON "Build the Python extension afg (needs Python 3 development files, pybind11, the reference)"
+       ${_afg_python_default})
+if(NOT AFG_BUILD_PYTHON)
+  return()
+endif()
+if(NOT (Python3_FOUND AND pybind11_FOUND))
+  message(FATAL_ERROR "AFG_BUILD_PYTHON: Python 3 development files and pybind11 are required (scripts/install-deps)")
+endif()
+if(NOT (TARGET afg_reference AND TARGET afg_eval))
+  message(FATAL_ERROR "AFG_BUILD_PYTHON needs the reference port (AFG_BUILD_REFERENCE=ON)")
+endif()
+
+# The extension is a shared object: the static reference libraries it links are compiled position-independent.
+set_target_properties(afg_reference afg_eval PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+pybind11_add_module(afg_python MODULE NO_EXTRAS src/module.cpp src/array.cpp src/gates.cpp src/model.cpp)
+set_target_properties(afg_python PROPERTIES OUTPUT_NAME afg)
+target_link_libraries(afg_python PRIVATE afg::afg afg::reference afg::eval afg_project_flags)
+target_compile_features(afg_python PRIVATE cxx_std_20)
+
+set(AFG_PYTHON_INSTALL_DIR "lib/python${Python3_VERSION_MAJOR}.${Python3_VERSION_MINOR}/site-packages"
+    CACHE STRING "Where `cmake --install --component python` puts the extension, relative to the prefix")
+install(TARGETS afg_python LIBRARY DESTINATION ${AFG_PYTHON_INSTALL_DIR} COMPONENT python EXCLUDE_FROM_ALL)
+
+# ---- tests (pytest, run by ctest): tests/python ------------------------------------------------------------------
+if(AFG_BUILD_TESTS)
+  set(_afg_pytest_env
+    PYTHONPATH=$<TARGET_FILE_DIR:afg_python>
+    AFG_TEST_DATA_DIR=${PROJECT_SOURCE_DIR}/tests/data
+    PYTHONDONTWRITEBYTECODE=1)
+  # The same frames through the C++ library in a plain program (the bitwise expectation of test_gates.py).
+  add_executable(afg_py_update_reference ${PROJECT_SOURCE_DIR}/tests/python/update_reference.cpp)
+  target_link_libraries(afg_py_update_reference PRIVATE afg::afg afg_project_flags)
+  if(TARGET OpenMP::OpenMP_CXX)
+    target_link_libraries(afg_py_update_reference PRIVATE OpenMP::OpenMP_CXX)
+  endif()
+  list(APPEND _afg_pytest_env AFG_UPDATE_REFERENCE=$<TARGET_FILE:afg_py_update_reference>)
+  if(TARGET afg_cli)
+    list(APPEND _afg_pytest_env AFG_CLI=$<TARGET_FILE:afg_cli>)
+  endif()
+  # One ctest entry per test file; run_pytest.py turns "all skipped" into exit 77 and "none collected" into a failure.
+  foreach(t gates errors torch_tensors session examples)
+    add_test(NAME python.${t}
+      COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/python/run_pytest.py
+              ${PROJECT_SOURCE_DIR}/tests/python/test_${t}.py)
+    set_tests_properties(python.${t} PROPERTIES ENVIRONMENT "${_afg_pytest_env}" SKIP_RETURN_CODE 77)
+  endforeach()
+endif()

@@ -1,0 +1,81 @@
+// python/src/array.hpp — a borrowed, C-contiguous float32/float64 host buffer of any Python object, without a copy:
+// the buffer protocol (numpy arrays, memoryview, array.array) or DLPack (torch tensors, `__dlpack__`).
+//
+//   Borrowed b(obj, "S", Access::write);   b.matrix<float>() -> MatrixView<float> over the caller's memory
+//
+// Refused with a clear message (TypeError or ValueError; afg.ShapeError for a wrong rank): a dtype other than
+// float32/float64, a non-native byte order, a non-contiguous layout, a read-only buffer where the call writes, and a
+// DLPack tensor outside host memory. The object (and a DLPack capsule) stays referenced while the Borrowed lives.
+#pragma once
+
+#include <Python.h>
+#include <pybind11/pybind11.h>
+
+#include <afg/afg.hpp>
+#include <array>
+#include <string>
+
+namespace afg::python {
+
+namespace py = pybind11;
+
+enum class Access { read, write };
+enum class DType { f32, f64 };
+
+inline const char* dtype_name(DType t) { return t == DType::f32 ? "float32" : "float64"; }
+template <class T>
+constexpr DType dtype_of() {
+  return std::is_same_v<T, float> ? DType::f32 : DType::f64;
+}
+
+class Borrowed {
+ public:
+  Borrowed(py::handle obj, const char* name, Access access);
+  ~Borrowed() {
+    if (has_view_) PyBuffer_Release(&view_);
+  }
+  Borrowed(const Borrowed&) = delete;
+  Borrowed& operator=(const Borrowed&) = delete;
+
+  DType dtype() const { return dtype_; }
+  int ndim() const { return ndim_; }
+  Index extent(int i) const { return shape_[static_cast<std::size_t>(i)]; }
+  void* data() const { return data_; }
+
+  /// The buffer as an N x d matrix (rank 2; rank 1 of length n is refused: say which you mean).
+  template <class T>
+  MatrixView<T> matrix() {
+    require<T>(2);
+    return MatrixView<T>(static_cast<T*>(data_), shape_[0], shape_[1]);
+  }
+  /// The buffer as a vector (rank 1).
+  template <class T>
+  VectorView<const T> vector() {
+    require<T>(1);
+    return VectorView<const T>(static_cast<const T*>(data_), shape_[0]);
+  }
+  /// Throws unless the dtype is T and the rank is `rank`.
+  template <class T>
+  void require(int rank) const {
+    if (dtype_ != dtype_of<T>())
+      throw py::type_error(std::string("afg: ") + name_ + ": expected " + dtype_name(dtype_of<T>()) +
+                           " (the rule's dtype), got " + dtype_name(dtype_));
+    if (ndim_ != rank) require_rank_failed(rank);
+  }
+
+ private:
+  void from_buffer(py::handle obj, Access access);
+  void from_dlpack(py::handle obj);
+  [[noreturn]] void require_rank_failed(int rank) const;
+
+  const char* name_;
+  Py_buffer view_{};
+  bool has_view_ = false;
+  py::object capsule_;  // DLPack: keeps the producer's tensor alive
+  void* data_ = nullptr;
+  DType dtype_ = DType::f32;
+  int ndim_ = 0;
+  std::array<Index, 4> shape_{};
+};
+
+}  // namespace afg::python

@@ -1,0 +1,250 @@
+// python/src/gates.cpp — afg.GateShape, afg.Rule, afg.GateState, afg.FrameReport, afg.parse_spec, afg._bench_update:
+// the C++ gate API (afg/gate/any_rule.hpp) on the caller's buffers. update() writes S in place,
+//   S ← S + G ⊙ (Ŝ − S),   G = α · β      (afg/gate/rule.hpp; nothing is written when it raises),
+// with the GIL released while the C++ runs.
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <chrono>
+#include <mutex>
+#include <optional>
+
+#include "array.hpp"
+#include "bindings.hpp"
+
+namespace afg::python {
+
+namespace {
+
+/// The scalar type named by a dtype-like object ("float32", np.float64, torch.float32, np.dtype('f4')).
+DType parse_dtype(py::handle dtype) {
+  const std::string s = py::str(dtype);
+  if (s == "f4" || s == "single" || s.find("float32") != std::string::npos) return DType::f32;
+  if (s == "f8" || s == "double" || s.find("float64") != std::string::npos) return DType::f64;
+  throw py::type_error("afg: dtype: expected float32 or float64, got " + s);
+}
+
+/// The state's GateState<T>, or a clear error when the state and the rule disagree on the scalar type.
+template <class T>
+GateState<T>& state_of(State& s) {
+  if (auto* p = std::get_if<GateState<T>>(&s.state)) return *p;
+  throw py::type_error(std::string("afg: gate state: expected a state made by a ") + dtype_name(dtype_of<T>()) +
+                       " rule, got one of the other dtype");
+}
+
+/// One rule call on its own state with the GIL released.
+template <class F>
+auto visit_rule(Rule& r, State& s, F&& f) {
+  return std::visit(
+      [&](auto& rule) {
+        using T = typename std::decay_t<decltype(rule)>::scalar;
+        return f(rule, state_of<T>(s));
+      },
+      r.rule);
+}
+
+template <class T>
+py::array_t<T> copy_vector(VectorView<const T> v) {
+  py::array_t<T> a(v.size());
+  for (Index i = 0; i < v.size(); ++i) a.mutable_data()[i] = v[i];
+  return a;
+}
+
+/// The frame signals of update(): each optional buffer borrowed for the call.
+template <class T>
+struct Signals {
+  std::optional<Borrowed> g, p, f, x;
+  FrameSignals<T> sig;
+  Signals(const py::object& image_feature, const py::object& pose_feature, const py::object& patch_features,
+          const py::object& routing_query, bool update) {
+    if (!image_feature.is_none()) sig.image_feature = g.emplace(image_feature, "image_feature", Access::read).template vector<T>();
+    if (!pose_feature.is_none()) sig.pose_feature = p.emplace(pose_feature, "pose_feature", Access::read).template vector<T>();
+    if (!patch_features.is_none())
+      sig.patch_features = MatrixView<const T>(f.emplace(patch_features, "patch_features", Access::read).template matrix<T>());
+    if (!routing_query.is_none()) sig.routing_query = x.emplace(routing_query, "routing_query", Access::read).template vector<T>();
+    sig.update = update;
+  }
+};
+
+FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::object& image_feature,
+                   const py::object& pose_feature, const py::object& patch_features, const py::object& routing_query,
+                   bool upd, bool check_finite) {
+  return visit_rule(r, s, [&](const auto& rule, auto& st) {
+    using T = typename std::decay_t<decltype(rule)>::scalar;
+    Borrowed S(S_obj, "S", Access::write), S_hat(S_hat_obj, "S_hat", Access::read);
+    const MatrixView<T> s_view = S.matrix<T>();
+    const MatrixView<const T> s_hat_view = S_hat.matrix<T>();
+    Signals<T> sig(image_feature, pose_feature, patch_features, routing_query, upd);
+    UpdateOptions opts;
+    opts.check_finite = check_finite;
+    py::gil_scoped_release nogil;
+    return rule.update(st, s_view, s_hat_view, sig.sig, opts);
+  });
+}
+
+/// _bench_update: `repeats` calls of update in C++ on the same buffers (each a frame without observations, as a
+/// Python loop of rule.update calls); seconds per call.
+double bench_update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, int repeats,
+                    const py::object& image_feature, const py::object& pose_feature) {
+  if (repeats < 1) throw py::value_error("afg: _bench_update: expected repeats >= 1, got " + std::to_string(repeats));
+  return visit_rule(r, s, [&](const auto& rule, auto& st) {
+    using T = typename std::decay_t<decltype(rule)>::scalar;
+    Borrowed S(S_obj, "S", Access::write), S_hat(S_hat_obj, "S_hat", Access::read);
+    const MatrixView<T> s_view = S.matrix<T>();
+    const MatrixView<const T> s_hat_view = S_hat.matrix<T>();
+    Signals<T> sig(image_feature, pose_feature, py::none(), py::none(), true);
+    py::gil_scoped_release nogil;
+    double sink = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int i = 0; i < repeats; ++i) sink += rule.update(st, s_view, s_hat_view, sig.sig).alpha;
+    const auto t1 = std::chrono::steady_clock::now();
+    if (sink < 0) throw py::value_error("afg: _bench_update: negative alpha");  // keeps the loop observable
+    return std::chrono::duration<double>(t1 - t0).count() / repeats;
+  });
+}
+
+std::string shape_repr(const GateShape& s) {
+  return "GateShape(tokens=" + std::to_string(s.tokens) + ", channels=" + std::to_string(s.channels) +
+         ", image_feature_dim=" + std::to_string(s.image_feature_dim) + ", pose_feature_dim=" +
+         std::to_string(s.pose_feature_dim) + ", patches=" + std::to_string(s.patches) + ", layers=" +
+         std::to_string(s.layers) + ", heads=" + std::to_string(s.heads) + ", head_dim=" + std::to_string(s.head_dim) +
+         ")";
+}
+
+}  // namespace
+
+AnyRule<float> rule_f32(py::handle rule_or_spec) {
+  if (py::isinstance<py::str>(rule_or_spec)) return make_rule<float>(rule_or_spec.cast<std::string>());
+  const Rule& r = rule_or_spec.cast<const Rule&>();
+  if (const auto* f = std::get_if<AnyRule<float>>(&r.rule)) return *f;
+  throw py::type_error("afg: rule: expected a float32 rule (the reference model runs in float32), got a float64 one");
+}
+
+void bind_gates(py::module_& m) {
+  py::class_<GateShape>(m, "GateShape", "Sizes of one stream (afg/gate/signals.hpp); fields a rule does not need may stay 0.")
+      .def(py::init([](Index tokens, Index channels, Index image_feature_dim, Index pose_feature_dim, Index patches,
+                       Index layers, Index heads, Index head_dim) {
+             return GateShape{tokens, channels, image_feature_dim, pose_feature_dim, patches, layers, heads, head_dim};
+           }),
+           py::kw_only(), py::arg("tokens") = 0, py::arg("channels") = 0, py::arg("image_feature_dim") = 0,
+           py::arg("pose_feature_dim") = 0, py::arg("patches") = 0, py::arg("layers") = 0, py::arg("heads") = 0,
+           py::arg("head_dim") = 0)
+      .def_readwrite("tokens", &GateShape::tokens)
+      .def_readwrite("channels", &GateShape::channels)
+      .def_readwrite("image_feature_dim", &GateShape::image_feature_dim)
+      .def_readwrite("pose_feature_dim", &GateShape::pose_feature_dim)
+      .def_readwrite("patches", &GateShape::patches)
+      .def_readwrite("layers", &GateShape::layers)
+      .def_readwrite("heads", &GateShape::heads)
+      .def_readwrite("head_dim", &GateShape::head_dim)
+      .def("__repr__", &shape_repr);
+
+  py::class_<RuleNeeds>(m, "RuleNeeds", "Which signals a rule reads.")
+      .def_readonly("image_feature", &RuleNeeds::image_feature)
+      .def_readonly("pose_feature", &RuleNeeds::pose_feature)
+      .def_readonly("attention", &RuleNeeds::attention)
+      .def_readonly("attention_logits", &RuleNeeds::attention_logits)
+      .def_readonly("patch_features", &RuleNeeds::patch_features)
+      .def_readonly("routing_query", &RuleNeeds::routing_query)
+      .def_readonly("previous_candidate", &RuleNeeds::previous_candidate)
+      .def_readonly("candidate", &RuleNeeds::candidate);
+
+  py::class_<FrameReport>(m, "FrameReport", "What one update did (afg/gate/signals.hpp).")
+      .def_readonly("frame", &FrameReport::frame)
+      .def_readonly("bypass", &FrameReport::bypass)
+      .def_readonly("update", &FrameReport::update)
+      .def_readonly("alpha", &FrameReport::alpha)
+      .def_readonly("has_beta", &FrameReport::has_beta)
+      .def_readonly("beta_mean", &FrameReport::beta_mean)
+      .def_readonly("beta_std", &FrameReport::beta_std)
+      .def_readonly("gate_mean", &FrameReport::gate_mean)
+      .def_readonly("update_norm", &FrameReport::update_norm)
+      .def_readonly("update_norm_per_token", &FrameReport::update_norm_per_token)
+      .def("__repr__", [](const FrameReport& r) {
+        return "FrameReport(frame=" + std::to_string(r.frame) + ", bypass=" + (r.bypass ? "True" : "False") +
+               ", alpha=" + std::to_string(r.alpha) + ", beta_mean=" + std::to_string(r.beta_mean) +
+               ", update_norm=" + std::to_string(r.update_norm) + ")";
+      });
+
+  py::class_<State>(m, "GateState", "Per-stream gate state, made by Rule.make_state (one thread at a time).")
+      .def_property_readonly("frame", [](const State& s) { return std::visit([](const auto& st) { return st.frame; }, s.state); })
+      .def_property_readonly("dtype", [](const State& s) { return s.state.index() == 0 ? "float32" : "float64"; })
+      .def_property_readonly("shape", [](const State& s) { return std::visit([](const auto& st) { return st.shape; }, s.state); })
+      .def_property_readonly("alpha", [](const State& s) { return std::visit([](const auto& st) { return double(st.alpha()); }, s.state); },
+                             "α of the last frame")
+      .def_property_readonly("beta", [](const State& s) -> py::object {
+        return std::visit([](const auto& st) -> py::object {
+          if (st.beta().size() == 0) return py::none();
+          return copy_vector(st.beta());
+        }, s.state);
+      }, "β [N] of the last frame that observed attention (a copy), or None")
+      .def_property_readonly("gate", [](const State& s) {
+        return std::visit([](const auto& st) -> py::object { return copy_vector(st.gate()); }, s.state);
+      }, "G [N] of the last frame as applied (a copy)");
+
+  py::class_<Rule>(m, "Rule", "A gate rule of docs/gate-rules.md, e.g. Rule('afg-pose:tau=1.25', dtype='float32').")
+      .def(py::init([](const std::string& spec, py::handle dtype) {
+             Rule r;
+             if (parse_dtype(dtype) == DType::f32) r.rule = make_rule<float>(spec);
+             else r.rule = make_rule<double>(spec);
+             return r;
+           }),
+           py::arg("spec"), py::arg("dtype") = "float32")
+      .def_property_readonly("spec", &Rule::spec)
+      .def_property_readonly("dtype", [](const Rule& r) { return r.rule.index() == 0 ? "float32" : "float64"; })
+      .def_property_readonly("needs", [](const Rule& r) { return std::visit([](const auto& x) { return x.needs(); }, r.rule); })
+      .def("make_state", [](const Rule& r, const GateShape& shape) {
+             return std::visit([&](const auto& x) { return State{x.make_state(shape)}; }, r.rule);
+           }, py::arg("shape"))
+      .def("begin_frame", [](Rule& r, State& s) {
+             visit_rule(r, s, [](const auto& rule, auto& st) { rule.begin_frame(st); });
+           }, py::arg("state"))
+      .def("observe_attention", [](Rule& r, State& s, Index layer, Index head, py::handle q, py::handle k) {
+             visit_rule(r, s, [&](const auto& rule, auto& st) {
+               using T = typename std::decay_t<decltype(rule)>::scalar;
+               Borrowed bq(q, "q", Access::read), bk(k, "k", Access::read);
+               const MatrixView<const T> qv = bq.matrix<T>(), kv = bk.matrix<T>();
+               py::gil_scoped_release nogil;
+               rule.observe_attention(st, layer, head, qv, kv);
+             });
+           }, py::arg("state"), py::arg("layer"), py::arg("head"), py::arg("q"), py::arg("k"),
+           "One (layer, head): q [N x dh] after RoPE, k [K x dh], K = 1 + P, pose key first.")
+      .def("observe_attention_layer", [](Rule& r, State& s, Index layer, py::handle q, py::handle k) {
+             visit_rule(r, s, [&](const auto& rule, auto& st) {
+               using T = typename std::decay_t<decltype(rule)>::scalar;
+               Borrowed bq(q, "q", Access::read), bk(k, "k", Access::read);
+               const MatrixView<const T> qv = bq.matrix<T>(), kv = bk.matrix<T>();
+               py::gil_scoped_release nogil;
+               rule.observe_attention_layer(st, layer, qv, kv);
+             });
+           }, py::arg("state"), py::arg("layer"), py::arg("q"), py::arg("k"),
+           "All heads of one layer: q [N x H*dh], k [K x H*dh] (head h = columns h*dh .. (h+1)*dh).")
+      .def("observe_logits", [](Rule& r, State& s, Index layer, Index head, py::handle logits) {
+             visit_rule(r, s, [&](const auto& rule, auto& st) {
+               using T = typename std::decay_t<decltype(rule)>::scalar;
+               Borrowed bl(logits, "logits", Access::read);
+               const MatrixView<const T> lv = bl.matrix<T>();
+               py::gil_scoped_release nogil;
+               rule.observe_logits(st, layer, head, lv);
+             });
+           }, py::arg("state"), py::arg("layer"), py::arg("head"), py::arg("logits"),
+           "One (layer, head) of pre-softmax logits [N x K], pose key first.")
+      .def("update", &update, py::arg("state"), py::arg("S"), py::arg("S_hat"), py::kw_only(),
+           py::arg("image_feature") = py::none(), py::arg("pose_feature") = py::none(),
+           py::arg("patch_features") = py::none(), py::arg("routing_query") = py::none(), py::arg("update") = true,
+           py::arg("check_finite") = true,
+           "S ← S + α·β ⊙ (Ŝ − S) in place (S: writable C-contiguous [N x d]); returns the FrameReport.")
+      .def("reset", [](Rule& r, State& s) { visit_rule(r, s, [](const auto& rule, auto& st) { rule.reset(st); }); },
+           py::arg("state"), "The next frame starts a new chunk (bypass).")
+      .def("__repr__", [](const Rule& r) {
+        return "afg.Rule('" + r.spec() + "', dtype='" + (r.rule.index() == 0 ? "float32" : "float64") + "')";
+      });
+
+  m.def("parse_spec", [](const std::string& text) { return make_rule<double>(text).spec(); }, py::arg("text"),
+        "The canonical form of a spec (raises SpecError pointing at the fault).");
+  m.def("_bench_update", &bench_update, py::arg("rule"), py::arg("state"), py::arg("S"), py::arg("S_hat"),
+        py::arg("repeats"), py::kw_only(), py::arg("image_feature") = py::none(), py::arg("pose_feature") = py::none(),
+        "Benchmark helper: seconds per update, looped in C++ on the same buffers (bench/python).");
+}
+
+}  // namespace afg::python

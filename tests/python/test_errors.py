@@ -1,0 +1,125 @@
+"""Every error of the module: the library's (SpecError with its caret, ShapeError, NumericError) as Python exceptions,
+and the refusals of the binding (dtype, layout, read-only); nothing is written when one is raised."""
+import numpy as np
+import pytest
+
+import afg
+import support
+
+N, d = 6, 5
+
+
+def stream(spec="fixed:0.5", dtype=np.float32, **shape):
+    rule = afg.Rule(spec, dtype=np.dtype(dtype).name)
+    state = rule.make_state(afg.GateShape(tokens=N, channels=d, **shape))
+    rng = np.random.default_rng(3)
+    S = rng.standard_normal((N, d)).astype(dtype)
+    S_hat = rng.standard_normal((N, d)).astype(dtype)
+    return rule, state, S, S_hat
+
+
+def refused(exc, match, rule, state, S, S_hat, **kw):
+    """update() raises `exc` matching `match` and leaves S and the state's frame count as they were."""
+    before, frame = np.array(S, copy=True), state.frame
+    with pytest.raises(exc, match=match):
+        rule.update(state, S, S_hat, **kw)
+    np.testing.assert_array_equal(np.asarray(S), before)
+    assert state.frame == frame
+
+
+def test_hierarchy():
+    assert issubclass(afg.SpecError, afg.Error) and issubclass(afg.Error, ValueError)
+    assert issubclass(afg.ShapeError, afg.Error) and issubclass(afg.NumericError, afg.Error)
+    assert issubclass(afg.ModelError, RuntimeError)
+
+
+def test_spec_error_points_at_the_fault():
+    with pytest.raises(afg.SpecError) as e:
+        afg.Rule("afg-img:tua=1")
+    lines = str(e.value).splitlines()
+    assert lines[0].startswith("afg: bad gate spec: expected")
+    assert lines[1].strip() == "afg-img:tua=1"
+    assert lines[2].index("^") - lines[1].index("a") == 8  # under the 't' of 'tua'
+    assert e.value.spec == "afg-img:tua=1" and e.value.position == 8
+    with pytest.raises(afg.SpecError):
+        afg.parse_spec("or(img)")
+    with pytest.raises(ValueError):  # catchable as a plain ValueError
+        afg.parse_spec("")
+
+
+def test_shape_error():
+    rule, state, S, S_hat = stream()
+    refused(afg.ShapeError, "state S", rule, state, np.zeros((N, d + 1), np.float32), S_hat)
+    refused(afg.ShapeError, "candidate", rule, state, S, S_hat[:-1].copy())
+    refused(afg.ShapeError, "2 dimensions", rule, state, S.reshape(-1), S_hat)
+    with pytest.raises(afg.Error):  # a rule that needs a shape field the shape leaves 0
+        afg.Rule("afg-img").make_state(afg.GateShape(tokens=N, channels=d))
+
+
+def test_missing_signal():
+    rule, state, S, S_hat = stream("afg-img", image_feature_dim=4)
+    rule.update(state, S.copy(), S_hat, image_feature=np.ones(4, np.float32))  # the bypass frame
+    refused(afg.Error, "image", rule, state, S, S_hat)
+    refused(afg.ShapeError, "image", rule, state, S, S_hat, image_feature=np.ones(5, np.float32))
+
+
+def test_numeric_error():
+    rule, state, S, S_hat = stream()
+    bad = S_hat.copy()
+    bad[2, 3] = np.nan
+    refused(afg.NumericError, "non-finite|NaN|finite", rule, state, S, bad)
+    S_inf = S.copy()
+    S_inf[0, 0] = np.inf
+    refused(afg.NumericError, "finite|Inf|inf", rule, state, S_inf, S_hat)
+
+
+def test_numeric_parameter_out_of_domain():
+    with pytest.raises(afg.Error):
+        afg.Rule("afg-img:tau=-1")
+
+
+def test_non_contiguous_refused():
+    rule, state, S, S_hat = stream()
+    wide = np.zeros((N, 2 * d), np.float32)
+    refused(ValueError, "C-contiguous", rule, state, wide[:, ::2], S_hat)
+    refused(ValueError, "C-contiguous", rule, state, np.asfortranarray(S), S_hat)
+    refused(ValueError, "C-contiguous", rule, state, S, np.asfortranarray(S_hat))
+
+
+def test_read_only_refused():
+    rule, state, S, S_hat = stream()
+    S.setflags(write=False)
+    refused(ValueError, "writable", rule, state, S, S_hat)
+    ro_hat = S_hat.copy()
+    ro_hat.setflags(write=False)
+    rule.update(state, S.copy(), ro_hat)  # a read-only Ŝ is fine: it is only read
+
+
+def test_dtype_refused():
+    rule, state, S, S_hat = stream(dtype=np.float32)
+    refused(TypeError, "expected float32", rule, state, S.astype(np.float64), S_hat)
+    refused(TypeError, "expected float32", rule, state, S, S_hat.astype(np.float64))
+    refused(TypeError, "float32 or float64", rule, state, S.astype(np.int32), S_hat)
+    refused(TypeError, "buffer protocol", rule, state, S.tolist(), S_hat)
+    rule64 = afg.Rule("fixed:0.5", dtype="float64")
+    with pytest.raises(TypeError, match="state made by a float64 rule"):
+        rule64.update(state, S.astype(np.float64), S_hat.astype(np.float64))
+    with pytest.raises(TypeError, match="dtype"):
+        afg.Rule("cut3r", dtype="int8")
+
+
+def test_model_errors(tmp_path):
+    with pytest.raises(afg.ModelError):
+        afg.Model.load(str(tmp_path / "missing"))
+    with pytest.raises((afg.ModelError, afg.Error, ValueError)):
+        afg.Model.random("no-such-preset", 0)
+    model = afg.Model.load(support.DATA + "/golden_linear")
+    session = afg.Session(model, "cut3r", size=64)
+    with pytest.raises(TypeError, match="uint8"):
+        session.step(np.zeros((48, 64, 3), np.float32))
+    with pytest.raises(afg.ShapeError):
+        session.step(np.zeros((48, 64), np.uint8))
+    with pytest.raises(afg.SpecError):
+        afg.Session(model, "cut3rr")
+    with pytest.raises(TypeError, match="float32 rule"):
+        afg.Session(model, afg.Rule("cut3r", dtype="float64"))

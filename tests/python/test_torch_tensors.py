@@ -1,0 +1,69 @@
+"""afg.Rule on torch CPU tensors (DLPack): bit for bit the C++ library's update, in place (same data_ptr), refusals;
+CUDA tensors where a GPU is present."""
+import numpy as np
+import pytest
+
+import afg
+import support
+
+torch = pytest.importorskip("torch", reason="PyTorch is not installed (Debian python3-torch)")
+
+DTYPES = [np.float32, np.float64]
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: np.dtype(t).name)
+@pytest.mark.parametrize("spec", ["ttt3r", "afg-pose:tau=1.25,T=0.5", "or(img,pose)"])
+def test_update_equals_cpp_bitwise(spec, dtype):
+    S0, frames = support.make_frames(dtype)
+    expected = support.cpp_update(spec, dtype, S0, frames)
+    S = torch.from_numpy(S0.copy())
+    ptr = S.data_ptr()
+    got = support.py_update(afg, spec, dtype, S, frames, wrap=torch.from_numpy, to_numpy=lambda t: t.numpy())
+    assert S.data_ptr() == ptr
+    for t, ((S_py, rep, _, _), (S_cpp, ref)) in enumerate(zip(got, expected)):
+        assert S_py.tobytes() == S_cpp.tobytes(), f"frame {t}: S differs from the C++ call"
+        assert rep.alpha == ref[0] and rep.update_norm == ref[3]
+
+
+def test_update_in_place_on_a_tensor_made_by_torch():
+    N, d = 8, 6
+    S = torch.zeros(N, d)
+    S_hat = torch.arange(N * d, dtype=torch.float32).reshape(N, d)
+    ptr = S.data_ptr()
+    rule = afg.Rule("cut3r")
+    report = rule.update(rule.make_state(afg.GateShape(tokens=N, channels=d)), S, S_hat)
+    assert report.bypass and S.data_ptr() == ptr
+    assert torch.equal(S, S_hat)
+
+
+def test_refusals_on_tensors():
+    N, d = 8, 6
+    rule = afg.Rule("fixed:0.5")
+    state = rule.make_state(afg.GateShape(tokens=N, channels=d))
+    S_hat = torch.ones(N, d)
+    wide = torch.zeros(d, N)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        rule.update(state, wide.t(), S_hat)
+    with pytest.raises(TypeError, match="expected float32"):
+        rule.update(state, torch.zeros(N, d, dtype=torch.float64), S_hat)
+    with pytest.raises(TypeError, match="float32 or float64"):
+        rule.update(state, torch.zeros(N, d, dtype=torch.float16), S_hat)
+    with pytest.raises(afg.ShapeError):
+        rule.update(state, torch.zeros(N, d + 1), S_hat)
+    bad = S_hat.clone()
+    bad[0, 0] = float("nan")
+    S = torch.zeros(N, d)
+    with pytest.raises(afg.NumericError):
+        rule.update(state, S, bad)
+    assert torch.count_nonzero(S) == 0
+    assert torch.all(wide == 0)
+
+
+def test_cuda_tensor():
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    N, d = 8, 6
+    rule = afg.Rule("cut3r")
+    state = rule.make_state(afg.GateShape(tokens=N, channels=d))
+    with pytest.raises(ValueError, match="CUDA"):
+        rule.update(state, torch.zeros(N, d, device="cuda"), torch.ones(N, d, device="cuda"))
