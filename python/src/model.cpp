@@ -38,8 +38,7 @@ class PySession {
  public:
   PySession(PyModel model, py::handle rule, int size, int reset_interval, bool reset_overlap)
       : model_(model.model), size_(size) {
-    if (size < 16 || size % 16 != 0 && size != 224)
-      throw py::value_error("afg: Session: expected size 224 or a positive multiple of 16, got " + std::to_string(size));
+    if (size < 1) throw py::value_error("afg: Session: expected a positive size, got " + std::to_string(size));
     if (reset_interval < 0)
       throw py::value_error("afg: Session: expected reset_interval >= 0, got " + std::to_string(reset_interval));
     ref::SessionOptions so;
@@ -113,7 +112,7 @@ class PySession {
       lock = std::unique_lock<std::mutex>(mu_);
       r = &session_->step(in);
     }
-    const py::ssize_t H = r->height, W = r->width, N = r->tokens;
+    const py::ssize_t H = r->height, W = r->width, N = model_->config().state_size;
     py::dict d;
     d["points"] = to_array(r->out.pts3d_self, {H, W, 3});
     d["confidence"] = to_array(r->out.conf_self, {H, W});

@@ -9,7 +9,7 @@ import support
 N, d = 6, 5
 
 
-def stream(spec="fixed:0.5", dtype=np.float32, **shape):
+def stream(spec="alpha-only:fixed:0.5", dtype=np.float32, **shape):
     rule = afg.Rule(spec, dtype=np.dtype(dtype).name)
     state = rule.make_state(afg.GateShape(tokens=N, channels=d, **shape))
     rng = np.random.default_rng(3)
@@ -57,7 +57,7 @@ def test_shape_error():
 
 
 def test_missing_signal():
-    rule, state, S, S_hat = stream("afg-img", image_feature_dim=4)
+    rule, state, S, S_hat = stream("alpha-only:img", image_feature_dim=4)
     rule.update(state, S.copy(), S_hat, image_feature=np.ones(4, np.float32))  # the bypass frame
     refused(afg.Error, "image", rule, state, S, S_hat)
     refused(afg.ShapeError, "image", rule, state, S, S_hat, image_feature=np.ones(5, np.float32))
@@ -73,9 +73,12 @@ def test_numeric_error():
     refused(afg.NumericError, "finite|Inf|inf", rule, state, S_inf, S_hat)
 
 
-def test_numeric_parameter_out_of_domain():
-    with pytest.raises(afg.Error):
-        afg.Rule("afg-img:tau=-1")
+def test_parameter_out_of_domain():
+    # a spec's parameter outside its domain is a spec error pointing at the value
+    for spec, at in (("fixed:2", 6), ("afg-img:T=0", 10), ("afg-pose:floor=1.5", 15)):
+        with pytest.raises(afg.SpecError) as e:
+            afg.Rule(spec)
+        assert e.value.position == at, str(e.value)
 
 
 def test_non_contiguous_refused():
@@ -101,7 +104,7 @@ def test_dtype_refused():
     refused(TypeError, "expected float32", rule, state, S, S_hat.astype(np.float64))
     refused(TypeError, "float32 or float64", rule, state, S.astype(np.int32), S_hat)
     refused(TypeError, "buffer protocol", rule, state, S.tolist(), S_hat)
-    rule64 = afg.Rule("fixed:0.5", dtype="float64")
+    rule64 = afg.Rule("alpha-only:fixed:0.5", dtype="float64")
     with pytest.raises(TypeError, match="state made by a float64 rule"):
         rule64.update(state, S.astype(np.float64), S_hat.astype(np.float64))
     with pytest.raises(TypeError, match="dtype"):

@@ -68,7 +68,7 @@ def test_novelty_gates_vary_and_cut3r_copies():
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: np.dtype(t).name)
 def test_update_writes_the_callers_memory(dtype):
     S0, frames = support.make_frames(dtype, frames=2)
-    rule = afg.Rule("fixed:0.5", dtype=np.dtype(dtype).name)
+    rule = afg.Rule("alpha-only:fixed:0.5", dtype=np.dtype(dtype).name)
     state = rule.make_state(support.gate_shape(afg))
     S = S0.copy()
     alias = S[:]  # a second view of the same buffer

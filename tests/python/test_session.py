@@ -51,6 +51,8 @@ def test_session_equals_afg_trace(model, inputs, tag, tmp_path):
         pre = f"frame{t:03d}."
         for key, name in {**OUTPUTS, "state": "state_after"}.items():
             np.testing.assert_array_equal(r[key], trace[pre + name], err_msg=f"{pre}{name} vs afg trace")
+            if pre + name not in golden:  # the golden traces of most rules omit the per-pixel maps
+                continue
             gold = golden[pre + name]
             bound = 1e-4 * max(1.0, float(np.max(np.abs(gold))))
             assert np.max(np.abs(r[key] - gold)) <= bound, f"{pre}{name} vs the PyTorch golden trace"

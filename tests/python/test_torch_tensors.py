@@ -38,7 +38,7 @@ def test_update_in_place_on_a_tensor_made_by_torch():
 
 def test_refusals_on_tensors():
     N, d = 8, 6
-    rule = afg.Rule("fixed:0.5")
+    rule = afg.Rule("alpha-only:fixed:0.5")
     state = rule.make_state(afg.GateShape(tokens=N, channels=d))
     S_hat = torch.ones(N, d)
     wide = torch.zeros(d, N)
