@@ -65,7 +65,7 @@ def main():
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RESULTS.md"))
     ap.add_argument("--rounds", type=int, default=9)
     args = ap.parse_args()
-    kinds = [("numpy", lambda a: a)]
+    kinds = [("numpy", lambda a: a), ("numpy, GIL kept", lambda a: a)]
     try:
         import torch
         kinds.append(("torch", torch.from_numpy))
@@ -74,9 +74,14 @@ def main():
     rows = []
     for kind, wrap in kinds:
         for N, d in SHAPES:
+            if kind == "numpy, GIL kept" and N * d > 1 << 14:
+                continue
+            # "GIL kept": the same call with the GIL held (afg._set_gil_release_elements), the cost of releasing it
+            previous = afg._set_gil_release_elements(1 << 30 if "GIL kept" in kind else 0)
             py, cpp, repeats = measure(N, d, wrap, args.rounds)
+            afg._set_gil_release_elements(previous)
             rows.append((kind, f"{N}x{d}", py, cpp, repeats))
-            print(f"{kind:5s} {N}x{d}: Python {py * 1e6:9.2f} us  C++ {cpp * 1e6:9.2f} us  "
+            print(f"{kind:15s} {N}x{d}: Python {py * 1e6:9.2f} us  C++ {cpp * 1e6:9.2f} us  "
                   f"overhead {(py - cpp) * 1e6:7.2f} us  ratio {cpp / py:.3f}")
     load = os.getloadavg()
     lines = [
@@ -86,6 +91,8 @@ def main():
         f"- compiler: {afg._compiler}; Python {platform.python_version()}, numpy {np.__version__}",
         f"- rule {RULE} (g [{E}]), float32, one update per call, no observations; median of {args.rounds} rounds that "
         "alternate the Python loop and the C++ loop (afg._bench_update) on the same buffers",
+        "- numpy arrays reach C++ through the buffer protocol, torch tensors through DLPack (torch.utils.dlpack.to_dlpack); "
+        "'GIL kept': the numpy call without releasing the GIL",
         "",
         "| inputs | N x d | Python us/update | C++ us/update | overhead us | C++/Python | target |",
         "|---|---|---:|---:|---:|---:|---|",

@@ -46,11 +46,42 @@ std::string shape_text(const Index* shape, int ndim) {
 
 }  // namespace
 
+/// torch.Tensor and torch.utils.dlpack.to_dlpack (a C function, where Tensor.__dlpack__ is Python code that costs a
+/// few microseconds a call), looked up once torch is imported; null handles before that.
+struct Torch {
+  py::handle tensor, to_dlpack;
+  static const Torch& get() {
+    static Torch t;
+    if (!t.tensor) {
+      PyObject* mod = PyImport_GetModule(py::str("torch.utils.dlpack").ptr());  // only if imported already
+      if (mod == nullptr) {
+        PyErr_Clear();
+        return t;
+      }
+      py::object m = py::reinterpret_steal<py::object>(mod);
+      t.to_dlpack = py::object(m.attr("to_dlpack")).release();  // kept for the life of the process
+      t.tensor = py::object(py::module_::import("torch").attr("Tensor")).release();
+    }
+    return t;
+  }
+};
+
 Borrowed::Borrowed(py::handle obj, const char* name, Access access) : name_(name) {
   if (PyObject_CheckBuffer(obj.ptr())) {
     from_buffer(obj, access);
+    return;
+  }
+  const Torch& torch = Torch::get();
+  // the type check itself, not isinstance (torch.Tensor's metaclass hooks isinstance in Python)
+  if (torch.tensor && PyType_IsSubtype(Py_TYPE(obj.ptr()), reinterpret_cast<PyTypeObject*>(torch.tensor.ptr()))) {
+    if (py::cast<bool>(obj.attr("requires_grad")))
+      throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor that does not require grad, got one "
+                            "that does; pass tensor.detach() (inside torch.no_grad() for a state updated in place)");
+    capsule_ = torch.to_dlpack(obj);
+    from_dlpack();
   } else if (PyObject_HasAttrString(obj.ptr(), "__dlpack__")) {
-    from_dlpack(obj);
+    capsule_ = obj.attr("__dlpack__")();
+    from_dlpack();
   } else {
     throw py::type_error(std::string("afg: ") + name_ + ": expected a float32/float64 array (numpy, torch, or any "
                          "object with the buffer protocol or __dlpack__), got " + std::string(py::str(obj.get_type())));
@@ -90,8 +121,7 @@ void Borrowed::from_buffer(py::handle obj, Access access) {
   data_ = view_.buf;
 }
 
-void Borrowed::from_dlpack(py::handle obj) {
-  capsule_ = obj.attr("__dlpack__")();
+void Borrowed::from_dlpack() {
   auto* m = static_cast<DLManagedTensor*>(PyCapsule_GetPointer(capsule_.ptr(), "dltensor"));
   if (m == nullptr) throw py::error_already_set();
   const DLTensor& t = m->dl_tensor;

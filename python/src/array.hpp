@@ -65,7 +65,7 @@ class Borrowed {
 
  private:
   void from_buffer(py::handle obj, Access access);
-  void from_dlpack(py::handle obj);
+  void from_dlpack();  // capsule_ holds the producer's DLPack capsule
   [[noreturn]] void require_rank_failed(int rank) const;
 
   const char* name_;

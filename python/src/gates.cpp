@@ -8,6 +8,7 @@
 #include <chrono>
 #include <mutex>
 #include <optional>
+#include <utility>
 
 #include "array.hpp"
 #include "bindings.hpp"
@@ -66,6 +67,10 @@ struct Signals {
   }
 };
 
+/// Updates of fewer elements than this run without releasing the GIL (the release and re-acquisition cost more
+/// than such an update; bench/python measures both). afg._set_gil_release_elements changes it.
+Index g_gil_release_elements = 0;
+
 FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::object& image_feature,
                    const py::object& pose_feature, const py::object& patch_features, const py::object& routing_query,
                    bool upd, bool check_finite) {
@@ -77,7 +82,8 @@ FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, co
     Signals<T> sig(image_feature, pose_feature, patch_features, routing_query, upd);
     UpdateOptions opts;
     opts.check_finite = check_finite;
-    py::gil_scoped_release nogil;
+    std::optional<py::gil_scoped_release> nogil;
+    if (s_view.size() >= g_gil_release_elements) nogil.emplace();
     return rule.update(st, s_view, s_hat_view, sig.sig, opts);
   });
 }
@@ -242,6 +248,8 @@ void bind_gates(py::module_& m) {
 
   m.def("parse_spec", [](const std::string& text) { return make_rule<double>(text).spec(); }, py::arg("text"),
         "The canonical form of a spec (raises SpecError pointing at the fault).");
+  m.def("_set_gil_release_elements", [](Index n) { return std::exchange(g_gil_release_elements, n); }, py::arg("n"),
+        "Benchmark knob: update() releases the GIL for S of at least n elements; returns the previous n.");
   m.def("_bench_update", &bench_update, py::arg("rule"), py::arg("state"), py::arg("S"), py::arg("S_hat"),
         py::arg("repeats"), py::kw_only(), py::arg("image_feature") = py::none(), py::arg("pose_feature") = py::none(),
         "Benchmark helper: seconds per update, looped in C++ on the same buffers (bench/python).");

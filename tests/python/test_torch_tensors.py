@@ -57,6 +57,10 @@ def test_refusals_on_tensors():
         rule.update(state, S, bad)
     assert torch.count_nonzero(S) == 0
     assert torch.all(wide == 0)
+    leaf = torch.zeros(N, d, requires_grad=True)
+    with pytest.raises(ValueError, match="detach"):
+        rule.update(state, leaf, S_hat)
+    assert torch.count_nonzero(leaf.detach()) == 0
 
 
 def test_cuda_tensor():
