@@ -1,31 +1,37 @@
 # The Python extension `afg` (pybind11): the gate rules on numpy arrays and torch tensors without copies, and the
 # reference CUT3R port (model, session) on numpy images. docs/python.md describes the API and the install.
 #   cmake --install <build> --component python --prefix ~/.local      (or the prefix of a virtual environment)
-# The interpreter: Python3_EXECUTABLE when given, else the first python3 (PATH, then /usr/bin) that imports numpy,
-# which the module's outputs and the tests need (a PATH shim such as pyenv's may not see the system's packages).
-if(NOT Python3_EXECUTABLE)
-  find_program(_afg_path_python3 NAMES python3 NO_CACHE)
-  foreach(_py ${_afg_path_python3} /usr/bin/python3)
-    if(EXISTS ${_py})
-      execute_process(COMMAND ${_py} -c "import numpy" RESULT_VARIABLE _afg_np OUTPUT_QUIET ERROR_QUIET)
-      if(_afg_np EQUAL 0)
-        set(Python3_EXECUTABLE ${_py} CACHE FILEPATH "The Python of the afg extension")
-        break()
-      endif()
-    endif()
-  endforeach()
-endif()
-find_package(Python3 3.8 COMPONENTS Interpreter Development.Module QUIET)
-find_package(pybind11 2.6 CONFIG QUIET)
+# On by default where the reference is built, Python 3 development files and pybind11 are found, and the build is not
+# sanitized (an ASan/TSan extension cannot be loaded into an uninstrumented interpreter).
 set(_afg_python_default OFF)
-if(Python3_FOUND AND pybind11_FOUND AND TARGET afg_reference AND TARGET afg_eval)
-  set(_afg_python_default ON)
+if(TARGET afg_reference AND TARGET afg_eval AND NOT CMAKE_CXX_FLAGS MATCHES "-fsanitize")
+  # The interpreter: Python3_EXECUTABLE when given, else the first python3 (PATH, then /usr/bin) that imports numpy,
+  # which the module's outputs and the tests need (a PATH shim such as pyenv's may not see the system's packages).
+  if(NOT Python3_EXECUTABLE)
+    find_program(_afg_path_python3 NAMES python3 NO_CACHE)
+    foreach(_py ${_afg_path_python3} /usr/bin/python3)
+      if(EXISTS ${_py})
+        execute_process(COMMAND ${_py} -c "import numpy" RESULT_VARIABLE _afg_np OUTPUT_QUIET ERROR_QUIET)
+        if(_afg_np EQUAL 0)
+          set(Python3_EXECUTABLE ${_py} CACHE FILEPATH "The Python of the afg extension")
+          break()
+        endif()
+      endif()
+    endforeach()
+  endif()
+  find_package(Python3 3.8 COMPONENTS Interpreter Development.Module QUIET)
+  find_package(pybind11 2.6 CONFIG QUIET)
+  if(Python3_FOUND AND pybind11_FOUND)
+    set(_afg_python_default ON)
+  endif()
 endif()
 option(AFG_BUILD_PYTHON "Build the Python extension afg (needs Python 3 development files, pybind11, the reference)"
        ${_afg_python_default})
 if(NOT AFG_BUILD_PYTHON)
   return()
 endif()
+find_package(Python3 3.8 COMPONENTS Interpreter Development.Module QUIET)
+find_package(pybind11 2.6 CONFIG QUIET)
 if(NOT (Python3_FOUND AND pybind11_FOUND))
   message(FATAL_ERROR "AFG_BUILD_PYTHON: Python 3 development files and pybind11 are required (scripts/install-deps)")
 endif()
@@ -39,7 +45,6 @@ set_target_properties(afg_reference afg_eval PROPERTIES POSITION_INDEPENDENT_COD
 pybind11_add_module(afg_python MODULE NO_EXTRAS src/module.cpp src/array.cpp src/gates.cpp src/model.cpp)
 set_target_properties(afg_python PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_python PRIVATE afg::afg afg::reference afg::eval afg_project_flags)
-target_compile_features(afg_python PRIVATE cxx_std_20)
 
 set(AFG_PYTHON_INSTALL_DIR "lib/python${Python3_VERSION_MAJOR}.${Python3_VERSION_MINOR}/site-packages"
     CACHE STRING "Where `cmake --install --component python` puts the extension, relative to the prefix")

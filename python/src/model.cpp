@@ -47,8 +47,10 @@ class PySession {
     session_ = std::make_unique<ref::Session>(model_, rule_f32(rule), so);
   }
 
-  /// An H x W x 3 uint8 image (numpy, or anything numpy converts), preprocessed like `afg run`.
-  py::dict step(const py::array& image, bool update) {
+  /// An H x W x 3 uint8 image (numpy, or anything numpy converts: a torch CPU tensor), preprocessed like `afg run`.
+  py::dict step(py::handle obj, bool update) {
+    const py::array image = py::array::ensure(obj);
+    if (!image) throw py::type_error("afg: Session.step: image: expected an H x W x 3 uint8 array");
     if (image.ndim() != 3 || image.shape(2) != 3)
       throw ShapeError("Session.step: image", "an H x W x 3 RGB array", "ndim " + std::to_string(image.ndim()));
     if (image.dtype().kind() != 'u' || image.itemsize() != 1)

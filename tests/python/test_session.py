@@ -74,6 +74,12 @@ def test_uint8_image_is_preprocessed_like_afg_run(model):
     for key in ("points", "confidence", "camera_pose"):
         np.testing.assert_allclose(got[key], ref[key], rtol=1e-4, atol=1e-5)
     assert got["camera_to_world"].shape == (4, 4)
+    try:
+        import torch
+    except ImportError:
+        return
+    from_tensor = afg.Session(model, "ttt3r", size=40).step(torch.from_numpy(img))  # a uint8 CPU tensor converts
+    np.testing.assert_array_equal(from_tensor["points"], got["points"])
 
 
 def test_reset_starts_a_new_chunk(model, inputs):
