@@ -9,13 +9,16 @@
 //                          after its frames (weights + scratch + activations: device_GB, and its growth over the timed
 //                          frames: device_growth_MB, 0 for constant memory); every benchmark reports an error and skips
 //                          where no CUDA device is present.
-//   BM_Sgemm (CPU binary)  the CPU backend's GEMM kernel (model/cpu_gemm.hpp) against Eigen's on the model's shapes,
-//                          one thread, the two timed alternately on the same operands: counter vs_eigen = t(Eigen) / t(ours).
+//   BM_Sgemm (CPU binary)  every GEMM library of the build (model/cpu_gemm.hpp: oneDNN, OpenBLAS, BLIS, the packed
+//                          AVX-512 kernel, Eigen) on the model's shapes, 1 and 2 threads (threaded by the library, or
+//                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
 #include <benchmark/benchmark.h>
+#include <omp.h>
 
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <iterator>
 #include <memory>
 #include <string>
 #include <vector>
@@ -146,8 +149,30 @@ void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
 }
 
+// Operands for op(A) [m, k] · op(B) [k, n] (B stored [n, k] when bt) and C [m, n], deterministic values in [-0.5, 0.5].
+struct GemmOperands {
+  GemmOperands(int m, int n, int k, bool bt)
+      : A(static_cast<std::size_t>(m) * k), B(static_cast<std::size_t>(k) * n), C(static_cast<std::size_t>(m) * n),
+        ldb(bt ? k : n) {
+    for (std::size_t i = 0; i < A.size(); ++i) A[i] = static_cast<float>(i % 97) * 0.01f - 0.5f;
+    for (std::size_t i = 0; i < B.size(); ++i) B[i] = static_cast<float>(i % 89) * 0.01f - 0.4f;
+  }
+  std::vector<float> A, B, C;
+  std::ptrdiff_t ldb;
+};
+
+/// The library's own rate at a shape: kernel's GEMM on all threads of the process, threaded by the library.
+GemmKernel library_kernel() {
+  GemmKernel k;
+  k.threads = omp_get_max_threads();
+  k.threading = GemmThreading::library;
+  return k;
+}
+
 // The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of its GEMM on this machine (X and Y in the
-// backend's memory, as inside the model; W the host weights the backend caches on first use).
+// backend's memory, as inside the model; W the host weights the backend caches on first use). The CPU binary times the
+// default library's own sgemm on the same product alternately (on all OpenMP threads, threaded by the library):
+// vs_library = t(library) / t(linear).
 void BM_Gemm(benchmark::State& state, Precision precision) {
   if (!backend_usable(state, precision)) return;
   const Backend& be = bench_backend(precision);
@@ -161,58 +186,84 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
   be.upload(X, x.data(), x.size());
   const LinearW lw{w.data(), b.data(), out, in};
   std::vector<float> one(1);
+  double t_linear = 0, t_library = 0;
   for (auto _ : state) {
+    const auto t0 = std::chrono::steady_clock::now();
     be.linear(X, n, in, lw, Y, out);
     be.download(one.data(), Y, 1);  // waits for the GEMM (a device backend enqueues it)
     benchmark::ClobberMemory();
+    const auto t1 = std::chrono::steady_clock::now();
+    t_linear += std::chrono::duration<double>(t1 - t0).count();
+    state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
+#if !AFG_BENCH_CUDA
+    sgemm(library_kernel(), {n, out, in}, X, in, false, w.data(), in, true, Y, out, false);
+    benchmark::ClobberMemory();
+    t_library += std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+#endif
   }
-  state.counters["GFLOP/s"] =
-      benchmark::Counter(2.0 * n * in * out * state.iterations() / 1e9, benchmark::Counter::kIsRate);
+  const double flops = 2.0 * n * in * out * static_cast<double>(state.iterations());
+  state.counters["GFLOP/s"] = flops / t_linear * 1e-9;
+#if !AFG_BENCH_CUDA
+  state.counters["library_GFLOP/s"] = flops / t_library * 1e-9;
+  state.counters["vs_library"] = t_library / t_linear;
+  state.SetLabel(std::string(device_label(precision)) + ", " + sgemm_kernel_name());
+#else
+  (void)t_library;
   state.SetLabel(device_label(precision));
+#endif
 }
 
 void gemm_shapes(benchmark::internal::Benchmark* b) {
-  b->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond)->UseRealTime();
+  b->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond)->UseManualTime();
 }
 
-// One thread: model/cpu_gemm.hpp's sgemm and Eigen's GEMM on the same op(A) [m, k] · op(B) [k, n], timed alternately.
+// model/cpu_gemm.hpp's sgemm through one library (lib: GemmLibrary in the order of kGemmLibraries) on op(A) [m, k] ·
+// op(B) [k, n], with `threads` threads, threaded by the library (split 0) or split by columns into one-thread calls
+// (split 1). Libraries absent from this build report an error and are skipped.
 void BM_Sgemm(benchmark::State& state) {
   const int m = static_cast<int>(state.range(0)), n = static_cast<int>(state.range(1)), k = static_cast<int>(state.range(2));
   const bool bt = state.range(3) != 0;
-  std::vector<float> A(static_cast<std::size_t>(m) * k), B(static_cast<std::size_t>(k) * n), C(static_cast<std::size_t>(m) * n);
-  for (std::size_t i = 0; i < A.size(); ++i) A[i] = static_cast<float>(i % 97) * 0.01f - 0.5f;
-  for (std::size_t i = 0; i < B.size(); ++i) B[i] = static_cast<float>(i % 89) * 0.01f - 0.4f;
-  const std::ptrdiff_t ldb = bt ? k : n;
-  double ours = 0, eigen = 0;
-  for (auto _ : state) {
-    const auto t0 = std::chrono::steady_clock::now();
-    sgemm({m, n, k}, A.data(), k, false, B.data(), ldb, bt, C.data(), n, false);
-    benchmark::ClobberMemory();
-    const auto t1 = std::chrono::steady_clock::now();
-    sgemm_eigen({m, n, k}, A.data(), k, false, B.data(), ldb, bt, C.data(), n, false);
-    benchmark::ClobberMemory();
-    const auto t2 = std::chrono::steady_clock::now();
-    ours += std::chrono::duration<double>(t1 - t0).count();
-    eigen += std::chrono::duration<double>(t2 - t1).count();
-    state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
+  GemmKernel kernel;
+  kernel.library = kGemmLibraries[state.range(4)];
+  kernel.threads = static_cast<int>(state.range(5));
+  kernel.threading = state.range(6) != 0 ? GemmThreading::split : GemmThreading::library;
+  if (!gemm_library_available(kernel.library)) {
+    state.SkipWithError((std::string(to_string(kernel.library)) + " is not in this build").c_str());
+    return;
   }
-  const double flops = 2.0 * m * n * k * static_cast<double>(state.iterations());
-  state.counters["GFLOP/s"] = flops / ours * 1e-9;
-  state.counters["eigen_GFLOP/s"] = flops / eigen * 1e-9;
-  state.counters["vs_eigen"] = eigen / ours;
-  state.SetLabel(sgemm_kernel_name());
+  GemmOperands op(m, n, k, bt);
+  for (auto _ : state) {
+    sgemm(kernel, {m, n, k}, op.A.data(), k, false, op.B.data(), op.ldb, bt, op.C.data(), n, false);
+    benchmark::ClobberMemory();
+  }
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(2.0 * m * n * k * static_cast<double>(state.iterations()) * 1e-9, benchmark::Counter::kIsRate);
+  state.SetLabel(gemm_library_description(kernel.library));
 }
 
 void sgemm_shapes(benchmark::internal::Benchmark* b) {
-  b->ArgNames({"m", "n", "k", "bt"});
-  b->Args({768, 3072, 1024, 1})   // encoder fc1: X · Wᵀ
-      ->Args({768, 1024, 4096, 1})  // encoder fc2
-      ->Args({768, 768, 768, 1})    // decoder projections
-      ->Args({256, 512, 2304, 0})   // DPT 3x3 conv tile: W · col (256 channels, 512 pixels)
-      ->Args({140, 768, 64, 1})     // attention block: Q_h · K_hᵀ
-      ->Args({140, 64, 768, 0})     // attention block: P · V_h
-      ->Unit(benchmark::kMillisecond)
-      ->UseManualTime();
+  b->ArgNames({"m", "n", "k", "bt", "lib", "threads", "split"});
+  const int whole_layer[][4] = {
+      {768, 3072, 1024, 1},  // encoder qkv: X · Wᵀ
+      {768, 4096, 1024, 1},  // encoder fc1
+      {768, 1024, 4096, 1},  // encoder fc2
+      {768, 768, 768, 1},    // decoder projections
+      {768, 3072, 768, 1},   // decoder fc1
+  };
+  const int per_thread[][4] = {
+      {256, 512, 2304, 0},  // DPT 3x3 conv tile: W · col (256 channels, 512 pixels), one per thread
+      {140, 768, 64, 1},    // attention block: Q_h · K_hᵀ, one per thread
+      {140, 64, 768, 0},    // attention block: P · V_h
+  };
+  for (int lib = 0; lib < int(std::size(kGemmLibraries)); ++lib) {
+    for (const auto& s : whole_layer) {
+      b->Args({s[0], s[1], s[2], s[3], lib, 1, 0});
+      b->Args({s[0], s[1], s[2], s[3], lib, 2, 0});
+      b->Args({s[0], s[1], s[2], s[3], lib, 2, 1});
+    }
+    for (const auto& s : per_thread) b->Args({s[0], s[1], s[2], s[3], lib, 1, 0});
+  }
+  b->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 
 }  // namespace

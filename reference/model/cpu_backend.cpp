@@ -1,4 +1,4 @@
-// The CPU backend: GEMMs through model/cpu_gemm.hpp (packed AVX-512 kernel, or Eigen) and OpenMP loops; its memory is host
+// The CPU backend: GEMMs through model/cpu_gemm.hpp (a GEMM library, or Eigen) and OpenMP loops; its memory is host
 // memory (allocate: 64-byte aligned, zero-filled). The element ops are the network's former host loops, arithmetic unchanged.
 #include <omp.h>
 
@@ -32,27 +32,18 @@ constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per til
 constexpr std::size_t kParallelElementOps = std::size_t(1) << 16;  // element ops: one thread up to this many
 
 constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
+// a large GEMM on two or more threads: split by the backend into one-thread library calls, or threaded by the library
+constexpr GemmThreading kGemmThreading = GemmThreading::split;
 
-// C (= or +=) op(A) · op(B) (model/cpu_gemm.hpp), with the columns of C split over the OpenMP threads for large
-// products (each thread packs its own panels; inside a parallel region, one thread).
+// C (= or +=) op(A) · op(B) (model/cpu_gemm.hpp) on all OpenMP threads for large products (inside a parallel region,
+// or below ~2M multiply-adds, one thread).
 void gemm(GemmShape s, const float* A, std::ptrdiff_t lda, bool at, const float* B, std::ptrdiff_t ldb, bool bt, float* C,
           std::ptrdiff_t ldc, bool accumulate) {
   const double macs = double(s.m) * double(s.k) * double(s.n);
-  const int threads = omp_in_parallel() ? 1 : omp_get_max_threads();
-  if (threads <= 1 || macs < kParallelMacs || s.n < 64) {
-    sgemm(s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
-    return;
-  }
-#pragma omp parallel num_threads(threads)
-  {
-    const int t = omp_get_thread_num(), nt = omp_get_num_threads();
-    const int step = ((s.n + nt - 1) / nt + 31) / 32 * 32;  // column ranges in whole register tiles
-    const int c0 = std::min(s.n, step * t), c1 = std::min(s.n, c0 + step);
-    if (c1 > c0) {
-      const float* Bc = bt ? B + static_cast<std::ptrdiff_t>(c0) * ldb : B + c0;
-      sgemm({s.m, c1 - c0, s.k}, A, lda, at, Bc, ldb, bt, C + c0, ldc, accumulate);
-    }
-  }
+  GemmKernel kernel;
+  kernel.threads = omp_in_parallel() || macs < kParallelMacs ? 1 : omp_get_max_threads();
+  kernel.threading = kGemmThreading;
+  sgemm(kernel, s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
 }
 
 std::vector<float>& scratch(int slot) {

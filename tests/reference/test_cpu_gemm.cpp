@@ -1,6 +1,7 @@
-// model/cpu_gemm.hpp: the packed kernel (and its Eigen baseline) against a double-precision sum, on shapes that cut
-// every block and register tile (m, n, k below, at and above 14 / 32 / kc / mc / nc), every transposition, strided
-// operands and accumulation. Bound: the classic one for any summation order, |c − ĉ| <= γ_(k+1) Σ_p |a_ip b_pj|.
+// model/cpu_gemm.hpp: every GEMM library of the build (and Eigen) against a double-precision sum, on shapes that cut
+// register tiles and cache blocks (m, n, k below, at and above 14 / 16 / 32 / 64 and the libraries' kc, mc, nc), every
+// transposition, strided operands and accumulation, on one thread and on two (threaded by the library, and split).
+// Bound: the classic one for any summation order, |c − ĉ| <= γ_(k+1) Σ_p |a_ip b_pj|.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -24,56 +25,97 @@ std::vector<float> seeded(std::size_t n, std::uint32_t seed) {
   return v;
 }
 
-using Gemm = void (*)(GemmShape, const float*, std::ptrdiff_t, bool, const float*, std::ptrdiff_t, bool, float*,
-                      std::ptrdiff_t, bool);
-
-/// Runs gemm on op(A) [m, k], op(B) [k, n] with row strides padded by 3, C [m, n] with stride n + 5; returns the number of
-/// elements outside the bound (C's padding must stay untouched too).
-std::size_t check(Gemm gemm, int m, int n, int k, bool at, bool bt, bool accumulate) {
-  const std::ptrdiff_t lda = (at ? m : k) + 3, ldb = (bt ? k : n) + 3, ldc = n + 5;
-  const auto A = seeded(std::size_t((at ? k : m)) * lda, 1 + m), B = seeded(std::size_t((bt ? n : k)) * ldb, 2 + n);
-  auto C = seeded(std::size_t(m) * ldc, 3 + k);
-  const auto C0 = C;
-  gemm({m, n, k}, A.data(), lda, at, B.data(), ldb, bt, C.data(), ldc, accumulate);
-  auto a = [&](int i, int p) { return double(at ? A[std::size_t(p) * lda + i] : A[std::size_t(i) * lda + p]); };
-  auto b = [&](int p, int j) { return double(bt ? B[std::size_t(j) * ldb + p] : B[std::size_t(p) * ldb + j]); };
-  const double gamma = (k + 1) * std::ldexp(1.0, -24) / (1 - (k + 1) * std::ldexp(1.0, -24));
-  std::size_t bad = 0;
-  for (int i = 0; i < m; ++i) {
-    for (int j = 0; j < n; ++j) {
-      double ref = accumulate ? double(C0[std::size_t(i) * ldc + j]) : 0.0, mag = std::fabs(ref);
-      for (int p = 0; p < k; ++p) {
-        ref += a(i, p) * b(p, j);
-        mag += std::fabs(a(i, p) * b(p, j));
+/// op(A) [m, k], op(B) [k, n] with row strides padded by 3, C [m, n] with stride n + 5 (seeded, also for accumulation),
+/// and the double-precision sum with its magnitude Σ_p |a_ip b_pj| (plus |c| when accumulating).
+struct Case {
+  Case(int m_, int n_, int k_, bool at_, bool bt_, bool accumulate_)
+      : m(m_), n(n_), k(k_), at(at_), bt(bt_), accumulate(accumulate_), lda((at ? m : k) + 3), ldb((bt ? k : n) + 3),
+        ldc(n + 5), A(seeded(std::size_t((at ? k : m)) * lda, 1 + m)), B(seeded(std::size_t((bt ? n : k)) * ldb, 2 + n)),
+        C0(seeded(std::size_t(m) * ldc, 3 + k)), ref(std::size_t(m) * n), mag(std::size_t(m) * n) {
+    for (int i = 0; i < m; ++i)
+      for (int j = 0; j < n; ++j) {
+        double r = accumulate ? double(C0[std::size_t(i) * ldc + j]) : 0.0, g = std::fabs(r);
+        for (int p = 0; p < k; ++p) {
+          const double ab = double(at ? A[std::size_t(p) * lda + i] : A[std::size_t(i) * lda + p]) *
+                            double(bt ? B[std::size_t(j) * ldb + p] : B[std::size_t(p) * ldb + j]);
+          r += ab;
+          g += std::fabs(ab);
+        }
+        ref[std::size_t(i) * n + j] = r;
+        mag[std::size_t(i) * n + j] = g;
       }
-      const double got = C[std::size_t(i) * ldc + j];
-      if (!(std::fabs(got - ref) <= gamma * mag + 1e-30)) ++bad;
-    }
-    for (std::ptrdiff_t j = n; j < ldc; ++j) bad += C[std::size_t(i) * ldc + j] != C0[std::size_t(i) * ldc + j];
   }
-  return bad;
+
+  /// Runs the kernel; the number of elements outside γ_(k+1)·mag of the sum (C's padding must stay untouched too).
+  std::size_t bad(const GemmKernel& kernel) const {
+    auto C = C0;
+    sgemm(kernel, {m, n, k}, A.data(), lda, at, B.data(), ldb, bt, C.data(), ldc, accumulate);
+    const double gamma = (k + 1) * std::ldexp(1.0, -24) / (1 - (k + 1) * std::ldexp(1.0, -24));
+    std::size_t count = 0;
+    for (int i = 0; i < m; ++i) {
+      for (int j = 0; j < n; ++j) {
+        const double got = C[std::size_t(i) * ldc + j], r = ref[std::size_t(i) * n + j];
+        if (!(std::fabs(got - r) <= gamma * mag[std::size_t(i) * n + j] + 1e-30)) ++count;
+      }
+      for (std::ptrdiff_t j = n; j < ldc; ++j) count += C[std::size_t(i) * ldc + j] != C0[std::size_t(i) * ldc + j];
+    }
+    return count;
+  }
+
+  int m, n, k;
+  bool at, bt, accumulate;
+  std::ptrdiff_t lda, ldb, ldc;
+  std::vector<float> A, B, C0;
+  std::vector<double> ref, mag;
+};
+
+/// Every library of this build, on 1 thread and on 2 (library-threaded, split).
+std::vector<GemmKernel> kernels() {
+  std::vector<GemmKernel> v;
+  for (GemmLibrary lib : kGemmLibraries) {
+    if (!gemm_library_available(lib)) continue;
+    v.push_back({lib, 1, GemmThreading::library});
+    v.push_back({lib, 2, GemmThreading::library});
+    v.push_back({lib, 2, GemmThreading::split});
+  }
+  return v;
+}
+
+std::string describe(const GemmKernel& k) {
+  return std::string(gemm_library_description(k.library)) + ", threads " + std::to_string(k.threads) +
+         (k.threading == GemmThreading::split ? " split" : " library");
 }
 
 }  // namespace
 
-TEST_CASE("sgemm: every transposition, edge tiles, strides and accumulation within the summation bound") {
-  MESSAGE((std::string("sgemm kernel: ") + sgemm_kernel_name()));
+TEST_CASE("sgemm: every library, transposition, edge tiles, strides and accumulation within the summation bound") {
+  MESSAGE((std::string("sgemm default: ") + sgemm_kernel_name()));
+  CHECK(gemm_library_available(default_gemm_library()));
   const int shapes[][3] = {{1, 1, 1},   {13, 31, 7},  {14, 32, 16}, {15, 33, 17}, {28, 64, 5},
                            {29, 65, 70}, {3, 100, 1}, {100, 3, 129}, {47, 97, 1030}};
-  for (Gemm gemm : {&sgemm, &sgemm_eigen})
-    for (const auto& s : shapes)
-      for (int t = 0; t < 4; ++t)
-        for (bool acc : {false, true}) {
-          const bool at = (t & 1) != 0, bt = (t & 2) != 0;
-          INFO("m " << s[0] << " n " << s[1] << " k " << s[2] << " at " << at << " bt " << bt << " acc " << acc
-                    << (gemm == &sgemm ? " sgemm" : " eigen"));
-          CHECK(check(gemm, s[0], s[1], s[2], at, bt, acc) == 0);
+  for (const auto& s : shapes)
+    for (int t = 0; t < 4; ++t)
+      for (bool acc : {false, true}) {
+        const Case c(s[0], s[1], s[2], (t & 1) != 0, (t & 2) != 0, acc);
+        for (const GemmKernel& kernel : kernels()) {
+          INFO("m " << c.m << " n " << c.n << " k " << c.k << " at " << c.at << " bt " << c.bt << " acc " << acc << " "
+                    << describe(kernel));
+          CHECK(c.bad(kernel) == 0);
         }
+      }
 }
 
-TEST_CASE("sgemm: shapes larger than every block (m > mc, n > nc, k > kc)") {
-  CHECK(check(&sgemm, 350, 1600, 1100, false, true, false) == 0);  // the linear layout: X · Wᵀ
-  CHECK(check(&sgemm, 339, 40, 2100, false, false, true) == 0);     // conv tiles: W · col, accumulated
+TEST_CASE("sgemm: shapes larger than the cache blocks (m > mc, n > nc, k > kc)") {
+  const Case cases[] = {
+      {350, 1600, 1100, false, true, false},  // the linear layout: X · Wᵀ
+      {339, 40, 2100, false, false, true},    // conv tiles: W · col, accumulated
+      {70, 300, 90, true, false, false},      // conv_transpose2d: Wᵀ · X
+  };
+  for (const Case& c : cases)
+    for (const GemmKernel& kernel : kernels()) {
+      INFO("m " << c.m << " n " << c.n << " k " << c.k << " " << describe(kernel));
+      CHECK(c.bad(kernel) == 0);
+    }
 }
 
 TEST_CASE("sgemm: k = 0 writes zeros, or leaves C with accumulate; empty m or n touches nothing") {
