@@ -9,8 +9,8 @@
 //                          after its frames (weights + scratch + activations: device_GB, and its growth over the timed
 //                          frames: device_growth_MB, 0 for constant memory); every benchmark reports an error and skips
 //                          where no CUDA device is present.
-//   BM_Sgemm (CPU binary)  every GEMM library of the build (model/cpu_gemm.hpp: oneDNN, OpenBLAS, BLIS, the packed
-//                          AVX-512 kernel, Eigen) on the model's shapes, 1 and 2 threads (threaded by the library, or
+//   BM_Sgemm (CPU binary)  every GEMM library of the build (model/cpu_gemm.hpp: oneDNN, OpenBLAS, BLIS, Eigen) on the
+//                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
 #include <benchmark/benchmark.h>
 #include <omp.h>

@@ -4,7 +4,7 @@ import argparse
 import json
 import re
 
-LIBS = ["onednn", "openblas", "blis", "packed", "eigen"]  # the order of kGemmLibraries (reference/model/cpu_gemm.hpp)
+LIBS = ["onednn", "openblas", "blis", "eigen"]  # the order of kGemmLibraries (reference/model/cpu_gemm.hpp)
 
 
 def args_of(name):
@@ -75,12 +75,12 @@ def main():
     print(f"- compiler: {o.compiler}")
     print(f"- load average before the runs: {o.load}\n")
     print("Threads `1`: one call on the calling thread (as inside the backend's conv2d tiles and attention blocks); `2 "
-          "library`: the library threads the call itself; `2 split`: the columns of C split into one-thread calls. The "
-          "packed kernel and Eigen are compiled for the build's ISA: the AVX2 section caps only the libraries' run-time "
-          "dispatch.\n")
+          "library`: the library threads the call itself; `2 split`: the columns of C split into one-thread calls. Eigen "
+          "is compiled for the build's ISA: the AVX2 section caps only the libraries' run-time dispatch (build with "
+          "-march=x86-64-v3 for Eigen at AVX2).\n")
     for title, path in (("This CPU's ISA", o.native),
-                        ("Libraries capped at AVX2 (ONEDNN_MAX_CPU_ISA=AVX2, OPENBLAS_CORETYPE=Haswell, "
-                         "BLIS_ARCH_TYPE=haswell)", o.avx2)):
+                        ("Libraries capped at AVX2 (ONEDNN_MAX_CPU_ISA=AVX2, OPENBLAS_CORETYPE=Haswell; BLIS as it "
+                         "selects itself, see its label)", o.avx2)):
         with open(path) as f:
             runs = json.load(f)
         lin, label = linear_table(runs)

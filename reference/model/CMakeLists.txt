@@ -26,8 +26,8 @@ target_link_libraries(afg_reference
 # compiled in and linked (PRIVATE), so that
 # afg_bench_model compares them in one binary and the tests check each; AFG_CPU_GEMM picks the one the backend runs
 # (auto: the first found of the order below, chosen by bench/model's BM_Sgemm; else Eigen, which needs nothing more).
-set(AFG_CPU_GEMM auto CACHE STRING "CPU backend GEMM: auto, onednn, openblas, blis, packed (AVX-512 builds) or eigen")
-set_property(CACHE AFG_CPU_GEMM PROPERTY STRINGS auto onednn openblas blis packed eigen)
+set(AFG_CPU_GEMM auto CACHE STRING "CPU backend GEMM: auto, onednn, openblas, blis or eigen")
+set_property(CACHE AFG_CPU_GEMM PROPERTY STRINGS auto onednn openblas blis eigen)
 option(AFG_CPU_GEMM_LIBRARIES "Look for oneDNN, OpenBLAS and BLIS (OFF: the CPU backend uses Eigen only)" ON)
 set(_afg_gemm_found "")
 if(AFG_CPU_GEMM_LIBRARIES)
@@ -71,7 +71,7 @@ endforeach()
 if(AFG_CPU_GEMM STREQUAL "auto")
   list(APPEND _afg_gemm_found eigen)
   list(GET _afg_gemm_found 0 _afg_gemm_default)
-elseif(AFG_CPU_GEMM IN_LIST _afg_gemm_found OR AFG_CPU_GEMM MATCHES "^(eigen|packed)$")
+elseif(AFG_CPU_GEMM IN_LIST _afg_gemm_found OR AFG_CPU_GEMM STREQUAL "eigen")
   set(_afg_gemm_default ${AFG_CPU_GEMM})
 else()
   message(FATAL_ERROR "AFG_CPU_GEMM=${AFG_CPU_GEMM}: not found (found: ${_afg_gemm_found} eigen)")

@@ -26,7 +26,7 @@ using MMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
 using CVec = Eigen::Map<const Eigen::RowVectorXf>;
 
 constexpr std::size_t kParallelElems = 1 << 15;  // below this, one thread wins (OpenMP region ~3-5 us)
-constexpr int kQueryBlock = 140;  // attention: queries per block (10 register tiles of the GEMM kernel: 128 left 2 rows of 14)
+constexpr int kQueryBlock = 140;  // attention: queries per block (the block's scores, 140 x nk floats, stay in L2)
 constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per tile (im2col columns of one GEMM)
 
 constexpr std::size_t kParallelElementOps = std::size_t(1) << 16;  // element ops: one thread up to this many

@@ -36,12 +36,6 @@
 #include AFG_GEMM_BLIS_HEADER
 #pragma GCC diagnostic pop
 #endif
-#if defined(__AVX512F__)
-#include <immintrin.h>
-#define AFG_GEMM_HAS_PACKED 1
-#else
-#define AFG_GEMM_HAS_PACKED 0
-#endif
 
 namespace afg::ref {
 
@@ -125,140 +119,10 @@ void sgemm_blis(int threads, GemmShape s, const float* A, std::ptrdiff_t lda, bo
 
 }  // namespace
 
-#if AFG_GEMM_HAS_PACKED
-namespace {
-
-constexpr int kMR = 14, kNR = 32;  // register tile: 14 rows x 2 zmm
-// kc: the k run summed in registers (op(A) panel 14 x kc, op(B) panel kc x 32: both streamed from L2); mc x kc of
-// op(A) and kc x nc of op(B) packed per block. Measured on the model's shapes (bench/model BM_Gemm).
-constexpr int kKC = 1024, kMC = 336, kNC = 1536;
-
-/// op(A) rows [i0, i0 + mc), columns [p0, p0 + kc) as mc/14 panels, each k-major (14 values per k), zero-padded.
-void pack_a(const float* A, std::ptrdiff_t lda, bool at, int i0, int mc, int p0, int kc, float* out) {
-  for (int ir = 0; ir < mc; ir += kMR) {
-    const int mr = std::min(kMR, mc - ir);
-    if (!at) {
-      for (int i = 0; i < mr; ++i) {
-        const float* row = A + static_cast<std::ptrdiff_t>(i0 + ir + i) * lda + p0;
-        for (int p = 0; p < kc; ++p) out[p * kMR + i] = row[p];
-      }
-    } else {
-      for (int p = 0; p < kc; ++p) {
-        const float* row = A + static_cast<std::ptrdiff_t>(p0 + p) * lda + i0 + ir;
-        for (int i = 0; i < mr; ++i) out[p * kMR + i] = row[i];
-      }
-    }
-    for (int p = 0; p < kc; ++p)
-      for (int i = mr; i < kMR; ++i) out[p * kMR + i] = 0.0f;
-    out += static_cast<std::ptrdiff_t>(kc) * kMR;
-  }
-}
-
-/// op(B) rows [p0, p0 + kc), columns [j0, j0 + nc) as nc/32 panels, each k-major (32 values per k), zero-padded.
-void pack_b(const float* B, std::ptrdiff_t ldb, bool bt, int p0, int kc, int j0, int nc, float* out) {
-  for (int jr = 0; jr < nc; jr += kNR) {
-    const int nr = std::min(kNR, nc - jr);
-    if (!bt) {
-      for (int p = 0; p < kc; ++p) {
-        const float* row = B + static_cast<std::ptrdiff_t>(p0 + p) * ldb + j0 + jr;
-        float* o = out + static_cast<std::ptrdiff_t>(p) * kNR;
-        std::copy(row, row + nr, o);
-        std::fill(o + nr, o + kNR, 0.0f);
-      }
-    } else {
-      for (int j = 0; j < nr; ++j) {
-        const float* row = B + static_cast<std::ptrdiff_t>(j0 + jr + j) * ldb + p0;
-        for (int p = 0; p < kc; ++p) out[p * kNR + j] = row[p];
-      }
-      for (int p = 0; p < kc; ++p)
-        for (int j = nr; j < kNR; ++j) out[p * kNR + j] = 0.0f;
-    }
-    out += static_cast<std::ptrdiff_t>(kc) * kNR;
-  }
-}
-
-/// C[0..mr, 0..nr) (= or +=) the panel product Σ_p a[p] ⊗ b[p] over kc.
-void micro_kernel(int kc, const float* __restrict a, const float* __restrict b, float* C, std::ptrdiff_t ldc, int mr, int nr,
-                  bool accumulate) {
-  __m512 c[kMR][2];
-  for (int i = 0; i < kMR; ++i) c[i][0] = c[i][1] = _mm512_setzero_ps();
-  for (int p = 0; p < kc; ++p) {
-    const __m512 b0 = _mm512_loadu_ps(b), b1 = _mm512_loadu_ps(b + 16);
-#if defined(__clang__)
-#pragma unroll
-#elif defined(__GNUC__)
-#pragma GCC unroll 14
-#endif
-    for (int i = 0; i < kMR; ++i) {
-      const __m512 ai = _mm512_set1_ps(a[i]);
-      c[i][0] = _mm512_fmadd_ps(ai, b0, c[i][0]);
-      c[i][1] = _mm512_fmadd_ps(ai, b1, c[i][1]);
-    }
-    a += kMR;
-    b += kNR;
-  }
-  if (mr == kMR && nr == kNR) {
-    for (int i = 0; i < kMR; ++i) {
-      float* r = C + static_cast<std::ptrdiff_t>(i) * ldc;
-      if (accumulate) {
-        c[i][0] = _mm512_add_ps(_mm512_loadu_ps(r), c[i][0]);
-        c[i][1] = _mm512_add_ps(_mm512_loadu_ps(r + 16), c[i][1]);
-      }
-      _mm512_storeu_ps(r, c[i][0]);
-      _mm512_storeu_ps(r + 16, c[i][1]);
-    }
-    return;
-  }
-  alignas(64) float t[kMR][kNR];
-  for (int i = 0; i < kMR; ++i) {
-    _mm512_store_ps(t[i], c[i][0]);
-    _mm512_store_ps(t[i] + 16, c[i][1]);
-  }
-  for (int i = 0; i < mr; ++i) {
-    float* r = C + static_cast<std::ptrdiff_t>(i) * ldc;
-    for (int j = 0; j < nr; ++j) r[j] = accumulate ? r[j] + t[i][j] : t[i][j];
-  }
-}
-
-float* packing_buffer(int slot, std::size_t n) {
-  thread_local std::vector<float> buffers[2];
-  auto& v = buffers[slot];
-  if (v.size() < n) v.resize(n);
-  return v.data();
-}
-
-// The packed AVX-512 kernel: blocks of op(B) (kc x nc) and op(A) (mc x kc) copied into panels, a 14 x 32 register tile.
-void sgemm_packed(GemmShape s, const float* A, std::ptrdiff_t lda, bool at, const float* B, std::ptrdiff_t ldb, bool bt, float* C,
-                  std::ptrdiff_t ldc, bool accumulate) {
-  const int kc_max = std::min(kKC, s.k), mc_max = std::min(kMC, (s.m + kMR - 1) / kMR * kMR),
-            nc_max = std::min(kNC, (s.n + kNR - 1) / kNR * kNR);
-  float* ap = packing_buffer(0, static_cast<std::size_t>(kc_max) * ((mc_max + kMR - 1) / kMR * kMR));
-  float* bp = packing_buffer(1, static_cast<std::size_t>(kc_max) * ((nc_max + kNR - 1) / kNR * kNR));
-  for (int jc = 0; jc < s.n; jc += kNC) {
-    const int nc = std::min(kNC, s.n - jc);
-    for (int pc = 0; pc < s.k; pc += kKC) {
-      const int kc = std::min(kKC, s.k - pc);
-      const bool acc = accumulate || pc > 0;
-      pack_b(B, ldb, bt, pc, kc, jc, nc, bp);
-      for (int ic = 0; ic < s.m; ic += kMC) {
-        const int mc = std::min(kMC, s.m - ic);
-        pack_a(A, lda, at, ic, mc, pc, kc, ap);
-        for (int jr = 0; jr < nc; jr += kNR)
-          for (int ir = 0; ir < mc; ir += kMR)
-            micro_kernel(kc, ap + static_cast<std::ptrdiff_t>(ir) * kc, bp + static_cast<std::ptrdiff_t>(jr) * kc,
-                         C + static_cast<std::ptrdiff_t>(ic + ir) * ldc + jc + jr, ldc, std::min(kMR, mc - ir),
-                         std::min(kNR, nc - jr), acc);
-      }
-    }
-  }
-}
-
-}  // namespace
-#endif
 
 namespace {
 
-/// One call of lib with `threads` threads inside the library (Eigen and the packed kernel: the calling thread).
+/// One call of lib with `threads` threads inside the library (Eigen: the calling thread).
 void run_library(GemmLibrary lib, int threads, GemmShape s, const float* A, std::ptrdiff_t lda, bool at,
                  const float* B, std::ptrdiff_t ldb, bool bt, float* C, std::ptrdiff_t ldc, bool accumulate) {
   switch (lib) {
@@ -273,10 +137,6 @@ void run_library(GemmLibrary lib, int threads, GemmShape s, const float* A, std:
 #if AFG_GEMM_HAS_BLIS
     case GemmLibrary::blis:
       return sgemm_blis(threads, s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
-#endif
-#if AFG_GEMM_HAS_PACKED
-    case GemmLibrary::packed:
-      return sgemm_packed(s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
 #endif
     default:
       return sgemm_eigen(s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
@@ -316,7 +176,10 @@ std::string describe(GemmLibrary lib) {
     case GemmLibrary::openblas: {
       std::string config = openblas_get_config();  // "OpenBLAS 0.3.21 DYNAMIC_ARCH NO_AFFINITY ..."
       const auto sp = config.find(' '), sp2 = config.find(' ', sp + 1);
-      if (sp != std::string::npos) d += " " + config.substr(sp + 1, sp2 - sp - 1);
+      if (sp != std::string::npos) {
+        d += ' ';
+        d += config.substr(sp + 1, sp2 - sp - 1);
+      }
       return d + " " + openblas_get_corename();
     }
 #endif
@@ -324,13 +187,12 @@ std::string describe(GemmLibrary lib) {
     case GemmLibrary::blis:
       return d + " " + bli_info_get_version_str() + " " + bli_arch_string(bli_arch_query_id());
 #endif
-#if AFG_GEMM_HAS_PACKED
-    case GemmLibrary::packed:
-      return d + " avx512 14x32";
-#endif
     case GemmLibrary::eigen:
+    {  // the widest instruction set it was compiled for: "AVX512, FMA, AVX2, ..." -> "AVX512"
+      const std::string isa = Eigen::SimdInstructionSetsInUse();
       return d + ' ' + version(EIGEN_WORLD_VERSION, EIGEN_MAJOR_VERSION, EIGEN_MINOR_VERSION) + ' ' +
-             Eigen::SimdInstructionSetsInUse();
+             isa.substr(0, isa.find(','));
+    }
     default:
       return d + " (not in this build)";
   }
@@ -343,7 +205,6 @@ const char* to_string(GemmLibrary lib) {
     case GemmLibrary::onednn: return "onednn";
     case GemmLibrary::openblas: return "openblas";
     case GemmLibrary::blis: return "blis";
-    case GemmLibrary::packed: return "packed";
     case GemmLibrary::eigen: return "eigen";
   }
   return "?";
@@ -354,7 +215,6 @@ bool gemm_library_available(GemmLibrary lib) {
     case GemmLibrary::onednn: return AFG_GEMM_HAS_ONEDNN != 0;
     case GemmLibrary::openblas: return AFG_GEMM_HAS_OPENBLAS != 0;
     case GemmLibrary::blis: return AFG_GEMM_HAS_BLIS != 0;
-    case GemmLibrary::packed: return AFG_GEMM_HAS_PACKED != 0;
     case GemmLibrary::eigen: return true;
   }
   return false;
@@ -377,14 +237,16 @@ GemmLibrary default_gemm_library() {
 
 void sgemm(const GemmKernel& kernel, GemmShape s, const float* A, std::ptrdiff_t lda, bool at, const float* B,
            std::ptrdiff_t ldb, bool bt, float* C, std::ptrdiff_t ldc, bool accumulate) {
+  const GemmLibrary lib = kernel.library;
+  if (!gemm_library_available(lib))
+    throw std::invalid_argument(std::string("sgemm: ") + to_string(lib) + " is not compiled into this build");
   if (s.m <= 0 || s.n <= 0) return;
   if (s.k <= 0) {
     if (!accumulate) MMap(C, s.m, s.n, Eigen::OuterStride<>(ldc)).setZero();
     return;
   }
-  const GemmLibrary lib = gemm_library_available(kernel.library) ? kernel.library : GemmLibrary::eigen;
   const int threads = omp_in_parallel() ? 1 : std::max(1, kernel.threads);
-  const bool library_threads = lib != GemmLibrary::eigen && lib != GemmLibrary::packed;
+  const bool library_threads = lib != GemmLibrary::eigen;
   if (threads == 1 || (kernel.threading == GemmThreading::library && library_threads)) {
     run_library(lib, threads, s, A, lda, at, B, ldb, bt, C, ldc, accumulate);
     return;

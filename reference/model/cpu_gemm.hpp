@@ -18,9 +18,9 @@ struct GemmShape {
   int m = 0, n = 0, k = 0;
 };
 
-enum class GemmLibrary { onednn, openblas, blis, packed, eigen };
+enum class GemmLibrary { onednn, openblas, blis, eigen };
 inline constexpr GemmLibrary kGemmLibraries[] = {GemmLibrary::onednn, GemmLibrary::openblas, GemmLibrary::blis,
-                                                 GemmLibrary::packed, GemmLibrary::eigen};
+                                                 GemmLibrary::eigen};
 
 /// "onednn", "openblas", "blis", "eigen".
 const char* to_string(GemmLibrary lib);
@@ -40,6 +40,7 @@ struct GemmKernel {
   GemmThreading threading = GemmThreading::library;
 };
 
+/// Throws std::invalid_argument where kernel.library is not in this build.
 void sgemm(const GemmKernel& kernel, GemmShape s, const float* A, std::ptrdiff_t lda, bool a_transposed, const float* B,
            std::ptrdiff_t ldb, bool b_transposed, float* C, std::ptrdiff_t ldc, bool accumulate);
 

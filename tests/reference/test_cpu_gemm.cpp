@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -128,4 +129,18 @@ TEST_CASE("sgemm: k = 0 writes zeros, or leaves C with accumulate; empty m or n 
   sgemm({0, 4, 3}, nullptr, 3, false, nullptr, 4, false, D.data(), 4, false);
   sgemm({1, 0, 3}, nullptr, 3, false, nullptr, 4, false, D.data(), 4, false);
   CHECK(D == std::vector<float>(4, 2.0f));
+}
+
+TEST_CASE("sgemm: a library that is not in this build is an error, not a silent fallback") {
+  std::vector<float> C(4, 1.0f);
+  int absent = 0;
+  for (GemmLibrary lib : kGemmLibraries) {
+    if (gemm_library_available(lib)) continue;
+    ++absent;
+    CHECK_THROWS_AS(sgemm({lib, 1, GemmThreading::library}, {2, 2, 0}, nullptr, 1, false, nullptr, 2, false, C.data(), 2,
+                          false),
+                    std::invalid_argument);
+  }
+  CHECK(gemm_library_available(GemmLibrary::eigen));
+  MESSAGE(absent << " of the libraries absent from this build");
 }
