@@ -73,7 +73,7 @@ def main():
           "repetitions, GFLOP/s; bold: the fastest of the row).\n")
     print(f"- CPU: {o.cpu}, {o.cores} logical cores; flags: {o.flags.strip()}")
     print(f"- compiler: {o.compiler}")
-    print(f"- load average before the runs: {o.load}\n")
+    print(f"- load average (1, 5, 15 min) before the runs: {o.load}\n")
     print("Threads `1`: one call on the calling thread (as inside the backend's conv2d tiles and attention blocks); `2 "
           "library`: the library threads the call itself; `2 split`: the columns of C split into one-thread calls. Eigen "
           "is compiled for the build's ISA: the AVX2 section caps only the libraries' run-time dispatch (build with "

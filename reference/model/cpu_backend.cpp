@@ -32,7 +32,8 @@ constexpr Eigen::Index kConvTile = 512;         // conv2d: output pixels per til
 constexpr std::size_t kParallelElementOps = std::size_t(1) << 16;  // element ops: one thread up to this many
 
 constexpr double kParallelMacs = double(1 << 21);  // below ~2M multiply-adds a GEMM runs on one thread
-// a large GEMM on two or more threads: split by the backend into one-thread library calls, or threaded by the library
+// a large GEMM on two or more threads: split into one-thread library calls, as the conv2d tiles and attention blocks run
+// (oneDNN's own threading was slower at most of the model's linear shapes, bench/model BM_Sgemm 2 library vs 2 split)
 constexpr GemmThreading kGemmThreading = GemmThreading::split;
 
 // C (= or +=) op(A) · op(B) (model/cpu_gemm.hpp) on all OpenMP threads for large products (inside a parallel region,
