@@ -11,6 +11,7 @@ set(_afg_tests
   gate/rule_test
   gate/spec_test
   gate/any_rule_test
+  gate/oracle_test
   gate/golden_test
   gate/instantiation_test
   update/cpu_test
