@@ -13,7 +13,6 @@ set(_afg_tests
   gate/any_rule_test
   gate/oracle_test
   gate/golden_test
-  gate/instantiation_test
   update/cpu_test
   diagnostics/run_stats_test)
 
@@ -26,6 +25,10 @@ foreach(t ${_afg_tests})
   endif()
   add_test(NAME ${name} COMMAND ${name})
 endforeach()
+
+# Every template instantiated for float and double: a compile check (an object library, not a test that asserts nothing).
+add_library(afg_gate_instantiation OBJECT gate/instantiation_test.cpp)
+target_link_libraries(afg_gate_instantiation PRIVATE afg::afg)
 
 if(TARGET afg::eigen)
   add_executable(afg_tensor_eigen_test tensor/eigen_test.cpp)

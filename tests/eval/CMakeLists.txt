@@ -26,7 +26,9 @@ if(TARGET afg_cli)
   target_link_libraries(eval_run_probe_test PRIVATE afg::eval afg_doctest_main)
   target_compile_definitions(eval_run_probe_test PRIVATE AFG_CLI_PATH="$<TARGET_FILE:afg_cli>")
   add_dependencies(eval_run_probe_test afg_cli)
-  add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test)
+  add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test "-tce=SIGINT*")
+  add_test(NAME eval_run_probe_sigint COMMAND eval_run_probe_test "-tc=SIGINT*")  # exits 77 without coreutils' timeout
+  set_tests_properties(eval_run_probe_sigint PROPERTIES SKIP_RETURN_CODE 77)
 endif()
 
 # The streaming runner's library interface (reference/cli/stream_runner.hpp).

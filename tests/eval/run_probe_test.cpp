@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -146,7 +147,10 @@ TEST_CASE("a corrupt image stops the run cleanly, keeping what was written") {
 TEST_CASE("SIGINT stops the run after the current frame with every file closed properly") {
   TempDir dir;
   const std::string o = dir.file("run");
-  if (std::system("command -v timeout > /dev/null 2>&1") != 0) return;  // coreutils' timeout sends the SIGINT
+  if (std::system("command -v timeout > /dev/null 2>&1") != 0) {  // coreutils' timeout sends the SIGINT
+    std::printf("no 'timeout' (coreutils) on PATH: the SIGINT case is skipped\n");
+    std::exit(77);  // its own ctest entry (eval_run_probe_sigint): reported skipped
+  }
   const std::string cmd = std::string("timeout --preserve-status -s INT 2 '") + AFG_CLI_PATH +
                           "' run --random tiny --input synthetic:room,frames=1000000,size=64x48 --size 64 --out '" + o +
                           "' > /dev/null 2> '" + dir.file("err.txt") + "'";

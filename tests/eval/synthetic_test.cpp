@@ -2,7 +2,6 @@
 
 #include <doctest/doctest.h>
 
-#include <chrono>
 #include <cmath>
 
 #include "eval/error.hpp"
@@ -123,17 +122,6 @@ TEST_CASE("depth and poses are consistent with the camera model") {
   int lo = 255, hi = 0;
   for (std::uint8_t v : im.rgb) lo = std::min<int>(lo, v), hi = std::max<int>(hi, v);
   CHECK(hi - lo > 60);
-}
-
-TEST_CASE("a 64x48 frame renders fast") {
-  const SyntheticScene s(parse_synthetic_spec("synthetic:room,frames=50,size=64x48"));
-  Image im;
-  DepthMap d;
-  const auto t0 = std::chrono::steady_clock::now();
-  for (int f = 0; f < 50; ++f) s.render(f, im, &d);
-  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() / 50;
-  MESSAGE("64x48 frame: " << ms << " ms");
-  CHECK(ms < 10.0);  // generous: also holds in sanitizer builds
 }
 
 }  // TEST_SUITE

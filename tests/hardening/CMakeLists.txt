@@ -28,7 +28,7 @@ endforeach()
 if(TARGET afg_cli AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cli_failures.sh)
   add_test(NAME hardening.cli_failures
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_failures.sh $<TARGET_FILE:afg_cli> ${AFG_TEST_DATA_DIR})
-  set_tests_properties(hardening.cli_failures PROPERTIES TIMEOUT 300)
+  set_tests_properties(hardening.cli_failures PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
 endif()
 
 # `afg run` under a full disk (file-size limit) and a CI-sized soak (2,000 synthetic frames, tiny random model, memory
@@ -39,5 +39,5 @@ if(TARGET afg_cli AND EXISTS ${PROJECT_SOURCE_DIR}/reference/cli/run_command.cpp
   add_test(NAME hardening.soak_2000
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/soak.sh $<TARGET_FILE:afg_cli> 2000
                    ${CMAKE_CURRENT_BINARY_DIR}/soak_2000 --no-depth --no-ply)
-  set_tests_properties(hardening.soak_2000 PROPERTIES TIMEOUT 300)
+  set_tests_properties(hardening.soak_2000 PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
 endif()

@@ -1,13 +1,23 @@
 #!/usr/bin/env bash
 # Failure behaviour of the `afg` binary on malformed input: every command that reads a model folder, an inputs file
 # or a sequence exits with status 1 (never a signal, never a hang: ctest's TIMEOUT) and prints exactly one line on
-# stderr that names the file at fault; an unwritable output path is reported the same way.
+# stderr that names the file at fault; an unwritable output path is reported the same way. A block that cannot run
+# here says why ("skip ...") and the script then exits 77 (ctest: skipped), unless a check failed (exit 1).
 #   tests/hardening/cli_failures.sh path/to/afg tests/data
 set -uo pipefail
 afg=$1 data=$2
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/afg_cli_failures.XXXXXX")
-trap 'rm -rf "$tmp"' EXIT
-fails=0 checks=0
+cleanup() {
+  chattr -i "$tmp/ro" 2>/dev/null
+  umount "$tmp/ro" 2>/dev/null
+  rm -rf "$tmp"
+}
+trap cleanup EXIT
+fails=0 checks=0 skips=0
+skip() {
+  echo "skip $1"
+  skips=$((skips + 1))
+}
 
 # expect_failure NAME NEEDLE CMD...: status 1, one stderr line, containing NEEDLE (the file name).
 # expect_usage_failure NAME NEEDLE CMD...: status 2 (CLI11 usage error), the first stderr line names NEEDLE.
@@ -64,9 +74,18 @@ expect_failure "trace: inputs truncated" "inputs_trunc.safetensors" "$afg" "${tr
 expect_failure "trace: inputs not safetensors" "inputs_text.safetensors" "$afg" "${tr[@]}" --inputs "$tmp/inputs_text.safetensors"
 expect_failure "trace: inputs without frames" "inputs_noframes.safetensors" "$afg" "${tr[@]}" --inputs "$tmp/inputs_noframes.safetensors"
 
-# Unwritable output.
-mkdir -p "$tmp/ro" && chmod 555 "$tmp/ro"
+# Unwritable output: a folder without write permission (root ignores that, so as root an immutable folder, or
+# else a read-only tmpfs mounted on it); skipped only when none of these holds here.
+mkdir -p "$tmp/ro"
 if [ "$(id -u)" -ne 0 ]; then
+  chmod 555 "$tmp/ro"
+elif ! chattr +i "$tmp/ro" 2>/dev/null; then
+  mount -t tmpfs -o ro,size=16k tmpfs "$tmp/ro" 2>/dev/null
+fi
+if touch "$tmp/ro/probe" 2>/dev/null; then
+  rm -f "$tmp/ro/probe"
+  skip "trace: output folder not writable: no folder here that this user cannot write (chmod, chattr +i, mount)"
+else
   expect_failure "trace: output folder not writable" "$tmp/ro/trace.safetensors" "$afg" trace --model "$golden" --inputs "$inputs" --out "$tmp/ro/trace.safetensors"
 fi
 expect_failure "trace: output folder missing" "$tmp/no/such/dir/trace.safetensors" "$afg" trace --model "$golden" --inputs "$inputs" --out "$tmp/no/such/dir/trace.safetensors"
@@ -77,6 +96,8 @@ printf '0 0 0 0 0 0 0 1\n1 1 zero 0 0 0 0 1\n' >"$tmp/est_bad.txt"
 if "$afg" eval traj --help >/dev/null 2>&1; then
   expect_failure "eval traj: malformed line" "est_bad.txt:2" "$afg" eval traj --gt "$tmp/gt.txt" --est "$tmp/est_bad.txt"
   expect_usage_failure "eval traj: missing file" "$tmp/none.txt" "$afg" eval traj --gt "$tmp/none.txt" --est "$tmp/gt.txt"
+else
+  skip "eval traj: this afg has no 'eval traj' command"
 fi
 
 # afg run (when built): corrupt image in a folder, malformed rgb.txt, truncated model, unwritable output.
@@ -93,6 +114,8 @@ if "$afg" run --help >/dev/null 2>&1; then
   # --device cuda where the build has no CUDA backend, or the machine no GPU: one line saying which
   if ! command -v nvidia-smi >/dev/null 2>&1; then
     expect_failure "run: --device cuda without a usable CUDA backend" "--device cuda" "$afg" run --random tiny --device cuda --input "synthetic:room,frames=2" --rule ttt3r --out "$tmp/run_cuda"
+  else
+    skip "run: --device cuda without a usable CUDA backend: this machine has a GPU (nvidia-smi)"
   fi
 
   # SIGINT stops the run after the current frame (exit 130) with every output file complete: as many poses as
@@ -132,7 +155,10 @@ if len(ply) != len(head) + 15 * n: fail("points.ply holds %d bytes for %d vertic
 print("ok   run: SIGINT after %d frames: exit 130, %d poses, points.ply %d vertices, summary.json interrupted" % (len(traj), len(traj), n))
 PY
   then :; else fails=$((fails + 1)); fi
+else
+  skip "run: this afg has no 'run' command (corrupt image, rgb.txt, truncated model, output paths, SIGINT)"
 fi
 
-echo "$((checks - fails))/$checks checks passed"
-[ "$fails" -eq 0 ]
+echo "$((checks - fails))/$checks checks passed, $skips block(s) skipped"
+[ "$fails" -eq 0 ] || exit 1
+[ "$skips" -eq 0 ] || exit 77

@@ -39,7 +39,7 @@ awk '!/^#/ { if (NF != 8) exit 1; for (i = 1; i <= 8; ++i) if ($i !~ /^-?[0-9.]+
 awk -F, -v f="$frames" -v el="$elapsed_ms" '
   NR > 1 { if (!early && $2 >= f / 10) early = $3; if ($2 < f) { last = $3; at = $2 } final = $3; if ($4 > hwm) hwm = $4; n++ }
   END {
-    if (!early) { print "soak: too few samples to compare (run too short)"; exit 0 }
+    if (!early) { print "soak: skipped: too few RSS samples to compare (run too short)"; exit 77 }
     printf "soak: %d frames in %.1f s (%.0f frames/s), %d samples; RSS at frame >= %d: %.1f MiB, at frame %d: %.1f MiB, " \
            "last sample: %.1f MiB, peak (VmHWM): %.1f MiB\n",
            f, el / 1000, f * 1000 / el, n, f / 10, early / 1024, at, last / 1024, final / 1024, hwm / 1024

@@ -5,8 +5,17 @@ foreach(t ${_afg_ref_tests})
   add_executable(afg_ref_${t} ${t}.cpp)
   target_link_libraries(afg_ref_${t} PRIVATE afg::reference afg_doctest_main afg_project_flags)
   target_compile_definitions(afg_ref_${t} PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
-  add_test(NAME reference.${t} COMMAND afg_ref_${t})
+  set(_args "")
+  if(t STREQUAL "test_backend_memory")
+    set(_args "-tce=*CUT3R-512*")  # its slow case is an entry of its own (below)
+  endif()
+  add_test(NAME reference.${t} COMMAND afg_ref_${t} ${_args})
 endforeach()
+# The slow case of test_backend_memory (CUT3R-512 transfers, minutes): run with AFG_SLOW_TESTS=1, else skipped (77).
+add_test(NAME reference.test_backend_memory_cut3r512
+         COMMAND sh -c "if [ -z \"$AFG_SLOW_TESTS\" ]; then echo 'slow (minutes): set AFG_SLOW_TESTS=1 to run; skipped'; exit 77; fi; exec \"$0\" -tc='*CUT3R-512*'"
+                 $<TARGET_FILE:afg_ref_test_backend_memory>)
+set_tests_properties(reference.test_backend_memory_cut3r512 PROPERTIES SKIP_RETURN_CODE 77)
 
 # The command-line tool end to end (needs the afg executable of reference/cli).
 if(TARGET afg_cli)

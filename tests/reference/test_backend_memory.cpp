@@ -6,7 +6,7 @@
 //   FenceBackend == the CPU trace, byte for byte (β from the backend's attention_mean sums, or for ttsa3r from q and k
 //   downloaded per layer; S updated on the backend by gated_update except for ttt3r+memix / ttsa3r); probes on two
 //   frames: every tensor recorded on host memory and bitwise the CPU's. full_result = false: S stays on the backend,
-//   the big tensors are not downloaded, results bitwise the CPU's. A skipped case measures the transfers at CUT3R-512.
+//   the big tensors are not downloaded, results bitwise the CPU's. A slow case (its own ctest entry) measures the transfers at CUT3R-512.
 #include <doctest/doctest.h>
 #include <sys/mman.h>
 #include <unistd.h>
@@ -389,9 +389,9 @@ TEST_CASE("full_result = false on a device backend: S stays there, the big tenso
 }
 TEST_CASE("host edges: golden_dpt through a backend whose memory is not the host's") { check_set("golden_dpt"); }
 
-// The transfer volume at CUT3R-512 size (512x384, random weights; ~6 min on two cores): skipped by default, run with
-//   afg_ref_test_backend_memory -tc='*CUT3R-512*' --no-skip
-TEST_CASE("transfers per frame at CUT3R-512 size" * doctest::skip()) {
+// The transfer volume at CUT3R-512 size (512x384, random weights; ~6 min on two cores): its own ctest entry,
+// reference.test_backend_memory_cut3r512, which runs with AFG_SLOW_TESTS=1 set and is reported skipped otherwise.
+TEST_CASE("transfers per frame at CUT3R-512 size") {
   const auto model = Model::random("cut3r-512", 7, fence());
   const int h = 384, w = 512;
   std::vector<float> img(3 * static_cast<std::size_t>(h) * w);

@@ -30,6 +30,9 @@
 using namespace afg::ref;
 
 namespace {
+/// Set by a case that could not run its check (no cuBLAS): the binary then exits 77 (ctest: skipped).
+bool g_skipped = false;
+
 
 const Backend& cpu() { return cpu_backend(); }
 /// The op tests run on each GEMM this build has: cuBLAS (AFG_CUDA_CUBLAS) and the built-in kernel.
@@ -249,13 +252,16 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
   CHECK_THROWS_AS(CudaBackend(0, CudaGemm::builtin, CudaPrecision::fp16), ModelError);
   if (std::string(engines().front()->gemm_name()) != "cublas") {
     MESSAGE("no cuBLAS in this build / on this machine: the reduced precisions are not run");
+    g_skipped = true;
     return;
   }
   // 16-bit operands, fp32 accumulation: relative rounding 2^-11 (tf32, fp16) or 2^-8 (bf16) per operand
   const struct {
     CudaPrecision p;
     double bound;
-  } kCases[] = {{CudaPrecision::tf32, 1e-5}, {CudaPrecision::fp16, 1e-5}, {CudaPrecision::bf16, 1e-3}};
+  } kCases[] = {{CudaPrecision::tf32, 2e-6}, {CudaPrecision::fp16, 2e-6}, {CudaPrecision::bf16, 1e-4}};
+  // (sized, unmeasured, from the operand rounding: NMSE ≈ 2u²/3 per GEMM, u = 2^-11 (tf32, fp16: 1.6e-7) or
+  // 2^-8 (bf16: 1e-5); about 10x that)
   for (const auto& c : kCases) {
     const CudaBackend g(0, CudaGemm::automatic, c.p);
     CHECK(g.precision() == c.p);
@@ -497,6 +503,7 @@ void golden_set(const std::string& set) {
 void golden_set_reduced(const std::string& set, CudaPrecision precision, double bound) {
   if (std::string(engines().front()->gemm_name()) != "cublas") {
     MESSAGE("no cuBLAS: " << to_string(precision) << " not run");
+    g_skipped = true;
     return;
   }
   const std::string dir = golden_dir(set);
@@ -531,8 +538,10 @@ void golden_set_reduced(const std::string& set, CudaPrecision precision, double 
 }  // namespace
 
 TEST_CASE("golden sets with fp16 GEMMs: every traced tensor near the fp32 CPU trace") {
-  golden_set_reduced("golden_linear", CudaPrecision::fp16, 1e-3);
-  golden_set_reduced("golden_dpt", CudaPrecision::fp16, 1e-3);
+  // 1e-4: below the NMSE of a constant β (7.3e-4 on golden_linear) and of a frame-mean gate (6.3e-4), so either
+  // fails; fp16 operand rounding alone is ~1e-7 per GEMM (unmeasured on a GPU: size to 3x the worst once run)
+  golden_set_reduced("golden_linear", CudaPrecision::fp16, 1e-4);
+  golden_set_reduced("golden_dpt", CudaPrecision::fp16, 1e-4);
 }
 
 TEST_CASE("golden_linear through the CUDA backend") { golden_set("golden_linear"); }
@@ -546,5 +555,10 @@ int main(int argc, char** argv) {
   std::printf("CUDA backend, golden sets on GEMM: %s\n", static_cast<const CudaBackend&>(cuda_backend()).gemm_name());
   doctest::Context ctx;
   ctx.applyCommandLine(argc, argv);
-  return ctx.run();
+  const int rc = ctx.run();
+  if (rc == 0 && g_skipped) {
+    std::printf("the reduced-precision cases need cuBLAS: skipped (every other case passed)\n");
+    return 77;
+  }
+  return rc;
 }

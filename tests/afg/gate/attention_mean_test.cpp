@@ -197,7 +197,7 @@ TEST_CASE("β is accumulated and exposed for every rule, also those that do not 
   }
 }
 
-TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the layer form's β bitwise; bad sums throw",
+TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the definition's β; bad sums throw",
                    T, float, double) {
   const afg::GateShape shape = afg_test::small_shape();
   const afg::AnyRule<T> rule = afg::make_rule<T>("ttt3r");
@@ -206,17 +206,22 @@ TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the la
   auto layer = rule.make_state(shape), summed = rule.make_state(shape);
   rule.begin_frame(layer);
   rule.begin_frame(summed);
-  // what a device accumulates: x = Σ_l (layer l's contribution), each from the library's layer form
-  std::vector<double> x(std::size_t(N), 0.0), kbar(std::size_t(H * dh));
-  std::vector<T> kbar_t(std::size_t(H * dh));
-  std::vector<double> contrib(static_cast<std::size_t>(N));
+  // what a device accumulates: x_j = Σ_{l,h} mean_k ⟨q_j, k_k⟩ / sqrt(dh), here a plain double loop over the heads
+  std::vector<double> x(std::size_t(N), 0.0);
   for (afg::Index l = 0; l < L; ++l) {
     const auto qf = fused_heads(fr.q, l, shape, N), kf = fused_heads(fr.k, l, shape, K);
     rule.observe_attention_layer(layer, l, cmat(qf, N, H * dh), cmat(kf, K, H * dh));
-    REQUIRE(afg::detail::layer_contribution_nothrow(cmat(qf, N, H * dh), cmat(kf, K, H * dh), dh, kbar.data(),
-                                                    kbar_t.data(), contrib.data(), 1));
-    for (afg::Index j = 0; j < N; ++j) x[std::size_t(j)] += contrib[std::size_t(j)];
+    for (afg::Index h = 0; h < H; ++h)
+      for (afg::Index j = 0; j < N; ++j) {
+        double acc = 0;
+        for (afg::Index k = 0; k < K; ++k)
+          for (afg::Index c = 0; c < dh; ++c)
+            acc += double(fr.q[std::size_t(l * H + h)][std::size_t(j * dh + c)]) *
+                   double(fr.k[std::size_t(l * H + h)][std::size_t(k * dh + c)]);
+        x[std::size_t(j)] += acc / double(K) / std::sqrt(double(dh));
+      }
   }
+  const double tol = std::is_same_v<T, float> ? 2e-6 : 1e-13;  // the layer form rounds mean keys and dots to T
   const afg::VectorView<const double> xv(x.data(), N);
   // bad sums first: nothing is accumulated by a call that throws
   std::vector<double> bad = x;
@@ -233,15 +238,21 @@ TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the la
                     [](double v) { return v == 0.0; }));
   rule.observe_attention_sums(summed, 0, L, xv, K);
   CHECK(summed.attention.observed == L * H);
-  CHECK(summed.attention.logit_mean_sum == layer.attention.logit_mean_sum);
+  for (afg::Index j = 0; j < N; ++j)
+    CHECK(summed.attention.logit_mean_sum[std::size_t(j)] ==
+          doctest::Approx(layer.attention.logit_mean_sum[std::size_t(j)]).epsilon(tol).scale(1.0));
   CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, 1, xv, K), afg::ShapeError);  // layer 0 a second time
   // the frame completes like the layer form's: same β, same state
   std::vector<T> S1(std::size_t(N * shape.channels), T(0.5)), S2 = S1, Sh(S1.size(), T(-1));
   afg::FrameSignals<T> sig;
   rule.update(layer, afg::MatrixView<T>(S1.data(), N, shape.channels), cmat(Sh, N, shape.channels), sig);
   rule.update(summed, afg::MatrixView<T>(S2.data(), N, shape.channels), cmat(Sh, N, shape.channels), sig);
-  CHECK(S1 == S2);
-  CHECK(summed.beta_values == layer.beta_values);
+  for (std::size_t i = 0; i < S1.size(); ++i) CHECK(double(S2[i]) == doctest::Approx(double(S1[i])).epsilon(tol));
+  for (afg::Index j = 0; j < N; ++j) {  // β_j = σ(x_j / (L·H)), the definition
+    const double b = 1.0 / (1.0 + std::exp(-x[std::size_t(j)] / double(L * H)));
+    CHECK(double(summed.beta_values[std::size_t(j)]) == doctest::Approx(b).epsilon(tol));
+    CHECK(double(layer.beta_values[std::size_t(j)]) == doctest::Approx(b).epsilon(tol));
+  }
   // a rule that forms the logits itself (TTSA3R) refuses sums, saying so
   const afg::AnyRule<T> ttsa = afg::make_rule<T>("ttsa3r");
   auto st = ttsa.make_state(shape);

@@ -86,11 +86,17 @@ TEST_CASE("ttt3r+memix: G = M at frame 0, G = M·β from frame 1 on") {
   auto st = rule.make_state(shape);
   std::vector<float> S(std::size_t(shape.tokens * shape.channels), 0.0f);
   const afg_test::Frame<float> f0(shape, 1), f1(shape, 2);
-  const afg::BottomKMask<float> m(afg::BottomKParams{3, 2});
-  std::vector<double> score(6);
-  std::vector<float> m0(6), m1(6);
-  m.mask(f0.candidate(), afg_test::cvec(f0.x), score.data(), m0.data());
-  m.mask(f1.candidate(), afg_test::cvec(f1.x), score.data(), m1.data());
+  // M by hand: r = Ŝ·x̄, chunks {0,1} {2,3} {4,5}; the two lowest chunk means are written
+  auto mask_of = [](const afg_test::Frame<float>& f) {
+    double c[3] = {0, 0, 0};
+    for (int j = 0; j < 6; ++j)
+      for (int i = 0; i < 5; ++i) c[j / 2] += double(f.S_hat[std::size_t(5 * j + i)]) * double(f.x[std::size_t(i)]);
+    const int high = c[0] >= c[1] && c[0] >= c[2] ? 0 : c[1] >= c[2] ? 1 : 2;
+    std::vector<float> m(6, 1.0f);
+    m[std::size_t(2 * high)] = m[std::size_t(2 * high + 1)] = 0.0f;
+    return m;
+  };
+  const std::vector<float> m0 = mask_of(f0), m1 = mask_of(f1);
   f0.run(rule, st, S);
   for (int j = 0; j < 6; ++j) CHECK(st.gate()[j] == m0[std::size_t(j)]);
   f1.run(rule, st, S);

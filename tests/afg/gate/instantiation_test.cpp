@@ -1,7 +1,5 @@
 // Explicit instantiation of every policy, combinator, rule and view kind for float and double, so that every
-// member function compiles (templates are otherwise only checked where used).
-#include <doctest/doctest.h>
-
+// member function compiles (templates are otherwise only checked where used). A compile check: built, not run.
 #include <afg/afg.hpp>
 
 #define AFG_INSTANTIATE(T)                                                                                     \
@@ -66,4 +64,3 @@ static_assert(afg::FrameGate<afg::FixedAlpha<float>> && afg::TokenGate<afg::Unit
               afg::TokenMask<afg::NoMask<float>>);
 #endif
 
-TEST_CASE("every policy, combinator and rule instantiates for float and double") { CHECK(true); }

@@ -52,6 +52,8 @@ TEST_CASE_TEMPLATE("identical features give exactly σ(−τ/T); α stays in [σ
     const auto r = rig.step({0.1, 0.2, 0.3});
     CHECK(T(r.alpha) == afg::detail::sigmoid<T>(T(-tau)));
     CHECK(r.alpha == doctest::Approx(sigmoid(-tau)).epsilon(1e-6));
+    if (tau == 1.5) CHECK(r.alpha == doctest::Approx(0.18242552380635635).epsilon(1e-6));  // hand value
+    if (tau == 3.0) CHECK(r.alpha == doctest::Approx(0.04742587317756678).epsilon(1e-6));
     for (std::uint64_t s = 0; s < 50; ++s) {
       const auto f = afg_test::noise_as<T>(3, s, 3.0 * double(s % 5));
       const double a = rig.step(f).alpha;
@@ -59,8 +61,7 @@ TEST_CASE_TEMPLATE("identical features give exactly σ(−τ/T); α stays in [σ
       CHECK(a <= 1.0);
     }
   }
-  // the paper's duplicate-frame readings σ(−1.5) = 0.18 and σ(−3) = 0.047 need τ = 1.5 / 3, not τ = 1
-  CHECK(sigmoid(-1.0) == doctest::Approx(0.2689414));
+  // (the paper's duplicate-frame readings σ(−1.5) = 0.18 and σ(−3) = 0.047 need τ = 1.5 / 3, not τ = 1: checked above)
 }
 
 TEST_CASE_TEMPLATE("temperature and floor: α = clamp(σ((n − τ)/T), floor, 1)", T, float, double) {
@@ -122,6 +123,7 @@ TEST_CASE("novelty parameters are checked, feature shapes and values too; nothin
   CHECK(rig.st.image.previous == std::vector<float>{1, 1});
   try {
     rig.step({1});
+    FAIL("no throw");
   } catch (const afg::ShapeError& e) {
     CHECK(std::string(e.what()) == "afg: image_feature g_t: expected a vector of 2 elements, got 1 elements");
   }

@@ -24,7 +24,7 @@ TEST_CASE_TEMPLATE("ttt3r replaces the state at frame 0, then G = β", T, float,
     m += double(st.beta()[j]) / double(shape.tokens);
     for (afg::Index c = 0; c < shape.channels; ++c) {
       const auto i = std::size_t(j * shape.channels + c);
-      CHECK(afg_test::near(S[i], afg::gated_update(prev[i], f1.S_hat[i], st.beta()[j])));
+      CHECK(afg_test::near(S[i], prev[i] + st.beta()[j] * (f1.S_hat[i] - prev[i])));
       const double e = double(st.beta()[j]) * (double(f1.S_hat[i]) - double(prev[i]));
       sq += e * e;
     }

@@ -138,12 +138,14 @@ TEST_CASE("bad specs: SpecError quotes the spec and points at the offending char
 TEST_CASE("the error message names what was expected and what came") {
   try {
     afg::make_rule<float>("afg-img:tua=1");
+    FAIL("no throw");
   } catch (const afg::SpecError& e) {
     CHECK(std::string(e.what()) ==
           "afg: bad gate spec: expected one of tau, T, floor, norm, got 'tua'\n  afg-img:tua=1\n          ^");
   }
   try {
     afg::make_rule<float>("memix:k=0");
+    FAIL("no throw");
   } catch (const afg::SpecError& e) {
     CHECK(std::string(e.what()).find("expected an integer k >= 1, got 0") != std::string::npos);
   }

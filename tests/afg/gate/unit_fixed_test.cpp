@@ -55,7 +55,7 @@ TEST_CASE_TEMPLATE("fixed:c: α = T(c) from frame 1 on, G = α·β, a full write
     CHECK(st.gate()[j] == g);
     for (afg::Index c = 0; c < shape.channels; ++c) {
       const auto i = std::size_t(j * shape.channels + c);
-      CHECK(afg_test::near(S[i], afg::gated_update(prev[i], f1.S_hat[i], g)));
+      CHECK(afg_test::near(S[i], prev[i] + g * (f1.S_hat[i] - prev[i])));  // the update, written out
     }
   }
   CHECK_THROWS_AS(afg::FixedAlpha<T>(1.5), afg::NumericError);
