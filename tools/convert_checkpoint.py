@@ -140,7 +140,8 @@ def convert(checkpoint_path, out_dir, dtype=None, model_string=None, force=False
             raise ConfigError(f"tensor '{unknown[0]}' is not part of CUT3R's ARCroco3DStereo "
                               f"({len(unknown)} such tensors)")
         shapes = {n: t.shape for n, t in state.items()}
-        model = cut3r_config.build_model_config(kwargs, shapes)
+        model = cut3r_config.build_model_config(
+            kwargs, shapes, warn=lambda text: print(f"convert_checkpoint: warning: {text}", file=sys.stderr))
 
         # plan the output
         entries = []

@@ -19,6 +19,7 @@ transform is 2 ConditionModulationBlocks with dec_num_heads heads; the pose head
 import ast
 import math
 import re
+import sys
 
 
 class ConfigError(Exception):
@@ -212,8 +213,12 @@ def _check_block(S, prefix, dim, mlp_hidden, cross, why):
             S.expect(f"{prefix}.cross_attn.{p}.weight", (dim, dim), why)
 
 
-def build_model_config(kwargs, shapes):
-    """The "model" section of config.json from the constructor keywords and the state-dict shapes."""
+def build_model_config(kwargs, shapes, warn=None):
+    """The "model" section of config.json from the constructor keywords and the state-dict shapes. `warn(text)` is
+    told what converts but cannot run (default: print to stderr)."""
+    if warn is None:
+        def warn(text):
+            print(f"warning: {text}", file=sys.stderr)
     S = _Shapes(shapes)
     cfg = dict(DEFAULTS)
     cfg.update(kwargs)
@@ -299,7 +304,9 @@ def build_model_config(kwargs, shapes):
         _check_block(S, f"enc_blocks_ray_map.{i}", enc_dim, 4 * enc_dim, False, "ray-map encoder block")
     S.expect("enc_norm_ray_map.weight", (enc_dim,), "ray-map encoder norm")
     if enc_dim % RAY_ENC_NUM_HEADS:
-        raise ConfigError(f"enc_embed_dim {enc_dim} is not a multiple of the ray-map encoder's 16 heads")
+        # PyTorch builds, runs (on images), saves and loads this model: its ray-map encoder only fails when called
+        warn(f"enc_embed_dim {enc_dim} is not a multiple of the ray-map encoder's {RAY_ENC_NUM_HEADS} heads: the "
+             "model converts and runs on images, but its ray-map encoder cannot run (afg never calls it)")
 
     # -- decoder (image stream and state stream) --
     de = S.get("decoder_embed.weight", "decoder embedding")

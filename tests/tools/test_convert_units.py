@@ -185,6 +185,22 @@ class ConfigFromShapes(unittest.TestCase):
             self.build("dpt", {"patch_size=16": "patch_size=8"})
         self.assertIn("patch_size", str(cm.exception))
 
+    def test_enc_dim_not_a_multiple_of_the_ray_heads_converts_with_a_warning(self):
+        # enc_embed_dim = 24 (enc_num_heads = 2, head dim 12): PyTorch builds and saves this model; only its ray-map
+        # encoder (16 heads) cannot run. The config is built, the warning says so.
+        text = common.golden_constructor(GOLDEN["linear"][1]).replace("enc_embed_dim=32", "enc_embed_dim=24")
+        shapes = dict(cut3r_shapes.cut3r_shapes(24, 2, 16, 4, 16, 8, 8, "linear"))
+        said = []
+        m = cut3r_config.build_model_config(cut3r_config.parse_constructor(text), shapes, warn=said.append)
+        self.assertEqual(m["enc_embed_dim"], 24)
+        self.assertEqual(len(said), 1)
+        self.assertIn("enc_embed_dim 24 is not a multiple of the ray-map encoder's 16 heads", said[0])
+        self.assertIn("cannot run", said[0])
+        said.clear()
+        cut3r_config.build_model_config(cut3r_config.parse_constructor(common.golden_constructor(GOLDEN["linear"][1])),
+                                        golden_shapes("linear"), warn=said.append)
+        self.assertEqual(said, [])  # enc_embed_dim = 32: nothing to say
+
     def test_dpt_widths_come_from_shapes(self):
         m = self.build("dpt")
         self.assertEqual(m["dpt_head"]["layer_dims"], [4, 8, 12, 16])
