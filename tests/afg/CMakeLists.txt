@@ -1,5 +1,6 @@
 # Tests of the header-only gate library; one binary per header they mirror (tests/afg/X/y_test.cpp <-> include/afg/X/y.hpp).
 set(_afg_tests
+  gate/oracle_test
   config_test
   tensor/view_test
   gate/unit_fixed_test
@@ -11,7 +12,6 @@ set(_afg_tests
   gate/rule_test
   gate/spec_test
   gate/any_rule_test
-  gate/oracle_test
   gate/golden_test
   update/cpu_test
   diagnostics/run_stats_test)
