@@ -218,7 +218,7 @@ TEST_CASE("TUM, KITTI and list files are written and re-read") {
   const Trajectory r = read_tum(dir.file("t.txt"));
   REQUIRE(r.size() == t.size());
   for (std::size_t i = 0; i < t.size(); ++i) {
-    CHECK(r[i].timestamp == doctest::Approx(t[i].timestamp).epsilon(1e-12));
+    CHECK(std::abs(r[i].timestamp - t[i].timestamp) <= 1e-6);  // absolute seconds (a 1.3e9 s stamp: relative 1e-12 is 1.3 ms)
     CHECK((r[i].translation - t[i].translation).norm() < 1e-7);
     CHECK((r[i].rotation - t[i].rotation).norm() < 1e-7);
   }
@@ -234,7 +234,8 @@ TEST_CASE("TUM, KITTI and list files are written and re-read") {
                                   "1305031102.211214\trgb/1305031102.211214.png\r\n");
   const auto l = read_tum_list(dir.file("rgb.txt"));
   REQUIRE(l.size() == 2);
-  CHECK(l[0].timestamp == doctest::Approx(1305031102.175304));
+  CHECK(l[0].timestamp == 1305031102.175304);  // the same decimal text: the same double (Approx would allow ±15,500 s)
+  CHECK(l[1].timestamp == 1305031102.211214);
   CHECK(l[1].file == "rgb/1305031102.211214.png");
   // TUM files with commas (as associate.py accepts) and a non-unit quaternion (normalised).
   write_text(dir.file("c.txt"), "1.0,1,2,3,0,0,0,2\n");
@@ -284,8 +285,10 @@ TEST_CASE("cumulative ATE") {
 }
 
 TEST_CASE("rotation angle and error statistics") {
-  CHECK(rotation_angle(rot(1e-8, Eigen::Vector3d(1, 0, 0))) == doctest::Approx(1e-8).epsilon(1e-6));
-  CHECK(rotation_angle(rot(3.0, Eigen::Vector3d(1, 1, 0))) == doctest::Approx(3.0));
+  // relative (scale 0): Approx's default scale 1 would make this 1e-6 absolute, and an angle of 0 would pass
+  CHECK(rotation_angle(rot(1e-8, Eigen::Vector3d(1, 0, 0))) == doctest::Approx(1e-8).epsilon(1e-6).scale(0));
+  CHECK(rotation_angle(rot(1e-4, Eigen::Vector3d(0, 0, 1))) == doctest::Approx(1e-4).epsilon(1e-9).scale(0));
+  CHECK(rotation_angle(rot(3.0, Eigen::Vector3d(1, 1, 0))) == doctest::Approx(3.0).epsilon(1e-12));
   const ErrorStats s = error_stats({3, 1, 2});
   CHECK(s.median == 2);
   CHECK(s.min == 1);

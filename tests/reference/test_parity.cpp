@@ -1,5 +1,8 @@
 // Parity with the golden traces of the real PyTorch code: for every rule of each set's rules.json, `run_trace` on
-// inputs.safetensors must reproduce every core tensor of every frame within max|a - b| <= 1e-4 * max(1, max|b|).
+// inputs.safetensors must reproduce every core tensor of every frame within max|a - b| <= bound * max(1, max|b|),
+// with a bound per tensor kind: about 3x the worst error measured over both sets and every rule (the test prints
+// the worst per kind; re-measure and resize when the model's arithmetic changes). feat and the point maps need the
+// most: the encoder's q/k pass through fp16 around RoPE, and a value rounding the other way flips a half ulp.
 // Core names (golden README): init.*, frameTTT.{feat, pos, g, pose_in, pose_out, state_new, beta, gate, state_after,
 // mem_after, pose_raw, out.*} and frameTTT.alpha where the golden trace has it.
 #include <doctest/doctest.h>
@@ -28,6 +31,30 @@ bool is_core(const std::string& name) {
   return t.rfind("out.", 0) == 0;
 }
 
+// max|a - b| / max(1, max|b|) allowed per tensor kind: ~3x the worst measured (x86-64 AVX-512 build, both sets, all
+// 15 rules; worst in the comment), at least 1e-6; init.mem is a copy of a weight, exact.
+const std::map<std::string, double> kBound = {
+    {"alpha", 7.5e-5},                   // 2.42e-5
+    {"beta", 2.5e-6},                    // 7.75e-7
+    {"feat", 3e-4},                      // 9.77e-5 (fp16 rounding flips)
+    {"g", 6.5e-5},                       // 2.17e-5
+    {"gate", 4e-5},                      // 1.26e-5
+    {"init.mem", 0},                     // 0
+    {"init.state", 1e-6},                // 1.36e-7
+    {"mem_after", 1.4e-5},               // 4.43e-6
+    {"out.camera_pose", 2e-5},           // 6.47e-6
+    {"out.conf", 4e-5},                  // 1.27e-5
+    {"out.conf_self", 4e-5},             // 1.26e-5
+    {"out.pts3d_in_other_view", 1.6e-4}, // 5.21e-5
+    {"out.pts3d_in_self_view", 1.3e-4},  // 4.31e-5
+    {"out.rgb", 4.2e-5},                 // 1.38e-5
+    {"pose_in", 5.5e-5},                 // 1.79e-5
+    {"pose_out", 2.2e-5},                // 7.14e-6
+    {"pose_raw", 7e-6},                  // 2.21e-6
+    {"state_after", 3e-5},               // 9.57e-6
+    {"state_new", 3.2e-5},               // 1.05e-5
+};
+
 // Worst relative error per tensor kind (frame prefix dropped), over all rules of a set.
 using Worst = std::map<std::string, double>;
 
@@ -50,12 +77,14 @@ void check_rule(const std::shared_ptr<const Model>& model, const SafeTensors& in
     }
     const auto a = mine.f32(name), b = gold.f32(name);
     const auto d = afg::test::compare(a.data, b.data, static_cast<std::size_t>(b.numel()));
-    CHECK_MESSAGE(d.ok(1e-4), name << ": max |diff| " << d.max_abs << " > " << d.bound(1e-4));
     const std::string kind = name.rfind("frame", 0) == 0 ? name.substr(name.find('.') + 1) : name;
+    const auto bound = kBound.find(kind);
+    REQUIRE_MESSAGE(bound != kBound.end(), "no parity bound for tensor kind " << kind);
+    CHECK_MESSAGE(d.ok(bound->second), name << ": max |diff| " << d.max_abs << " > " << d.bound(bound->second));
     worst[kind] = std::max(worst[kind], d.max_abs / std::max(1.0, d.max_ref));
     ++compared;
   }
-  CHECK(compared > 0);
+  CHECK(compared >= 20);  // every core kind of at least one frame
 }
 
 void check_set(const std::string& set) {
