@@ -33,7 +33,6 @@ namespace {
 /// Set by a case that could not run its check (no cuBLAS): the binary then exits 77 (ctest: skipped).
 bool g_skipped = false;
 
-
 const Backend& cpu() { return cpu_backend(); }
 /// The op tests run on each GEMM this build has: cuBLAS (AFG_CUDA_CUBLAS) and the built-in kernel.
 std::vector<const CudaBackend*> engines() {

@@ -55,6 +55,20 @@ TEST_CASE("canonical round trips: make_rule(spec).spec() is canonical and stable
   }
 }
 
+TEST_CASE("boundaries parse: fixed:0, fixed:1, floor=0, floor=1, patches=1, k=1, a tiny T") {
+  CHECK(afg::parse_spec("fixed:1").frame.fixed == 1.0);
+  CHECK(afg::parse_spec("fixed:0").frame.fixed == 0.0);
+  CHECK(afg::parse_spec("afg-img:floor=1").frame.novelty.floor == 1.0);
+  CHECK(afg::parse_spec("afg-img:floor=0").frame.novelty.floor == 0.0);
+  CHECK(afg::parse_spec("afg-img:T=1e-9").frame.novelty.temperature == 1e-9);
+  const auto m = afg::parse_spec("memix:patches=1,k=1");
+  CHECK(m.memix_params.patches == 1);
+  CHECK(m.memix_params.k == 1);
+  CHECK(afg::make_rule<float>("fixed:1").spec() == "fixed:1");
+  CHECK(afg::make_rule<float>("fixed:0").spec() == "fixed:0");
+  CHECK(afg::make_rule<float>("afg-img:floor=1").spec() == "afg-img:floor=1");
+}
+
 TEST_CASE("defaults: τ = 1, τ = 0.5 inside and(...), T = 1, floor 0, raw; P_m = 768, k = 708") {
   const auto a = afg::parse_spec("and(img,pose)");
   REQUIRE(a.frame.members.size() == 2);
@@ -94,6 +108,13 @@ TEST_CASE("bad specs: SpecError quotes the spec and points at the offending char
       {"fixed", 5},
       {"fixed:", 6},
       {"fixed:1.5", 6},
+      {"fixed:1.000001", 6},  // just outside [0, 1]
+      {"fixed:-0.000001", 6},
+      {"afg-img:floor=1.000001", 14},
+      {"afg-img:floor=-0.01", 14},
+      {"afg-img:T=0", 10},
+      {"afg-img:T=-1", 10},
+      {"memix:patches=0", 14},
       {"fixed:nan", 6},
       {"cut3r:tau=1", 5},
       {"ttt3r+", 6},
