@@ -318,6 +318,11 @@ TEST_CASE("fusions on frames that differ (α_img != α_pose): defaults, spec wei
                attn(fuse(RefGate::weighted, {nov(I), nov(P, 0.5), fixed(0.4)}, {0.25, 3, 1})));
   check_stream("weighted(img,pose:T=2,fixed:0.6)", attn(fuse(RefGate::weighted, {nov(I), nov(P, 1, 2), fixed(0.6)})));
   check_stream("and(img,pose,fixed:0.9)", attn(fuse(RefGate::product, {nov(I, 0.5), nov(P, 0.5), fixed(0.9)})));
+  // the last member decides: fixed 0.95 above both novelty members, or the only member with a low τ
+  check_stream("or(img:tau=3,pose:tau=3,fixed:0.95)",
+               attn(fuse(RefGate::max, {nov(I, 3), nov(P, 3), fixed(0.95)})));
+  check_stream("or(pose:tau=3,img:tau=3,img:tau=0.2,T=0.5)",
+               attn(fuse(RefGate::max, {nov(P, 3), nov(I, 3), nov(I, 0.2, 0.5)})));
   check_stream("or(img:tau=0.3,pose:tau=2,img:norm=l2)",
                attn(fuse(RefGate::max, {nov(I, 0.3), nov(P, 2), nov(I, 1, 1, 0, 1)})));
   check_stream("or(img,and(pose,img:T=2),fixed:0.2)",
@@ -442,7 +447,8 @@ TEST_CASE("TTSA3R's ε guards: a duplicate candidate (mean D = 0) gives T = σ(�
   std::vector<double> S1(S.size(), 0.0);
   const auto r = a.run(rule, st, S1);  // the same frame again: D ≡ 0, c ≡ 0 -> Sp = σ(0) = 0.5
   // G = σ(0/ε − 1.5)·0.5 = 0.09121276190317817 for every token; S1 starts at 0
-  for (std::size_t i = 0; i < S1.size(); ++i) CHECK(S1[i] == doctest::Approx(0.09121276190317817 * a.S_hat[i]).epsilon(1e-13));
+  for (std::size_t i = 0; i < S1.size(); ++i)
+    CHECK(S1[i] == doctest::Approx(0.09121276190317817 * a.S_hat[i]).epsilon(1e-13));
   CHECK(r.gate_mean == doctest::Approx(0.09121276190317817).epsilon(1e-13));
   for (double x : S1) CHECK(std::isfinite(x));
 }
