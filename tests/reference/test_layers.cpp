@@ -2,6 +2,7 @@
 // the golden file holds is recorded by the port under the same name and compared within 1e-4 * max(1, max|b|).
 #include <doctest/doctest.h>
 
+#include <cmath>
 #include <cstring>
 #include <map>
 
@@ -91,3 +92,22 @@ void check_debug_layers(const std::string& set) {
 
 TEST_CASE("debug layers: golden_linear frames 0 and 1") { check_debug_layers("golden_linear"); }
 TEST_CASE("debug layers: golden_dpt frames 0 and 1") { check_debug_layers("golden_dpt"); }
+
+TEST_CASE("postprocess_pose by hand: t = raw_t/|raw_t| * expm1(|raw_t|), q normalised with its first component >= 0") {
+  const float raw[7] = {3, 4, 0, -1.2f, 0, 1.6f, 0};  // |t| = 5, |q| = 2, q[0] < 0: the sign flips
+  float pose[7];
+  postprocess_pose(raw, pose);
+  const double e = std::expm1(5.0);
+  CHECK(pose[0] == doctest::Approx(0.6 * e).epsilon(1e-6));
+  CHECK(pose[1] == doctest::Approx(0.8 * e).epsilon(1e-6));
+  CHECK(pose[2] == 0.0f);
+  CHECK(pose[3] == doctest::Approx(0.6).epsilon(1e-6));
+  CHECK(pose[4] == 0.0f);
+  CHECK(pose[5] == doctest::Approx(-0.8).epsilon(1e-6));
+  CHECK(pose[6] == 0.0f);
+  const float positive[7] = {0, 0, 0, 0.6f, 0, 0.8f, 0};  // q[0] > 0 kept; t = 0
+  postprocess_pose(positive, pose);
+  CHECK(pose[0] == 0.0f);
+  CHECK(pose[3] == doctest::Approx(0.6).epsilon(1e-6));
+  CHECK(pose[5] == doctest::Approx(0.8).epsilon(1e-6));
+}
