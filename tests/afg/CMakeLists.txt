@@ -1,5 +1,6 @@
 # Tests of the header-only gate library; one binary per header they mirror (tests/afg/X/y_test.cpp <-> include/afg/X/y.hpp).
 set(_afg_tests
+  gate/oracle_test
   config_test
   tensor/view_test
   gate/unit_fixed_test
@@ -12,7 +13,6 @@ set(_afg_tests
   gate/spec_test
   gate/any_rule_test
   gate/golden_test
-  gate/instantiation_test
   update/cpu_test
   diagnostics/run_stats_test)
 
@@ -25,6 +25,10 @@ foreach(t ${_afg_tests})
   endif()
   add_test(NAME ${name} COMMAND ${name})
 endforeach()
+
+# Every template instantiated for float and double: a compile check (an object library, not a test that asserts nothing).
+add_library(afg_gate_instantiation OBJECT gate/instantiation_test.cpp)
+target_link_libraries(afg_gate_instantiation PRIVATE afg::afg)
 
 if(TARGET afg::eigen)
   add_executable(afg_tensor_eigen_test tensor/eigen_test.cpp)
