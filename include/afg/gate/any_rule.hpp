@@ -6,6 +6,8 @@
 //
 // Every named rule maps to a concrete GateRule (cut3r -> Cut3rRule, ttt3r -> Ttt3rRule, afg-* -> AfgRule, ...);
 // only run-time fusions use DynamicFusion / AnyFrameGate for their members. Copies share the immutable rule.
+// The names come from the rule table (afg/gate/registry.hpp): its built-in rows are defined here, and
+// register_rule adds one.
 #pragma once
 
 #include <functional>
@@ -143,39 +145,159 @@ AnyFrameGate<T> build_frame_gate(const GateSpec& g) {
   return UnitAlpha<T>{};
 }
 
+/// GateRule<F, B>, or GateRule<F, B, BottomKMask> when the spec carries +memix.
 template <class T, class F, class B>
 AnyRule<T> with_mask(F f, B b, const RuleSpec& r) {
   if (r.memix) return GateRule<F, B, BottomKMask<T>>(std::move(f), std::move(b), BottomKMask<T>(r.memix_params));
   return GateRule<F, B>(std::move(f), std::move(b));
 }
 
-template <class T, class B>
-AnyRule<T> with_frame(B b, const RuleSpec& r) {
+/// The concrete GateRule of the spec's frame gate (unit, fixed, novelty or a fusion) with token gate B<T>.
+template <class T, template <class> class B>
+AnyRule<T> build_with_frame(const RuleSpec& r) {
   const GateSpec& g = r.frame;
   switch (g.kind) {
-    case GateSpec::Kind::unit: return with_mask<T>(UnitAlpha<T>{}, std::move(b), r);
-    case GateSpec::Kind::fixed: return with_mask<T>(FixedAlpha<T>(g.fixed), std::move(b), r);
-    case GateSpec::Kind::novelty:
-      return with_mask<T>(NoveltyGate<T>(g.source, g.novelty), std::move(b), r);
+    case GateSpec::Kind::unit: return with_mask<T>(UnitAlpha<T>{}, B<T>{}, r);
+    case GateSpec::Kind::fixed: return with_mask<T>(FixedAlpha<T>(g.fixed), B<T>{}, r);
+    case GateSpec::Kind::novelty: return with_mask<T>(NoveltyGate<T>(g.source, g.novelty), B<T>{}, r);
     case GateSpec::Kind::fusion: {
       AnyFrameGate<T> any = build_frame_gate<T>(g);
-      return with_mask<T>(*std::get<std::shared_ptr<const DynamicFusion<T>>>(any.variant()), std::move(b), r);
+      return with_mask<T>(*std::get<std::shared_ptr<const DynamicFusion<T>>>(any.variant()), B<T>{}, r);
     }
   }
-  return with_mask<T>(UnitAlpha<T>{}, std::move(b), r);
+  return with_mask<T>(UnitAlpha<T>{}, B<T>{}, r);
+}
+
+/// The rules of a built-in row: the spec's frame gate with the token gate its RuleSpec::Token names.
+template <class T>
+AnyRule<T> build_builtin(const RuleSpec& r) {
+  switch (r.token) {
+    case RuleSpec::Token::unit: return build_with_frame<T, UnitBeta>(r);
+    case RuleSpec::Token::attention_mean: return build_with_frame<T, AttentionMeanGate>(r);
+    case RuleSpec::Token::ttsa: return with_mask<T>(UnitAlpha<T>{}, TtsaGate<T>{}, r);
+  }
+  return Cut3rRule<T>{};
+}
+
+/// A row whose parse function and build are the built-in ones.
+inline RuleEntry builtin_row(std::string name, std::string shown, void (*parse)(SpecParser&, RuleSpec&),
+                             std::string frame, std::string token, RuleEntry::Print print) {
+  RuleEntry e;
+  e.name = std::move(name);
+  e.shown = std::move(shown);
+  e.parse = parse;
+  e.build_float = &build_builtin<float>;
+  e.build_double = &build_builtin<double>;
+  e.frame = std::move(frame);
+  e.token = std::move(token);
+  e.print = print;
+  return e;
+}
+
+inline std::vector<RuleEntry> builtin_rules() {
+  using P = RuleEntry::Print;
+  using Tk = RuleSpec::Token;
+  const auto novelty = [](SpecParser& p, RuleSpec& r) {
+    r.token = Tk::attention_mean;
+    r.frame.kind = GateSpec::Kind::novelty;
+    r.frame.source = r.name == "afg-img" ? FeatureSource::image : FeatureSource::pose;
+    p.optional_novelty_params(r.frame);
+  };
+  const auto fusion = [](SpecParser& p, RuleSpec& r) {
+    r.token = Tk::attention_mean;
+    r.frame = p.fusion(r.name, p.name_start());
+  };
+  // the order of the error message's list; printing takes the first row naming a pair (cut3r before alpha-only)
+  return {
+      builtin_row("cut3r", "", [](SpecParser& p, RuleSpec& r) { p.no_params(r.name); }, "unit", "unit", P::name),
+      builtin_row("ttt3r", "",
+                  [](SpecParser& p, RuleSpec& r) {
+                    r.token = Tk::attention_mean;
+                    p.no_params(r.name);
+                  },
+                  "unit", "attention-mean", P::name),
+      builtin_row("afg-img", "", novelty, "img", "attention-mean", P::name_params),
+      builtin_row("afg-pose", "", novelty, "pose", "attention-mean", P::name_params),
+      builtin_row("fixed", "fixed:c",
+                  [](SpecParser& p, RuleSpec& r) {
+                    r.token = Tk::attention_mean;
+                    r.frame = p.fixed_gate();
+                  },
+                  "fixed", "attention-mean", P::frame),
+      builtin_row("alpha-only", "alpha-only:...",
+                  [](SpecParser& p, RuleSpec& r) { r.frame = p.colon_member(r.name); }, "*", "unit", P::name_frame),
+      builtin_row("or", "or(...)", fusion, "or", "attention-mean", P::frame),
+      builtin_row("and", "and(...)", fusion, "and", "attention-mean", P::frame),
+      builtin_row("weighted", "weighted(...)", fusion, "weighted", "attention-mean", P::frame),
+      builtin_row("memix", "",
+                  [](SpecParser& p, RuleSpec& r) {
+                    r.memix = true;
+                    p.optional_memix_params(r.memix_params);
+                  },
+                  "", "", P::name),
+      builtin_row("ttsa3r", "",
+                  [](SpecParser& p, RuleSpec& r) {
+                    r.token = Tk::ttsa;
+                    p.no_params(r.name);
+                  },
+                  "unit", "ttsa", P::name),
+  };
+}
+
+template <class T>
+AnyRule<T> build_row(const RuleEntry& e, const RuleSpec& r) {
+  if constexpr (std::is_same_v<T, float>) return e.build_float(r);
+  else return e.build_double(r);
 }
 
 }  // namespace detail
 
-/// Builds the rule a parsed spec names.
+/// The parameters of a registered rule as parsed, by key (RuleParameter::fallback where the spec gives none).
+class RuleArguments {
+ public:
+  RuleArguments(const RuleEntry& e, const RuleSpec& r) : e_(e), r_(r) {}
+  double operator[](std::string_view key) const {
+    for (std::size_t i = 0; i < e_.parameters.size(); ++i)
+      if (e_.parameters[i].key == key) return i < r_.values.size() ? r_.values[i] : e_.parameters[i].fallback;
+    throw Error(detail::cat("afg: rule '", e_.name, "' has no parameter '", std::string(key), "'"));
+  }
+
+ private:
+  const RuleEntry& e_;
+  const RuleSpec& r_;
+};
+
+/// Adds the rule `name` to the table: GateRule<F<T>, B<T>> (with +memix: and BottomKMask<T>), F<T> built from
+/// the parsed parameters (F<T>(const RuleArguments&)). F<T>::spec_name() must be `name` and F<T>::print() must write
+/// `name[:key=value,...]`, so that make_rule(rule.spec()) gives the rule back. Returns true (for a static
+/// registrar); throws Error if the name is taken.
+///   afg::register_rule<CosinePoseGate>("cosine-pose", {{"c", 0.02, 1e-6, 2}, {"floor", 0.05, 0, 1}});
+template <template <class> class F, template <class> class B = AttentionMeanGate>
+bool register_rule(std::string name, std::vector<RuleParameter> parameters = {}) {
+  if (detail::find_rule(name)) throw Error(detail::cat("afg: register_rule: '", name, "' is already a rule name"));
+  RuleEntry e;
+  e.name = std::move(name);
+  e.parameters = std::move(parameters);
+  e.build_float = [](const RuleSpec& r) {
+    return detail::with_mask<float>(F<float>(RuleArguments(*detail::find_rule(r.name), r)), B<float>{}, r);
+  };
+  e.build_double = [](const RuleSpec& r) {
+    return detail::with_mask<double>(F<double>(RuleArguments(*detail::find_rule(r.name), r)), B<double>{}, r);
+  };
+  e.frame = e.name;
+  e.token = B<float>{}.spec_name();
+  e.print = RuleEntry::Print::frame;
+  detail::rule_table().push_back(std::move(e));
+  return true;
+}
+
+/// Builds the rule a parsed spec names (its row's build; a RuleSpec without a name: the built-in build).
 template <class T>
 AnyRule<T> make_rule(const RuleSpec& r) {
-  switch (r.token) {
-    case RuleSpec::Token::unit: return detail::with_frame<T>(UnitBeta<T>{}, r);
-    case RuleSpec::Token::attention_mean: return detail::with_frame<T>(AttentionMeanGate<T>{}, r);
-    case RuleSpec::Token::ttsa: return detail::with_mask<T>(UnitAlpha<T>{}, TtsaGate<T>{}, r);
-  }
-  return Cut3rRule<T>{};
+  if (r.name.empty()) return detail::build_builtin<T>(r);
+  const RuleEntry* e = detail::find_rule(r.name);
+  if (!e) throw Error(detail::cat("afg: make_rule: no rule named '", r.name, "'"));
+  return detail::build_row<T>(*e, r);
 }
 
 /// Parses `spec` (docs/gate-rules.md) and builds its rule. Throws SpecError (quoting the spec, pointing at the

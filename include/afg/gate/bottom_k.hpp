@@ -17,17 +17,19 @@
 #include "afg/gate/math.hpp"
 #include "afg/gate/state.hpp"
 #include "afg/gate/text.hpp"
+#include "afg/gate/unit.hpp"
 
 namespace afg {
 
 /// The identity mask (rules without +memix).
 template <class T>
-struct NoMask {
+struct NoMask : Stateless {
   using scalar = T;
   static constexpr bool is_identity = true;
+  const char* spec_name() const noexcept { return "none"; }
   RuleNeeds needs() const noexcept { return {}; }
-  void check(const GateState<T>&, const FrameSignals<T>&) const noexcept {}
-  void apply(GateState<T>&, MatrixView<const T>, const FrameSignals<T>&, T*) const noexcept {}
+  void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
+  void apply(const GateState<T>&, NoState&, MatrixView<const T>, const FrameSignals<T>&, T*) const noexcept {}
   void print(std::string&) const {}
 };
 
@@ -36,10 +38,18 @@ struct BottomKParams {
   Index k = 708;        ///< chunks written per frame
 };
 
+/// What the mask computes per frame: the routing scores r [N] and M [N].
+template <class T>
+struct BottomKState {
+  std::vector<double> score;
+  std::vector<T> mask;
+};
+
 template <class T>
 class BottomKMask {
  public:
   using scalar = T;
+  using State = BottomKState<T>;
   static constexpr bool is_identity = false;
 
   BottomKMask() = default;
@@ -49,13 +59,17 @@ class BottomKMask {
   }
   const BottomKParams& params() const noexcept { return p_; }
 
+  const char* spec_name() const noexcept { return "memix"; }
   RuleNeeds needs() const noexcept {
     RuleNeeds n;
     n.routing_query = true;
     n.candidate = true;  // scores ⟨Ŝ_j, x̄⟩
     return n;
   }
-  void check(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  State make_state(const GateShape& s) const {
+    return State{std::vector<double>(std::size_t(s.tokens), 0.0), std::vector<T>(std::size_t(s.tokens), T(1))};
+  }
+  void check(const GateState<T>& st, const State&, const FrameSignals<T>& sig) const {
     detail::check_vector(sig.routing_query, st.shape.channels, "routing_query x̄_t");
     detail::check_finite(sig.routing_query, "routing_query x̄_t");
   }
@@ -98,16 +112,14 @@ class BottomKMask {
   }
 
   /// G ← G ⊙ M.
-  void apply(GateState<T>& st, MatrixView<const T> S_hat, const FrameSignals<T>& sig, T* G) const {
-    thread_local std::vector<T> m;
-    m.resize(std::size_t(S_hat.rows()));
-    mask(S_hat, sig.routing_query, st.scratch.data(), m.data());
-    for (Index j = 0; j < S_hat.rows(); ++j) G[j] = G[j] * m[std::size_t(j)];
+  void apply(const GateState<T>&, State& a, MatrixView<const T> S_hat, const FrameSignals<T>& sig, T* G) const {
+    mask(S_hat, sig.routing_query, a.score.data(), a.mask.data());
+    for (Index j = 0; j < S_hat.rows(); ++j) G[j] = G[j] * a.mask[std::size_t(j)];
   }
 
   /// `memix` followed by the parameters that differ from the defaults.
   void print(std::string& out) const {
-    out += "memix";
+    out += spec_name();
     bool first = true;
     const BottomKParams d{};
     if (p_.patches != d.patches) detail::append_param(out, first, "patches", std::to_string(p_.patches));

@@ -1,27 +1,33 @@
 // afg/gate/concepts.hpp — what a policy must provide to plug into GateRule (C++20 concepts; the same checks as
-// static_asserts under C++17).
+// static_asserts under C++17). Every policy declares the State it keeps per stream and sizes it from the GateShape
+// (derive from Stateless when it keeps nothing); GateRule stores the States in the stream's GateState and hands each
+// policy its own, next to the shared, read-only part (shape, bypass_frame).
 //
 // \code
 //   // frame gate α (UnitAlpha, FixedAlpha, NoveltyGate, FusionGate, AnyFrameGate, ...)
-//   struct F { using scalar = T;
+//   struct F { using scalar = T; using State = ...;
+//     const char* spec_name() const;                                        // the spec word it prints as
 //     RuleNeeds needs() const;
-//     void check(const GateState<T>&, const FrameSignals<T>&) const;     // throws; writes nothing
-//     T    alpha(const GateState<T>&, const FrameSignals<T>&) const;     // non-bypass frames only
-//     void commit(GateState<T>&, const FrameSignals<T>&) const;          // every frame, after the update
+//     State make_state(const GateShape&) const;                         // throws ShapeError on a missing size
+//     void check(const GateState<T>&, const State&, const FrameSignals<T>&) const;   // throws; writes nothing
+//     T    alpha(const GateState<T>&, const State&, const FrameSignals<T>&) const;   // non-bypass frames only
+//     void commit(const GateState<T>&, State&, const FrameSignals<T>&) const;        // every frame, after the update
 //     void print(std::string&) const; };                                 // canonical spec text
 //   // token gate β (UnitBeta, AttentionMeanGate, TtsaGate)
-//   struct B { using scalar = T; static constexpr bool applies_attention;
-//     RuleNeeds needs() const;
-//     void observe(GateState<T>&, Index l, Index h, MatrixView<const T> q, MatrixView<const T> k) const;
-//     void observe_logits(GateState<T>&, Index l, Index h, MatrixView<const T> logits) const;
-//     void check(const GateState<T>&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
-//     void compute(GateState<T>&, MatrixView<const T> S_hat, const FrameSignals<T>&, T* out) const;  // [N]
-//     void commit(GateState<T>&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
+//   struct B { using scalar = T; using State = ...; static constexpr bool applies_attention;
+//     const char* spec_name() const; RuleNeeds needs() const; State make_state(const GateShape&) const;
+//     void begin_frame(State&) const;                                    // clears what a frame accumulates
+//     void observe(const GateState<T>&, State&, Index l, Index h, MatrixView<const T> q, MatrixView<const T> k) const;
+//     void observe_logits(const GateState<T>&, State&, Index l, Index h, MatrixView<const T> logits) const;
+//     void check(const GateState<T>&, const State&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
+//     void compute(const GateState<T>&, State&, MatrixView<const T> S_hat, const FrameSignals<T>&, T* out) const;
+//     void commit(const GateState<T>&, State&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
 //     void print(std::string&) const; };
 //   // token mask applied at every frame (NoMask, BottomKMask)
-//   struct M { using scalar = T; static constexpr bool is_identity;
-//     RuleNeeds needs() const; void check(const GateState<T>&, const FrameSignals<T>&) const;
-//     void apply(GateState<T>&, MatrixView<const T> S_hat, const FrameSignals<T>&, T* G) const;
+//   struct M { using scalar = T; using State = ...; static constexpr bool is_identity;
+//     const char* spec_name() const; RuleNeeds needs() const; State make_state(const GateShape&) const;
+//     void check(const GateState<T>&, const State&, const FrameSignals<T>&) const;
+//     void apply(const GateState<T>&, State&, MatrixView<const T> S_hat, const FrameSignals<T>&, T* G) const;
 //     void print(std::string&) const; };
 // \endcode
 #pragma once
@@ -39,51 +45,68 @@
 namespace afg {
 namespace detail {
 
+template <class P>
+using state_of_t = typename P::State;
+template <class P>
+using scalar_of_t = typename P::scalar;
+
+/// What every policy has: scalar, State, spec_name(), needs(), make_state(GateShape), print(std::string&).
+template <class P, class = void>
+struct is_policy : std::false_type {};
+template <class P>
+struct is_policy<P, std::void_t<scalar_of_t<P>, state_of_t<P>, decltype(std::declval<const P&>().spec_name()),
+                                decltype(std::declval<const P&>().needs()),
+                                decltype(std::declval<const P&>().print(std::declval<std::string&>()))>>
+    : std::is_convertible<decltype(std::declval<const P&>().make_state(std::declval<const GateShape&>())),
+                          state_of_t<P>> {};
+
 template <class G, class = void>
 struct is_frame_gate : std::false_type {};
 template <class G>
 struct is_frame_gate<
-    G, std::void_t<typename G::scalar,
-                   decltype(std::declval<const G&>().needs()),
-                   decltype(std::declval<const G&>().check(std::declval<const GateState<typename G::scalar>&>(),
-                                                           std::declval<const FrameSignals<typename G::scalar>&>())),
-                   decltype(std::declval<const G&>().commit(std::declval<GateState<typename G::scalar>&>(),
-                                                            std::declval<const FrameSignals<typename G::scalar>&>())),
-                   decltype(std::declval<const G&>().print(std::declval<std::string&>()))>>
-    : std::is_convertible<decltype(std::declval<const G&>().alpha(
-                              std::declval<const GateState<typename G::scalar>&>(),
-                              std::declval<const FrameSignals<typename G::scalar>&>())),
-                          typename G::scalar> {};
+    G, std::void_t<state_of_t<G>, scalar_of_t<G>,
+                   decltype(std::declval<const G&>().check(std::declval<const GateState<scalar_of_t<G>>&>(),
+                                                           std::declval<const state_of_t<G>&>(),
+                                                           std::declval<const FrameSignals<scalar_of_t<G>>&>())),
+                   decltype(std::declval<const G&>().commit(std::declval<const GateState<scalar_of_t<G>>&>(),
+                                                            std::declval<state_of_t<G>&>(),
+                                                            std::declval<const FrameSignals<scalar_of_t<G>>&>()))>>
+    : std::bool_constant<is_policy<G>::value &&
+                         std::is_convertible_v<decltype(std::declval<const G&>().alpha(
+                                                   std::declval<const GateState<scalar_of_t<G>>&>(),
+                                                   std::declval<const state_of_t<G>&>(),
+                                                   std::declval<const FrameSignals<scalar_of_t<G>>&>())),
+                                               scalar_of_t<G>>> {};
 
 template <class B, class = void>
 struct is_token_gate : std::false_type {};
 template <class B>
 struct is_token_gate<
-    B, std::void_t<typename B::scalar, decltype(B::applies_attention), decltype(std::declval<const B&>().needs()),
+    B, std::void_t<state_of_t<B>, scalar_of_t<B>, decltype(B::applies_attention),
+                   decltype(std::declval<const B&>().begin_frame(std::declval<state_of_t<B>&>())),
                    decltype(std::declval<const B&>().observe(
-                       std::declval<GateState<typename B::scalar>&>(), Index(), Index(),
-                       std::declval<MatrixView<const typename B::scalar>>(),
-                       std::declval<MatrixView<const typename B::scalar>>())),
+                       std::declval<const GateState<scalar_of_t<B>>&>(), std::declval<state_of_t<B>&>(), Index(),
+                       Index(), std::declval<MatrixView<const scalar_of_t<B>>>(),
+                       std::declval<MatrixView<const scalar_of_t<B>>>())),
                    decltype(std::declval<const B&>().compute(
-                       std::declval<GateState<typename B::scalar>&>(),
-                       std::declval<MatrixView<const typename B::scalar>>(),
-                       std::declval<const FrameSignals<typename B::scalar>&>(),
-                       std::declval<typename B::scalar*>())),
+                       std::declval<const GateState<scalar_of_t<B>>&>(), std::declval<state_of_t<B>&>(),
+                       std::declval<MatrixView<const scalar_of_t<B>>>(),
+                       std::declval<const FrameSignals<scalar_of_t<B>>&>(), std::declval<scalar_of_t<B>*>())),
                    decltype(std::declval<const B&>().commit(
-                       std::declval<GateState<typename B::scalar>&>(),
-                       std::declval<MatrixView<const typename B::scalar>>(),
-                       std::declval<const FrameSignals<typename B::scalar>&>()))>> : std::true_type {};
+                       std::declval<const GateState<scalar_of_t<B>>&>(), std::declval<state_of_t<B>&>(),
+                       std::declval<MatrixView<const scalar_of_t<B>>>(),
+                       std::declval<const FrameSignals<scalar_of_t<B>>&>()))>> : is_policy<B> {};
 
 template <class M, class = void>
 struct is_token_mask : std::false_type {};
 template <class M>
 struct is_token_mask<
-    M, std::void_t<typename M::scalar, decltype(M::is_identity),
-                   decltype(std::declval<const M&>().apply(std::declval<GateState<typename M::scalar>&>(),
-                                                           std::declval<MatrixView<const typename M::scalar>>(),
-                                                           std::declval<const FrameSignals<typename M::scalar>&>(),
-                                                           std::declval<typename M::scalar*>()))>>
-    : std::true_type {};
+    M, std::void_t<state_of_t<M>, scalar_of_t<M>, decltype(M::is_identity),
+                   decltype(std::declval<const M&>().apply(
+                       std::declval<const GateState<scalar_of_t<M>>&>(), std::declval<state_of_t<M>&>(),
+                       std::declval<MatrixView<const scalar_of_t<M>>>(),
+                       std::declval<const FrameSignals<scalar_of_t<M>>&>(), std::declval<scalar_of_t<M>*>()))>>
+    : is_policy<M> {};
 
 }  // namespace detail
 

@@ -4,13 +4,13 @@
 
 #include <string>
 
-#include "afg/gate/state.hpp"
 #include "afg/gate/text.hpp"
+#include "afg/gate/unit.hpp"
 
 namespace afg {
 
 template <class T>
-class FixedAlpha {
+class FixedAlpha : public Stateless {
  public:
   using scalar = T;
   FixedAlpha() = default;
@@ -20,10 +20,11 @@ class FixedAlpha {
   }
   double value() const noexcept { return c_; }
 
+  const char* spec_name() const noexcept { return "fixed"; }
   RuleNeeds needs() const noexcept { return {}; }
-  void check(const GateState<T>&, const FrameSignals<T>&) const noexcept {}
-  T alpha(const GateState<T>&, const FrameSignals<T>&) const noexcept { return T(c_); }
-  void commit(GateState<T>&, const FrameSignals<T>&) const noexcept {}
+  void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
+  T alpha(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept { return T(c_); }
+  void commit(const GateState<T>&, NoState&, const FrameSignals<T>&) const noexcept {}
   void print(std::string& out) const { out += "fixed:" + detail::number_text(c_); }
 
  private:

@@ -14,6 +14,7 @@
 #include <memory>
 #include <string>
 #include <tuple>
+#include <utility>
 #include <variant>
 #include <vector>
 
@@ -110,21 +111,28 @@ class FusionGate {
 
   const std::tuple<Gates...>& members() const noexcept { return members_; }
 
+  using State = std::tuple<typename Gates::State...>;  ///< the members' States, in order
+
+  const char* spec_name() const noexcept { return to_string(Kind); }
   RuleNeeds needs() const {
     RuleNeeds n;
     std::apply([&](const auto&... g) { ((n |= g.needs()), ...); }, members_);
     return n;
   }
-  void check(const GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
-    std::apply([&](const auto&... g) { (g.check(st, sig), ...); }, members_);
+  State make_state(const GateShape& shape) const {
+    return std::apply([&](const auto&... g) { return State{g.make_state(shape)...}; }, members_);
   }
-  scalar alpha(const GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
-    const std::array<scalar, size> a = std::apply(
-        [&](const auto&... g) { return std::array<scalar, size>{g.alpha(st, sig)...}; }, members_);
+  void check(const GateState<scalar>& st, const State& s, const FrameSignals<scalar>& sig) const {
+    each([&](const auto& g, const auto& gs) { g.check(st, gs, sig); }, s);
+  }
+  scalar alpha(const GateState<scalar>& st, const State& s, const FrameSignals<scalar>& sig) const {
+    std::array<scalar, size> a{};
+    std::size_t i = 0;
+    each([&](const auto& g, const auto& gs) { a[i++] = g.alpha(st, gs, sig); }, s);
     return detail::fuse<scalar>(Kind, a.data(), has_weights_ ? weights_.data() : nullptr, size);
   }
-  void commit(GateState<scalar>& st, const FrameSignals<scalar>& sig) const {
-    std::apply([&](const auto&... g) { (g.commit(st, sig), ...); }, members_);
+  void commit(const GateState<scalar>& st, State& s, const FrameSignals<scalar>& sig) const {
+    each([&](const auto& g, auto& gs) { g.commit(st, gs, sig); }, s);
   }
   void print(std::string& out) const {
     out += to_string(Kind);
@@ -137,6 +145,16 @@ class FusionGate {
   }
 
  private:
+  /// f(member i, its State i) for every member, in order.
+  template <class F, class S>
+  void each(F&& f, S& s) const {
+    each_impl(f, s, std::index_sequence_for<Gates...>{});
+  }
+  template <class F, class S, std::size_t... I>
+  void each_impl(F& f, S& s, std::index_sequence<I...>) const {
+    (f(std::get<I>(members_), std::get<I>(s)), ...);
+  }
+
   std::tuple<Gates...> members_;
   std::array<double, size> weights_{};
   bool has_weights_ = false;
@@ -167,10 +185,14 @@ class AnyFrameGate {
 
   const Variant& variant() const noexcept { return v_; }
 
+  using State = detail::StateBox;  ///< the State of the gate it holds
+
+  const char* spec_name() const;
   RuleNeeds needs() const;
-  void check(const GateState<T>& st, const FrameSignals<T>& sig) const;
-  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const;
-  void commit(GateState<T>& st, const FrameSignals<T>& sig) const;
+  State make_state(const GateShape& shape) const;
+  void check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const;
+  T alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const;
+  void commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const;
   void print(std::string& out) const;
   void print_with(std::string& out, const std::string* weight, double context_tau) const;
 
@@ -200,15 +222,23 @@ class DynamicFusion {
   const std::vector<AnyFrameGate<T>>& members() const noexcept { return members_; }
   const std::vector<double>& weights() const noexcept { return weights_; }
 
+  using State = std::vector<detail::StateBox>;  ///< the members' States, in order
+
+  const char* spec_name() const noexcept { return to_string(kind_); }
   RuleNeeds needs() const {
     RuleNeeds n;
     for (const auto& m : members_) n |= m.needs();
     return n;
   }
-  void check(const GateState<T>& st, const FrameSignals<T>& sig) const {
-    for (const auto& m : members_) m.check(st, sig);
+  State make_state(const GateShape& shape) const {
+    State s;
+    for (const auto& m : members_) s.push_back(m.make_state(shape));
+    return s;
   }
-  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  void check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
+    for (std::size_t i = 0; i < members_.size(); ++i) members_[i].check(st, s[i], sig);
+  }
+  T alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
     T a[16];
     std::vector<T> big;
     T* p = a;
@@ -216,11 +246,11 @@ class DynamicFusion {
       big.resize(members_.size());
       p = big.data();
     }
-    for (std::size_t i = 0; i < members_.size(); ++i) p[i] = members_[i].alpha(st, sig);
+    for (std::size_t i = 0; i < members_.size(); ++i) p[i] = members_[i].alpha(st, s[i], sig);
     return detail::fuse<T>(kind_, p, weights_.empty() ? nullptr : weights_.data(), members_.size());
   }
-  void commit(GateState<T>& st, const FrameSignals<T>& sig) const {
-    for (const auto& m : members_) m.commit(st, sig);
+  void commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const {
+    for (std::size_t i = 0; i < members_.size(); ++i) members_[i].commit(st, s[i], sig);
   }
   void print(std::string& out) const {
     out += to_string(kind_);
@@ -241,20 +271,28 @@ class DynamicFusion {
 template <class T>
 AnyFrameGate<T>::AnyFrameGate(DynamicFusion<T> g) : v_(std::make_shared<const DynamicFusion<T>>(std::move(g))) {}
 template <class T>
+const char* AnyFrameGate<T>::spec_name() const {
+  return visit([](const auto& g) { return g.spec_name(); });
+}
+template <class T>
 RuleNeeds AnyFrameGate<T>::needs() const {
   return visit([](const auto& g) { return g.needs(); });
 }
 template <class T>
-void AnyFrameGate<T>::check(const GateState<T>& st, const FrameSignals<T>& sig) const {
-  visit([&](const auto& g) { g.check(st, sig); });
+typename AnyFrameGate<T>::State AnyFrameGate<T>::make_state(const GateShape& shape) const {
+  return visit([&](const auto& g) { return State(g.make_state(shape)); });
 }
 template <class T>
-T AnyFrameGate<T>::alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
-  return visit([&](const auto& g) { return g.alpha(st, sig); });
+void AnyFrameGate<T>::check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
+  visit([&](const auto& g) { g.check(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
 }
 template <class T>
-void AnyFrameGate<T>::commit(GateState<T>& st, const FrameSignals<T>& sig) const {
-  visit([&](const auto& g) { g.commit(st, sig); });
+T AnyFrameGate<T>::alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
+  return visit([&](const auto& g) { return g.alpha(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
+}
+template <class T>
+void AnyFrameGate<T>::commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const {
+  visit([&](const auto& g) { g.commit(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
 }
 template <class T>
 void AnyFrameGate<T>::print(std::string& out) const {

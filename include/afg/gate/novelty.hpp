@@ -8,11 +8,13 @@
 // Bounds: with α_min = 0, α ∈ [σ(−τ/T), 1) and α = σ(−τ/T) exactly on identical features (n = 0).
 // Arithmetic: norms accumulate in double and round to T once; (n − τ)/T, σ and the clamp run in T with
 // τ, T, α_min rounded to T (as float32 PyTorch evaluates the same expression). f_{t-1} is remembered at every
-// frame, bypass frames included, so after a reset the chunk's second frame compares with its first.
+// frame, bypass frames included, so after a reset the chunk's second frame compares with its first. The gate's
+// State (FeatureMemory) holds f_{t-1}.
 #pragma once
 
 #include <algorithm>
 #include <string>
+#include <vector>
 
 #include "afg/gate/math.hpp"
 #include "afg/gate/state.hpp"
@@ -55,10 +57,18 @@ struct NoveltyParams {
   NoveltyNorm norm = NoveltyNorm::raw;
 };
 
+/// What a novelty gate remembers: f_{t-1}.
+template <class T>
+struct FeatureMemory {
+  std::vector<T> previous;  ///< f_{t-1} [E or D]; meaningful iff valid
+  bool valid = false;
+};
+
 template <class T>
 class NoveltyGate {
  public:
   using scalar = T;
+  using State = FeatureMemory<T>;
 
   NoveltyGate() = default;
   explicit NoveltyGate(FeatureSource source, NoveltyParams p = {}) : source_(source), p_(p) {
@@ -71,6 +81,7 @@ class NoveltyGate {
 
   FeatureSource source() const noexcept { return source_; }
   const NoveltyParams& params() const noexcept { return p_; }
+  const char* spec_name() const noexcept { return to_string(source_); }
 
   RuleNeeds needs() const noexcept {
     RuleNeeds n;
@@ -78,23 +89,29 @@ class NoveltyGate {
     return n;
   }
 
-  void check(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  /// f_{t-1} of the feature's length (E or D), not yet valid.
+  State make_state(const GateShape& s) const {
+    const Index n = expected_size(s);
+    detail::require_size(n, source_ == FeatureSource::image ? "image_feature_dim" : "pose_feature_dim");
+    return State{std::vector<T>(std::size_t(n), T(0)), false};
+  }
+
+  void check(const GateState<T>& st, const State& mem, const FrameSignals<T>& sig) const {
     const auto f = feature(sig);
     const char* what = source_ == FeatureSource::image ? "image_feature g_t" : "pose_feature p_t";
-    detail::check_vector(f, expected_size(st), what);
+    detail::check_vector(f, expected_size(st.shape), what);
     detail::check_finite(f, what);
-    const auto& mem = memory(st);
     if (p_.norm == NoveltyNorm::l2)
       detail::require_numeric(detail::norm2(f) > 0, what, "a non-zero feature (norm=l2)", "a zero vector");
     if (p_.norm == NoveltyNorm::relative && mem.valid && !st.bypass_frame)
-      detail::require_numeric(detail::norm2(previous(st)) > 0, what, "a non-zero previous feature (norm=relative)",
+      detail::require_numeric(detail::norm2(previous(mem)) > 0, what, "a non-zero previous feature (norm=relative)",
                               "a zero vector");
   }
 
   /// n(f_t, f_{t-1}) rounded to T.
-  T novelty(const GateState<T>& st, const FrameSignals<T>& sig) const {
+  T novelty(const State& mem, const FrameSignals<T>& sig) const {
     const auto f = feature(sig);
-    const auto prev = previous(st);
+    const auto prev = previous(mem);
     switch (p_.norm) {
       case NoveltyNorm::raw: return T(detail::distance2(f, prev));
       case NoveltyNorm::relative: return T(detail::distance2(f, prev) / detail::norm2(prev));
@@ -113,14 +130,13 @@ class NoveltyGate {
     return detail::novelty_alpha(n, T(p_.tau), T(p_.temperature), T(p_.floor));
   }
 
-  T alpha(const GateState<T>& st, const FrameSignals<T>& sig) const {
-    if (!memory(st).valid) return T(1);
-    return alpha_of(novelty(st, sig));
+  T alpha(const GateState<T>&, const State& mem, const FrameSignals<T>& sig) const {
+    if (!mem.valid) return T(1);
+    return alpha_of(novelty(mem, sig));
   }
 
-  void commit(GateState<T>& st, const FrameSignals<T>& sig) const {
+  void commit(const GateState<T>&, State& mem, const FrameSignals<T>& sig) const {
     const auto f = feature(sig);
-    auto& mem = source_ == FeatureSource::image ? st.image : st.pose;
     for (Index i = 0; i < f.size(); ++i) mem.previous[std::size_t(i)] = f[i];
     mem.valid = true;
   }
@@ -129,7 +145,14 @@ class NoveltyGate {
   void print(std::string& out) const { print_with(out, nullptr, 1.0); }
   /// As print(), with the τ its context implies (0.5 inside and(...)) and an optional weight `w=`.
   void print_with(std::string& out, const std::string* weight, double context_tau) const {
-    out += to_string(source_);
+    out += spec_name();
+    print_params_with(out, weight, context_tau);
+  }
+  /// Parameters only (`:tau=..,T=..`), for the named rules afg-img / afg-pose.
+  void print_params(std::string& out) const { print_params_with(out, nullptr, 1.0); }
+
+ private:
+  void print_params_with(std::string& out, const std::string* weight, double context_tau) const {
     bool first = true;
     if (p_.tau != context_tau) detail::append_param(out, first, "tau", detail::number_text(p_.tau));
     if (p_.temperature != 1.0) detail::append_param(out, first, "T", detail::number_text(p_.temperature));
@@ -137,25 +160,13 @@ class NoveltyGate {
     if (p_.norm != NoveltyNorm::raw) detail::append_param(out, first, "norm", to_string(p_.norm));
     if (weight) detail::append_param(out, first, "w", *weight);
   }
-  /// Parameters only (`:tau=..,T=..`), for the named rules afg-img / afg-pose.
-  void print_params(std::string& out) const {
-    std::string s;
-    print(s);
-    out += s.substr(std::string(to_string(source_)).size());
-  }
-
- private:
-  Index expected_size(const GateState<T>& st) const noexcept {
-    return source_ == FeatureSource::image ? st.shape.image_feature_dim : st.shape.pose_feature_dim;
+  Index expected_size(const GateShape& s) const noexcept {
+    return source_ == FeatureSource::image ? s.image_feature_dim : s.pose_feature_dim;
   }
   VectorView<const T> feature(const FrameSignals<T>& sig) const noexcept {
     return source_ == FeatureSource::image ? sig.image_feature : sig.pose_feature;
   }
-  const FeatureMemory<T>& memory(const GateState<T>& st) const noexcept {
-    return source_ == FeatureSource::image ? st.image : st.pose;
-  }
-  VectorView<const T> previous(const GateState<T>& st) const noexcept {
-    const auto& m = memory(st);
+  static VectorView<const T> previous(const State& m) noexcept {
     return VectorView<const T>(m.previous.data(), Index(m.previous.size()));
   }
 

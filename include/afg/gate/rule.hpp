@@ -4,7 +4,9 @@
 //   bypass (first frame, and the first frame after reset()):  α_t · β_t := 1, so G_t = u_t ⊙ M_t
 //
 // Per frame: begin_frame(st); observe_attention(st, l, h, q, k) for every (layer, head); update(st, S, Ŝ, sig).
-// β (attention-mean) is accumulated whenever attention is observed, for every rule, and exposed by st.beta().
+// Each policy keeps its own State in the stream's GateState (made by make_state, in the order frame, token, mask;
+// then, for a rule whose token gate is not the attention-mean gate, an attention-mean member that only reports β:
+// β is accumulated whenever attention is observed, for every rule, and exposed by st.beta()).
 // update() checks every input before it writes anything: on a throw, S and st are as before the call.
 // The rule is immutable; one rule may drive many streams, each with its own GateState.
 #pragma once
@@ -20,6 +22,7 @@
 #include "afg/gate/fixed.hpp"
 #include "afg/gate/fusion.hpp"
 #include "afg/gate/novelty.hpp"
+#include "afg/gate/registry.hpp"
 #include "afg/gate/ttsa.hpp"
 #include "afg/gate/unit.hpp"
 #include "afg/update/cpu.hpp"
@@ -64,44 +67,48 @@ class GateRule {
     return n;
   }
 
-  /// Canonical spec (docs/gate-rules.md); make_rule<T>(spec()).spec() == spec() for every rule the grammar names.
+  /// Canonical spec (docs/gate-rules.md), named by the rule table (afg/gate/registry.hpp);
+  /// make_rule<T>(spec()).spec() == spec() for every rule the grammar names.
   std::string spec() const {
-    std::string f;
+    std::string f, b;
     frame_.print(f);
-    std::string base;
-    const bool unit_alpha = f == "unit";
-    const bool novelty = f.rfind("img", 0) == 0 || f.rfind("pose", 0) == 0;
-    if constexpr (std::is_same_v<B, UnitBeta<T>>) {
-      base = unit_alpha ? "cut3r" : "alpha-only:" + f;
-    } else if constexpr (std::is_same_v<B, AttentionMeanGate<T>>) {
-      base = unit_alpha ? "ttt3r" : novelty ? "afg-" + f : f;
-    } else {
-      std::string b;
-      token_.print(b);
-      base = unit_alpha && b == "ttsa" ? "ttsa3r" : f + "*" + b;  // the second form is outside the grammar
-    }
+    token_.print(b);
+    std::string base = detail::rule_text(frame_.spec_name(), f, token_.spec_name(), b);
     if constexpr (!M::is_identity) {
       std::string m;
       mask_.print(m);
-      return base == "cut3r" ? m : base + "+" + m;
+      return detail::with_mask_text(std::move(base), m);
     }
     return base;
   }
 
   /// A state sized for this rule and `shape` (throws ShapeError if a size the rule needs is missing).
-  GateState<T> make_state(const GateShape& shape) const { return detail::make_gate_state<T>(shape, needs()); }
+  GateState<T> make_state(const GateShape& shape) const {
+    detail::require_size(shape.tokens, "tokens");
+    detail::require_size(shape.channels, "channels");
+    GateState<T> st;
+    st.shape = shape;
+    st.members.emplace_back(frame_.make_state(shape));
+    st.members.emplace_back(token_.make_state(shape));
+    st.members.emplace_back(mask_.make_state(shape));
+    if constexpr (!kTokenIsBeta) st.members.emplace_back(BetaGate::sized_if_known(shape));
+    st.beta_values.assign(std::size_t(shape.tokens), T(0));
+    st.gate_values.assign(std::size_t(shape.tokens), T(0));
+    return st;
+  }
 
   /// Starts a frame: clears the accumulators and fixes whether this frame bypasses α·β.
   void begin_frame(GateState<T>& st) const {
-    detail::clear_accumulators(st);
+    begin(members(st));
     st.in_frame = true;
     st.bypass_frame = st.fresh;
   }
 
   /// One (layer, head) of the state cross-attention: q [N x dh] (after RoPE), k [K x dh], K = 1 + P, pose key first.
   void observe_attention(GateState<T>& st, Index l, Index h, MatrixView<const T> q, MatrixView<const T> k) const {
-    detail::accumulate_attention(st, l, h, q, k);
-    token_.observe(st, l, h, q, k);
+    const Members m = members(st);
+    beta_gate().observe(st, m.beta, l, h, q, k);
+    if constexpr (!kTokenIsBeta) token_.observe(st, m.token, l, h, q, k);
   }
 
   /// All heads of layer l at once: q [N x H*dh], k [K x H*dh] (head h = columns h*dh .. (h+1)*dh, as a fused
@@ -109,38 +116,18 @@ class GateRule {
   /// OpenMP threads when N·H·dh >= exec.parallel_threshold.
   void observe_attention_layer(GateState<T>& st, Index l, MatrixView<const T> q, MatrixView<const T> k,
                                const CpuExecutor& exec = {}) const {
+    const Members m = members(st);
     const GateShape& s = st.shape;
-    const Index H = s.heads, dh = s.head_dim, N = s.tokens;
-    detail::check_matrix(q, N, H * dh, "attention queries q (all heads)");
-    if (k.empty() || k.cols() != H * dh)
-      throw ShapeError("attention keys k (all heads)", detail::cat("K x ", H * dh), detail::cat(k.rows(), " x ", k.cols()));
-    for (Index h = 0; h < H; ++h) detail::check_observation(st, l, h, "observe_attention_layer");
-    detail::check_keys(st, k.rows(), "attention keys k (all heads)");
-    double* contrib = st.scratch.data();
-    double* kbar = st.key_scratch.data();
+    const Index H = s.heads, dh = s.head_dim;
     int nt = 1;
 #if AFG_HAS_OPENMP
     nt = exec.threads > 0 ? exec.threads : omp_get_max_threads();
-    if (N * H * dh < exec.parallel_threshold) nt = 1;
+    if (s.tokens * H * dh < exec.parallel_threshold) nt = 1;
 #endif
     (void)exec;
-    if (!detail::layer_contribution_nothrow(q, k, dh, kbar, st.key_mean.data(), contrib, nt))
-      for (Index h = 0; h < H; ++h) {  // name the head (nothing has been accumulated yet)
-        const auto qh = q.middle_cols(h * dh, dh), kh = k.middle_cols(h * dh, dh);
-        if (!detail::mean_key_contribution_nothrow(qh, kh, kbar, st.key_mean.data(), contrib))
-          detail::throw_non_finite_attention(qh, kh, l, h);
-        if (h + 1 == H)
-          throw NumericError(detail::cat("attention logits of layer ", l, " (sum over heads)"), "finite values",
-                             "an overflow");
-      }
-    double* sum = st.attention.logit_mean_sum.data();
-    for (Index j = 0; j < N; ++j) sum[j] += contrib[j];
-    for (Index h = 0; h < H; ++h) {
-      st.attention.seen[std::size_t(l * H + h)] = 1;
-      ++st.attention.observed;
-    }
-    st.attention.keys = k.rows();
-    for (Index h = 0; h < H; ++h) token_.observe(st, l, h, q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh));
+    beta_gate().observe_layer(st, m.beta, l, q, k, nt);
+    if constexpr (!kTokenIsBeta)
+      for (Index h = 0; h < H; ++h) token_.observe(st, m.token, l, h, q.middle_cols(h * dh, dh), k.middle_cols(h * dh, dh));
   }
 
   /// Layers [first, first + count) observed elsewhere (a device, another process), all heads each: x [N] with
@@ -150,47 +137,31 @@ class GateRule {
   /// cannot stand in for them. Checks everything before it accumulates anything.
   void observe_attention_sums(GateState<T>& st, Index first, Index count, VectorView<const double> x,
                               Index keys) const {
-    const GateShape& s = st.shape;
-    const Index H = s.heads;
     if (needs().attention_logits)
       throw Error(detail::cat("afg: observe_attention_sums: rule '", spec(),
                               "' reads the attention's q and k itself; expected observe_attention(_layer), got sums"));
-    detail::require_shape(count >= 1, "observe_attention_sums", "at least one layer", detail::cat(count));
-    detail::require_shape(x.size() == s.tokens, "attention sums x", detail::cat("N = ", s.tokens, " values"),
-                          detail::cat(x.size()));
-    for (Index l = first; l < first + count; ++l)
-      for (Index h = 0; h < H; ++h) detail::check_observation(st, l, h, "observe_attention_sums");
-    detail::check_keys(st, keys, "attention sums (keys per layer)");
-    for (Index j = 0; j < s.tokens; ++j)
-      if (!std::isfinite(x[j]))
-        throw NumericError(detail::cat("attention sums x of layers ", first, "..", first + count - 1),
-                           "finite values", detail::cat(x[j], " at token ", j));
-    double* sum = st.attention.logit_mean_sum.data();
-    for (Index j = 0; j < s.tokens; ++j) sum[j] += x[j];
-    for (Index l = first; l < first + count; ++l)
-      for (Index h = 0; h < H; ++h) st.attention.seen[std::size_t(l * H + h)] = 1;
-    st.attention.observed += count * H;
-    st.attention.keys = keys;
+    beta_gate().observe_sums(st, members(st).beta, first, count, x, keys);
   }
 
   /// The logits form: one (layer, head) of pre-softmax logits [N x K] (pose key first), for models that hold them.
   void observe_logits(GateState<T>& st, Index l, Index h, MatrixView<const T> logits) const {
-    detail::accumulate_logits(st, l, h, logits);
-    token_.observe_logits(st, l, h, logits);
+    const Members m = members(st);
+    beta_gate().observe_logits(st, m.beta, l, h, logits);
+    if constexpr (!kTokenIsBeta) token_.observe_logits(st, m.token, l, h, logits);
   }
 
   /// α_t, β_t, G_t, then S += G ⊙ (Ŝ − S) in place. Throws (and changes nothing) on a bad input.
   FrameReport update(GateState<T>& st, MatrixView<T> S, MatrixView<const T> S_hat, const FrameSignals<T>& sig,
                      const UpdateOptions& opts = {}) const {
     const GateShape& s = st.shape;
-    check_sized(st);
+    const Members m = members(st);
     detail::check_matrix(MatrixView<const T>(S), s.tokens, s.channels, "state S");
     detail::check_matrix(S_hat, s.tokens, s.channels, "candidate state Ŝ");
     if (opts.check_finite && !opts.executor.all_finite(MatrixView<const T>(S), S_hat)) {
       detail::check_finite(MatrixView<const T>(S), "state S");  // names the first bad element
       detail::check_finite(S_hat, "candidate state Ŝ");
     }
-    return gate_and_apply(st, S_hat, sig, [&](const T* G) { return opts.executor(S, S_hat, G); });
+    return gate_and_apply(st, m, S_hat, sig, [&](const T* G) { return opts.executor(S, S_hat, G); });
   }
 
   /// The same frame with S and Ŝ where the caller keeps them (a device): α_t, β_t and G_t [N] are formed here, then
@@ -199,11 +170,11 @@ class GateRule {
   /// (needs().candidate: TTSA3R, MeMix) throw: use update(). Throws (and changes nothing) on a bad signal.
   template <class Apply>
   FrameReport update_elsewhere(GateState<T>& st, const FrameSignals<T>& sig, Apply&& apply) const {
-    check_sized(st);
+    const Members m = members(st);
     if (needs().candidate)
       throw Error(detail::cat("afg: update_elsewhere: rule '", spec(),
                               "' reads the candidate state Ŝ on the host; expected update() with host views"));
-    return gate_and_apply(st, MatrixView<const T>(), sig, apply);
+    return gate_and_apply(st, m, MatrixView<const T>(), sig, apply);
   }
 
   /// The next frame is the first of a new chunk (bypass). Remembered features are kept.
@@ -212,39 +183,77 @@ class GateRule {
     st.in_frame = false;
   }
 
+  /// This rule's policies' States in `st` (throws ShapeError if st was made by another rule).
+  typename F::State& frame_state(GateState<T>& st) const { return members(st).frame; }
+  typename B::State& token_state(GateState<T>& st) const { return members(st).token; }
+  typename M::State& mask_state(GateState<T>& st) const { return members(st).mask; }
+
  private:
+  using BetaGate = AttentionMeanGate<T>;
+  static constexpr bool kTokenIsBeta = std::is_same_v<B, BetaGate>;
+
+  /// The policies' States of one stream, looked up once per call.
+  struct Members {
+    typename F::State& frame;
+    typename B::State& token;
+    typename M::State& mask;
+    typename BetaGate::State& beta;  ///< the token gate's State when the token gate is the attention-mean gate
+  };
+  static Members members(GateState<T>& st) {
+    const std::size_t want = kTokenIsBeta ? 3 : 4;
+    if (st.members.size() != want)
+      throw ShapeError("gate state", "a state made by make_state of this rule",
+                       detail::cat("a state with ", st.members.size(), " member states"));
+    auto& token = detail::unbox<typename B::State>(st.members[1]);
+    if constexpr (kTokenIsBeta) {
+      return {detail::unbox<typename F::State>(st.members[0]), token, detail::unbox<typename M::State>(st.members[2]),
+              token};
+    } else {
+      return {detail::unbox<typename F::State>(st.members[0]), token, detail::unbox<typename M::State>(st.members[2]),
+              detail::unbox<typename BetaGate::State>(st.members[3])};
+    }
+  }
+  const BetaGate& beta_gate() const noexcept {
+    if constexpr (kTokenIsBeta) return token_;
+    else return beta_;
+  }
+  void begin(const Members& m) const {
+    beta_gate().begin_frame(m.beta);
+    if constexpr (!kTokenIsBeta) token_.begin_frame(m.token);
+  }
+
   /// The rest of a frame once S and Ŝ are checked: the gates' checks, G_t, apply(G), the commits and the report.
   template <class Apply>
-  FrameReport gate_and_apply(GateState<T>& st, MatrixView<const T> S_hat, const FrameSignals<T>& sig,
-                             Apply&& apply) const {
+  FrameReport gate_and_apply(GateState<T>& st, const Members& m, MatrixView<const T> S_hat,
+                             const FrameSignals<T>& sig, Apply&& apply) const {
     const GateShape& s = st.shape;
     if (!st.in_frame) {  // update() without begin_frame(): a frame with no observations
-      detail::clear_accumulators(st);
+      begin(m);
       st.bypass_frame = st.fresh;
     }
-    frame_.check(st, sig);
-    token_.check(st, S_hat, sig);
-    mask_.check(st, sig);
+    frame_.check(st, m.frame, sig);
+    token_.check(st, m.token, S_hat, sig);
+    mask_.check(st, m.mask, sig);
 
     // nothing below throws
     const bool bypass = st.bypass_frame;
-    detail::finalize_beta(st);
+    beta_gate().finalize(st, m.beta);
     T* G = st.gate_values.data();
     const Index N = s.tokens;
     T alpha = T(1);
     if (!bypass) {
-      alpha = frame_.alpha(st, sig);
-      token_.compute(st, S_hat, sig, G);
+      alpha = frame_.alpha(st, m.frame, sig);
+      token_.compute(st, m.token, S_hat, sig, G);
       for (Index j = 0; j < N; ++j) G[j] = alpha * G[j];
     } else {
       std::fill(G, G + N, T(1));
     }
     if (!sig.update) std::fill(G, G + N, T(0));
-    if (sig.update) mask_.apply(st, S_hat, sig, G);
+    if (sig.update) mask_.apply(st, m.mask, S_hat, sig, G);
     const UpdateNorms norms = apply(static_cast<const T*>(G));
 
-    frame_.commit(st, sig);
-    token_.commit(st, S_hat, sig);
+    frame_.commit(st, m.frame, sig);
+    token_.commit(st, m.token, S_hat, sig);
     st.alpha_value = alpha;
     st.fresh = false;
     st.in_frame = false;
@@ -256,11 +265,12 @@ class GateRule {
     r.alpha = double(alpha);
     r.has_beta = st.beta_valid;
     if (st.beta_valid) {
-      double m = 0, q = 0;
-      for (Index j = 0; j < N; ++j) m += double(st.beta_values[std::size_t(j)]);
-      m /= double(N);
-      for (Index j = 0; j < N; ++j) q += (double(st.beta_values[std::size_t(j)]) - m) * (double(st.beta_values[std::size_t(j)]) - m);
-      r.beta_mean = m;
+      double mean = 0, q = 0;
+      for (Index j = 0; j < N; ++j) mean += double(st.beta_values[std::size_t(j)]);
+      mean /= double(N);
+      for (Index j = 0; j < N; ++j)
+        q += (double(st.beta_values[std::size_t(j)]) - mean) * (double(st.beta_values[std::size_t(j)]) - mean);
+      r.beta_mean = mean;
       r.beta_std = std::sqrt(q / double(N));
     }
     double gm = 0;
@@ -271,19 +281,10 @@ class GateRule {
     return r;
   }
 
-  void check_sized(const GateState<T>& st) const {
-    const RuleNeeds n = needs(), h = st.sized_for;
-    const bool ok = (!n.image_feature || h.image_feature) && (!n.pose_feature || h.pose_feature) &&
-                    (!n.attention || h.attention) && (!n.attention_logits || h.attention_logits) &&
-                    (!n.patch_features || h.patch_features) && (!n.routing_query || h.routing_query) &&
-                    (!n.previous_candidate || h.previous_candidate);
-    detail::require_shape(ok, "gate state", "a state made by make_state of this rule (or one needing more)",
-                          "a state sized for fewer signals");
-  }
-
   F frame_{};
   B token_{};
   M mask_{};
+  BetaGate beta_{};  ///< reports β when the token gate is not the attention-mean gate
 };
 
 /// Named compositions (docs/gate-rules.md).
@@ -303,3 +304,5 @@ template <class T>
 using Ttt3rMemixRule = GateRule<UnitAlpha<T>, AttentionMeanGate<T>, BottomKMask<T>>;
 
 }  // namespace afg
+
+#include "afg/gate/any_rule.hpp"  // make_rule and the rule table, whichever gate header comes first

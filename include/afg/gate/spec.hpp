@@ -10,11 +10,13 @@
 //   member  := gate | fusion | 'fixed:' number          (in weighted(...): each member may carry w=, all or none)
 //   gate    := ( 'img' | 'pose' ) [ ':' params ]
 //   params  := key '=' value ( ',' key '=' value )*     (an item with '=' belongs to the gate before it)
+//   (a registered rule: its name [ ':' params ], numbers in the ranges its row gives; afg/gate/registry.hpp)
 //
 // Novelty keys: tau, T, floor, norm (raw|l2|relative); memix keys: patches (P_m), k. Defaults: τ = 1, or 0.5 for
 // the members of and(...); T = 1; floor = 0; norm = raw; patches = 768; k = 708. A spec that does not parse throws
-// SpecError quoting it and pointing at the offending character. The parse result is a plain tree (RuleSpec);
-// any_rule.hpp turns it into a rule.
+// SpecError quoting it and pointing at the offending character. The rule table (afg/gate/registry.hpp) says which
+// names exist and how each continues; the parse result is a plain tree (RuleSpec) that the table's build turns
+// into a rule (make_rule, afg/gate/any_rule.hpp).
 #pragma once
 
 #include <charconv>
@@ -26,6 +28,7 @@
 #include "afg/gate/bottom_k.hpp"
 #include "afg/gate/fusion.hpp"
 #include "afg/gate/novelty.hpp"
+#include "afg/gate/registry.hpp"
 
 namespace afg {
 
@@ -44,6 +47,8 @@ struct GateSpec {
 /// A whole rule as written in a spec.
 struct RuleSpec {
   enum class Token { unit, attention_mean, ttsa };
+  std::string name;             ///< the row of the rule table (empty: built from the fields below)
+  std::vector<double> values;   ///< a registered rule's parameters, in the order of its row
   GateSpec frame{};
   Token token = Token::unit;
   bool memix = false;
@@ -57,8 +62,7 @@ class SpecParser {
   explicit SpecParser(std::string_view spec) : s_(spec) {}
 
   RuleSpec parse() {
-    if (s_.empty()) fail(0, "a rule name (cut3r, ttt3r, afg-img, afg-pose, fixed:c, alpha-only:..., or(...), "
-                            "and(...), weighted(...), memix, ttsa3r)", "an empty spec");
+    if (s_.empty()) fail(0, rule_names(), "an empty spec");
     RuleSpec r = rule();
     if (at('+')) {
       ++pos_;
@@ -76,46 +80,96 @@ class SpecParser {
     return r;
   }
 
+  // ---- the grammar pieces the rule table's parse functions use (afg/gate/any_rule.hpp) ----
+
+  /// Where the rule's name starts.
+  std::size_t name_start() const noexcept { return name_start_; }
+
+  /// Fails on ':' (a rule without parameters).
+  void no_params(std::string_view name) {
+    if (at(':')) fail(pos_, cat("no parameters after '", name, "'"), here());
+  }
+
+  /// `[':' params]` of a novelty rule into g.
+  void optional_novelty_params(GateSpec& g) {
+    if (at(':')) {
+      ++pos_;
+      novelty_params(g, false, true);
+    }
+  }
+
+  /// `[':' patches=..,k=..]`.
+  void optional_memix_params(BottomKParams& p) {
+    if (at(':')) {
+      ++pos_;
+      memix_params(p);
+    }
+  }
+
+  /// `':' member` (alpha-only).
+  GateSpec colon_member(std::string_view name) {
+    expect(':', cat("':' and a frame gate after '", name, "'"));
+    return member(1.0, false);
+  }
+
  private:
+  /// "a rule name (cut3r, ttt3r, ...)" from the table.
+  static std::string rule_names() {
+    std::string s = "a rule name (";
+    bool first = true;
+    for (const auto& e : rule_table()) {
+      s += first ? "" : ", ";
+      s += e.shown.empty() ? e.name : e.shown;
+      first = false;
+    }
+    return s + ")";
+  }
+
   RuleSpec rule() {
     RuleSpec r;
-    const std::size_t start = pos_;
+    name_start_ = pos_;
     const std::string_view name = ident();
-    if (name == "cut3r" || name == "ttt3r" || name == "ttsa3r") {
-      r.token = name == "cut3r" ? RuleSpec::Token::unit
-                : name == "ttt3r" ? RuleSpec::Token::attention_mean : RuleSpec::Token::ttsa;
-      if (at(':')) fail(pos_, cat("no parameters after '", name, "'"), here());
-    } else if (name == "memix") {
-      r.memix = true;
-      if (at(':')) {
-        ++pos_;
-        memix_params(r.memix_params);
-      }
-    } else if (name == "afg-img" || name == "afg-pose") {
-      r.token = RuleSpec::Token::attention_mean;
-      r.frame.kind = GateSpec::Kind::novelty;
-      r.frame.source = name == "afg-img" ? FeatureSource::image : FeatureSource::pose;
-      if (at(':')) {
-        ++pos_;
-        novelty_params(r.frame, false, true);
-      }
-    } else if (name == "fixed") {
-      r.token = RuleSpec::Token::attention_mean;
-      r.frame = fixed_gate();
-    } else if (name == "alpha-only") {
-      expect(':', "':' and a frame gate after 'alpha-only'");
-      r.token = RuleSpec::Token::unit;
-      r.frame = member(1.0, false);
-    } else if (name == "or" || name == "and" || name == "weighted") {
-      r.token = RuleSpec::Token::attention_mean;
-      r.frame = fusion(name, start);
+    const RuleEntry* e = find_rule(name);
+    if (!e) fail(name_start_, rule_names(), quote(name));
+    r.name = e->name;
+    if (e->parse) {
+      e->parse(*this, r);
     } else {
-      fail(start, "a rule name (cut3r, ttt3r, afg-img, afg-pose, fixed:c, alpha-only:..., or(...), and(...), "
-                  "weighted(...), memix, ttsa3r)", quote(name));
+      registered_params(*e, r);
     }
     return r;
   }
 
+  /// `[':' key=number (',' key=number)*]` of a registered rule: known keys, each once, within the row's range.
+  void registered_params(const RuleEntry& e, RuleSpec& r) {
+    std::string keys;
+    for (const auto& p : e.parameters) keys += (keys.empty() ? "" : ", ") + p.key;
+    std::vector<bool> seen(e.parameters.size(), false);
+    for (const auto& p : e.parameters) r.values.push_back(p.fallback);
+    if (!at(':')) return;
+    if (e.parameters.empty()) fail(pos_, cat("no parameters after '", e.name, "'"), here());
+    bool first = true;
+    while (first || next_is_param()) {
+      ++pos_;
+      first = false;
+      const std::size_t kpos = pos_;
+      const std::string_view key = ident();
+      std::size_t i = 0;
+      while (i < e.parameters.size() && e.parameters[i].key != key) ++i;
+      if (i == e.parameters.size()) fail(kpos, cat("one of ", keys), key.empty() ? here() : quote(key));
+      if (seen[i]) fail(kpos, "each parameter once", cat("'", key, "' a second time"));
+      seen[i] = true;
+      expect('=', cat("'=' after '", key, "'"));
+      const std::size_t vpos = pos_;
+      const double v = number();
+      const RuleParameter& p = e.parameters[i];
+      if (!(v >= p.min && v <= p.max))
+        fail(vpos, cat(key, " in [", number_text(p.min), ", ", number_text(p.max), "]"), number_text(v));
+      r.values[i] = v;
+    }
+  }
+
+ public:
   GateSpec member(double default_tau, bool weighted) {
     const std::size_t start = pos_;
     const std::string_view name = ident();
@@ -265,6 +319,7 @@ class SpecParser {
   }
 
   // ---- lexing ----
+ private:
   bool at(char c) const noexcept { return pos_ < s_.size() && s_[pos_] == c; }
   void expect(char c, const std::string& expected) {
     if (!at(c)) fail(pos_, expected, here());
@@ -307,6 +362,7 @@ class SpecParser {
 
   std::string_view s_;
   std::size_t pos_ = 0;
+  std::size_t name_start_ = 0;
 };
 
 }  // namespace detail
@@ -315,3 +371,5 @@ class SpecParser {
 inline RuleSpec parse_spec(std::string_view spec) { return detail::SpecParser(spec).parse(); }
 
 }  // namespace afg
+
+#include "afg/gate/any_rule.hpp"  // the rule table's rows

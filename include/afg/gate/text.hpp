@@ -24,3 +24,13 @@ inline void append_param(std::string& out, bool& first, const char* key, const s
 }
 
 }  // namespace afg::detail
+
+namespace afg {
+
+/// Appends ":key=value" (the first parameter) or ",key=value", the value as the shortest text that reads back:
+/// for the print() of a registered rule's frame gate.
+inline void append_spec_param(std::string& out, bool& first, const char* key, double value) {
+  detail::append_param(out, first, key, detail::number_text(value));
+}
+
+}  // namespace afg

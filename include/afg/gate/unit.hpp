@@ -1,4 +1,5 @@
-// afg/gate/unit.hpp — the identity gates: α ≡ 1 (UnitAlpha) and β ≡ 1 (UnitBeta).
+// afg/gate/unit.hpp — the identity gates: α ≡ 1 (UnitAlpha) and β ≡ 1 (UnitBeta), and Stateless, the base of
+// every policy that remembers nothing.
 #pragma once
 
 #include <string>
@@ -7,31 +8,40 @@
 
 namespace afg {
 
+/// The State declaration of a policy that remembers nothing (derive from it).
+struct Stateless {
+  using State = NoState;
+  NoState make_state(const GateShape&) const noexcept { return {}; }
+};
+
 /// Frame gate α ≡ 1.
 template <class T>
-struct UnitAlpha {
+struct UnitAlpha : Stateless {
   using scalar = T;
+  const char* spec_name() const noexcept { return "unit"; }
   RuleNeeds needs() const noexcept { return {}; }
-  void check(const GateState<T>&, const FrameSignals<T>&) const noexcept {}
-  T alpha(const GateState<T>&, const FrameSignals<T>&) const noexcept { return T(1); }
-  void commit(GateState<T>&, const FrameSignals<T>&) const noexcept {}
-  void print(std::string& out) const { out += "unit"; }
+  void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
+  T alpha(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept { return T(1); }
+  void commit(const GateState<T>&, NoState&, const FrameSignals<T>&) const noexcept {}
+  void print(std::string& out) const { out += spec_name(); }
 };
 
 /// Token gate β ≡ 1.
 template <class T>
-struct UnitBeta {
+struct UnitBeta : Stateless {
   using scalar = T;
   static constexpr bool applies_attention = false;
+  const char* spec_name() const noexcept { return "unit"; }
   RuleNeeds needs() const noexcept { return {}; }
-  void observe(GateState<T>&, Index, Index, MatrixView<const T>, MatrixView<const T>) const noexcept {}
-  void observe_logits(GateState<T>&, Index, Index, MatrixView<const T>) const noexcept {}
-  void check(const GateState<T>&, MatrixView<const T>, const FrameSignals<T>&) const noexcept {}
-  void compute(GateState<T>& st, MatrixView<const T>, const FrameSignals<T>&, T* out) const noexcept {
+  void begin_frame(NoState&) const noexcept {}
+  void observe(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>, MatrixView<const T>) const noexcept {}
+  void observe_logits(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>) const noexcept {}
+  void check(const GateState<T>&, const NoState&, MatrixView<const T>, const FrameSignals<T>&) const noexcept {}
+  void compute(const GateState<T>& st, NoState&, MatrixView<const T>, const FrameSignals<T>&, T* out) const noexcept {
     for (Index j = 0; j < st.shape.tokens; ++j) out[j] = T(1);
   }
-  void commit(GateState<T>&, MatrixView<const T>, const FrameSignals<T>&) const noexcept {}
-  void print(std::string& out) const { out += "unit"; }
+  void commit(const GateState<T>&, NoState&, MatrixView<const T>, const FrameSignals<T>&) const noexcept {}
+  void print(std::string& out) const { out += spec_name(); }
 };
 
 }  // namespace afg
