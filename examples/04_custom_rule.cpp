@@ -1,56 +1,100 @@
-// 04_custom_rule.cpp — a rule of your own, passed to the streaming runner behind `afg run`.
+// 04_custom_rule.cpp — a rule of your own: one frame-gate type with its own state, one registration line, and the
+// rule is a spec like any other: `--rule cosine-pose:c=0.05` in the `afg run` command this program carries.
 //
 //   α_t = clamp( (1 − cos∠(p_t, p_{t−1})) / c, α_min, 1 )     (a cosine novelty of the refined pose token)
 //   G_t = α_t · β_t  with β the TTT3R attention-mean gate,     S_t = S_{t−1} + G_t ⊙ (Ŝ_t − S_{t−1})
 //
-// A frame gate is a small type with needs / check / alpha / commit / print (afg/gate/concepts.hpp); GateRule pairs it
-// with a token gate without any virtual call, AnyRule erases the type so the runner can take it like a parsed spec.
-//   04_custom_rule [OUT_DIR]     (default: out/04_custom_rule; writes trajectory.txt, gates.csv, gates.svg, summary.json)
+// A frame gate is a small type (afg/gate/concepts.hpp): the State it keeps per stream and how to size it, then
+// needs / check / alpha / commit / print. register_rule adds its row to the rule table, so parse_spec, make_rule,
+// the runner and spec() all know the name. The row is added by a call at the top of main, not by a static
+// registrar: a call cannot be dropped by the linker or run before the table exists, wherever this code moves.
+//   04_custom_rule [OUT_DIR]    the demo: 24 synthetic frames (default out/04_custom_rule; trajectory.txt, gates.csv, ...)
+//   04_custom_rule run ARGS     `afg run` with the rule registered, e.g.
+//     04_custom_rule run --random tiny --input synthetic:room,frames=24,size=64x48 --size 64 --rule cosine-pose:c=0.05 --out out/
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
+#include <iostream>
 #include <string>
+#include <vector>
 
 #include <afg/afg.hpp>
 
+#include "cli/stream_commands.hpp"
 #include "cli/stream_runner.hpp"
 #include "model/session.hpp"
 
 template <class T>
-struct CosinePoseGate {
+class CosinePoseGate {
+ public:
   using scalar = T;
-  double c = 0.02;      // 1 − cos at which α reaches 1
-  double floor = 0.05;  // α_min
+  /// What the gate remembers per stream: p_{t−1}.
+  struct State {
+    std::vector<T> previous;
+    bool valid = false;
+  };
 
+  explicit CosinePoseGate(const afg::RuleArguments& a) : c_(a["c"]), floor_(a["floor"]) {}
+
+  const char* spec_name() const { return "cosine-pose"; }
   afg::RuleNeeds needs() const {
     afg::RuleNeeds n;
-    n.pose_feature = true;  // the state keeps p_{t−1} for us (st.pose)
+    n.pose_feature = true;
     return n;
   }
-  void check(const afg::GateState<T>&, const afg::FrameSignals<T>& sig) const {
-    if (sig.pose_feature.size() == 0) throw afg::ShapeError("CosinePoseGate: expected a pose feature p_t, got none");
+  State make_state(const afg::GateShape& s) const {
+    if (s.pose_feature_dim <= 0) throw afg::ShapeError("cosine-pose: expected GateShape::pose_feature_dim > 0");
+    return State{std::vector<T>(std::size_t(s.pose_feature_dim)), false};
   }
-  T alpha(const afg::GateState<T>& st, const afg::FrameSignals<T>& sig) const {
-    if (!st.pose.valid) return T(1);
+  void check(const afg::GateState<T>&, const State& m, const afg::FrameSignals<T>& sig) const {
+    if (sig.pose_feature.size() != afg::Index(m.previous.size()))
+      throw afg::ShapeError("cosine-pose: expected a pose feature p_t of the state's length, got another");
+  }
+  T alpha(const afg::GateState<T>&, const State& m, const afg::FrameSignals<T>& sig) const {
+    if (!m.valid) return T(1);
     double dot = 0, a = 0, b = 0;
     for (afg::Index i = 0; i < sig.pose_feature.size(); ++i) {
-      const double x = sig.pose_feature[i], y = st.pose.previous[std::size_t(i)];
+      const double x = sig.pose_feature[i], y = m.previous[std::size_t(i)];
       dot += x * y, a += x * x, b += y * y;
     }
     const double cosine = dot / std::sqrt(std::max(a * b, 1e-24));
-    return T(std::clamp((1.0 - cosine) / c, floor, 1.0));
+    return T(std::clamp((1.0 - cosine) / c_, floor_, 1.0));
   }
-  void commit(afg::GateState<T>& st, const afg::FrameSignals<T>& sig) const {
-    std::copy(sig.pose_feature.data(), sig.pose_feature.data() + sig.pose_feature.size(), st.pose.previous.begin());
-    st.pose.valid = true;
+  void commit(const afg::GateState<T>&, State& m, const afg::FrameSignals<T>& sig) const {
+    for (afg::Index i = 0; i < sig.pose_feature.size(); ++i) m.previous[std::size_t(i)] = sig.pose_feature[i];
+    m.valid = true;
   }
-  void print(std::string& out) const { out += "cosine-pose"; }
+  /// `cosine-pose` and the parameters that differ from the registered defaults (make_rule(spec()) reads it back).
+  void print(std::string& out) const {
+    out += spec_name();
+    bool first = true;
+    if (c_ != 0.02) afg::append_spec_param(out, first, "c", c_);
+    if (floor_ != 0.05) afg::append_spec_param(out, first, "floor", floor_);
+  }
+
+ private:
+  double c_, floor_;
 };
 
 int main(int argc, char** argv) try {
-  using Rule = afg::GateRule<CosinePoseGate<float>, afg::AttentionMeanGate<float>>;
+  afg::register_rule<CosinePoseGate>("cosine-pose", {{"c", 0.02, 1e-6, 2.0}, {"floor", 0.05, 0.0, 1.0}});
+
+  if (argc > 1 && std::strcmp(argv[1], "run") == 0) {  // the `afg run` subcommand itself
+    CLI::App app{"04_custom_rule: afg run with the cosine-pose rule registered", "04_custom_rule"};
+    app.require_subcommand(1);
+    afg::cli::add_run_command(app);
+    try {
+      app.parse(argc, argv);
+    } catch (const CLI::ParseError& e) {
+      return app.exit(e) == 0 ? 0 : 2;
+    }
+    return 0;
+  }
+
   afg::cli::RunConfig cfg;
-  cfg.custom_rule = afg::AnyRule<float>(Rule{CosinePoseGate<float>{}});
+  cfg.rule = "cosine-pose";  // parsed by make_rule in the runner, as `afg run --rule` is
   cfg.out = argc > 1 ? argv[1] : "out/04_custom_rule";
   cfg.size = 64;
   cfg.write_depth = cfg.write_ply = false;
@@ -61,8 +105,8 @@ int main(int argc, char** argv) try {
   const afg::cli::RunResult res = afg::cli::run_stream(model, *source, cfg);
   if (!res.error.empty()) throw std::runtime_error(res.error);
 
-  std::printf("rule %s, %zu frames -> %s\n frame  alpha   beta_mean  update_norm\n", cfg.custom_rule->spec().c_str(),
-              res.frames.size(), cfg.out.c_str());
+  std::printf("rule %s, %zu frames -> %s\n frame  alpha   beta_mean  update_norm\n",
+              afg::make_rule<float>(cfg.rule).spec().c_str(), res.frames.size(), cfg.out.c_str());
   for (std::size_t t = 0; t < res.frames.size(); ++t)
     std::printf("%6zu  %.4f  %.4f     %.5f\n", t, res.frames[t].alpha, res.frames[t].beta_mean, res.frames[t].update_norm);
   return 0;

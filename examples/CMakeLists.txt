@@ -26,12 +26,22 @@ endif()
 if(TARGET afg::runner)
   add_executable(afg_example_03_stream_folder 03_stream_folder.cpp)
   target_link_libraries(afg_example_03_stream_folder PRIVATE afg::reference afg::eval afg_project_flags)
-  add_executable(afg_example_04_custom_rule 04_custom_rule.cpp)
-  target_link_libraries(afg_example_04_custom_rule PRIVATE afg::runner afg_project_flags)
+  # 04 carries the `afg run` subcommand itself (its sources from reference/cli/), so that --rule sees its rule
+  find_package(CLI11 CONFIG REQUIRED)
+  add_executable(afg_example_04_custom_rule 04_custom_rule.cpp ${PROJECT_SOURCE_DIR}/reference/cli/run_command.cpp
+                                            ${PROJECT_SOURCE_DIR}/reference/cli/model_options.cpp)
+  target_link_libraries(afg_example_04_custom_rule PRIVATE afg::runner CLI11::CLI11 afg_project_flags)
   if(AFG_BUILD_TESTS)
     add_test(NAME afg_example_03_stream_folder COMMAND afg_example_03_stream_folder)
     set_tests_properties(afg_example_03_stream_folder PROPERTIES PASS_REGULAR_EXPRESSION "rule afg-pose on .*\n.*\n *19 ")
     add_test(NAME afg_example_04_custom_rule COMMAND afg_example_04_custom_rule ${CMAKE_CURRENT_BINARY_DIR}/out_04)
     set_tests_properties(afg_example_04_custom_rule PROPERTIES PASS_REGULAR_EXPRESSION "rule cosine-pose, 24 frames")
+    add_test(NAME afg_example_04_custom_rule_cli
+             COMMAND afg_example_04_custom_rule run --random tiny --input synthetic:room,frames=6,size=64x48 --size 64
+                     --rule cosine-pose:c=0.05 --no-depth --no-ply --quiet --out ${CMAKE_CURRENT_BINARY_DIR}/out_04_cli)
+    add_test(NAME afg_example_04_custom_rule_cli_bad
+             COMMAND afg_example_04_custom_rule run --random tiny --input synthetic:room,frames=2 --rule cosine-pose:c=0
+                     --out ${CMAKE_CURRENT_BINARY_DIR}/out_04_bad)
+    set_tests_properties(afg_example_04_custom_rule_cli_bad PROPERTIES PASS_REGULAR_EXPRESSION "expected c in \\[1e-06, 2\\], got 0")
   endif()
 endif()

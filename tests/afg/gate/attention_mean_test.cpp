@@ -128,12 +128,12 @@ TEST_CASE_TEMPLATE("the layer form (fused heads) equals the per-head form; seria
   // Σ_h ⟨q_h, k̄_h⟩ with the products and lane sums in T (the per-head form: in double): equal to T rounding
   const double eps = std::is_same_v<T, float> ? 2e-6 : 1e-12;
   for (afg::Index j = 0; j < N; ++j) {
-    const double x = per_head.attention.logit_mean_sum[std::size_t(j)];
-    CHECK(serial.attention.logit_mean_sum[std::size_t(j)] == doctest::Approx(x).epsilon(eps));
+    const double x = afg::member_state<afg::AttentionAccumulator<T>>(per_head).logit_mean_sum[std::size_t(j)];
+    CHECK(afg::member_state<afg::AttentionAccumulator<T>>(serial).logit_mean_sum[std::size_t(j)] == doctest::Approx(x).epsilon(eps));
   }
-  CHECK(serial.attention.logit_mean_sum == threaded.attention.logit_mean_sum);
-  CHECK(serial.attention.observed == shape.layers * H);
-  CHECK(threaded.attention.observed == shape.layers * H);
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(serial).logit_mean_sum == afg::member_state<afg::AttentionAccumulator<T>>(threaded).logit_mean_sum);
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(serial).observed == shape.layers * H);
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(threaded).observed == shape.layers * H);
   }
 }
 
@@ -157,7 +157,7 @@ TEST_CASE("observations are checked: frame started, range, once each, shapes, ke
   std::vector<float> badk = fr.k[0];
   badk[0] = std::numeric_limits<float>::infinity();
   CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, cmat(badk, shape.keys(), shape.head_dim)), afg::NumericError);
-  CHECK(st.attention.observed == 0);  // nothing accumulated by the failed calls
+  CHECK(afg::member_state<afg::AttentionAccumulator<float>>(st).observed == 0);  // nothing accumulated by the failed calls
   rule.observe_attention(st, 0, 0, q, k);
   CHECK_THROWS_AS(rule.observe_attention(st, 0, 0, q, k), afg::ShapeError);  // twice
   // frame 0 bypasses β, so an incomplete frame 0 is fine; frame 1 needs all L x H
@@ -228,12 +228,12 @@ TEST_CASE_TEMPLATE("sums observed elsewhere (observe_attention_sums) give the la
   CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L + 1, xv, K), afg::ShapeError);  // layer L does not exist
   CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, 0, xv, K), afg::ShapeError);
   CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, L, xv, K + 1), afg::ShapeError);  // K = 1 + P
-  CHECK(summed.attention.observed == 0);
-  CHECK(std::all_of(summed.attention.logit_mean_sum.begin(), summed.attention.logit_mean_sum.end(),
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(summed).observed == 0);
+  CHECK(std::all_of(afg::member_state<afg::AttentionAccumulator<T>>(summed).logit_mean_sum.begin(), afg::member_state<afg::AttentionAccumulator<T>>(summed).logit_mean_sum.end(),
                     [](double v) { return v == 0.0; }));
   rule.observe_attention_sums(summed, 0, L, xv, K);
-  CHECK(summed.attention.observed == L * H);
-  CHECK(summed.attention.logit_mean_sum == layer.attention.logit_mean_sum);
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(summed).observed == L * H);
+  CHECK(afg::member_state<afg::AttentionAccumulator<T>>(summed).logit_mean_sum == afg::member_state<afg::AttentionAccumulator<T>>(layer).logit_mean_sum);
   CHECK_THROWS_AS(rule.observe_attention_sums(summed, 0, 1, xv, K), afg::ShapeError);  // layer 0 a second time
   // the frame completes like the layer form's: same β, same state
   std::vector<T> S1(std::size_t(N * shape.channels), T(0.5)), S2 = S1, Sh(S1.size(), T(-1));

@@ -119,7 +119,7 @@ TEST_CASE("novelty parameters are checked, feature shapes and values too; nothin
   CHECK_THROWS_AS(rig.step({1, std::numeric_limits<float>::infinity()}), afg::NumericError);
   CHECK(rig.S == S);
   CHECK(rig.st.frame == 1);
-  CHECK(rig.st.image.previous == std::vector<float>{1, 1});
+  CHECK(afg::member_state<afg::FeatureMemory<float>>(rig.st).previous == std::vector<float>{1, 1});
   try {
     rig.step({1});
   } catch (const afg::ShapeError& e) {

@@ -57,12 +57,12 @@ TEST_CASE("bad input throws an afg exception naming expected and got; S and the 
   f0.run(rule, st, S);
   const auto S0 = S;
   const auto frame0 = st.frame;
-  const auto img0 = st.image.previous;
+  const auto img0 = afg::member_state<afg::FeatureMemory<float>>(st).previous;
   const auto gate0 = st.gate_values;
   auto expect_untouched = [&] {
     CHECK(S == S0);
     CHECK(st.frame == frame0);
-    CHECK(st.image.previous == img0);
+    CHECK(afg::member_state<afg::FeatureMemory<float>>(st).previous == img0);
     CHECK(st.gate_values == gate0);
   };
   auto observe_all = [&] {

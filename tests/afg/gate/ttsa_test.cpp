@@ -66,7 +66,7 @@ TEST_CASE_TEMPLATE("ttsa3r: full write at frame 0, then G = σ(D/mean D − 1.5)
   const Frame<T> f0(shape, 1), f1(shape, 2), f2(shape, 3);
   CHECK(f0.run(rule, st, S).bypass);
   CHECK(S == f0.S_hat);
-  CHECK(st.patch_logits.observed == 0);  // no logits formed on a bypass frame
+  CHECK(afg::member_state<afg::TtsaState<T>>(st).observed == 0);  // no logits formed on a bypass frame
   f1.run(rule, st, S);
   const auto want1 = ttsa_by_definition(f0, f1);
   for (afg::Index j = 0; j < shape.tokens; ++j)
@@ -120,7 +120,7 @@ TEST_CASE("ttsa3r needs the patch features at every frame and all L x H observat
   sig.patch_features = afg::MatrixView<const float>();
   CHECK_THROWS_AS(rule.update(st, afg_test::mat(S, shape.tokens, shape.channels), f0.candidate(), sig),
                   afg::ShapeError);
-  CHECK(!st.candidate.valid);
+  CHECK(!afg::member_state<afg::TtsaState<float>>(st).valid);
   f0.run(rule, st, S);
   rule.begin_frame(st);
   CHECK_THROWS_AS(rule.update(st, afg_test::mat(S, shape.tokens, shape.channels), f0.candidate(), f0.signals()),
