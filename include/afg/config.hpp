@@ -1,11 +1,9 @@
 // afg/config.hpp — build configuration, the host/device macro, the error hierarchy and the checks.
 //
 // Contract: user and shape errors throw afg::Error (derived from std::invalid_argument) whose message says what
-// was expected and what came; device code never throws and reports an afg::Status instead; internal invariants
-// are debug asserts (AFG_ASSERT).
+// was expected and what came; device code never throws and reports an afg::Status instead.
 #pragma once
 
-#include <cassert>
 #include <cmath>
 #include <cstddef>
 #include <sstream>
@@ -41,8 +39,6 @@
 #else
 #define AFG_HAS_OPENMP 0
 #endif
-
-#define AFG_ASSERT(cond) assert(cond)
 
 namespace afg {
 
