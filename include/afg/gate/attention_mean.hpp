@@ -181,9 +181,7 @@ struct AttentionMeanGate {
 
   /// The accumulator for L x H observations of N tokens (throws ShapeError on a missing size).
   State make_state(const GateShape& s) const {
-    detail::require_size(s.layers, "layers");
-    detail::require_size(s.heads, "heads");
-    detail::require_size(s.head_dim, "head_dim");
+    detail::require_attention_sizes(s);
     return sized_if_known(s);
   }
   /// As make_state, for β as a report: sized when L and H are known, empty otherwise (observations then throw).

@@ -27,7 +27,6 @@ struct NoMask : Stateless {
   using scalar = T;
   static constexpr bool is_identity = true;
   const char* spec_name() const noexcept { return "none"; }
-  RuleNeeds needs() const noexcept { return {}; }
   void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
   void apply(const GateState<T>&, NoState&, MatrixView<const T>, const FrameSignals<T>&, T*) const noexcept {}
   void print(std::string&) const {}

@@ -21,7 +21,6 @@ class FixedAlpha : public Stateless {
   double value() const noexcept { return c_; }
 
   const char* spec_name() const noexcept { return "fixed"; }
-  RuleNeeds needs() const noexcept { return {}; }
   void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
   T alpha(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept { return T(c_); }
   void commit(const GateState<T>&, NoState&, const FrameSignals<T>&) const noexcept {}

@@ -8,6 +8,7 @@
 //
 // Built-in rows: afg/gate/any_rule.hpp. A rule of one's own adds a row with register_rule (one line, see there and
 // examples/04_custom_rule.cpp) before the first spec is parsed; the table is not guarded against concurrent writes.
+// Include it through spec.hpp, rule.hpp or any_rule.hpp (which bring the built-in rows).
 #pragma once
 
 #include <cstring>

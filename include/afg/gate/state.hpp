@@ -24,6 +24,13 @@ inline void require_size(Index v, const char* field) {
   require_shape(v > 0, cat("GateShape::", field), "a positive size", cat(v));
 }
 
+/// Throws ShapeError unless the attention's sizes (layers L, heads H, head_dim dh) are positive.
+inline void require_attention_sizes(const GateShape& s) {
+  require_size(s.layers, "layers");
+  require_size(s.heads, "heads");
+  require_size(s.head_dim, "head_dim");
+}
+
 /// One policy's State, type-erased and deep-copied with the GateState (the rule looks it up by position and type).
 class StateBox {
  public:

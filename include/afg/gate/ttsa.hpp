@@ -95,9 +95,7 @@ struct TtsaGate {
   }
 
   State make_state(const GateShape& s) const {
-    detail::require_size(s.layers, "layers");
-    detail::require_size(s.heads, "heads");
-    detail::require_size(s.head_dim, "head_dim");
+    detail::require_attention_sizes(s);
     detail::require_size(s.patches, "patches");
     detail::require_size(s.image_feature_dim, "image_feature_dim");
     const auto N = std::size_t(s.tokens), P = std::size_t(s.patches);

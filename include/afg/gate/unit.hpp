@@ -8,10 +8,11 @@
 
 namespace afg {
 
-/// The State declaration of a policy that remembers nothing (derive from it).
+/// The State declaration of a policy that remembers and reads nothing (derive from it).
 struct Stateless {
   using State = NoState;
   NoState make_state(const GateShape&) const noexcept { return {}; }
+  RuleNeeds needs() const noexcept { return {}; }
 };
 
 /// Frame gate α ≡ 1.
@@ -19,7 +20,6 @@ template <class T>
 struct UnitAlpha : Stateless {
   using scalar = T;
   const char* spec_name() const noexcept { return "unit"; }
-  RuleNeeds needs() const noexcept { return {}; }
   void check(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept {}
   T alpha(const GateState<T>&, const NoState&, const FrameSignals<T>&) const noexcept { return T(1); }
   void commit(const GateState<T>&, NoState&, const FrameSignals<T>&) const noexcept {}
@@ -32,7 +32,6 @@ struct UnitBeta : Stateless {
   using scalar = T;
   static constexpr bool applies_attention = false;
   const char* spec_name() const noexcept { return "unit"; }
-  RuleNeeds needs() const noexcept { return {}; }
   void begin_frame(NoState&) const noexcept {}
   void observe(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>, MatrixView<const T>) const noexcept {}
   void observe_logits(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>) const noexcept {}

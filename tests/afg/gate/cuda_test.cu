@@ -109,10 +109,7 @@ void test_novelty() {
           par.temperature = 0.3;
           par.floor = 0.05;
           const afg::NoveltyGate<T> gate(afg::FeatureSource::image, par);
-          afg::GateState<T> st;
-          st.shape.image_feature_dim = E;
-          st.image.previous = p;
-          st.image.valid = true;
+          const afg::FeatureMemory<T> st{p, true};  // the gate's State: f_{t-1}
           std::vector<T> fc(static_cast<std::size_t>(E));
           for (Index i = 0; i < E; ++i) fc[std::size_t(i)] = f[std::size_t(i * stride)];
           afg::FrameSignals<T> sig;
@@ -200,7 +197,7 @@ void test_beta(const BetaCase& c, bool per_head) {
     }
     check(cudaDeviceSynchronize() == cudaSuccess, "β kernels ran");  // q, k are freed at the end of this scope
   }
-  check(acc.observed() == st.attention.observed, "β: same observation count as the CPU");
+  check(acc.observed() == afg::member_state<afg::AttentionAccumulator<T>>(st).observed, "β: same observation count as the CPU");
   DeviceBuffer<T> beta_d(static_cast<std::size_t>(c.N));
   check(acc.finalize(afg::device_vector<T>(beta_d.ptr, c.N)) == afg::Status::ok, "β finalize");
   bool bad = true;
@@ -213,10 +210,10 @@ void test_beta(const BetaCase& c, bool per_head) {
   char what[160];
   const char* tn = sizeof(T) == 4 ? "fp32" : "fp64";
   Errors xe, be;
-  xe.add(x, st.attention.logit_mean_sum);
+  xe.add(x, afg::member_state<afg::AttentionAccumulator<T>>(st).logit_mean_sum);
   be.add(beta_d.download(), st.beta_values);
   double xmax = 0;
-  for (double v : st.attention.logit_mean_sum) xmax = std::max(xmax, std::abs(v));
+  for (double v : afg::member_state<afg::AttentionAccumulator<T>>(st).logit_mean_sum) xmax = std::max(xmax, std::abs(v));
   std::snprintf(what, sizeof what, "%s beta x %s N=%lld K=%lld L=%lld H=%lld dh=%lld%s", tn,
                 per_head ? "per-head" : "layer", (long long)c.N, (long long)c.K, (long long)c.L, (long long)c.H,
                 (long long)c.dh, c.pad ? " strided" : "");
