@@ -343,4 +343,13 @@ struct AttentionMeanGate {
   }
 };
 
+namespace detail {
+
+/// β of the observations so far into st.beta_values, as update() forms it (for tools comparing β without an update).
+template <class T>
+void finalize_beta(GateState<T>& st) {
+  AttentionMeanGate<T>{}.finalize(st, member_state<AttentionAccumulator<T>>(st));
+}
+
+}  // namespace detail
 }  // namespace afg
