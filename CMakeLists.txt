@@ -25,6 +25,7 @@ option(AFG_BUILD_REFERENCE "Build the reference CUT3R port and CLI"   ${PROJECT_
 option(AFG_ENABLE_CUDA     "Build the CUDA executors and backend"     ${_afg_cuda_default})
 option(AFG_NATIVE          "Compile project binaries with -march=native" ${PROJECT_IS_TOP_LEVEL})
 option(AFG_INSTALL         "Generate the install target"              ${PROJECT_IS_TOP_LEVEL})
+option(AFG_WERROR          "Treat warnings in the project's binaries as errors" OFF)
 
 if(PROJECT_IS_TOP_LEVEL)
   if(NOT CMAKE_CXX_STANDARD)
@@ -75,6 +76,7 @@ find_package(OpenMP QUIET COMPONENTS CXX)
 add_library(afg_project_flags INTERFACE)
 target_compile_options(afg_project_flags INTERFACE
   $<$<COMPILE_LANGUAGE:CXX>:-Wall -Wextra -Wpedantic>
+  $<$<AND:$<COMPILE_LANGUAGE:CXX>,$<BOOL:${AFG_WERROR}>>:-Werror>
   $<$<AND:$<COMPILE_LANGUAGE:CXX>,$<BOOL:${AFG_NATIVE}>>:-march=native>)
 
 # ---- install + export so that find_package(afg) works -----------------------------------------------------------

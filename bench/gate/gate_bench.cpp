@@ -72,19 +72,23 @@ void stream(float* __restrict a, const float* __restrict b, float s, afg::Index 
 }
 
 #if AFG_CPU_VECTOR_TYPES
-/// The same stream one thread, written as the update's row loop is (64-byte vector types, both arrays prefetched
-/// CpuExecutor::kPrefetchBytes ahead): how much of the update's lead over the plain stream is the prefetch.
+/// The same stream one thread, written as the update's row loop is (register-wide vector types, both arrays
+/// prefetched CpuExecutor::kPrefetchBytes ahead once per 64 bytes): how much of the update's lead over the plain
+/// stream is the prefetch.
 void stream_prefetched(float* __restrict a, const float* __restrict b, float s, afg::Index n) {
-  typedef float Lanes __attribute__((vector_size(64)));
+  typedef float Lanes __attribute__((vector_size(AFG_CPU_VECTOR_BYTES)));
+  constexpr afg::Index R = AFG_CPU_VECTOR_BYTES / sizeof(float);
   afg::Index i = 0;
   for (; i + 16 <= n; i += 16) {
     __builtin_prefetch(afg::CpuExecutor::prefetch_address(a + i), 1, 3);
     __builtin_prefetch(afg::CpuExecutor::prefetch_address(b + i), 0, 3);
-    Lanes x, y;
-    __builtin_memcpy(&x, a + i, sizeof x);
-    __builtin_memcpy(&y, b + i, sizeof y);
-    x += s * (y - x);
-    __builtin_memcpy(a + i, &x, sizeof x);
+    for (afg::Index k = i; k < i + 16; k += R) {
+      Lanes x, y;
+      __builtin_memcpy(&x, a + k, sizeof x);
+      __builtin_memcpy(&y, b + k, sizeof y);
+      x += s * (y - x);
+      __builtin_memcpy(a + k, &x, sizeof x);
+    }
   }
   for (; i < n; ++i) a[i] += s * (b[i] - a[i]);
 }

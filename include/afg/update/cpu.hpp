@@ -2,12 +2,15 @@
 //
 // One pass over S and Ŝ: each row reads s and ŝ once, writes s once, and accumulates ‖ŝ − s‖² on the way
 // (W = 64 / sizeof(T) lane sums in T, folded as a tree per row, so no reassociation flag is needed). Rows with
-// g = 0 are skipped. With GCC or Clang the row loop is written on 64-byte vector types and, while S and Ŝ fit
-// in prefetch_max_bytes (the cache-resident case: a 768 x 768 state lives in L3, where the hardware prefetcher
-// alone leaves the loop waiting), prefetches both rows kPrefetchBytes ahead; the compilers' vectorisers treat a
-// prefetch as a memory clobber, hence the vector types. Larger states stream from DRAM, where the hardware
-// prefetcher does better alone. Elsewhere the row loop is the plain one. Every variant computes the same lanes
-// in the same order: the results are bitwise the same.
+// g = 0 are skipped. With GCC or Clang the row loop is written on vector types of the target's register width
+// (AFG_CPU_VECTOR_BYTES: 64 with AVX-512, 32 with AVX, else 16), 64 / AFG_CPU_VECTOR_BYTES of them per 64
+// bytes, so the W lanes are the same on every target: 64-byte vector types on a target with narrower registers
+// make GCC keep the lanes in memory (6-8x slower at x86-64-v3), and Clang does not vectorise the plain loop.
+// While S and Ŝ fit in prefetch_max_bytes (the cache-resident case: a 768 x 768 state lives in L3, where the
+// hardware prefetcher alone leaves the loop waiting) the loop prefetches both rows kPrefetchBytes ahead; the
+// compilers' vectorisers treat a prefetch as a memory clobber, hence the vector types. Larger states stream from
+// DRAM, where the hardware prefetcher does better alone. Elsewhere the row loop is the plain one. Every variant
+// computes the same lanes in the same order with the same expressions: the results are bitwise the same.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
 // small sizes run on the calling thread with no OpenMP call at all).
 #pragma once
@@ -25,6 +28,13 @@
 
 #if defined(__GNUC__) || defined(__clang__)
 #define AFG_CPU_VECTOR_TYPES 1  ///< GCC/Clang vector types: CpuExecutor::row_vector is the row loop
+#if defined(__AVX512F__)
+#define AFG_CPU_VECTOR_BYTES 64  ///< the target's vector register width
+#elif defined(__AVX__)
+#define AFG_CPU_VECTOR_BYTES 32
+#else
+#define AFG_CPU_VECTOR_BYTES 16  ///< SSE2, NEON and the rest
+#endif
 #else
 #define AFG_CPU_VECTOR_TYPES 0
 #endif
@@ -119,32 +129,35 @@ struct CpuExecutor {
     return reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(p) + std::uintptr_t(kPrefetchBytes));
   }
 
-  /// The same lanes in the same order on 64-byte vector types, with or without the prefetches.
+  /// The same lanes in the same order on register-wide vector types, K of them per W lanes, with or without the
+  /// prefetches (one pair per 64 bytes).
   template <bool kFull, bool kPrefetch, class T>
   static double row_vector(T* __restrict s, const T* __restrict sh, Index d, T g) {
-    constexpr Index W = 64 / Index(sizeof(T));
-    typedef T Lanes __attribute__((vector_size(64)));
+    constexpr Index W = 64 / Index(sizeof(T)), R = AFG_CPU_VECTOR_BYTES / Index(sizeof(T)), K = W / R;
+    typedef T Lanes __attribute__((vector_size(AFG_CPU_VECTOR_BYTES)));
     const Index full = d - d % W;
-    Lanes acc = {};
+    Lanes acc[K] = {};
     for (Index c = 0; c < full; c += W) {
       if constexpr (kPrefetch) {
         __builtin_prefetch(prefetch_address(s + c), 1, 3);
         __builtin_prefetch(prefetch_address(sh + c), 0, 3);
       }
-      Lanes a, b;
-      __builtin_memcpy(&a, s + c, sizeof a);
-      __builtin_memcpy(&b, sh + c, sizeof b);
-      const Lanes e = b - a;
-      acc += e * e;
-      if constexpr (kFull) {
-        __builtin_memcpy(s + c, &b, sizeof b);
-      } else {
-        const Lanes out = a + g * e;  // blend(a, b, g), lane by lane
-        __builtin_memcpy(s + c, &out, sizeof out);
+      for (Index k = 0; k < K; ++k) {
+        Lanes a, b;
+        __builtin_memcpy(&a, s + c + k * R, sizeof a);
+        __builtin_memcpy(&b, sh + c + k * R, sizeof b);
+        const Lanes e = b - a;
+        acc[k] += e * e;
+        if constexpr (kFull) {
+          __builtin_memcpy(s + c + k * R, &b, sizeof b);
+        } else {
+          const Lanes out = a + g * e;  // blend(a, b, g), lane by lane
+          __builtin_memcpy(s + c + k * R, &out, sizeof out);
+        }
       }
     }
     T lane[W];
-    __builtin_memcpy(lane, &acc, sizeof lane);
+    __builtin_memcpy(lane, acc, sizeof lane);
     return fold_and_tail<kFull>(lane, s, sh, full, d, g);
   }
 #endif
