@@ -1,8 +1,10 @@
 // Float math written so that the compiler vectorises it and every element gets the same result on the vector
-// and the scalar path (explicit fma, no table, no branch): results never depend on where a buffer starts.
+// and the scalar path (explicit multiply-adds, no table, no branch): results never depend on where a buffer starts.
+// The multiply-adds are fused where the target has the instruction (x86 FMA, every aarch64); elsewhere (x86-64-v2)
+// they are a multiply and an add, since std::fma there is a libm call that leaves the loop scalar and ~40x slower.
 //
 //   exp(x) = 2^n · e^r,   n = round(x / ln 2),   r = x − n·ln 2 (two-part ln 2),   e^r by a degree-6 polynomial
-//   (Cephes' expf coefficients), 2^n built from its exponent bits. Max relative error ~2 ulp on [-87.3, 88.7];
+//   (Cephes' expf coefficients), 2^n built from its exponent bits. Max error ~1.3 ulp on [-87.3, 88.7] (fused or not);
 //   x below that range gives ~1e-38 (softmax uses only x <= 0), NaN stays NaN.
 #pragma once
 
@@ -14,21 +16,30 @@
 
 namespace afg::ref {
 
+/// a·b + c, fused when the target has the instruction.
+inline float mul_add(float a, float b, float c) {
+#if defined(__FMA__) || defined(__aarch64__)
+  return std::fma(a, b, c);
+#else
+  return a * b + c;
+#endif
+}
+
 inline float exp_f32(float x) {
   constexpr float kLog2e = 1.44269504088896341f, kLn2Hi = 0.693359375f, kLn2Lo = -2.12194440e-4f;
   constexpr float kMagic = 12582912.0f;  // 1.5 · 2^23: adding it rounds to an integer held in the low mantissa bits
   const float xc = x > 88.7f ? 88.7f : (x < -87.3f ? -87.3f : x);  // NaN passes through (comparisons false)
-  const float t = std::fma(xc, kLog2e, kMagic);
+  const float t = mul_add(xc, kLog2e, kMagic);
   const float n = t - kMagic;
-  float r = std::fma(n, -kLn2Hi, xc);
-  r = std::fma(n, -kLn2Lo, r);
+  float r = mul_add(n, -kLn2Hi, xc);
+  r = mul_add(n, -kLn2Lo, r);
   float p = 1.9875691500e-4f;
-  p = std::fma(p, r, 1.3981999507e-3f);
-  p = std::fma(p, r, 8.3334519073e-3f);
-  p = std::fma(p, r, 4.1665795894e-2f);
-  p = std::fma(p, r, 1.6666665459e-1f);
-  p = std::fma(p, r, 5.0000001201e-1f);
-  p = std::fma(p, r * r, r + 1.0f);
+  p = mul_add(p, r, 1.3981999507e-3f);
+  p = mul_add(p, r, 8.3334519073e-3f);
+  p = mul_add(p, r, 4.1665795894e-2f);
+  p = mul_add(p, r, 1.6666665459e-1f);
+  p = mul_add(p, r, 5.0000001201e-1f);
+  p = mul_add(p, r * r, r + 1.0f);
   std::int32_t tb, mb;
   std::memcpy(&tb, &t, 4);
   std::memcpy(&mb, &kMagic, 4);
