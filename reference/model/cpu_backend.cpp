@@ -122,16 +122,10 @@ class CpuBackend final : public Backend {
       const float* xi = x + static_cast<std::size_t>(i) * ldx;
       float* yi = y + static_cast<std::size_t>(i) * ldy;
       // moments in double, then PyTorch's float epilogue: y = (x * rstd + (-rstd * mean)) * w + b
-      double s = 0.0;
-      for (int j = 0; j < d; ++j) s += xi[j];
-      const double mean = s / d;
-      double v = 0.0;
-      for (int j = 0; j < d; ++j) {
-        const double c = xi[j] - mean;
-        v += c * c;
-      }
+      double mean = 0.0, v = 0.0;
+      row_moments(xi, d, mean, v);  // vec_math.hpp
       const float m = static_cast<float>(mean);
-      const float var = static_cast<float>(v / d);
+      const float var = static_cast<float>(v);
       const float rstd = 1.0f / std::sqrt(var + eps);
       const float bias = -rstd * m;
       for (int j = 0; j < d; ++j) {

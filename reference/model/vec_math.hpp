@@ -49,6 +49,28 @@ inline float exp_f32(float x) {
   return p * scale;
 }
 
+/// Mean and variance (1/n Σ (x − mean)²) of a row in double, eight partial sums folded as a tree for each: the
+/// compilers vectorise it without reassociation flags (a single running double sum is a chain of dependent adds,
+/// ~5x slower at n = 1024).
+inline void row_moments(const float* x, int n, double& mean, double& var) {
+  auto fold = [](const double* a) { return ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])); };
+  double s[8] = {}, q[8] = {};
+  const int full = n - n % 8;
+  for (int j = 0; j < full; j += 8)
+    for (int k = 0; k < 8; ++k) s[k] += double(x[j + k]);
+  double sum = fold(s);
+  for (int j = full; j < n; ++j) sum += double(x[j]);
+  mean = sum / n;
+  for (int j = 0; j < full; j += 8)
+    for (int k = 0; k < 8; ++k) {
+      const double c = double(x[j + k]) - mean;
+      q[k] += c * c;
+    }
+  double sq = fold(q);
+  for (int j = full; j < n; ++j) sq += (double(x[j]) - mean) * (double(x[j]) - mean);
+  var = sq / n;
+}
+
 /// Softmax of one row in place, the order PyTorch uses: max, exp(x − max), sum, scale. Sixteen partial sums: the
 /// same result on any alignment and at any vector width.
 inline void softmax_row(float* r, int n) {
