@@ -129,12 +129,13 @@ struct CpuExecutor {
     return reinterpret_cast<const void*>(reinterpret_cast<std::uintptr_t>(p) + std::uintptr_t(kPrefetchBytes));
   }
 
-  /// The same lanes in the same order on register-wide vector types, K of them per W lanes, with or without the
-  /// prefetches (one pair per 64 bytes).
-  template <bool kFull, bool kPrefetch, class T>
+  /// The same lanes in the same order on vector types of kBytes (the register width unless a test asks for
+  /// another), K of them per W lanes, with or without the prefetches (one pair per 64 bytes).
+  template <bool kFull, bool kPrefetch, Index kBytes = AFG_CPU_VECTOR_BYTES, class T>
   static double row_vector(T* __restrict s, const T* __restrict sh, Index d, T g) {
-    constexpr Index W = 64 / Index(sizeof(T)), R = AFG_CPU_VECTOR_BYTES / Index(sizeof(T)), K = W / R;
-    typedef T Lanes __attribute__((vector_size(AFG_CPU_VECTOR_BYTES)));
+    static_assert(kBytes >= Index(sizeof(T)) && 64 % kBytes == 0, "kBytes: a power of two up to 64");
+    constexpr Index W = 64 / Index(sizeof(T)), R = kBytes / Index(sizeof(T)), K = W / R;
+    typedef T Lanes __attribute__((vector_size(kBytes)));
     const Index full = d - d % W;
     Lanes acc[K] = {};
     for (Index c = 0; c < full; c += W) {

@@ -58,23 +58,37 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
 }
 
 #if AFG_CPU_VECTOR_TYPES
-TEST_CASE_TEMPLATE("the vector-type row loop, with and without prefetches, is bitwise the plain row loop", T, float, double) {
+/// One row through row_vector on vector types of kBytes, with or without prefetches; returns ‖ŝ − s‖².
+template <afg::Index kBytes, bool kPrefetch, class T>
+double vector_row(std::vector<T>& s, const std::vector<T>& s_hat, afg::Index d, T g) {
+  return g == T(1) ? afg::CpuExecutor::row_vector<true, kPrefetch, kBytes>(s.data(), s_hat.data(), d, g)
+                   : afg::CpuExecutor::row_vector<false, kPrefetch, kBytes>(s.data(), s_hat.data(), d, g);
+}
+
+TEST_CASE_TEMPLATE("the vector-type row loop at every vector width, with and without prefetches, is bitwise the plain "
+                   "row loop", T, float, double) {
+  CHECK(AFG_CPU_VECTOR_BYTES >= 16);
   for (const afg::Index d : {1, 7, 8, 15, 16, 17, 53, 768, 1029}) {
     const auto S0 = afg_test::noise_as<T>(std::size_t(d), 4), S_hat = afg_test::noise_as<T>(std::size_t(d), 5);
     for (const T g : {T(0.37), T(1)}) {
-      std::vector<T> plain = S0, vec = S0, fetched = S0;
+      std::vector<T> plain = S0;
       const double r_plain = g == T(1) ? afg::CpuExecutor::row_plain<true>(plain.data(), S_hat.data(), d, g)
                                        : afg::CpuExecutor::row_plain<false>(plain.data(), S_hat.data(), d, g);
-      const double r_vec = g == T(1) ? afg::CpuExecutor::row_vector<true, false>(vec.data(), S_hat.data(), d, g)
-                                     : afg::CpuExecutor::row_vector<false, false>(vec.data(), S_hat.data(), d, g);
-      const double r_fetched = g == T(1) ? afg::CpuExecutor::row_vector<true, true>(fetched.data(), S_hat.data(), d, g)
-                                         : afg::CpuExecutor::row_vector<false, true>(fetched.data(), S_hat.data(), d, g);
       INFO("d = " << d << ", g = " << g);
-      CHECK(vec == plain);
-      CHECK(fetched == plain);
-      CHECK(r_vec == r_plain);
-      CHECK(r_fetched == r_plain);
-      CHECK(r_vec > 0);
+      CHECK(r_plain > 0);
+      std::vector<std::vector<T>> rows(7, S0);
+      const double r[] = {vector_row<AFG_CPU_VECTOR_BYTES, false>(rows[0], S_hat, d, g),
+                          vector_row<AFG_CPU_VECTOR_BYTES, true>(rows[1], S_hat, d, g),
+                          vector_row<16, false>(rows[2], S_hat, d, g),
+                          vector_row<16, true>(rows[3], S_hat, d, g),
+                          vector_row<32, true>(rows[4], S_hat, d, g),
+                          vector_row<64, false>(rows[5], S_hat, d, g),
+                          vector_row<64, true>(rows[6], S_hat, d, g)};
+      for (std::size_t k = 0; k < rows.size(); ++k) {
+        INFO("variant " << k);
+        CHECK(rows[k] == plain);
+        CHECK(r[k] == r_plain);
+      }
     }
   }
 }
