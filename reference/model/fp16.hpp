@@ -75,7 +75,8 @@ inline float round_to_half_soft(float f) { return half_bits_to_float(float_to_ha
 /// against round_to_half_soft on 2^24 inputs spread over every exponent (tests/reference/test_safetensors.cpp).
 inline float round_to_half(float f) {
 #if AFG_REF_F16C
-  return _cvtsh_ss(_cvtss_sh(f, _MM_FROUND_TO_NEAREST_INT));
+  // the vector forms: Clang's _cvtss_sh is a macro with a compound literal (-Wpedantic: a C99 extension)
+  return _mm_cvtss_f32(_mm_cvtph_ps(_mm_cvtps_ph(_mm_set_ss(f), _MM_FROUND_TO_NEAREST_INT)));
 #else
   return round_to_half_soft(f);
 #endif
