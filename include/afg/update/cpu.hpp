@@ -5,7 +5,8 @@
 // g = 0 are skipped. With GCC or Clang the row loop is written on vector types of the target's register width
 // (AFG_CPU_VECTOR_BYTES: 64 with AVX-512, 32 with AVX, else 16), 64 / AFG_CPU_VECTOR_BYTES of them per 64
 // bytes, so the W lanes are the same on every target: 64-byte vector types on a target with narrower registers
-// make GCC keep the lanes in memory (6-8x slower at x86-64-v3), and Clang does not vectorise the plain loop.
+// make GCC keep the lanes on the stack (several times slower at x86-64-v3), and Clang does not vectorise the plain
+// loop well.
 // While S and Ŝ fit in prefetch_max_bytes (the cache-resident case: a 768 x 768 state lives in L3, where the
 // hardware prefetcher alone leaves the loop waiting) the loop prefetches both rows kPrefetchBytes ahead; the
 // compilers' vectorisers treat a prefetch as a memory clobber, hence the vector types. Larger states stream from
