@@ -1,4 +1,4 @@
-# Hardening tests (issue 6): fuzz-corpus replay and fuzz regressions, concurrency, failure behaviour, soak.
+# Hardening tests: fuzz-corpus replay and fuzz regressions, concurrency, failure behaviour, soak.
 # The fuzz targets themselves live in fuzz/ (a separate clang/libFuzzer configuration, scripts/fuzz); every input
 # they found is kept under tests/hardening/data/<target>/ and replayed here by the normal build.
 set(_hardening_tests fuzz_replay_test)

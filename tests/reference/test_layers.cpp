@@ -1,5 +1,8 @@
 // Layer-by-layer parity with debug_layers.safetensors (frames 0 and 1 of the cut3r run of each golden set): every tensor
 // the golden file holds is recorded by the port under the same name and compared within 1e-4 * max(1, max|b|).
+// The encoder's q/k after RoPE are rounded to binary16 (as CUT3R does): a float32 input one ulp away from PyTorch's (any
+// GEMM's summation order) can round to the neighbouring binary16 value. There an element may also differ by one
+// binary16 step at the tensor's largest magnitude (plus the float32 bound), in at most 1% of the elements.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -25,6 +28,36 @@ struct Recorder : Probe {
     shapes[prefix + name] = s;
   }
 };
+
+// One binary16 step at |v| (the spacing of the binary16 values around v; 2^-24 below the normal range).
+double binary16_step(double v) {
+  const double a = std::fabs(v);
+  if (a < std::ldexp(1.0, -14)) return std::ldexp(1.0, -24);
+  return std::ldexp(1.0, std::ilogb(a) - 10);
+}
+
+bool is_fp16_rounded(const std::string& name) {  // frameNNN.enc.<layer>.{q,k}_rope
+  return name.find(".enc.") != std::string::npos &&
+         (name.size() > 7 && (name.compare(name.size() - 7, 7, ".q_rope") == 0 || name.compare(name.size() - 7, 7, ".k_rope") == 0));
+}
+
+// Elements of an fp16-rounded tensor off by more than the bound: flips (within one binary16 step at the tensor's
+// largest magnitude, `scale`, plus the bound) or not. A flipped input of RoPE's pair (u, v) reaches the other element of
+// the pair through the rotation, hence the step at the tensor's scale rather than at the element's own value.
+struct FlipCount {
+  std::size_t flips = 0, other = 0;
+};
+FlipCount count_flips(const float* a, const float* b, std::size_t n, double bound, double scale) {
+  FlipCount c;
+  const double step = binary16_step(scale);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double e = std::fabs(double(a[i]) - double(b[i]));
+    if (e <= bound) continue;
+    if (e <= step + bound) ++c.flips;
+    else ++c.other;
+  }
+  return c;
+}
 
 void check_debug_layers(const std::string& set) {
   const std::string dir = afg::test::golden_dir(set);
@@ -77,6 +110,14 @@ void check_debug_layers(const std::string& set) {
     const auto ref = dbg.f32(name);
     REQUIRE(static_cast<std::int64_t>(it->second.size()) == ref.numel());
     const auto d = afg::test::compare(it->second.data(), ref.data, it->second.size());
+    if (is_fp16_rounded(name) && !d.ok(1e-4)) {
+      const FlipCount c = count_flips(it->second.data(), ref.data, it->second.size(), d.bound(1e-4), d.max_ref);
+      CHECK_MESSAGE(c.other == 0, name << ": " << c.other << " elements off by more than one binary16 step");
+      CHECK_MESSAGE(c.flips * 100 <= it->second.size(), name << ": " << c.flips << " binary16 flips in " << it->second.size());
+      MESSAGE(set << " " << name << ": " << c.flips << " binary16 rounding flip(s) in " << it->second.size() << " elements");
+      ++compared;
+      continue;
+    }
     CHECK_MESSAGE(d.ok(1e-4), name << ": max |diff| " << d.max_abs << " > " << d.bound(1e-4));
     if (d.max_abs / std::max(1.0, d.max_ref) > worst) {
       worst = d.max_abs / std::max(1.0, d.max_ref);

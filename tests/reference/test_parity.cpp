@@ -31,28 +31,29 @@ bool is_core(const std::string& name) {
   return t.rfind("out.", 0) == 0;
 }
 
-// max|a - b| / max(1, max|b|) allowed per tensor kind: ~3x the worst measured (x86-64 AVX-512 build, both sets, all
-// 15 rules; worst in the comment), at least 1e-6; init.mem is a copy of a weight, exact.
+// max|a - b| / max(1, max|b|) allowed per tensor kind: ~3x the worst measured over both sets, all 15 rules and the
+// CPU GEMMs (oneDNN at AVX-512 and capped at AVX2, 1 and 2 threads; Eigen), at least 1e-6; worst in the comment.
+// init.mem is a copy of a weight: exact.
 const std::map<std::string, double> kBound = {
-    {"alpha", 7.5e-5},                   // 2.42e-5
-    {"beta", 2.5e-6},                    // 7.75e-7
-    {"feat", 3e-4},                      // 9.77e-5 (fp16 rounding flips)
-    {"g", 6.5e-5},                       // 2.17e-5
-    {"gate", 4e-5},                      // 1.26e-5
-    {"init.mem", 0},                     // 0
-    {"init.state", 1e-6},                // 1.36e-7
-    {"mem_after", 1.4e-5},               // 4.43e-6
-    {"out.camera_pose", 2e-5},           // 6.47e-6
-    {"out.conf", 4e-5},                  // 1.27e-5
-    {"out.conf_self", 4e-5},             // 1.26e-5
-    {"out.pts3d_in_other_view", 1.6e-4}, // 5.21e-5
-    {"out.pts3d_in_self_view", 1.3e-4},  // 4.31e-5
-    {"out.rgb", 4.2e-5},                 // 1.38e-5
-    {"pose_in", 5.5e-5},                 // 1.79e-5
-    {"pose_out", 2.2e-5},                // 7.14e-6
-    {"pose_raw", 7e-6},                  // 2.21e-6
-    {"state_after", 3e-5},               // 9.57e-6
-    {"state_new", 3.2e-5},               // 1.05e-5
+    {"alpha", 9.8e-5},  // 3.26e-05
+    {"beta", 2e-6},  // 6.56e-07
+    {"feat", 3e-4},  // 9.8e-05
+    {"g", 9.9e-5},  // 3.27e-05
+    {"gate", 5.1e-5},  // 1.67e-05
+    {"init.mem", 0},  // 0
+    {"init.state", 1e-6},  // 1.36e-07
+    {"mem_after", 7.8e-5},  // 2.6e-05
+    {"out.camera_pose", 1.5e-4},  // 4.88e-05
+    {"out.conf", 5.3e-5},  // 1.74e-05
+    {"out.conf_self", 3.8e-5},  // 1.26e-05
+    {"out.pts3d_in_other_view", 1.6e-4},  // 5.21e-05
+    {"out.pts3d_in_self_view", 1.3e-4},  // 4.29e-05
+    {"out.rgb", 4.2e-5},  // 1.38e-05
+    {"pose_in", 7.1e-5},  // 2.36e-05
+    {"pose_out", 1.5e-4},  // 4.9e-05
+    {"pose_raw", 5.3e-5},  // 1.75e-05
+    {"state_after", 7.1e-5},  // 2.34e-05
+    {"state_new", 7.1e-5},  // 2.34e-05
 };
 
 // Worst relative error per tensor kind (frame prefix dropped), over all rules of a set.

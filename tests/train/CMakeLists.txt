@@ -1,5 +1,9 @@
 # Tests of the PyTorch port and its training script (train/): Debian's python3-torch, python3-numpy, python3-pytest.
 # run_pytest.py exits 77 (skipped, with the reason) where torch is not importable.
+option(AFG_TEST_TORCH "Register the PyTorch port's tests (Python only: one build of a CI run is enough)" ON)
+if(NOT AFG_TEST_TORCH)
+  return()
+endif()
 set(AFG_TORCH_PYTHON /usr/bin/python3 CACHE FILEPATH "Python that imports torch, numpy and pytest (train/ tests)")
 if(NOT EXISTS ${AFG_TORCH_PYTHON})
   message(STATUS "afg: ${AFG_TORCH_PYTHON} not found; the PyTorch port's tests are not registered")
