@@ -1,7 +1,7 @@
 """State-dict names and shapes of CUT3R's ARCroco3DStereo for given sizes, in the module order of the PyTorch model.
 
 A test helper: checked against the golden weights (exact names, order and shapes) and against the parameter count of
-CUT3R-512 measured in ../shared/golden/perf.md, it lets the tests build the real models' configs from shapes alone.
+CUT3R-512 measured in tests/data/golden_perf.md, it lets the tests build the real models' configs from shapes alone.
 """
 
 

@@ -28,7 +28,7 @@ RELEASED_224_LINEAR = ("ARCroco3DStereo(ARCroco3DStereoConfig(freeze='encoder', 
                        "pose_mode=('exp', -inf, inf), enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, "
                        "dec_embed_dim=768, dec_depth=12, dec_num_heads=12))")
 
-# Parameter count of CUT3R-512 measured with the PyTorch model (../shared/golden/perf.md).
+# Parameter count of CUT3R-512 measured with the PyTorch model (tests/data/golden_perf.md).
 CUT3R_512_PARAMETERS = 793307858
 
 
