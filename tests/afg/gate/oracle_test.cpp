@@ -199,9 +199,9 @@ double ref_update(const RefRule& rule, RefStream& st, const Frame<double>& fr, b
   const bool bypass = st.fresh;
   if (!bypass) {
     alpha = ref_alpha(rule.alpha, fr, st);
-    std::vector<double> beta(N, 1.0);
-    if (rule.beta == RefRule::attention) beta = ref_attention_beta(fr);
-    if (rule.beta == RefRule::ttsa) beta = ref_ttsa(fr, st);
+    const std::vector<double> beta = rule.beta == RefRule::attention ? ref_attention_beta(fr)
+                                     : rule.beta == RefRule::ttsa    ? ref_ttsa(fr, st)
+                                                                     : std::vector<double>(N, 1.0);
     for (std::size_t j = 0; j < N; ++j) G[j] = alpha * beta[j];
   }
   if (rule.memix) {
