@@ -77,7 +77,7 @@ def main():
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RESULTS.md"))
     ap.add_argument("--rounds", type=int, default=9)
     args = ap.parse_args()
-    kinds = [("numpy", lambda a: a), ("numpy, GIL kept", lambda a: a)]
+    kinds = [("numpy", lambda a: a), ("numpy, GIL released", lambda a: a)]
     try:
         import torch
         kinds.append(("torch", torch.from_numpy))
@@ -86,12 +86,14 @@ def main():
     rows = []
     for kind, wrap in kinds:
         for N, d in SHAPES:
-            if kind == "numpy, GIL kept" and N * d > 1 << 14:
+            if kind == "numpy, GIL released" and N * d > 1 << 14:
                 continue
-            # "GIL kept": the same call with the GIL held (afg._set_gil_release_elements), the cost of releasing it
-            previous = afg._set_gil_release_elements(1 << 30 if "GIL kept" in kind else 0)
+            # the module's default releases the GIL from 2^14 elements of S; "GIL released": the same call releasing
+            # it at every size (afg._set_gil_release_elements), the cost of releasing it
+            previous = afg._set_gil_release_elements(0) if "GIL released" in kind else None
             py, cpp, repeats = measure(N, d, wrap, args.rounds)
-            afg._set_gil_release_elements(previous)
+            if previous is not None:
+                afg._set_gil_release_elements(previous)
             rows.append((kind, f"{N}x{d}", py, cpp, repeats))
             print(f"{kind:15s} {N}x{d}: Python {py * 1e6:9.2f} us  C++ {cpp * 1e6:9.2f} us  "
                   f"overhead {(py - cpp) * 1e6:7.2f} us  ratio {cpp / py:.3f}")
@@ -106,7 +108,7 @@ def main():
         f"- rule {RULE} (g [{E}]), float32, one update per call, no observations; median of {args.rounds} rounds that "
         "alternate the Python loop and the C++ loop (afg._bench_update) on the same buffers",
         "- numpy arrays reach C++ through the buffer protocol, torch tensors through DLPack (torch.utils.dlpack.to_dlpack); "
-        "'GIL kept': the numpy call without releasing the GIL",
+        "the GIL is released from 2^14 elements of S; 'GIL released': the numpy call releasing it at every size",
         f"- a trivial call into the module (reading GateState.frame) took {trivial * 1e6:.3f} us in this run: the scale of "
         "Python call costs on this machine at this load",
         "",

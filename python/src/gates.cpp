@@ -69,7 +69,7 @@ struct Signals {
 
 /// Updates of fewer elements than this run without releasing the GIL (the release and re-acquisition cost more
 /// than such an update; bench/python measures both). afg._set_gil_release_elements changes it.
-Index g_gil_release_elements = 0;
+Index g_gil_release_elements = Index(1) << 14;  // 128 x 128: releasing costs ~3 us, about such an update
 
 FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::object& image_feature,
                    const py::object& pose_feature, const py::object& patch_features, const py::object& routing_query,
