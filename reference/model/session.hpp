@@ -109,7 +109,7 @@ class Session {
   Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options = {});
   Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, SessionOptions options = {});
   ~Session();
-  Session(const Session&) = delete;  // the attention observer refers to this session's rule and gate state
+  Session(const Session&) = delete;  // the attention observer refers to this object's rule and gate state
   Session& operator=(const Session&) = delete;
 
   const FrameResult& step(const FrameInput& frame);
