@@ -39,8 +39,13 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import torch
+# numpy's BLAS (OpenBLAS) would start a thread per core for the few small matrix products of the data pipeline and
+# keep them spinning beside torch's: measured on 2 cores, small preset, 1 torch thread: 0.43 steps/s with it, 0.54
+# without. Set before numpy loads; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -302,7 +307,8 @@ def main(argv=None):
     ap.add_argument("--min-lr", type=float, default=1e-5)
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (small preset on 2 cores: 1 thread 0.54 "
+                    "steps/s, 2 threads 0.50: the model is too small to split)")
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--save-every", type=int, default=200)
     ap.add_argument("--val-every", type=int, default=500)
