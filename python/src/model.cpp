@@ -37,8 +37,8 @@ py::array_t<float> to_array(const std::vector<float>& v, std::vector<py::ssize_t
 class PySession {
  public:
   PySession(PyModel model, py::handle rule, int size, int reset_interval, bool reset_overlap)
-      : model_(model.model), size_(size) {
-    if (size < 1) throw py::value_error("afg: Session: expected a positive size, got " + std::to_string(size));
+      : model_(model.model), size_(size == 0 ? model.model->config().preferred_long_side() : size) {
+    if (size < 0) throw py::value_error("afg: Session: expected a positive size (0: the model's own), got " + std::to_string(size));
     if (reset_interval < 0)
       throw py::value_error("afg: Session: expected reset_interval >= 0, got " + std::to_string(reset_interval));
     ref::SessionOptions so;
@@ -186,9 +186,10 @@ void bind_model(py::module_& m) {
         return to_array(p.model->initial_state(), {c.state_size, c.dec_embed_dim});
       });
 
-  py::class_<PySession>(m, "Session", "One stream over a Model: Session(model, rule='cut3r', size=512, reset_interval=0).")
+  py::class_<PySession>(m, "Session", "One stream over a Model: Session(model, rule='cut3r', size=0, reset_interval=0); size 0: the "
+                   "long side the model folder was built for, else 512.")
       .def(py::init<PyModel, py::handle, int, int, bool>(), py::arg("model"), py::arg("rule") = "cut3r",
-           py::arg("size") = 512, py::arg("reset_interval") = 0, py::arg("reset_overlap") = true)
+           py::arg("size") = 0, py::arg("reset_interval") = 0, py::arg("reset_overlap") = true)
       .def("step", &PySession::step, py::arg("image"), py::kw_only(), py::arg("update") = true,
            "One H x W x 3 uint8 frame (preprocessed as `afg run`); a dict of numpy arrays and the FrameReport.")
       .def("step_normalized", &PySession::step_normalized, py::arg("image"), py::kw_only(), py::arg("update") = true,

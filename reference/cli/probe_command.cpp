@@ -20,6 +20,7 @@
 #include "eval/frame_source.hpp"
 #include "eval/svg_plot.hpp"
 #include "eval/trajectory.hpp"
+#include "model/session.hpp"
 
 namespace afg::cli {
 namespace {
@@ -50,7 +51,7 @@ void add_probe_command(CLI::App& app) {
     std::string input, out;
     std::vector<std::string> rules;
     std::size_t copies = 100, stride = 1, max_frames = 0;
-    int size = 512, reset_interval = 0;
+    int size = 0, reset_interval = 0;  // size 0: the model's own
   };
   auto opt = std::make_shared<Options>();
   CLI::App* cmd = app.add_subcommand("probe", "the paper's redundancy-injection probe: append M identical frames, compare rules");
@@ -60,7 +61,9 @@ void add_probe_command(CLI::App& app) {
   cmd->add_option("--copies", opt->copies, "M: pixel-identical copies of the last frame appended")
       ->check(CLI::Range(std::size_t{1}, std::size_t{1000000}))
       ->capture_default_str();
-  cmd->add_option("--size", opt->size, "model input long side (512; 224; any multiple of 16)")->check(CLI::Range(16, 4096))->capture_default_str();
+  cmd->add_option("--size", opt->size,
+                  "model input long side (default: the size the model folder was built for, else 512; any multiple of 16)")
+      ->check(CLI::Range(16, 4096));
   cmd->add_option("--reset-interval", opt->reset_interval, "reset state and memory after every R frames (0: never)")
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--stride", opt->stride, "use every N-th frame of the input")->check(CLI::PositiveNumber);
@@ -102,7 +105,7 @@ void add_probe_command(CLI::App& app) {
       rep.rule = rule;
       RunConfig cfg;
       cfg.rule = rule;
-      cfg.size = opt->size;
+      cfg.size = opt->size > 0 ? opt->size : model->config().preferred_long_side();
       cfg.reset_interval = opt->reset_interval;
       cfg.out = (std::filesystem::path(opt->out) / folder_name(rule)).string();
       cfg.write_depth = cfg.write_ply = false;

@@ -12,6 +12,7 @@
 #include "eval/frame_source.hpp"
 #include "eval/svg_plot.hpp"
 #include "model/profiling_backend.hpp"
+#include "model/session.hpp"
 
 namespace afg::cli {
 
@@ -31,9 +32,11 @@ void add_run_command(CLI::App& app) {
       ->required();
   cmd->add_option("--rule", opt->run.rule, "rule spec (docs/gate-rules.md): cut3r, ttt3r, afg-img, afg-pose:tau=1.25, ...")
       ->capture_default_str();
-  cmd->add_option("--size", opt->run.size, "model input long side (512; 224 = short side + square crop; any multiple of 16)")
-      ->check(CLI::Range(16, 4096))
-      ->capture_default_str();
+  opt->run.size = 0;  // not given: the model's own (below)
+  cmd->add_option("--size", opt->run.size,
+                  "model input long side (default: the size the model folder was built for, else 512; 224 = short side "
+                  "+ square crop; any multiple of 16)")
+      ->check(CLI::Range(16, 4096));
   cmd->add_option("--reset-interval", opt->run.reset_interval, "reset state and memory after every R frames (0: never)")
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--stride", opt->stride, "use every N-th frame of the input")->check(CLI::PositiveNumber);
@@ -82,6 +85,7 @@ void add_run_command(CLI::App& app) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }
     RunConfig cfg = opt->run;
+    if (cfg.size == 0) cfg.size = model->config().preferred_long_side();
     cfg.model_label = opt->model.random.empty() ? opt->model.dir : "random:" + opt->model.random + ":seed=" + std::to_string(opt->model.seed);
     cfg.write_depth = !opt->no_depth;
     cfg.write_ply = !opt->no_ply;

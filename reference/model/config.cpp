@@ -4,6 +4,7 @@
 #include <climits>
 #include <cmath>
 #include <cstdint>
+#include <algorithm>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -182,6 +183,12 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
     c.conf_mode = m.at("conf_mode").at(0).get<std::string>();
     c.conf_vmin = to_float(m.at("conf_mode").at(1), w + ".conf_mode[1]");
     c.conf_vmax = to_float(m.at("conf_mode").at(2), w + ".conf_mode[2]");
+  }
+  if (m.contains("img_size_ctor")) {
+    const auto img = int_list(m.at("img_size_ctor"), w + ".img_size_ctor");
+    if (img.size() != 2 || img[0] <= 0 || img[1] <= 0)
+      throw ConfigError(w + ".img_size_ctor: expected [height, width] of positive integers");
+    c.input_long_side = std::max(img[0], img[1]);
   }
   c.rgb_head = m.value("rgb_head", true);
   c.pose_head = m.value("pose_head", true);

@@ -66,8 +66,13 @@ struct ModelConfig {
   int final_transform_mlp_ratio = 4;
   int pose_head_hidden = 0;     // pose head Mlp D -> hidden -> 7
   int linear_head_hidden = 0;   // linear head Mlps D -> hidden -> C*p*p
+  // The input long side the model was built for: the larger of config.json's model.img_size_ctor (the checkpoint
+  // constructor's img_size; 512 for CUT3R-512, 224 for CUT3R-224). 0 when the config does not say (presets).
+  int input_long_side = 0;
   DptConfig dpt;
 
+  // The input long side to run at when none is asked for: input_long_side, else 512 (CUT3R-512's).
+  int preferred_long_side() const { return input_long_side > 0 ? input_long_side : 512; }
   int enc_head_dim() const { return enc_embed_dim / enc_num_heads; }
   int dec_head_dim() const { return dec_embed_dim / dec_num_heads; }
   int state_head_dim() const { return dec_embed_dim / state_dec_num_heads; }

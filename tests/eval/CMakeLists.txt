@@ -24,7 +24,8 @@ endforeach()
 if(TARGET afg_cli)
   add_executable(eval_run_probe_test run_probe_test.cpp)
   target_link_libraries(eval_run_probe_test PRIVATE afg::eval afg_doctest_main)
-  target_compile_definitions(eval_run_probe_test PRIVATE AFG_CLI_PATH="$<TARGET_FILE:afg_cli>")
+  target_compile_definitions(eval_run_probe_test PRIVATE AFG_CLI_PATH="$<TARGET_FILE:afg_cli>"
+                                                      AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
   add_dependencies(eval_run_probe_test afg_cli)
   add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test "-tce=SIGINT*")
   add_test(NAME eval_run_probe_sigint COMMAND eval_run_probe_test "-tc=SIGINT*")  # exits 77 without coreutils' timeout

@@ -9,6 +9,8 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <string>
+#include <tuple>
 #include <sys/wait.h>
 
 #include "eval/depth_io.hpp"
@@ -89,6 +91,23 @@ TEST_CASE("a 30-frame synthetic run writes every output file") {
   const Result e = run_afg(dir, "eval traj --gt '" + o + "/groundtruth.txt' --est '" + o + "/trajectory.txt'");
   CHECK(e.code == 0);
   CHECK(e.out.find("ate_rmse: ") != std::string::npos);
+}
+
+TEST_CASE("a model folder runs at the input size its config.json names unless --size is given") {
+  // golden_linear was built with img_size=(24, 40): long side 40; a 64x48 frame resized to 40x30 and cropped to
+  // multiples of 16 is 32x16. --size 64 keeps the frame at 64x48.
+  TempDir dir;
+  const std::string model = std::string(AFG_TEST_DATA_DIR) + "/golden_linear";
+  for (const auto& [size, w, h] : {std::tuple<std::string, int, int>{"", 32, 16}, {" --size 64", 64, 48}}) {
+    const std::string o = dir.file("run" + size.substr(size.empty() ? 0 : 8));
+    const Result r = run_afg(dir, "run --model '" + model + "' --input synthetic:room,frames=2,size=64x48" + size +
+                                      " --no-ply --no-depth --quiet --out '" + o + "'");
+    INFO(r.err);
+    REQUIRE(r.code == 0);
+    const auto s = json_file(o + "/summary.json");
+    CHECK(s["image_size"][0] == w);
+    CHECK(s["image_size"][1] == h);
+  }
 }
 
 TEST_CASE("--profile prints the per-op table and writes profile.csv with one row per op that ran") {

@@ -7,6 +7,8 @@
 #include <cstring>
 #include <fstream>
 #include <limits>
+#include <nlohmann/json.hpp>
+#include <sstream>
 #include <string>
 
 #include "golden.hpp"
@@ -241,4 +243,27 @@ TEST_CASE("config: golden config.json and presets") {
   ModelConfig bad = lin;
   bad.enc_num_heads = 3;
   CHECK_THROWS_AS(bad.validate(), ConfigError);
+}
+
+TEST_CASE("config: the input size a model folder was built for") {
+  // golden_linear's constructor: img_size=(24, 40) -> long side 40; presets say nothing -> 512.
+  const std::string path = afg::test::golden_dir("golden_linear") + "/config.json";
+  const ModelConfig lin = ModelConfig::from_json_file(path);
+  CHECK(lin.input_long_side == 40);
+  CHECK(lin.preferred_long_side() == 40);
+  CHECK(ModelConfig::preset("cut3r-224").input_long_side == 0);
+  CHECK(ModelConfig::preset("cut3r-224").preferred_long_side() == 512);
+  std::ifstream f(path);
+  std::stringstream text;
+  text << f.rdbuf();
+  nlohmann::json j = nlohmann::json::parse(text.str());
+  j["model"]["img_size_ctor"] = {96, 128};
+  CHECK(ModelConfig::from_json_text(j.dump()).input_long_side == 128);
+  j["model"].erase("img_size_ctor");
+  CHECK(ModelConfig::from_json_text(j.dump()).input_long_side == 0);
+  for (const char* bad : {R"([96])", R"([96, 0])", R"([96, "128"])", R"(128)"}) {
+    j["model"]["img_size_ctor"] = nlohmann::json::parse(bad);
+    CAPTURE(bad);
+    CHECK_THROWS_AS(ModelConfig::from_json_text(j.dump()), ConfigError);
+  }
 }
