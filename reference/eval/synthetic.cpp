@@ -130,8 +130,12 @@ SyntheticSpec parse_synthetic_spec(const std::string& spec) {
         if (!(v > 0 && v <= 1000)) spec_error(spec, "fps=" + val + " must be in (0, 1000]");
         s.fps = v;
       }
+    } else if (key == "boxes") {
+      s.boxes = static_cast<int>(get_int(key, val, 0, 16));
+    } else if (key == "spheres") {
+      s.spheres = static_cast<int>(get_int(key, val, 0, 16));
     } else {
-      spec_error(spec, "unknown key '" + key + "' (expected frames, static, seed, size, fov, fps)");
+      spec_error(spec, "unknown key '" + key + "' (expected frames, static, seed, size, fov, fps, boxes, spheres)");
     }
   }
   for (const auto& [a, b] : s.static_segments)
@@ -148,11 +152,16 @@ std::string to_string(const SyntheticSpec& s) {
   o << ",seed=" << s.seed << ",size=" << s.width << "x" << s.height;
   if (s.fov_deg != 60.0) o << ",fov=" << s.fov_deg;
   if (s.fps != 30.0) o << ",fps=" << s.fps;
+  if (s.boxes != 3) o << ",boxes=" << s.boxes;
+  if (s.spheres != 2) o << ",spheres=" << s.spheres;
   return o.str();
 }
 
 SyntheticScene::SyntheticScene(const SyntheticSpec& spec) : spec_(spec) {
   if (spec.frames < 1 || spec.width < 1 || spec.height < 1) throw FormatError("synthetic scene: empty spec " + to_string(spec));
+  if (spec.boxes < 0 || spec.boxes > 16 || spec.spheres < 0 || spec.spheres > 16)
+    throw FormatError("synthetic scene: boxes and spheres must be in [0, 16], got " + std::to_string(spec.boxes) + " and " +
+                      std::to_string(spec.spheres));
   merged_ = spec.static_segments;
   std::sort(merged_.begin(), merged_.end());
   std::vector<std::pair<int, int>> m;
@@ -166,8 +175,7 @@ SyntheticScene::SyntheticScene(const SyntheticSpec& spec) : spec_(spec) {
   for (double& p : phase_) p = rng.range(0, 2 * kPi);
   for (double& h : wall_hue_) h = rng.next();
   // Objects stay within radius ~1.3 of the centre; the camera orbits at radius ≥ 1.9.
-  const int n_boxes = 3, n_spheres = 2;
-  for (int i = 0; i < n_boxes; ++i) {
+  for (int i = 0; i < spec.boxes; ++i) {
     const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.2, 1.0);
     const double cx = rad * std::cos(ang), cz = rad * std::sin(ang);
     const double sx = rng.range(0.15, 0.35), sz = rng.range(0.15, 0.35), sy = rng.range(0.2, 0.7);
@@ -175,7 +183,7 @@ SyntheticScene::SyntheticScene(const SyntheticSpec& spec) : spec_(spec) {
     hue_to_rgb(rng.next(), 0.65, 0.9, b.color);
     boxes_.push_back(b);
   }
-  for (int i = 0; i < n_spheres; ++i) {
+  for (int i = 0; i < spec.spheres; ++i) {
     const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.3, 1.0);
     const double r = rng.range(0.15, 0.3);
     Sphere s{{rad * std::cos(ang), rng.range(-0.6, 0.9), rad * std::sin(ang)}, r, {0, 0, 0}};

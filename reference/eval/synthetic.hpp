@@ -1,8 +1,10 @@
 // Synthetic scenes for demos and end-to-end tests: a procedurally textured room with boxes and spheres, seen by a
 // pinhole camera moving smoothly, with segments where it holds still. Rendered by a small ray caster.
 //
-// Spec: "synthetic:room[,frames=N][,static=A:B]...[,seed=S][,size=WxH][,fov=DEG][,fps=F]"
-//   defaults: frames=120, no static segment, seed=1, size=512x384, fov=60 (horizontal), fps=30.
+// Spec: "synthetic:room[,frames=N][,static=A:B]...[,seed=S][,size=WxH][,fov=DEG][,fps=F][,boxes=B][,spheres=K]"
+//   defaults: frames=120, no static segment, seed=1, size=512x384, fov=60 (horizontal), fps=30, boxes=3, spheres=2.
+//   boxes / spheres (0..16): how many of each stand in the room (a layout family the defaults never produce, e.g.
+//   boxes=8,spheres=0, is the held-out test of a model trained on the defaults).
 //   static=A:B (0 ≤ A < B ≤ frames; may repeat, or A:B+C:D): frames A..B−1 repeat frame A−1 exactly (frame 0 when
 //   A = 0): same pose, pixel-identical image and depth. The motion resumes after B without a jump.
 // Camera: OpenCV convention (x right, y down, z forward), intrinsics fx = fy = (W/2)/tan(fov/2), cx = W/2,
@@ -30,6 +32,7 @@ struct SyntheticSpec {
   int width = 512, height = 384;
   double fov_deg = 60.0;
   double fps = 30.0;
+  int boxes = 3, spheres = 2;
 };
 
 constexpr const char* kSyntheticPrefix = "synthetic:";

@@ -33,7 +33,8 @@ TEST_CASE("spec parsing: defaults, keys and errors quoting the spec") {
   for (const std::string bad : {"synthetic:room,frames=0", "synthetic:room,frames=ten", "synthetic:room,static=5",
                                 "synthetic:room,static=5:3", "synthetic:room,frames=10,static=5:11", "synthetic:kitchen",
                                 "synthetic:room,colour=red", "synthetic:room,size=64", "synthetic:room,,seed=1",
-                                "synthetic:room,fov=500", "synthetic:room,room", "room,frames=3"}) {
+                                "synthetic:room,fov=500", "synthetic:room,room", "room,frames=3",
+                                "synthetic:room,boxes=17", "synthetic:room,spheres=-1", "synthetic:room,boxes=two"}) {
     CAPTURE(bad);
     const std::string e = error_of([&] { parse_synthetic_spec(bad); });
     CHECK(e.find("invalid synthetic spec '" + bad + "'") != std::string::npos);
@@ -59,6 +60,38 @@ TEST_CASE("rendering is deterministic for a seed and differs across seeds") {
   }
   CHECK(ia.width == 40);
   CHECK(ia.height == 24);
+}
+
+TEST_CASE("layout families: boxes= and spheres= change the objects, the defaults are boxes=3,spheres=2") {
+  const SyntheticSpec held_out = parse_synthetic_spec("synthetic:room,frames=4,size=40x24,boxes=8,spheres=0");
+  CHECK(held_out.boxes == 8);
+  CHECK(held_out.spheres == 0);
+  CHECK(to_string(held_out) == "synthetic:room,frames=4,seed=1,size=40x24,boxes=8,spheres=0");
+  CHECK(parse_synthetic_spec("synthetic:room").boxes == 3);
+  CHECK(parse_synthetic_spec("synthetic:room").spheres == 2);
+  const SyntheticScene plain(parse_synthetic_spec("synthetic:room,frames=4,size=40x24"));
+  const SyntheticScene spelled(parse_synthetic_spec("synthetic:room,frames=4,size=40x24,boxes=3,spheres=2"));
+  const SyntheticScene empty(parse_synthetic_spec("synthetic:room,frames=4,size=40x24,boxes=0,spheres=0"));
+  const SyntheticScene crowded(held_out);
+  Image a, b, c, d;
+  DepthMap da, dc, dd;
+  plain.render(0, a, &da);
+  spelled.render(0, b, nullptr);
+  empty.render(0, c, &dc);
+  crowded.render(0, d, &dd);
+  CHECK(a == b);
+  CHECK(a != c);
+  CHECK(c != d);
+  // Objects stand in front of the walls: removing them can only push the first hit further away.
+  int nearer = 0;
+  for (std::size_t i = 0; i < da.data.size(); ++i) {
+    CHECK(dc.data[i] >= da.data[i] - 1e-6f);
+    nearer += da.data[i] < dc.data[i] - 1e-3f;
+  }
+  CHECK(nearer > 0);
+  SyntheticSpec bad = held_out;
+  bad.boxes = 17;
+  CHECK_THROWS_AS(SyntheticScene{bad}, FormatError);
 }
 
 TEST_CASE("static segments are pixel-identical and pose-identical; motion resumes smoothly") {
