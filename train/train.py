@@ -225,36 +225,38 @@ def validate(model, data, frames):
 
 # ---- curves --------------------------------------------------------------------------------------------------------
 
-def write_svg(path, series, title):
-    """Line plot of {name: [(step, value)]}, log-scaled y, hand-written SVG."""
+def write_svg(path, series, title, xlabel="step", log_y=True):
+    """Line plot of {name: [(x, value)]}, y log-scaled (values <= 0 dropped) or linear, hand-written SVG."""
     W, H, L, R, T, B = 720, 420, 70, 150, 40, 50
-    pts = [(s, v) for vals in series.values() for s, v in vals if v > 0 and math.isfinite(v)]
+    ok = (lambda v: v > 0 and math.isfinite(v)) if log_y else math.isfinite  # noqa: E731
+    fy = math.log10 if log_y else float
+    pts = [(s, v) for vals in series.values() for s, v in vals if ok(v)]
     if not pts:
         return
     x0, x1 = min(s for s, _ in pts), max(max(s for s, _ in pts), min(s for s, _ in pts) + 1)
-    y0, y1 = math.log10(min(v for _, v in pts)), math.log10(max(v for _, v in pts))
+    y0, y1 = fy(min(v for _, v in pts)), fy(max(v for _, v in pts))
     if y1 - y0 < 1e-6:
         y0, y1 = y0 - 0.5, y1 + 0.5
     X = lambda s: L + (s - x0) / (x1 - x0) * (W - L - R)  # noqa: E731
-    Y = lambda v: T + (y1 - math.log10(v)) / (y1 - y0) * (H - T - B)  # noqa: E731
+    Y = lambda v: T + (y1 - fy(v)) / (y1 - y0) * (H - T - B)  # noqa: E731
     colors = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f"]
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">',
            f'<rect width="{W}" height="{H}" fill="white"/>',
            f'<text x="{W / 2}" y="20" text-anchor="middle" font-size="14">{title}</text>',
            f'<rect x="{L}" y="{T}" width="{W - L - R}" height="{H - T - B}" fill="none" stroke="black"/>']
-    for e in range(math.floor(y0), math.ceil(y1) + 1):
-        for m in (1, 2, 5):
-            v = m * 10.0 ** e
-            if y0 <= math.log10(v) <= y1:
-                out.append(f'<line x1="{L}" x2="{W - R}" y1="{Y(v):.1f}" y2="{Y(v):.1f}" stroke="#ddd"/>')
-                out.append(f'<text x="{L - 5}" y="{Y(v) + 4:.1f}" text-anchor="end">{v:g}</text>')
+    ticks = ([m * 10.0 ** e for e in range(math.floor(y0), math.ceil(y1) + 1) for m in (1, 2, 5)] if log_y
+             else [y0 + (y1 - y0) * i / 5 for i in range(6)])
+    for v in ticks:
+        if y0 - 1e-9 <= fy(v) <= y1 + 1e-9:
+            out.append(f'<line x1="{L}" x2="{W - R}" y1="{Y(v):.1f}" y2="{Y(v):.1f}" stroke="#ddd"/>')
+            out.append(f'<text x="{L - 5}" y="{Y(v) + 4:.1f}" text-anchor="end">{v:.3g}</text>')
     for i in range(6):
         s = x0 + (x1 - x0) * i / 5
         out.append(f'<text x="{X(s):.1f}" y="{H - B + 18}" text-anchor="middle">{s:.0f}</text>')
-    out.append(f'<text x="{(L + W - R) / 2}" y="{H - 12}" text-anchor="middle">step</text>')
+    out.append(f'<text x="{(L + W - R) / 2}" y="{H - 12}" text-anchor="middle">{xlabel}</text>')
     for i, (name, vals) in enumerate(series.items()):
         c = colors[i % len(colors)]
-        good = [(s, v) for s, v in vals if v > 0 and math.isfinite(v)]
+        good = [(s, v) for s, v in vals if ok(v)]
         if len(good) > 1:
             d = " ".join(f"{X(s):.1f},{Y(v):.1f}" for s, v in good)
             out.append(f'<polyline points="{d}" fill="none" stroke="{c}" stroke-width="1.5"/>')
@@ -294,6 +296,15 @@ def save_state(path, model, opt, step, history, args):
     os.replace(tmp, path)
 
 
+def export(model, out, img_hw, step):
+    """OUT/model.pth in the released checkpoint layout, then OUT/model/ through tools/convert_checkpoint.py."""
+    ckpt = os.path.join(out, "model.pth")
+    model.save_checkpoint(ckpt, img_hw, {"epoch": step})
+    subprocess.run([sys.executable, os.path.join(os.path.dirname(HERE), "tools", "convert_checkpoint.py"), ckpt,
+                    "--out", os.path.join(out, "model"), "--force", "--quiet"], check=True)
+    print(f"wrote {ckpt} and {os.path.join(out, 'model')}/ (step {step})", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="folder of training seed_*.safetensors")
@@ -315,13 +326,23 @@ def main(argv=None):
     ap.add_argument("--no-export", action="store_true", help="skip OUT/model.pth and OUT/model/ at the end")
     ap.add_argument("--stop-after", type=int, help="stop (checkpointed) after this step, as an interrupted run would; "
                     "the schedule still follows --steps")
+    ap.add_argument("--export-only", action="store_true",
+                    help="export OUT/last.pth as it stands (a run in progress, or stopped) and exit; trains nothing")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
     data = Sequences(args.data)
+    last = os.path.join(args.out, "last.pth")
+    if args.export_only:
+        if not os.path.exists(last):
+            raise SystemExit(f"train.py: --export-only: no {last}")
+        ck = torch.load(last, map_location="cpu")
+        model = cut3r_torch.CUT3R(ck["config"])
+        model.load_state_dict(ck["model"])
+        export(model, args.out, (data.H, data.W), ck["step"])
+        return
     val = Sequences(args.val) if args.val else None
 
-    last = os.path.join(args.out, "last.pth")
     if os.path.exists(last):
         ck = torch.load(last, map_location="cpu")
         model = cut3r_torch.CUT3R(ck["config"])
@@ -392,11 +413,7 @@ def main(argv=None):
     with open(os.path.join(args.out, "history.json"), "w") as f:
         json.dump(history, f)
     if not args.no_export:
-        ckpt = os.path.join(args.out, "model.pth")
-        model.save_checkpoint(ckpt, (data.H, data.W), {"epoch": step})
-        subprocess.run([sys.executable, os.path.join(os.path.dirname(HERE), "tools", "convert_checkpoint.py"), ckpt,
-                        "--out", os.path.join(args.out, "model"), "--force", "--quiet"], check=True)
-        print(f"wrote {ckpt} and {os.path.join(args.out, 'model')}/", flush=True)
+        export(model, args.out, (data.H, data.W), step)
 
 
 if __name__ == "__main__":
