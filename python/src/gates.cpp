@@ -6,6 +6,7 @@
 #include <pybind11/stl.h>
 
 #include <chrono>
+#include <cstring>
 #include <mutex>
 #include <optional>
 #include <utility>
@@ -71,17 +72,65 @@ struct Signals {
 /// than such an update; bench/python measures both). afg._set_gil_release_elements changes it.
 Index g_gil_release_elements = Index(1) << 14;  // 128 x 128: releasing costs ~3 us, about such an update
 
-FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::object& image_feature,
-                   const py::object& pose_feature, const py::object& patch_features, const py::object& routing_query,
-                   bool upd, bool check_finite) {
+/// update()'s keyword-only arguments, read in one pass over the call's keywords. (Declared to pybind11 as six
+/// keyword-only py::arg, each call looked every name up in the keyword dict, building a str per lookup: about 2 us a
+/// call, as much as a whole 16 x 48 update; bench/python measures the call.)
+struct UpdateKeywords {
+  py::object image_feature = py::none(), pose_feature = py::none(), patch_features = py::none(),
+             routing_query = py::none();
+  bool update = true, check_finite = true;
+
+  explicit UpdateKeywords(const py::kwargs& kw) {
+    // Keyword names at a call site are interned strings: the pointer comparison is the common case.
+    static PyObject* const names[] = {PyUnicode_InternFromString("image_feature"),
+                                      PyUnicode_InternFromString("pose_feature"),
+                                      PyUnicode_InternFromString("patch_features"),
+                                      PyUnicode_InternFromString("routing_query"), PyUnicode_InternFromString("update"),
+                                      PyUnicode_InternFromString("check_finite")};
+    PyObject *key = nullptr, *value = nullptr;
+    Py_ssize_t pos = 0;
+    while (PyDict_Next(kw.ptr(), &pos, &key, &value)) {
+      int which = -1;
+      for (int i = 0; i < 6 && which < 0; ++i)
+        if (key == names[i]) which = i;
+      for (int i = 0; i < 6 && which < 0; ++i)
+        if (PyUnicode_Check(key) && PyUnicode_Compare(key, names[i]) == 0) which = i;
+      const py::handle v(value);
+      switch (which) {
+        case 0: image_feature = py::reinterpret_borrow<py::object>(v); break;
+        case 1: pose_feature = py::reinterpret_borrow<py::object>(v); break;
+        case 2: patch_features = py::reinterpret_borrow<py::object>(v); break;
+        case 3: routing_query = py::reinterpret_borrow<py::object>(v); break;
+        case 4: update = flag(v, "update"); break;
+        case 5: check_finite = flag(v, "check_finite"); break;
+        default:
+          throw py::type_error("afg: Rule.update() got an unexpected keyword argument '" + std::string(py::str(key)) +
+                               "' (expected image_feature, pose_feature, patch_features, routing_query, update, "
+                               "check_finite)");
+      }
+    }
+  }
+
+  static bool flag(py::handle v, const char* name) {
+    if (v.ptr() == Py_True) return true;
+    if (v.ptr() == Py_False) return false;
+    if (std::strcmp(Py_TYPE(v.ptr())->tp_name, "numpy.bool_") == 0) return PyObject_IsTrue(v.ptr()) == 1;
+    // not None, 0 or "no": a flag that decides whether S is written is given as a bool or not at all
+    throw py::type_error(std::string("afg: Rule.update(): ") + name + ": expected a bool, got " +
+                         std::string(py::str(py::type::handle_of(v))));
+  }
+};
+
+FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::kwargs& kw) {
+  const UpdateKeywords k(kw);
   return visit_rule(r, s, [&](const auto& rule, auto& st) {
     using T = typename std::decay_t<decltype(rule)>::scalar;
     Borrowed S(S_obj, "S", Access::write), S_hat(S_hat_obj, "S_hat", Access::read);
     const MatrixView<T> s_view = S.matrix<T>();
     const MatrixView<const T> s_hat_view = S_hat.matrix<T>();
-    Signals<T> sig(image_feature, pose_feature, patch_features, routing_query, upd);
+    Signals<T> sig(k.image_feature, k.pose_feature, k.patch_features, k.routing_query, k.update);
     UpdateOptions opts;
-    opts.check_finite = check_finite;
+    opts.check_finite = k.check_finite;
     std::optional<py::gil_scoped_release> nogil;
     if (s_view.size() >= g_gil_release_elements) nogil.emplace();
     return rule.update(st, s_view, s_hat_view, sig.sig, opts);
@@ -235,10 +284,9 @@ void bind_gates(py::module_& m) {
              });
            }, py::arg("state"), py::arg("layer"), py::arg("head"), py::arg("logits"),
            "One (layer, head) of pre-softmax logits [N x K], pose key first.")
-      .def("update", &update, py::arg("state"), py::arg("S"), py::arg("S_hat"), py::kw_only(),
-           py::arg("image_feature") = py::none(), py::arg("pose_feature") = py::none(),
-           py::arg("patch_features") = py::none(), py::arg("routing_query") = py::none(), py::arg("update") = true,
-           py::arg("check_finite") = true,
+      .def("update", &update, py::arg("state"), py::arg("S"), py::arg("S_hat"),
+           "update(state, S, S_hat, *, image_feature=None, pose_feature=None, patch_features=None, "
+           "routing_query=None, update=True, check_finite=True)\n"
            "S ← S + α·β ⊙ (Ŝ − S) in place (S: writable C-contiguous [N x d]); returns the FrameReport.")
       .def("reset", [](Rule& r, State& s) { visit_rule(r, s, [](const auto& rule, auto& st) { rule.reset(st); }); },
            py::arg("state"), "The next frame starts a new chunk (bypass).")

@@ -63,6 +63,22 @@ def test_missing_signal():
     refused(afg.ShapeError, "image", rule, state, S, S_hat, image_feature=np.ones(5, np.float32))
 
 
+def test_keyword_arguments_checked():
+    rule, state, S, S_hat = stream("alpha-only:img", image_feature_dim=4)
+    g = np.ones(4, np.float32)
+    rule.update(state, S.copy(), S_hat, image_feature=g)  # the bypass frame
+    refused(TypeError, "unexpected keyword argument 'image_feture'", rule, state, S, S_hat, image_feture=g)
+    refused(TypeError, "update: expected a bool", rule, state, S, S_hat, image_feature=g, update="no")
+    refused(TypeError, "check_finite: expected a bool", rule, state, S, S_hat, image_feature=g, check_finite=None)
+    with pytest.raises(TypeError):  # signals are keyword-only
+        rule.update(state, S, S_hat, g)
+    # numpy's bool and None for an absent signal are accepted; update=False reads the frame and writes nothing
+    before = S.copy()
+    report = rule.update(state, S, S_hat, image_feature=g, pose_feature=None, update=np.bool_(False))
+    assert not report.update
+    np.testing.assert_array_equal(S, before)
+
+
 def test_numeric_error():
     rule, state, S, S_hat = stream()
     bad = S_hat.copy()
