@@ -540,6 +540,7 @@ class CUT3R(nn.Module):
                    state_after=state_after, mem_after=mem_after)
         if beta is not None:
             out["beta"] = beta
+            out["logits"] = logits  # per state-decoder layer [B, H, N, 1 + P], pose key first (for an external gate)
         return out, state_after, mem_next
 
 

@@ -17,7 +17,7 @@ def main():
     ap.add_argument("--model", help="model folder (config.json + weights.safetensors)")
     ap.add_argument("--random", default="tiny", help="random-weight preset when --model is not given")
     ap.add_argument("--rule", default="afg-pose")
-    ap.add_argument("--size", type=int, default=512, help="model input long side")
+    ap.add_argument("--size", type=int, default=0, help="model input long side (0: the model folder's own, else 512)")
     args = ap.parse_args()
     model = afg.Model.load(args.model) if args.model else afg.Model.random(args.random, 0)
     session = afg.Session(model, args.rule, size=args.size)
