@@ -86,28 +86,27 @@ def main():
         L.append(f"| `{C['rules'][name]}` | " + " | ".join(fmt(cell(name, 0, n, "ate") / cell("ttt3r", 0, n, "ate"), 3)
                                                           for n in lengths) + " |")
     L.append("")
-    # α against the camera's motion
-    L += ["## α against the true camera motion (no reset)", "",
-          "Mean α over the frames where the camera holds still and over the moving ones; Spearman's rank correlation of "
-          "α_t with the camera's translation and rotation since frame t−1 (ground truth).", "",
-          "| rule | α static | α moving | ρ(α, translation) | ρ(α, rotation) |", "|---|---:|---:|---:|---:|"]
-    for name in C["rules"]:
-        al = [r["alpha"] for r in runs[(name, 0)]]
-        L.append(f"| `{C['rules'][name]}` | {fmt(mean([x['static_mean'] for x in al]))} | "
-                 f"{fmt(mean([x['moving_mean'] for x in al]))} | {fmt(mean([x['spearman_translation'] for x in al]), 3)} | "
-                 f"{fmt(mean([x['spearman_rotation'] for x in al]), 3)} |")
-    L.append("")
-    # β constancy
-    L += ["## β constancy (the paper's section 3), no reset", "",
-          "Per-frame β means over tokens: their mean, their standard deviation over frames (and as a fraction of the "
-          "mean), beside the mean within-frame standard deviation over tokens.", "",
-          "| rule | β̄ | std over frames | CV over frames | within-frame std |", "|---|---:|---:|---:|---:|"]
-    for name in C["rules"]:
-        be = [r["beta"] for r in runs[(name, 0)]]
-        L.append(f"| `{C['rules'][name]}` | {fmt(mean([x['mean'] for x in be]))} | "
-                 f"{fmt(mean([x['std_over_frames'] for x in be]))} | {fmt(mean([x['cv_over_frames'] for x in be]), 3)} | "
-                 f"{fmt(mean([x['within_frame_std'] for x in be]))} |")
-    L.append("")
+    # α against the camera's motion, β constancy: per-rule means over the sequences of evaluate_run.py's fields
+    per_rule_tables = [
+        ("alpha", "α against the true camera motion (no reset)",
+         "Mean α over the frames where the camera holds still and over the moving ones; Spearman's rank correlation of "
+         "α_t with the camera's translation and rotation since frame t−1 (ground truth).",
+         [("α static", "static_mean", 4), ("α moving", "moving_mean", 4), ("ρ(α, translation)", "spearman_translation", 3),
+          ("ρ(α, rotation)", "spearman_rotation", 3)]),
+        ("beta", "β constancy (the paper's section 3), no reset",
+         "Per-frame β means over tokens: their mean, their standard deviation over frames (and as a fraction of the "
+         "mean), beside the mean within-frame standard deviation over tokens.",
+         [("β̄", "mean", 4), ("std over frames", "std_over_frames", 4), ("CV over frames", "cv_over_frames", 3),
+          ("within-frame std", "within_frame_std", 4)]),
+    ]
+    for group, title, text, columns in per_rule_tables:
+        L += [f"## {title}", "", text, "", "| rule | " + " | ".join(c[0] for c in columns) + " |",
+              "|---|" + "---:|" * len(columns)]
+        for name in C["rules"]:
+            xs = [r[group] for r in runs[(name, 0)]]
+            L.append(f"| `{C['rules'][name]}` | " + " | ".join(fmt(mean([x[key] for x in xs]), d) for _, key, d in columns)
+                     + " |")
+        L.append("")
     # Probe
     L += ["## Redundancy-injection probe (`afg probe`)", "",
           f"{C['probe']['frames']} moving frames of each sequence (no static segments) followed by {C['probe']['copies']} "
