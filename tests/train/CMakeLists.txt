@@ -10,23 +10,23 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity checkpoint_roundtrip train_losses render_scenes train_resume afg_agreement)
+foreach(part torch_parity checkpoint_roundtrip train_losses render_scenes train_resume afg_agreement trained_model)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
   set_tests_properties(train.${part} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS train
                        ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1")
 endforeach()
-# The renderer's files and the training script need the renderer binary.
+# The renderer's files, the training script and the shipped model's checks need the renderer binary.
 if(TARGET afg_render_scenes)
-  set_property(TEST train.render_scenes train.train_resume APPEND PROPERTY
+  set_property(TEST train.render_scenes train.train_resume train.trained_model APPEND PROPERTY
                ENVIRONMENT "AFG_RENDER_SCENES=$<TARGET_FILE:afg_render_scenes>")
 else()
-  set_tests_properties(train.render_scenes train.train_resume PROPERTIES DISABLED TRUE)
+  set_tests_properties(train.render_scenes train.train_resume train.trained_model PROPERTIES DISABLED TRUE)
 endif()
-# Agreement of the two ports on a model of the training script's layout needs the afg tool.
+# Agreement of the two ports on a model of the training script's layout, and the shipped model's runs, need the afg tool.
 if(TARGET afg_cli)
-  set_property(TEST train.afg_agreement APPEND PROPERTY ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
+  set_property(TEST train.afg_agreement train.trained_model APPEND PROPERTY ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
 else()
-  set_tests_properties(train.afg_agreement PROPERTIES DISABLED TRUE)
+  set_tests_properties(train.afg_agreement train.trained_model PROPERTIES DISABLED TRUE)
 endif()

@@ -1,0 +1,100 @@
+"""The shipped model (models/cut3r-small) reconstructs: `afg run` on held-out synthetic sequences, checked against the
+renderer's own ground truth with train/reconstruction_metrics.py (trajectory, depth, points.ply; its docstring says
+how each is measured). A random-weight model of the same size (train.py's initialisation, no training) runs on the
+same sequences and misses the trajectory and depth bounds by a wide margin; both models' figures are in
+models/cut3r-small/README.md (train/model_card.py). Reading trajectory.txt with a convention bug (quaternion order,
+inverted poses) fails the bounds: the checks can see such a bug."""
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "train"))
+import safetensors_np  # noqa: E402
+from reconstruction_metrics import SEQUENCES, H, W, evaluate, run, trajectory_errors, tum_to_c2w  # noqa: E402
+
+AFG = os.environ.get("AFG_CLI")
+RENDER = os.environ.get("AFG_RENDER_SCENES")
+MODEL = os.environ.get("AFG_TRAINED_MODEL", os.path.join(ROOT, "models", "cut3r-small"))
+pytestmark = pytest.mark.skipif(not (AFG and RENDER), reason="AFG_CLI and AFG_RENDER_SCENES (the binaries) are not set")
+
+# Bounds (worst over the six sequences). Measured and the random model's figures: models/cut3r-small/README.md.
+ATE_OVER_PATH = 0.10       # ATE RMSE / length of the ground-truth camera path
+ROTATION_DEG = 5.0         # largest rotation error of an aligned camera
+ABS_REL = 0.12             # depth abs-rel after median scaling
+DELTA_125 = 0.85           # fraction of pixels with max(d/g, g/d) < 1.25
+POINTS_ACCURACY = 0.10     # median distance, predicted point -> ground-truth surface, over the room's height
+POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height
+
+
+@pytest.fixture(scope="module")
+def tmp(tmp_path_factory):
+    return tmp_path_factory.mktemp("trained")
+
+
+@pytest.fixture(scope="module")
+def random_model(tmp):
+    """train.py's initialisation of the shipped model's layout, exported as train.py exports: no training step."""
+    pytest.importorskip("torch")
+    import cut3r_torch
+    import train
+    cfg = train.model_config("small")
+    model = cut3r_torch.CUT3R(cfg)
+    train.init_weights(model, 0)
+    model.save_checkpoint(str(tmp / "random.pth"), (H, W))
+    run([sys.executable, os.path.join(ROOT, "tools", "convert_checkpoint.py"), str(tmp / "random.pth"), "--out",
+         str(tmp / "random"), "--quiet"])
+    return str(tmp / "random")
+
+
+def test_the_shipped_model_exists_and_names_its_input_size():
+    assert os.path.exists(os.path.join(MODEL, "weights.safetensors")), f"{MODEL}: no weights.safetensors"
+    assert os.path.getsize(os.path.join(MODEL, "weights.safetensors")) <= 30 * 1024 * 1024
+    with open(os.path.join(MODEL, "config.json")) as f:
+        assert max(json.load(f)["model"]["img_size_ctor"]) == W
+
+
+@pytest.mark.parametrize("family,seed,suffix", SEQUENCES, ids=[f"{f}-{s}" for f, s, _ in SEQUENCES])
+def test_trained_model_meets_the_bounds(tmp, family, seed, suffix):
+    m = evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
+    print(f"\ntrained {family} seed {seed}: " + "  ".join(f"{k} {v:.4g}" for k, v in m.items()))
+    assert m["ate_over_path"] <= ATE_OVER_PATH
+    assert m["rotation_deg"] <= ROTATION_DEG
+    assert m["abs_rel"] <= ABS_REL
+    assert m["delta_1_25"] >= DELTA_125
+    assert m["accuracy"] <= POINTS_ACCURACY
+    assert m["completeness"] <= POINTS_COMPLETENESS
+
+
+@pytest.mark.parametrize("family,seed,suffix", SEQUENCES[::3], ids=[f"{f}-{s}" for f, s, _ in SEQUENCES[::3]])
+def test_a_random_model_of_the_same_size_misses_them(tmp, random_model, family, seed, suffix):
+    m = evaluate(AFG, RENDER, random_model, suffix, seed, tmp)
+    print(f"\nrandom {family} seed {seed}: " + "  ".join(f"{k} {v:.4g}" for k, v in m.items()))
+    assert m["ate_over_path"] > 2 * ATE_OVER_PATH or m["rotation_deg"] > 2 * ROTATION_DEG
+    assert m["abs_rel"] > 2 * ABS_REL
+    assert m["delta_1_25"] < DELTA_125 / 2
+    assert m["accuracy"] > 2 * POINTS_ACCURACY
+
+
+def test_convention_checks_fail_on_a_convention_bug(tmp):
+    """The trajectory check itself: the shipped model's trajectory.txt read with the quaternion in [w, x, y, z] order,
+    or as world-to-camera (each pose inverted), fails the bounds the correct reading meets."""
+    family, seed, suffix = SEQUENCES[0]
+    evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
+    est = np.loadtxt(tmp / f"{os.path.basename(MODEL)}_{seed}" / "trajectory.txt")
+    gt = safetensors_np.read(str(tmp / f"gt_{seed}" / f"seed_{seed:06d}.safetensors"))
+    c2w = gt["camera_to_world"].astype(np.float64)
+
+    ate, rot, _ = trajectory_errors(tum_to_c2w(est), c2w)
+    assert ate <= ATE_OVER_PATH and rot <= ROTATION_DEG
+    swapped = est.copy()
+    swapped[:, 4:8] = np.roll(est[:, 4:8], 1, axis=1)  # [qw, qx, qy, qz] read as [qx, qy, qz, qw]
+    assert trajectory_errors(tum_to_c2w(swapped), c2w)[1] > ROTATION_DEG
+    # world-to-camera read as camera-to-world: every pose inverted
+    inverted = np.linalg.inv(tum_to_c2w(est))
+    ate_i, rot_i, _ = trajectory_errors(inverted, c2w)
+    assert ate_i > ATE_OVER_PATH or rot_i > ROTATION_DEG

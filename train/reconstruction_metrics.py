@@ -1,0 +1,151 @@
+"""Reconstruction metrics of a model folder on synthetic sequences, computed from the renderer's own ground truth
+(afg_render_scenes: depth, camera-to-world poses, intrinsics) and `afg run`'s files, independently of the afg
+evaluation code. Used by tests/train/test_trained_model.py (bounds) and train/model_card.py (the shipped model's
+README).
+
+  trajectory  trajectory.txt (TUM: t tx ty tz qx qy qz qw, camera-to-world) brought into the renderer's world by a
+              similarity (rotation from the first camera, scale and shift fitted to the camera centres; align()):
+              ATE RMSE over the path length, and the largest rotation error of an aligned camera
+  depth       depth/*.npy against the rendered depth: abs-rel after one median scale per sequence, δ < 1.25
+  points      points.ply (binary: 3 float32 + 3 uint8) in the estimated first camera's frame, scaled by the depth's
+              median scale, placed at the rendered first camera: accuracy (median distance of a point to the
+              ground-truth surface points) and completeness (the other way), over the room's height
+"""
+
+import os
+import subprocess
+import sys
+
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import safetensors_np  # noqa: E402
+
+ROOM = 3.0  # the rendered room is 3 m high (eval/synthetic.hpp: floor y = +1.5, ceiling -1.5)
+# The sequences: seeds 2000-2002 of the training layout (train.py's data: seeds 0-99) and seeds 3000-3002 of a layout
+# family never seen in training; 16 frames at the shipped model's input size (no resize or crop).
+W, H, T = 128, 96, 16
+SEQUENCES = [("train-layout", s, "") for s in (2000, 2001, 2002)] + \
+            [("held-out", s, ",boxes=8,spheres=0") for s in (3000, 3001, 3002)]
+
+
+def run(cmd):
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)}: exit {r.returncode}: {r.stderr.strip()}")
+    return r
+
+
+def quat_to_matrix(q):
+    """[qx, qy, qz, qw] (TUM order) -> 3x3 rotation."""
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def align(est_c2w, gt_c2w):
+    """The similarity (s, R, t) taking estimated world coordinates to the renderer's: R from the first camera
+    (R_gt,0 R_est,0ᵀ: the model's world is its first camera), s and t minimising Σ ‖c_gt − (s R c_est + t)‖² over the
+    camera centres. (A Umeyama fit on the centres alone is degenerate here: 16 frames of a hand-held path are
+    nearly collinear, which leaves the rotation about the path free.)"""
+    R = gt_c2w[0, :3, :3] @ est_c2w[0, :3, :3].T
+    a = (R @ est_c2w[:, :3, 3].T).T
+    b = gt_c2w[:, :3, 3]
+    a0, b0 = a - a.mean(0), b - b.mean(0)
+    s = (a0 * b0).sum() / max((a0 * a0).sum(), 1e-12)
+    return s, R, b.mean(0) - s * a.mean(0)
+
+
+def tum_to_c2w(rows):
+    """TUM rows [t, tx, ty, tz, qx, qy, qz, qw] -> [n, 4, 4] camera-to-world."""
+    out = np.tile(np.eye(4), (len(rows), 1, 1))
+    for i, r in enumerate(rows):
+        out[i, :3, :3] = quat_to_matrix(r[4:8])
+        out[i, :3, 3] = r[1:4]
+    return out
+
+
+def trajectory_errors(est_c2w, gt_c2w):
+    """ATE RMSE over the ground-truth path length and the largest rotation error (degrees) after align()."""
+    s, R, t = align(est_c2w, gt_c2w)
+    centres = (s * (R @ est_c2w[:, :3, 3].T)).T + t
+    ate = np.sqrt(((centres - gt_c2w[:, :3, 3]) ** 2).sum(1).mean())
+    path = np.linalg.norm(np.diff(gt_c2w[:, :3, 3], axis=0), axis=1).sum()
+    rot = [np.degrees(np.arccos(np.clip((np.trace(g[:3, :3].T @ R @ e[:3, :3]) - 1) / 2, -1, 1)))
+           for e, g in zip(est_c2w, gt_c2w)]
+    return ate / path, max(rot), (s, R, t)
+
+
+def read_ply(path):
+    with open(path, "rb") as f:
+        data = f.read()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode()
+    n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
+    assert "format binary_little_endian" in header
+    rec = np.frombuffer(data[end:end + 15 * n], dtype=np.dtype([("xyz", "<f4", 3), ("rgb", "u1", 3)]))
+    return rec["xyz"].astype(np.float64)
+
+
+def nearest_distances(a, b, chunk=512):
+    """For every row of a, the distance to its nearest row of b (brute force)."""
+    out = np.empty(len(a))
+    for i in range(0, len(a), chunk):
+        d = ((a[i:i + chunk, None, :] - b[None, :, :]) ** 2).sum(-1)
+        out[i:i + chunk] = np.sqrt(d.min(1))
+    return out
+
+
+def evaluate(afg, render, model, family_suffix, seed, tmp):
+    """Runs `afg run --model model` on one sequence (ground truth rendered into tmp once) -> the metrics."""
+    spec = f"synthetic:room,frames={T},size={W}x{H}{family_suffix}"
+    tmp = Path(tmp)
+    gt_dir = tmp / f"gt_{seed}"
+    if not (gt_dir / f"seed_{seed:06d}.safetensors").exists():
+        run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_dir)])
+    gt = safetensors_np.read(str(gt_dir / f"seed_{seed:06d}.safetensors"))
+    out = tmp / f"{os.path.basename(model)}_{seed}"
+    run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", "cut3r", "--threads", "1",
+         "--quiet", "--out", str(out)])
+
+    # trajectory
+    est = np.loadtxt(out / "trajectory.txt")
+    assert est.shape == (T, 8)
+    c2w = gt["camera_to_world"].astype(np.float64)
+    ate_over_path, rotation_deg, _ = trajectory_errors(tum_to_c2w(est), c2w)
+
+    # depth: one median scale over the sequence, on pixels with ground truth
+    pred = np.stack([np.load(out / "depth" / f"{i:06d}.npy") for i in range(T)])
+    g = gt["depth"]
+    assert pred.shape == g.shape
+    v = (g > 0) & np.isfinite(pred) & (pred > 0)
+    depth_scale = np.median(g[v]) / np.median(pred[v])
+    p = pred[v] * depth_scale
+    abs_rel = float(np.mean(np.abs(p - g[v]) / g[v]))
+    delta = float(np.mean(np.maximum(p / g[v], g[v] / p) < 1.25))
+
+    # points: the ply in the estimated first camera's frame, scaled as the depth maps are, placed at the rendered
+    # first camera; against the rendered surfaces of every frame. (A cloud is stitched by the poses, so translations
+    # out of scale with the depth spread it: that shows here.)
+    first = tum_to_c2w(est[:1])[0]
+    pts = read_ply(out / "points.ply")
+    pts = (c2w[0, :3, :3] @ (depth_scale * (first[:3, :3].T @ (pts - first[:3, 3]).T))).T + c2w[0, :3, 3]
+    fx, fy, cx, cy = (float(x) for x in gt["intrinsics"])
+    u, w = np.meshgrid(np.arange(0, W, 2) + 0.5, np.arange(0, H, 2) + 0.5)
+    surface = []
+    for i in range(T):
+        d = g[i, ::2, ::2]
+        m = d > 0
+        X = np.stack([(u[m] - cx) / fx * d[m], (w[m] - cy) / fy * d[m], d[m]], 1)
+        surface.append((c2w[i, :3, :3] @ X.T).T + c2w[i, :3, 3])
+    surface = np.concatenate(surface)
+    rng = np.random.default_rng(seed)
+    a = pts[rng.choice(len(pts), min(len(pts), 3000), replace=False)]
+    b = surface[rng.choice(len(surface), min(len(surface), 3000), replace=False)]
+    accuracy = float(np.median(nearest_distances(a, surface[::3]))) / ROOM
+    completeness = float(np.median(nearest_distances(b, pts[::2]))) / ROOM
+    return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg, "abs_rel": abs_rel, "delta_1_25": delta,
+            "accuracy": accuracy, "completeness": completeness, "points": len(pts)}
