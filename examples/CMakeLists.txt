@@ -26,11 +26,9 @@ endif()
 if(TARGET afg::runner)
   add_executable(afg_example_03_stream_folder 03_stream_folder.cpp)
   target_link_libraries(afg_example_03_stream_folder PRIVATE afg::reference afg::eval afg_project_flags)
-  # 04 carries the `afg run` subcommand itself (its sources from reference/cli/), so that --rule sees its rule
-  find_package(CLI11 CONFIG REQUIRED)
-  add_executable(afg_example_04_custom_rule 04_custom_rule.cpp ${PROJECT_SOURCE_DIR}/reference/cli/run_command.cpp
-                                            ${PROJECT_SOURCE_DIR}/reference/cli/model_options.cpp)
-  target_link_libraries(afg_example_04_custom_rule PRIVATE afg::runner CLI11::CLI11 afg_project_flags)
+  # 04 carries the `afg run` subcommand itself (the afg tool's command library), so that --rule sees its rule
+  add_executable(afg_example_04_custom_rule 04_custom_rule.cpp)
+  target_link_libraries(afg_example_04_custom_rule PRIVATE afg_cli_commands afg_project_flags)
   if(AFG_BUILD_TESTS)
     add_test(NAME afg_example_03_stream_folder COMMAND afg_example_03_stream_folder)
     set_tests_properties(afg_example_03_stream_folder PROPERTIES PASS_REGULAR_EXPRESSION "rule afg-pose on .*\n.*\n *19 ")

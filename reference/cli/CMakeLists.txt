@@ -1,21 +1,24 @@
 # The `afg` command-line tool: main.cpp + one file per subcommand (each exposes add_<name>_command(CLI::App&)).
 find_package(CLI11 CONFIG REQUIRED)
+# The subcommands other programs reuse (examples/04 carries `afg run` with a rule of its own), compiled once.
+add_library(afg_cli_commands STATIC model_options.cpp)
+target_include_directories(afg_cli_commands PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
+target_link_libraries(afg_cli_commands PUBLIC afg::reference CLI11::CLI11 PRIVATE afg_project_flags)
 add_executable(afg_cli
   main.cpp
-  model_options.cpp
   trace_command.cpp
   info_command.cpp
 )
 set_target_properties(afg_cli PROPERTIES OUTPUT_NAME afg)
-target_include_directories(afg_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/..)
-target_link_libraries(afg_cli PRIVATE afg::reference CLI11::CLI11 afg_project_flags)
+target_link_libraries(afg_cli PRIVATE afg_cli_commands afg_project_flags)
 if(TARGET afg::eval)
   # The streaming runner behind `afg run` / `afg probe`, a library of its own so that examples can drive it too.
   add_library(afg_runner STATIC stream_runner.cpp)
   add_library(afg::runner ALIAS afg_runner)
   target_include_directories(afg_runner PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
   target_link_libraries(afg_runner PUBLIC afg::reference afg::eval PRIVATE afg_project_flags)
-  target_link_libraries(afg_cli PRIVATE afg::runner)
+  target_sources(afg_cli_commands PRIVATE run_command.cpp)  # afg run
+  target_link_libraries(afg_cli_commands PUBLIC afg::runner)
   target_compile_definitions(afg_cli PRIVATE AFG_CLI_HAS_EVAL=1)
-  target_sources(afg_cli PRIVATE run_command.cpp probe_command.cpp)  # afg run / afg probe
+  target_sources(afg_cli PRIVATE probe_command.cpp)  # afg probe
 endif()
