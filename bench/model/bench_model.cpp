@@ -161,6 +161,7 @@ struct GemmOperands {
   std::ptrdiff_t ldb;
 };
 
+#if !AFG_BENCH_CUDA
 /// The library's own rate at a shape: kernel's GEMM on all threads of the process, threaded by the library.
 GemmKernel library_kernel() {
   GemmKernel k;
@@ -168,6 +169,7 @@ GemmKernel library_kernel() {
   k.threading = GemmThreading::library;
   return k;
 }
+#endif
 
 // The backend's linear (Y = X Wᵀ + b) at decoder / encoder shapes: GFLOP/s of its GEMM on this machine (X and Y in the
 // backend's memory, as inside the model; W the host weights the backend caches on first use). The CPU binary times the
