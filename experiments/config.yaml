@@ -29,4 +29,4 @@ resets: [0, 200]              # reset interval R (0: never)
 probe:
   frames: 100
   copies: 200
-  rules: [ttt3r, afg-img, afg-pose, and(img,pose)]
+  rules: [ttt3r, afg-img, afg-pose, "and(img,pose)"]

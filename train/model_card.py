@@ -27,6 +27,7 @@ import train  # noqa: E402
 
 ROOT = os.path.dirname(HERE)
 METRICS = [("ate_over_path", "ATE / path length", 3), ("rotation_deg", "rotation error, max (deg)", 3),
+           ("first_rotation_deg", "first camera's rotation (deg)", 3),
            ("abs_rel", "depth abs-rel", 3), ("delta_1_25", "depth δ<1.25", 3),
            ("accuracy", "points accuracy / room", 3), ("completeness", "points completeness / room", 3)]
 

@@ -5,7 +5,8 @@ README).
 
   trajectory  trajectory.txt (TUM: t tx ty tz qx qy qz qw, camera-to-world) brought into the renderer's world by a
               similarity (rotation from the first camera, scale and shift fitted to the camera centres; align()):
-              ATE RMSE over the path length, and the largest rotation error of an aligned camera
+              ATE RMSE over the path length, and the largest rotation error of an aligned camera; the rotation of
+              the first camera itself (the model's world is its first camera: ~0)
   depth       depth/*.npy against the rendered depth: abs-rel after one median scale per sequence, δ < 1.25
   points      points.ply (binary: 3 float32 + 3 uint8) in the estimated first camera's frame, scaled by the depth's
               median scale, placed at the rendered first camera: accuracy (median distance of a point to the
@@ -66,6 +67,13 @@ def tum_to_c2w(rows):
         out[i, :3, :3] = quat_to_matrix(r[4:8])
         out[i, :3, 3] = r[1:4]
     return out
+
+
+def first_rotation_deg(est_c2w):
+    """The rotation angle (degrees) of the first estimated camera-to-world: CUT3R's world is its first camera, so a
+    model states ~0 there; a convention bug in the file (quaternion order, a world-to-camera pose) does not."""
+    R = est_c2w[0, :3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
 def trajectory_errors(est_c2w, gt_c2w):
@@ -147,5 +155,6 @@ def evaluate(afg, render, model, family_suffix, seed, tmp):
     b = surface[rng.choice(len(surface), min(len(surface), 3000), replace=False)]
     accuracy = float(np.median(nearest_distances(a, surface[::3]))) / ROOM
     completeness = float(np.median(nearest_distances(b, pts[::2]))) / ROOM
-    return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg, "abs_rel": abs_rel, "delta_1_25": delta,
+    return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg,
+            "first_rotation_deg": first_rotation_deg(tum_to_c2w(est)), "abs_rel": abs_rel, "delta_1_25": delta,
             "accuracy": accuracy, "completeness": completeness, "points": len(pts)}

@@ -31,3 +31,19 @@ def test_reference_folder(tmp_path):
         afg.write_png(str(tmp_path / f"frame{i}.png"), rng.integers(0, 256, (48, 64, 3), dtype=np.uint8))
     out = run("reference_folder.py", str(tmp_path), "--random", "tiny", "--size", "64").splitlines()
     assert len(out) == 4 and out[-1].startswith("3 frames")
+
+
+def test_cut3r_torch_afg(tmp_path):
+    """The PyTorch CUT3R port gated by afg in place agrees with the C++ reference model under the same rule."""
+    pytest.importorskip("torch", reason="PyTorch is not installed (Debian python3-torch)")
+    rng = np.random.default_rng(4)
+    base = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    for i in range(5):  # a drifting texture with a repeated frame
+        frame = np.roll(base, 3 * min(i, 3), axis=1)
+        afg.write_png(str(tmp_path / f"frame{i}.png"), frame)
+    out = run("cut3r_torch_afg.py", str(tmp_path), "--rule", "afg-pose").splitlines()
+    assert len(out) == 6 and "(bypass)" in out[0]
+    alphas = [float(line.split()[4]) for line in out[:5]]
+    assert alphas[0] == 1.0 and all(0 < a < 1 for a in alphas[1:])
+    words = out[-1].split()
+    assert float(words[5].rstrip(",")) < 1e-4 and float(words[-1]) < 1e-4, out[-1]
