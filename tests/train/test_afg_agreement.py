@@ -1,7 +1,8 @@
 """The PyTorch port and the C++ port (`afg trace`) agree on a model the training script produces: a `tiny`-preset model
 (train.py's preset; weights from train.py's init plus noise so that no bias or norm is at its initial value) goes
 through save_checkpoint -> tools/convert_checkpoint.py -> `afg trace`, and every core tensor of every frame matches
-cut3r_torch.trace within max|a - b| <= 1e-4 * max(1, max|b|), for the cut3r and ttt3r rules."""
+cut3r_torch.trace within max|a - b| <= 1e-4 * max(1, max|b|), for the cut3r and ttt3r rules; and the same for the
+shipped trained model (models/cut3r-small) at its input size."""
 
 import os
 import subprocess
@@ -46,11 +47,35 @@ def folder(tmp_path_factory):
     return tmp, model, [frames[k] for k in sorted(frames)]
 
 
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    """The shipped model (models/cut3r-small) in the port, and T frames at its input size (a rendered-looking pattern:
+    smooth noise with a duplicate frame)."""
+    tmp = tmp_path_factory.mktemp("shipped")
+    torch.set_num_threads(1)
+    folder = os.path.join(ROOT, "models", "cut3r-small")
+    model = cut3r_torch.CUT3R.from_folder(folder).eval()
+    h, w = model.c.raw["img_size_ctor"]
+    rng = np.random.default_rng(8)
+    frames = {}
+    for t in range(T):
+        x = rng.standard_normal((3, h // 8, w // 8)).astype(np.float32)
+        frames[f"frame{t:03d}.img"] = np.tanh(np.kron(x, np.ones((8, 8), np.float32)))
+    frames["frame003.img"] = frames["frame002.img"]
+    safetensors_np.write(str(tmp / "inputs.safetensors"), frames)
+    return tmp, folder, model, [frames[k] for k in sorted(frames)]
+
+
+@pytest.mark.parametrize("weights", ["noisy-tiny", "shipped"])
 @pytest.mark.parametrize("rule", ["cut3r", "ttt3r"])
-def test_afg_trace_matches_the_port(folder, rule):
-    tmp, model, frames = folder
+def test_afg_trace_matches_the_port(request, weights, rule):
+    if weights == "shipped":
+        tmp, model_dir, model, frames = request.getfixturevalue("shipped")
+    else:
+        tmp, model, frames = request.getfixturevalue("folder")
+        model_dir = str(tmp / "model")
     out = tmp / f"trace_{rule}.safetensors"
-    r = subprocess.run([AFG, "trace", "--model", str(tmp / "model"), "--inputs", str(tmp / "inputs.safetensors"),
+    r = subprocess.run([AFG, "trace", "--model", model_dir, "--inputs", str(tmp / "inputs.safetensors"),
                         "--rule", rule, "--out", str(out), "--threads", "1"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     cpp = safetensors_np.read(str(out))
@@ -69,6 +94,6 @@ def test_afg_trace_matches_the_port(folder, rule):
         kind = name.split(".", 1)[1] if name.startswith("frame") else name
         worst[kind] = max(worst.get(kind, 0.0), err / scale)
         compared += 1
-    print(f"\nafg trace vs PyTorch ({rule}): {compared} tensors; worst: " +
+    print(f"\nafg trace vs PyTorch ({weights}, {rule}): {compared} tensors; worst: " +
           " ".join(f"{k}={v:.1e}" for k, v in sorted(worst.items())))
     assert compared == 2 + T * 16  # init.state, init.mem; 16 float tensors per frame (positions compared exactly)
