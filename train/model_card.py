@@ -23,9 +23,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import cut3r_torch  # noqa: E402
 import reconstruction_metrics as rm  # noqa: E402
-import train  # noqa: E402
 
-ROOT = os.path.dirname(HERE)
 METRICS = [("ate_over_path", "ATE / path length", 3), ("rotation_deg", "rotation error, max (deg)", 3),
            ("first_rotation_deg", "first camera's rotation (deg)", 3),
            ("abs_rel", "depth abs-rel", 3), ("delta_1_25", "depth δ<1.25", 3),
@@ -53,15 +51,6 @@ def progress(log):
     return last, wall, cpu
 
 
-def random_folder(tmp, preset, seed, hw):
-    model = cut3r_torch.CUT3R(train.model_config(preset))
-    train.init_weights(model, seed)
-    model.save_checkpoint(os.path.join(tmp, "random.pth"), hw)
-    rm.run([sys.executable, os.path.join(ROOT, "tools", "convert_checkpoint.py"), os.path.join(tmp, "random.pth"),
-            "--out", os.path.join(tmp, "random"), "--quiet"])
-    return os.path.join(tmp, "random")
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--run", required=True, help="train.py's --out folder (last.pth, loss.svg)")
@@ -86,7 +75,7 @@ def main():
 
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rand = random_folder(tmp, args["preset"], a.random_seed, (H, W))
+        rand = rm.random_model_folder(tmp, args["preset"], a.random_seed, (H, W))
         for family, seed, suffix in rm.SEQUENCES:
             rows[(family, seed)] = (rm.evaluate(a.afg, a.render, a.model, suffix, seed, tmp),
                                     rm.evaluate(a.afg, a.render, rand, suffix, seed, tmp))

@@ -158,3 +158,19 @@ def evaluate(afg, render, model, family_suffix, seed, tmp):
     return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg,
             "first_rotation_deg": first_rotation_deg(tum_to_c2w(est)), "abs_rel": abs_rel, "delta_1_25": delta,
             "accuracy": accuracy, "completeness": completeness, "points": len(pts)}
+
+
+def random_model_folder(out_dir, preset, seed, img_hw):
+    """train.py's initialisation of a preset (no training step), exported as train.py exports it: the random-weight
+    model of the same size a trained one is compared with. Needs torch. Returns the model folder."""
+    import cut3r_torch
+    import train
+    model = cut3r_torch.CUT3R(train.model_config(preset))
+    train.init_weights(model, seed)
+    ckpt = os.path.join(out_dir, "random.pth")
+    model.save_checkpoint(ckpt, img_hw)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run([sys.executable, os.path.join(root, "tools", "convert_checkpoint.py"), ckpt, "--out",
+         os.path.join(out_dir, "random"), "--quiet"])
+    return os.path.join(out_dir, "random")
+

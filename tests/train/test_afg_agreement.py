@@ -23,6 +23,18 @@ pytestmark = pytest.mark.skipif(not AFG, reason="AFG_CLI (the afg binary) is not
 H, W, T = 48, 64, 5
 
 
+def write_frames(tmp, rng, h, w, block):
+    """T frames [3, h, w] of smooth noise in [-1, 1] (blocks of block x block), frame 3 a duplicate of frame 2, written
+    to tmp/inputs.safetensors; returns them in order."""
+    frames = {}
+    for t in range(T):
+        x = rng.standard_normal((3, h // block, w // block)).astype(np.float32)
+        frames[f"frame{t:03d}.img"] = np.tanh(np.kron(x, np.ones((block, block), np.float32)))
+    frames["frame003.img"] = frames["frame002.img"]  # a duplicate frame
+    safetensors_np.write(str(tmp / "inputs.safetensors"), frames)
+    return [frames[k] for k in sorted(frames)]
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("agree")
@@ -37,14 +49,7 @@ def folder(tmp_path_factory):
     r = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "convert_checkpoint.py"), str(tmp / "m.pth"),
                         "--out", str(tmp / "model"), "--quiet"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    rng = np.random.default_rng(7)
-    frames = {}
-    for t in range(T):
-        x = rng.standard_normal((3, H // 4, W // 4)).astype(np.float32)
-        frames[f"frame{t:03d}.img"] = np.tanh(np.kron(x, np.ones((4, 4), np.float32)))
-    frames["frame003.img"] = frames["frame002.img"]  # a duplicate frame
-    safetensors_np.write(str(tmp / "inputs.safetensors"), frames)
-    return tmp, model, [frames[k] for k in sorted(frames)]
+    return tmp, model, write_frames(tmp, np.random.default_rng(7), H, W, 4)
 
 
 @pytest.fixture(scope="module")
@@ -56,14 +61,7 @@ def shipped(tmp_path_factory):
     folder = os.path.join(ROOT, "models", "cut3r-small")
     model = cut3r_torch.CUT3R.from_folder(folder).eval()
     h, w = model.c.raw["img_size_ctor"]
-    rng = np.random.default_rng(8)
-    frames = {}
-    for t in range(T):
-        x = rng.standard_normal((3, h // 8, w // 8)).astype(np.float32)
-        frames[f"frame{t:03d}.img"] = np.tanh(np.kron(x, np.ones((8, 8), np.float32)))
-    frames["frame003.img"] = frames["frame002.img"]
-    safetensors_np.write(str(tmp / "inputs.safetensors"), frames)
-    return tmp, folder, model, [frames[k] for k in sorted(frames)]
+    return tmp, folder, model, write_frames(tmp, np.random.default_rng(8), h, w, 8)
 
 
 @pytest.mark.parametrize("weights", ["noisy-tiny", "shipped"])

@@ -15,8 +15,8 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.join(ROOT, "train"))
 import safetensors_np  # noqa: E402
-from reconstruction_metrics import (SEQUENCES, H, W, evaluate, first_rotation_deg, run, trajectory_errors,  # noqa: E402
-                                    tum_to_c2w)
+from reconstruction_metrics import (SEQUENCES, H, W, evaluate, first_rotation_deg, random_model_folder,  # noqa: E402
+                                    trajectory_errors, tum_to_c2w)
 
 AFG = os.environ.get("AFG_CLI")
 RENDER = os.environ.get("AFG_RENDER_SCENES")
@@ -42,15 +42,7 @@ def tmp(tmp_path_factory):
 def random_model(tmp):
     """train.py's initialisation of the shipped model's layout, exported as train.py exports: no training step."""
     pytest.importorskip("torch")
-    import cut3r_torch
-    import train
-    cfg = train.model_config("small")
-    model = cut3r_torch.CUT3R(cfg)
-    train.init_weights(model, 0)
-    model.save_checkpoint(str(tmp / "random.pth"), (H, W))
-    run([sys.executable, os.path.join(ROOT, "tools", "convert_checkpoint.py"), str(tmp / "random.pth"), "--out",
-         str(tmp / "random"), "--quiet"])
-    return str(tmp / "random")
+    return random_model_folder(str(tmp), "small", 0, (H, W))
 
 
 def test_the_shipped_model_exists_and_names_its_input_size():
