@@ -108,7 +108,7 @@ int main(int argc, char** argv) try {
   std::printf("rule %s, %zu frames -> %s\n frame  alpha   beta_mean  update_norm\n",
               afg::make_rule<float>(cfg.rule).spec().c_str(), res.frames.size(), cfg.out.c_str());
   for (std::size_t t = 0; t < res.frames.size(); ++t)
-    std::printf("%6zu  %.4f  %.4f     %.5f\n", t, res.frames[t].alpha, res.frames[t].beta_mean, res.frames[t].update_norm);
+    std::printf("%6zu  %.4f  %.4f     %.5f\n", t, res.frames[t].gate.alpha, res.frames[t].gate.beta_mean, res.frames[t].gate.update_norm);
   return 0;
 } catch (const std::exception& e) {
   std::fprintf(stderr, "04_custom_rule: %s\n", e.what());

@@ -35,7 +35,7 @@ std::string folder_name(const std::string& rule) {
 
 struct RuleReport {
   std::string rule;
-  GateStats before, on;
+  afg::RunSummary before, on;
   double ratio = std::nan(""), drift_max = std::nan(""), drift_final = std::nan(""), ate = std::nan("");
   ev::ProbeCurve curve;
   std::string error;
@@ -149,9 +149,9 @@ void add_probe_command(CLI::App& app) {
       }
       rep.curve.rule = rule;
       for (const FrameRecord& x : f) {
-        rep.curve.alpha.push_back(x.bypass ? std::nan("") : x.alpha);
-        rep.curve.beta_mean.push_back(x.beta_mean);
-        rep.curve.update_norm.push_back(x.update_norm);
+        rep.curve.alpha.push_back(x.gate.bypass ? std::nan("") : x.gate.alpha);
+        rep.curve.beta_mean.push_back(x.gate.beta_mean);
+        rep.curve.update_norm.push_back(x.gate.update_norm);
       }
       reports.push_back(std::move(rep));
     }
@@ -159,7 +159,7 @@ void add_probe_command(CLI::App& app) {
     for (const auto& r : reports)
       if (r.rule == "ttt3r") ref = &r;
     for (auto& r : reports)
-      if (ref && ref->on.update_norm_mean > 0) r.ratio = r.on.update_norm_mean / ref->on.update_norm_mean;
+      if (ref && ref->on.mean_update_norm > 0) r.ratio = r.on.mean_update_norm / ref->on.mean_update_norm;
 
     // Table.
     std::printf("redundancy-injection probe: %zu input frames + %zu copies of the last (frames %zu-%zu)\n", n_input,
@@ -170,7 +170,7 @@ void add_probe_command(CLI::App& app) {
                 "update_seg", "vs_ttt3r", "drift_max", "ate_rmse", "1/beta", "1/(a*b)");
     for (const auto& r : reports)
       std::printf("%-*s %9.4f %9.4f %9.4f %11.4g %9.3f %10.4g %10.4g %8.2f %10.2f\n", name_width, r.rule.c_str(),
-                  r.before.beta_mean, r.on.beta_mean, r.on.alpha_min, r.on.update_norm_mean, r.ratio, r.drift_max, r.ate,
+                  r.before.written_beta_mean, r.on.written_beta_mean, r.on.alpha_min, r.on.mean_update_norm, r.ratio, r.drift_max, r.ate,
                   r.on.horizon_beta, r.on.horizon_afg);
     try {
       std::vector<ev::ProbeCurve> curves;
@@ -183,9 +183,9 @@ void add_probe_command(CLI::App& app) {
       std::string csv = "rule,frame,alpha,beta_mean,update_norm\n";
       for (const auto& r : reports) {
         curves.push_back(r.curve);
-        j["rules"].push_back({{"rule", r.rule}, {"beta_before", num(r.before.beta_mean)}, {"beta_segment", num(r.on.beta_mean)},
+        j["rules"].push_back({{"rule", r.rule}, {"beta_before", num(r.before.written_beta_mean)}, {"beta_segment", num(r.on.written_beta_mean)},
                               {"alpha_min_segment", num(r.on.alpha_min)}, {"alpha_mean_segment", num(r.on.alpha_mean)},
-                              {"update_norm_segment", num(r.on.update_norm_mean)}, {"update_ratio_vs_ttt3r", num(r.ratio)},
+                              {"update_norm_segment", num(r.on.mean_update_norm)}, {"update_ratio_vs_ttt3r", num(r.ratio)},
                               {"drift_max", num(r.drift_max)}, {"drift_final", num(r.drift_final)}, {"ate_rmse", num(r.ate)},
                               {"horizon_beta", num(r.on.horizon_beta)}, {"horizon_afg", num(r.on.horizon_afg)},
                               {"error", r.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(r.error)}});

@@ -3,6 +3,7 @@
 #include <sys/resource.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <csignal>
@@ -11,7 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
-#include <limits>
+#include <memory>
 #include <nlohmann/json.hpp>
 
 #include "eval/camera.hpp"
@@ -85,11 +86,18 @@ ev::Pose to_pose(double timestamp, const std::array<float, 16>& m) {
   return p;
 }
 
-nlohmann::json stats_json(const GateStats& s) {
-  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); };
-  return {{"frames", s.frames},          {"alpha_mean", num(s.alpha_mean)},   {"alpha_min", num(s.alpha_min)},
-          {"beta_mean", num(s.beta_mean)}, {"update_norm_mean", num(s.update_norm_mean)},
-          {"horizon_beta", num(s.horizon_beta)}, {"horizon_afg", num(s.horizon_afg)}};
+// summary.json's "gates": the statistics a run can have without its per-token β (nothing pooled).
+nlohmann::ordered_json stats_json(const afg::RunSummary& s) {
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::ordered_json(v) : nlohmann::ordered_json(nullptr); };
+  return {{"frames", s.frames},
+          {"alpha_mean", num(s.alpha_mean)},
+          {"alpha_min", num(s.alpha_min)},
+          {"written_beta_mean", num(s.written_beta_mean)},
+          {"within_frame_std", num(s.within_frame_std)},
+          {"per_frame_mean_std", num(s.per_frame_mean_std)},
+          {"update_norm_mean", num(s.mean_update_norm)},
+          {"horizon_beta", num(s.horizon_beta)},
+          {"horizon_afg", num(s.horizon_afg)}};
 }
 
 // gates.svg's series in at most `cap` bins, each the mean of `width` frames; when the bins are full, neighbours
@@ -98,7 +106,7 @@ class GateSeries {
  public:
   explicit GateSeries(std::size_t cap) : cap_(std::max<std::size_t>(2, cap & ~std::size_t(1))) {}
   void add(const FrameRecord& f) {
-    const double v[kSeries] = {f.alpha, f.beta_mean, f.beta_std, f.update_norm};
+    const double v[kSeries] = {f.gate.alpha, f.gate.beta_mean, f.gate.beta_std, f.gate.update_norm};
     for (int i = 0; i < kSeries; ++i) open_[i] += v[i];
     if (++open_n_ < width_) return;
     for (int i = 0; i < kSeries; ++i) bins_[i].push_back(open_[i] / double(width_)), open_[i] = 0;
@@ -143,6 +151,246 @@ std::pair<ev::Trajectory, ev::Trajectory> matched_trajectories(const fs::path& e
   return {gt, matched};
 }
 
+
+// One frame as the output sinks see it.
+struct FrameOutput {
+  std::size_t index = 0;  // 0-based, frames written before this one
+  const FrameRecord& record;
+  const afg::ref::FrameResult& result;
+  const ev::Preprocessed& input;
+  int width = 0, height = 0;
+  const float* points = nullptr;  // the self-view points [h, w, 3], nullptr when the heads gave none
+};
+
+// What a sink's finish() adds to: the output folder, summary.json (written after every sink finished) and the run's
+// first error. A file that cannot be written completely is removed (never left cut) and its error recorded.
+struct RunCompletion {
+  fs::path folder;
+  nlohmann::ordered_json& summary;
+  std::string& error;
+  template <class Write>
+  void write_file(const std::string& name, const Write& write) {
+    const fs::path path = folder / name;
+    try {
+      write(path.string());
+    } catch (const std::exception& e) {
+      if (error.empty()) error = e.what();
+      std::error_code ec;
+      fs::remove(path, ec);
+    }
+  }
+};
+
+// An output of the run: fed every frame; commit() when the frame is complete in every sink, rollback() after a
+// failure (back to the last commit, so every file holds the same whole frames); finish() once after the loop.
+class OutputSink {
+ public:
+  virtual ~OutputSink() = default;
+  virtual void frame(const FrameOutput& f) = 0;
+  virtual void commit() {}
+  virtual void rollback() {}
+  virtual void finish(RunCompletion&) {}
+};
+
+// trajectory.txt (TUM), poses_kitti.txt and groundtruth.txt (opened at the first frame that has one); at the end,
+// the ATE of the estimate against the ground truth, both read back from the files.
+class TrajectorySink final : public OutputSink {
+ public:
+  explicit TrajectorySink(const fs::path& folder) : folder_(folder) {
+    tum_.open((folder / "trajectory.txt").string());
+    kitti_.open((folder / "poses_kitti.txt").string());
+    tum_.line("# timestamp tx ty tz qx qy qz qw");
+    commit();
+  }
+  void frame(const FrameOutput& f) override {
+    const FrameRecord& rec = f.record;
+    tum_.line(ev::tum_line(rec.pose));
+    if (rec.gt) {
+      if (!truth_.is_open()) {
+        truth_.open((folder_ / "groundtruth.txt").string());
+        truth_.line("# timestamp tx ty tz qx qy qz qw");
+      }
+      ev::Pose g = *rec.gt;
+      g.timestamp = rec.timestamp;
+      truth_.line(ev::tum_line(g));
+      pending_truth_ = 1;
+    }
+    char b[64];
+    std::string row;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 4; ++j) {
+        std::snprintf(b, sizeof b, "%.9e", j < 3 ? rec.pose.rotation(i, j) : rec.pose.translation(i));
+        if (!row.empty()) row += ' ';
+        row += b;
+      }
+    kitti_.line(row);
+  }
+  void commit() override {
+    tum_.commit(), kitti_.commit(), truth_.commit();
+    truth_frames_ += pending_truth_, pending_truth_ = 0;
+  }
+  void rollback() override { tum_.rollback(), kitti_.rollback(), truth_.rollback(); }
+  void finish(RunCompletion& c) override {
+    if (truth_frames_ < 3) return;
+    try {
+      const auto [gt_m, est_m] = matched_trajectories(folder_ / "trajectory.txt", folder_ / "groundtruth.txt");
+      const auto m = ev::evaluate_trajectory(gt_m, est_m);
+      c.summary["ate"] = {{"alignment", "sim3"},      {"rmse", m.ate.rmse},
+                          {"mean", m.ate.mean},        {"median", m.ate.median},
+                          {"max", m.ate.max},          {"rpe_trans_rmse", m.rpe_trans.rmse},
+                          {"rpe_rot_rmse_deg", m.rpe_rot_deg.rmse}};
+    } catch (const std::exception& e) {
+      c.summary["ate"] = {{"error", e.what()}};
+    }
+  }
+
+ private:
+  fs::path folder_;
+  LineFile tum_, kitti_, truth_;
+  std::size_t truth_frames_ = 0, pending_truth_ = 0;  // complete frames in groundtruth.txt; this frame's
+};
+
+// A line file with a header: focal.txt ("frame focal_px"), gates.csv (one row of the gate's report per frame).
+class LineSink final : public OutputSink {
+ public:
+  using Format = std::string (*)(const FrameOutput&);
+  LineSink(const fs::path& path, const std::string& header, Format format) : format_(format) {
+    file_.open(path.string());
+    file_.line(header);
+    file_.commit();
+  }
+  void frame(const FrameOutput& f) override { file_.line(format_(f)); }
+  void commit() override { file_.commit(); }
+  void rollback() override { file_.rollback(); }
+
+ private:
+  LineFile file_;
+  Format format_;
+};
+
+std::string focal_line(const FrameOutput& f) { return std::to_string(f.index) + " " + fmt("%.4f", f.record.focal); }
+
+std::string gates_row(const FrameOutput& f) {
+  const afg::FrameReport& g = f.record.gate;
+  return std::to_string(f.index) + "," + fmt("%.6f", f.record.timestamp) + "," + fmt("%.9g", g.alpha) + "," +
+         fmt("%.9g", g.beta_mean) + "," + fmt("%.9g", g.beta_std) + "," + fmt("%.9g", g.update_norm) + "," +
+         (g.bypass ? "1" : "0");
+}
+
+// depth/NNNNNN.png (16-bit mm) and depth/NNNNNN.npy (float32 m): Z of the self-view points; each file whole.
+class DepthSink final : public OutputSink {
+ public:
+  explicit DepthSink(const fs::path& folder) : folder_(folder / "depth") {
+    std::error_code ec;  // a folder that cannot be made fails at the first write, naming the file
+    fs::create_directories(folder_, ec);
+  }
+  void frame(const FrameOutput& f) override {
+    if (f.points == nullptr) return;
+    char name[32];
+    std::snprintf(name, sizeof name, "%06zu", f.index);
+    const ev::DepthMap d = ev::depth_from_points(f.points, f.width, f.height);
+    const fs::path base = folder_ / name;
+    ev::write_depth_png16(base.string() + ".png", d);
+    ev::write_npy(base.string() + ".npy", d);
+  }
+
+ private:
+  fs::path folder_;
+};
+
+// points.ply: world points of every ply_pixel_stride-th pixel with conf_self >= conf_threshold, bounded by the
+// builder (voxels, at most ply_max_points), written at the end.
+class PointCloudSink final : public OutputSink {
+ public:
+  explicit PointCloudSink(const RunConfig& cfg)
+      : cloud_(cfg.voxel, cfg.ply_max_points), stride_(std::max(1, cfg.ply_pixel_stride)), threshold_(cfg.conf_threshold) {}
+  void frame(const FrameOutput& f) override {
+    const auto& conf_self = f.result.out.conf_self;
+    if (f.points == nullptr || conf_self.size() != static_cast<std::size_t>(f.width) * f.height) return;
+    xyz_.clear(), conf_.clear(), rgb_.clear();
+    const Eigen::Matrix3d& R = f.record.pose.rotation;
+    const Eigen::Vector3d& T = f.record.pose.translation;
+    for (int y = 0; y < f.height; y += stride_)
+      for (int x = 0; x < f.width; x += stride_) {
+        const std::size_t i = static_cast<std::size_t>(y) * f.width + x;
+        const float* p = f.points + 3 * i;
+        const Eigen::Vector3d pw = R * Eigen::Vector3d(p[0], p[1], p[2]) + T;
+        xyz_.insert(xyz_.end(), {static_cast<float>(pw.x()), static_cast<float>(pw.y()), static_cast<float>(pw.z())});
+        conf_.push_back(conf_self[i]);
+        const std::uint8_t* c = f.input.image.pixel(x, y);
+        rgb_.insert(rgb_.end(), c, c + 3);
+      }
+    cloud_.add(xyz_.data(), rgb_.data(), conf_.data(), conf_.size(), threshold_);
+  }
+  void finish(RunCompletion& c) override {
+    c.write_file("points.ply", [&](const std::string& p) { ev::write_ply(p, cloud_.cloud()); });
+    c.summary["points"] = cloud_.size();
+  }
+
+ private:
+  ev::PointCloudBuilder cloud_;
+  int stride_;
+  float threshold_;
+  std::vector<float> xyz_, conf_;  // one frame's points, reused
+  std::vector<std::uint8_t> rgb_;
+};
+
+// gates.svg: α_t, β̄_t (± std) and ‖ΔS_t‖ from bounded bins (a frame counts once it is committed).
+class GatePlotSink final : public OutputSink {
+ public:
+  GatePlotSink(std::size_t plot_points, std::string rule) : series_(plot_points), rule_(std::move(rule)) {}
+  void frame(const FrameOutput& f) override { pending_ = f.record; }
+  void commit() override {
+    if (pending_) series_.add(*pending_), pending_.reset();
+  }
+  void rollback() override { pending_.reset(); }
+  void finish(RunCompletion& c) override {
+    c.write_file("gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(series_.trace(rule_))); });
+  }
+
+ private:
+  GateSeries series_;
+  std::string rule_;
+  std::optional<FrameRecord> pending_;
+};
+
+// summary.json's "gates" and "horizon": afg::RunStatistics of the committed frames' reports.
+class GateStatsSink final : public OutputSink {
+ public:
+  void frame(const FrameOutput& f) override { pending_ = f.record.gate; }
+  void commit() override {
+    if (pending_) stats_.add(*pending_), pending_.reset();
+  }
+  void rollback() override { pending_.reset(); }
+  void finish(RunCompletion& c) override {
+    const nlohmann::ordered_json gates = stats_json(stats_.summary());
+    c.summary["gates"] = gates;
+    c.summary["horizon"] = {{"beta", gates["horizon_beta"]}, {"afg", gates["horizon_afg"]}};
+  }
+
+ private:
+  afg::RunStatistics stats_;
+  std::optional<afg::FrameReport> pending_;
+};
+
+// The sinks of cfg, in the order they are fed and finished (summary.json's keys follow it).
+std::vector<std::unique_ptr<OutputSink>> open_sinks(const RunConfig& cfg) {
+  std::vector<std::unique_ptr<OutputSink>> sinks;
+  const fs::path o(cfg.out);
+  std::error_code ec;
+  fs::create_directories(o, ec);
+  if (!fs::is_directory(o)) throw ev::IoError("cannot create the output folder '" + cfg.out + "'");
+  sinks.push_back(std::make_unique<GateStatsSink>());
+  sinks.push_back(std::make_unique<TrajectorySink>(o));
+  sinks.push_back(std::make_unique<LineSink>(o / "focal.txt", "# frame focal_px", focal_line));
+  sinks.push_back(
+      std::make_unique<LineSink>(o / "gates.csv", "frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass", gates_row));
+  if (cfg.write_depth) sinks.push_back(std::make_unique<DepthSink>(o));
+  if (cfg.write_ply) sinks.push_back(std::make_unique<PointCloudSink>(cfg));
+  if (cfg.write_svg) sinks.push_back(std::make_unique<GatePlotSink>(cfg.plot_points, rule_name(cfg)));
+  return sinks;
+}
+
 }  // namespace
 
 double peak_rss_mib() {
@@ -151,62 +399,21 @@ double peak_rss_mib() {
   return static_cast<double>(u.ru_maxrss) / 1024.0;  // Linux: KiB
 }
 
-void GateStatsAccumulator::add(const FrameRecord& f) {
-  ++frames_;
-  update_sum_ += f.update_norm;
-  if (f.bypass) return;
-  alpha_min_ = alpha_n_ == 0 ? f.alpha : std::min(alpha_min_, f.alpha);
-  alpha_sum_ += f.alpha, ++alpha_n_;
-  if (std::isfinite(f.beta_mean)) beta_sum_ += f.beta_mean, ++beta_n_;
-}
-
-GateStats GateStatsAccumulator::stats() const {
-  GateStats s;
-  const double nan = std::numeric_limits<double>::quiet_NaN();
-  s.frames = frames_;
-  s.alpha_mean = alpha_n_ ? alpha_sum_ / double(alpha_n_) : nan;
-  s.alpha_min = alpha_n_ ? alpha_min_ : nan;
-  s.beta_mean = beta_n_ ? beta_sum_ / double(beta_n_) : nan;
-  s.update_norm_mean = frames_ ? update_sum_ / double(frames_) : nan;
-  s.horizon_beta = beta_n_ ? 1.0 / s.beta_mean : nan;
-  s.horizon_afg = beta_n_ && alpha_n_ ? 1.0 / (s.alpha_min * s.beta_mean) : nan;
-  return s;
-}
-
-GateStats gate_stats(const std::vector<FrameRecord>& f, std::size_t first, std::size_t last) {
-  GateStatsAccumulator acc;
-  for (std::size_t i = first; i < std::min(last, f.size()); ++i) acc.add(f[i]);
-  return acc.stats();
+afg::RunSummary gate_stats(const std::vector<FrameRecord>& f, std::size_t first, std::size_t last) {
+  afg::RunStatistics stats;
+  for (std::size_t i = first; i < std::min(last, f.size()); ++i) stats.add(f[i].gate);
+  return stats.summary();
 }
 
 RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSource& source, const RunConfig& cfg) {
   RunResult res;
-  const bool out = !cfg.out.empty();
-  LineFile traj, kitti, focal, gates, truth;  // truth: groundtruth.txt, opened at the first frame that has one
-  LineFile* const files[] = {&traj, &kitti, &focal, &gates, &truth};
-  std::size_t truth_frames = 0;  // complete frames in groundtruth.txt
-  if (out) {
-    std::error_code ec;
-    fs::create_directories(cfg.out, ec);
-    if (!fs::is_directory(cfg.out)) throw ev::IoError("cannot create the output folder '" + cfg.out + "'");
-    if (cfg.write_depth) fs::create_directories(fs::path(cfg.out) / "depth", ec);
-    traj.open((fs::path(cfg.out) / "trajectory.txt").string());
-    kitti.open((fs::path(cfg.out) / "poses_kitti.txt").string());
-    focal.open((fs::path(cfg.out) / "focal.txt").string());
-    gates.open((fs::path(cfg.out) / "gates.csv").string());
-    traj.line("# timestamp tx ty tz qx qy qz qw");
-    focal.line("# frame focal_px");
-    gates.line("frame,timestamp,alpha,beta_mean,beta_std,update_norm,bypass");
-    for (LineFile* f : files) f->commit();
-  }
+  std::vector<std::unique_ptr<OutputSink>> sinks;
+  if (!cfg.out.empty()) sinks = open_sinks(cfg);
   void (*previous)(int) = SIG_DFL;
   if (cfg.install_sigint) {
     g_interrupted = 0;
     previous = std::signal(SIGINT, on_sigint);
   }
-  ev::PointCloudBuilder cloud(cfg.voxel, cfg.ply_max_points);
-  GateStatsAccumulator stats;
-  GateSeries series(cfg.plot_points);
   const auto t0 = std::chrono::steady_clock::now();
   const std::size_t total = source.size();
   try {
@@ -231,78 +438,19 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       rec.timestamp = frame->timestamp;
       rec.pose = to_pose(frame->timestamp, r.camera_to_world);
       rec.gt = frame->gt_pose;
-      rec.alpha = r.report.alpha;
-      rec.beta_mean = r.report.beta_mean;
-      rec.beta_std = r.report.beta_std;
-      rec.update_norm = r.report.update_norm;
-      rec.bypass = r.report.bypass;
-      const float* pts = r.out.pts3d_self.data();
+      rec.gate = r.report;
       const bool have_pts = r.out.pts3d_self.size() == static_cast<std::size_t>(w) * h * 3;
-      if (have_pts) rec.focal = ev::estimate_focal(pts, w, h);
-      const std::size_t k = res.frames_done;
-      if (out) {
-        char name[32];
-        std::snprintf(name, sizeof name, "%06zu", k);
-        {
-          traj.line(ev::tum_line(rec.pose));
-          if (rec.gt) {
-            if (!truth.is_open()) {
-              truth.open((fs::path(cfg.out) / "groundtruth.txt").string());
-              truth.line("# timestamp tx ty tz qx qy qz qw");
-            }
-            ev::Pose g = *rec.gt;
-            g.timestamp = rec.timestamp;
-            truth.line(ev::tum_line(g));
-          }
-          char b[64];
-          std::string row;
-          for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 4; ++j) {
-              std::snprintf(b, sizeof b, "%.9e", j < 3 ? rec.pose.rotation(i, j) : rec.pose.translation(i));
-              if (!row.empty()) row += ' ';
-              row += b;
-            }
-          kitti.line(row);
-          focal.line(std::to_string(k) + " " + fmt("%.4f", rec.focal));
-          gates.line(std::to_string(k) + "," + fmt("%.6f", rec.timestamp) + "," + fmt("%.9g", rec.alpha) + "," +
-                     fmt("%.9g", rec.beta_mean) + "," + fmt("%.9g", rec.beta_std) + "," + fmt("%.9g", rec.update_norm) +
-                     "," + (rec.bypass ? "1" : "0"));
-        }
-        if (cfg.write_depth && have_pts) {
-          const ev::DepthMap d = ev::depth_from_points(pts, w, h);
-          const fs::path base = fs::path(cfg.out) / "depth" / name;
-          ev::write_depth_png16(base.string() + ".png", d);
-          ev::write_npy(base.string() + ".npy", d);
-        }
-        if (cfg.write_ply && have_pts && r.out.conf_self.size() == static_cast<std::size_t>(w) * h) {
-          const int st = std::max(1, cfg.ply_pixel_stride);
-          std::vector<float> xyz, conf;
-          std::vector<std::uint8_t> rgb;
-          const Eigen::Matrix3d& R = rec.pose.rotation;
-          const Eigen::Vector3d& T = rec.pose.translation;
-          for (int y = 0; y < h; y += st)
-            for (int x = 0; x < w; x += st) {
-              const std::size_t i = static_cast<std::size_t>(y) * w + x;
-              const Eigen::Vector3d pw = R * Eigen::Vector3d(pts[3 * i], pts[3 * i + 1], pts[3 * i + 2]) + T;
-              xyz.insert(xyz.end(), {static_cast<float>(pw.x()), static_cast<float>(pw.y()), static_cast<float>(pw.z())});
-              conf.push_back(r.out.conf_self[i]);
-              const std::uint8_t* c = prep.image.pixel(x, y);
-              rgb.insert(rgb.end(), c, c + 3);
-            }
-          cloud.add(xyz.data(), rgb.data(), conf.data(), conf.size(), cfg.conf_threshold);
-        }
-      }
-      for (LineFile* f : files) f->commit();
+      if (have_pts) rec.focal = ev::estimate_focal(r.out.pts3d_self.data(), w, h);
+      const FrameOutput fo{res.frames_done, rec, r, prep, w, h, have_pts ? r.out.pts3d_self.data() : nullptr};
+      for (auto& sink : sinks) sink->frame(fo);
+      for (auto& sink : sinks) sink->commit();
       ++res.frames_done;
-      if (out && rec.gt) ++truth_frames;
-      stats.add(rec);
-      series.add(rec);
       if (cfg.progress) {
         const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         const double n = double(res.frames_done), fps = n / std::max(s, 1e-9);
         const double eta = double(total) > n ? (double(total) - n) / std::max(fps, 1e-9) : 0.0;
         std::fprintf(stderr, "\r%zu/%zu frames  %.2f frames/s  ETA %.0f s  alpha %.3f   ", res.frames_done, total, fps, eta,
-                     rec.alpha);
+                     rec.gate.alpha);
         std::fflush(stderr);
       }
       if (cfg.keep_records) res.frames.push_back(std::move(rec));
@@ -311,31 +459,16 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     res.error = e.what();
     for (char& c : res.error)
       if (c == '\n') c = ' ';
-    for (LineFile* f : files) f->rollback();
+    for (auto& sink : sinks) sink->rollback();
   }
   if (cfg.progress) std::fprintf(stderr, "\n");
   res.interrupted = cfg.install_sigint && g_interrupted;
   if (cfg.install_sigint) std::signal(SIGINT, previous);
   res.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  if (!out) return res;
+  if (sinks.empty()) return res;
 
-  // Completion for the frames done (also after an error).
+  // Completion for the frames done (also after an error): every sink finishes, summary.json last.
   try {
-    const fs::path o(cfg.out);
-    // Each file on its own: one that cannot be written completely is removed (never left cut) and the error is
-    // recorded; the others, summary.json last, are still written.
-    auto attempt = [&res](const fs::path& path, const auto& write) {
-      try {
-        write(path.string());
-      } catch (const std::exception& e) {
-        if (res.error.empty()) res.error = e.what();
-        std::error_code ec;
-        fs::remove(path, ec);
-      }
-    };
-    if (cfg.write_ply) attempt(o / "points.ply", [&](const std::string& p) { ev::write_ply(p, cloud.cloud()); });
-    if (cfg.write_svg)
-      attempt(o / "gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(series.trace(rule_name(cfg)))); });
     nlohmann::ordered_json j;
     j["rule"] = rule_name(cfg);
     j["model"] = cfg.model_label;
@@ -346,23 +479,11 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     j["seconds"] = res.seconds;
     j["frames_per_second"] = res.seconds > 0 ? double(res.frames_done) / res.seconds : 0.0;
     j["peak_rss_mib"] = peak_rss_mib();
-    const GateStats gs = stats.stats();
-    j["gates"] = stats_json(gs);
-    j["horizon"] = {{"beta", stats_json(gs)["horizon_beta"]}, {"afg", stats_json(gs)["horizon_afg"]}};
-    if (truth_frames >= 3) {
-      try {
-        const auto [gt_m, est_m] = matched_trajectories(o / "trajectory.txt", o / "groundtruth.txt");
-        const auto m = ev::evaluate_trajectory(gt_m, est_m);
-        j["ate"] = {{"alignment", "sim3"}, {"rmse", m.ate.rmse}, {"mean", m.ate.mean}, {"median", m.ate.median},
-                    {"max", m.ate.max}, {"rpe_trans_rmse", m.rpe_trans.rmse}, {"rpe_rot_rmse_deg", m.rpe_rot_deg.rmse}};
-      } catch (const std::exception& e) {
-        j["ate"] = {{"error", e.what()}};
-      }
-    }
-    if (cfg.write_ply) j["points"] = cloud.size();
+    RunCompletion done{fs::path(cfg.out), j, res.error};
+    for (auto& sink : sinks) sink->finish(done);
     j["interrupted"] = res.interrupted;
     j["error"] = res.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(res.error);
-    attempt(o / "summary.json", [&](const std::string& p) { ev::write_text_file(p, j.dump(2) + "\n"); });
+    done.write_file("summary.json", [&](const std::string& p) { ev::write_text_file(p, j.dump(2) + "\n"); });
   } catch (const std::exception& e) {
     if (res.error.empty()) res.error = e.what();
   }

@@ -13,6 +13,8 @@
 //   groundtruth.txt  TUM ground truth of the frames that have one (synthetic, TUM, KITTI inputs)
 //   gates.svg        α_t, β̄_t (± std) and ‖ΔS_t‖ over the sequence
 //   summary.json     rule, model, input, frames, seconds, frames/s, peak RSS, gate statistics, horizons, ATE
+// Each output is a sink (stream_runner.cpp: OutputSink): fed every frame, committed when the frame is complete in all
+// of them, rolled back after a failure, finished after the loop (summary.json last, with what each sink adds).
 // A source or model error stops the run after the last good frame: the files above are completed for the frames
 // done, summary.json records the error, and RunResult::error is set. SIGINT (when install_sigint) does the same
 // after the current frame.
@@ -62,8 +64,8 @@ struct FrameRecord {
   double timestamp = 0;
   afg::eval::Pose pose;                    // estimated camera-to-world
   std::optional<afg::eval::Pose> gt;       // ground truth when the source has it
-  double alpha = 1, beta_mean = 0, beta_std = 0, update_norm = 0, focal = 0;
-  bool bypass = false;
+  afg::FrameReport gate;                   // the gate's report of this frame (α, β̄, std β, ‖ΔS‖, bypass)
+  double focal = 0;
 };
 
 struct RunResult {
@@ -78,24 +80,8 @@ struct RunResult {
 // Throws afg::eval::IoError when cfg.out cannot be created; every later fault lands in RunResult::error.
 RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, afg::eval::FrameSource& source, const RunConfig& cfg);
 
-// Gate statistics of frames [first, last) (non-bypass frames for α): means, α_min, horizons 1/β̄ and 1/(α_min·β̄).
-struct GateStats {
-  std::size_t frames = 0;
-  double alpha_mean = 0, alpha_min = 1, beta_mean = 0, update_norm_mean = 0;
-  double horizon_beta = 0, horizon_afg = 0;
-};
-GateStats gate_stats(const std::vector<FrameRecord>& frames, std::size_t first, std::size_t last);
-
-// The same statistics accumulated one frame at a time (constant memory).
-class GateStatsAccumulator {
- public:
-  void add(const FrameRecord& f);
-  GateStats stats() const;
-
- private:
-  std::size_t frames_ = 0, alpha_n_ = 0, beta_n_ = 0;
-  double alpha_sum_ = 0, alpha_min_ = 0, beta_sum_ = 0, update_sum_ = 0;
-};
+// The gate statistics (afg::RunStatistics, from the frames' reports) of frames [first, last).
+afg::RunSummary gate_stats(const std::vector<FrameRecord>& frames, std::size_t first, std::size_t last);
 
 // Peak resident set size of this process in MiB.
 double peak_rss_mib();

@@ -48,12 +48,34 @@ TEST_CASE("a run keeps no per-frame records unless asked, and its statistics mat
   REQUIRE(full.frames.size() == 40);
 
   const auto s = nlohmann::json::parse(slurp(dir.file("lean") + "/summary.json"));
-  const afg::cli::GateStats g = afg::cli::gate_stats(full.frames, 0, 40);
+  // the expected statistics worked out from the kept records, not through afg::RunStatistics
+  double alpha_sum = 0, alpha_min = 1e300, beta_sum = 0, norm_sum = 0;
+  int written = 0, bypass = 0;
+  for (const auto& f : full.frames) {
+    norm_sum += f.gate.update_norm;
+    if (f.gate.bypass) {
+      ++bypass;
+      continue;
+    }
+    ++written;
+    alpha_sum += f.gate.alpha, alpha_min = std::min(alpha_min, f.gate.alpha), beta_sum += f.gate.beta_mean;
+  }
+  CHECK(bypass == 1);  // the first frame
   CHECK(s["frames"] == 40);
-  CHECK(s["gates"]["alpha_mean"].get<double>() == doctest::Approx(g.alpha_mean).epsilon(1e-12));
-  CHECK(s["gates"]["alpha_min"].get<double>() == doctest::Approx(g.alpha_min).epsilon(1e-12));
-  CHECK(s["gates"]["beta_mean"].get<double>() == doctest::Approx(g.beta_mean).epsilon(1e-12));
-  CHECK(s["horizon"]["afg"].get<double>() == doctest::Approx(g.horizon_afg).epsilon(1e-12));
+  CHECK(s["gates"]["frames"] == 40);
+  CHECK(s["gates"]["alpha_mean"].get<double>() == doctest::Approx(alpha_sum / written).epsilon(1e-12));
+  CHECK(s["gates"]["alpha_min"].get<double>() == doctest::Approx(alpha_min).epsilon(1e-12));
+  CHECK(s["gates"]["written_beta_mean"].get<double>() == doctest::Approx(beta_sum / written).epsilon(1e-12));
+  CHECK(s["gates"]["update_norm_mean"].get<double>() == doctest::Approx(norm_sum / 40).epsilon(1e-12));
+  CHECK(s["horizon"]["beta"].get<double>() == doctest::Approx(written / beta_sum).epsilon(1e-12));
+  CHECK(s["horizon"]["afg"].get<double>() == doctest::Approx(written / (alpha_min * beta_sum)).epsilon(1e-12));
+  const afg::RunSummary segment = afg::cli::gate_stats(full.frames, 10, 20);  // a segment of the records
+  CHECK(segment.frames == 10);
+  CHECK(segment.alpha_mean == doctest::Approx([&] {
+          double a = 0;
+          for (int i = 10; i < 20; ++i) a += full.frames[std::size_t(i)].gate.alpha;
+          return a / 10;
+        }()).epsilon(1e-12));
 
   // ATE from trajectory.txt + groundtruth.txt (read back) against the in-memory poses (file rounding: 9 digits)
   afg::eval::Trajectory gt, est;
@@ -71,28 +93,4 @@ TEST_CASE("gates.svg of a long run is drawn from bins of 2^k frames, at most plo
   CHECK(svg.find("(means of 8 frames)") != std::string::npos);
   REQUIRE(run(dir.file("b"), 4096, false).error.empty());
   CHECK(slurp(dir.file("b") + "/gates.svg").find("(means of") == std::string::npos);
-}
-
-TEST_CASE("GateStatsAccumulator: bypass frames count for the update norm only") {
-  afg::cli::GateStatsAccumulator acc;
-  afg::cli::FrameRecord f;
-  f.bypass = true;
-  f.alpha = 1;
-  f.update_norm = 4;
-  acc.add(f);
-  f.bypass = false;
-  f.alpha = 0.5;
-  f.beta_mean = 0.25;
-  f.update_norm = 2;
-  acc.add(f);
-  f.alpha = 0.7;
-  acc.add(f);
-  const auto s = acc.stats();
-  CHECK(s.frames == 3);
-  CHECK(s.alpha_mean == doctest::Approx(0.6));
-  CHECK(s.alpha_min == 0.5);
-  CHECK(s.beta_mean == 0.25);
-  CHECK(s.update_norm_mean == doctest::Approx(8.0 / 3));
-  CHECK(s.horizon_beta == 4);
-  CHECK(s.horizon_afg == 8);
 }

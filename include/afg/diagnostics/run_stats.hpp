@@ -1,111 +1,158 @@
-// afg/diagnostics/run_stats.hpp — the gate statistics of the paper's section 3, over a run:
+// afg/diagnostics/run_stats.hpp — the gate statistics of the paper's section 3, accumulated one frame at a time in
+// constant memory (a run of any length costs the same):
 //
-//   pooled β over all (t, j):  median, p99, max, mean β̄, std
-//   within-frame std:          mean over frames of std_j β_{t,j}     vs   std over frames of β̄_t = mean_j β_{t,j}
-//   memory horizon:            1/β̄ (TTT3R's EMA reading)           and  1/(α_min · β̄)  (AFG, α_min over non-bypass frames)
-//
-// Percentiles interpolate linearly between order statistics (position q·(n−1), numpy's default).
-// Per-frame quantities come from FrameReport (α, β mean/std, update norm) and st.beta().
+//   per frame t (its FrameReport):  α_t, β̄_t = mean_j β_{t,j}, σ_t = std_j β_{t,j}, ‖ΔS_t‖ = ‖G ⊙ (Ŝ − S)‖_F
+//   α:          min and mean over the frames that wrote (not bypass)
+//   horizons:   β̄_w = mean of β̄_t over the frames that wrote and carried β;   1/β̄_w (TTT3R's EMA reading)
+//               and 1/(α_min · β̄_w) (AFG)
+//   β spread:   within frames  mean_t σ_t    vs   across frames  std_t β̄_t     (every frame that carried β)
+//   pooled β over all (t, j), when add() is given the frame's β:  mean, std and max exact; median and p99 from a
+//               histogram of kBetaBins bins over [0, 1]: each order statistic is placed inside its bin (uniform
+//               spread) and interpolated at position q·(n−1) as numpy's default does, so the estimate is within
+//               kQuantileError = 1/kBetaBins of the exact quantile (G and β lie in [0, 1]: docs/gate-rules.md).
 #pragma once
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <cstdint>
 #include <limits>
-#include <vector>
+#include <string>
 
+#include "afg/config.hpp"
 #include "afg/gate/signals.hpp"
 
 namespace afg {
 
 struct RunSummary {
-  Index frames = 0;               ///< frames added
-  Index beta_frames = 0;          ///< frames that carried β
-  double beta_median = kNaN, beta_p99 = kNaN, beta_max = kNaN, beta_mean = kNaN, beta_std = kNaN;
-  double within_frame_std = kNaN;     ///< mean over frames of the per-frame std of β
-  double per_frame_mean_std = kNaN;   ///< std over frames of the per-frame mean of β
-  double alpha_min = kNaN;            ///< smallest α over non-bypass frames
-  double alpha_mean = kNaN;           ///< mean α over non-bypass frames
-  double horizon_beta = kNaN;         ///< 1 / β̄
-  double horizon_afg = kNaN;          ///< 1 / (α_min · β̄)
-  double mean_update_norm = kNaN;     ///< mean over frames of ‖G ⊙ (Ŝ − S)‖_F
   static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+  Index frames = 0;                   ///< frames added
+  Index beta_frames = 0;              ///< frames that carried β
+  Index pooled_values = 0;            ///< β values pooled (frames added with their β vector)
+  double beta_median = kNaN, beta_p99 = kNaN;  ///< pooled, within kQuantileError
+  double beta_max = kNaN, beta_mean = kNaN, beta_std = kNaN;  ///< pooled, exact
+  double within_frame_std = kNaN;     ///< mean over frames of σ_t
+  double per_frame_mean_std = kNaN;   ///< std over frames of β̄_t
+  double alpha_min = kNaN;            ///< smallest α over the frames that wrote
+  double alpha_mean = kNaN;           ///< mean α over the frames that wrote
+  double written_beta_mean = kNaN;    ///< β̄_w: mean of β̄_t over the frames that wrote and carried β
+  double horizon_beta = kNaN;         ///< 1 / β̄_w
+  double horizon_afg = kNaN;          ///< 1 / (α_min · β̄_w)
+  double mean_update_norm = kNaN;     ///< mean over frames of ‖G ⊙ (Ŝ − S)‖_F
 };
-
-/// Linear-interpolation quantile of a sorted sequence, q in [0, 1].
-inline double sorted_quantile(const std::vector<float>& v, double q) {
-  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
-  const double pos = q * double(v.size() - 1);
-  const std::size_t lo = std::size_t(std::floor(pos));
-  const std::size_t hi = std::min(lo + 1, v.size() - 1);
-  return double(v[lo]) + (pos - double(lo)) * (double(v[hi]) - double(v[lo]));
-}
 
 class RunStatistics {
  public:
-  /// Adds one frame: its report and its β (may be empty).
+  static constexpr int kBetaBins = 8192;
+  static constexpr double kQuantileError = 1.0 / kBetaBins;
+
+  /// Adds one frame from its report alone (β̄_t and σ_t as the report gives them; nothing is pooled).
+  void add(const FrameReport& r) { add_frame(r, r.has_beta, r.beta_mean, r.beta_std); }
+
+  /// Adds one frame with its β over the tokens (empty: the frame carried none). Throws NumericError, and adds
+  /// nothing, when a β value is not finite.
   template <class T>
   void add(const FrameReport& r, VectorView<const T> beta) {
-    ++frames_;
-    update_norm_sum_ += r.update_norm;
-    if (!r.bypass) {
-      alpha_min_ = std::min(alpha_min_, r.alpha);
-      alpha_sum_ += r.alpha;
-      ++alpha_frames_;
-    }
-    if (beta.size() == 0) return;
+    const Index n = beta.size();
     double m = 0, q = 0;
-    for (Index j = 0; j < beta.size(); ++j) {
-      pooled_.push_back(float(beta[j]));
+    for (Index j = 0; j < n; ++j) {
+      if (!std::isfinite(double(beta[j])))
+        throw NumericError("RunStatistics::add", "finite β", "a non-finite value at token " + std::to_string(j));
       m += double(beta[j]);
     }
-    m /= double(beta.size());
-    for (Index j = 0; j < beta.size(); ++j) q += (double(beta[j]) - m) * (double(beta[j]) - m);
-    frame_means_.push_back(m);
-    frame_stds_.push_back(std::sqrt(q / double(beta.size())));
+    if (n > 0) m /= double(n);
+    for (Index j = 0; j < n; ++j) q += (double(beta[j]) - m) * (double(beta[j]) - m);
+    for (Index j = 0; j < n; ++j) {
+      const double b = double(beta[j]);
+      ++histogram_[std::size_t(std::clamp(int(b * kBetaBins), 0, kBetaBins - 1))];
+      pooled_max_ = std::max(pooled_max_, b);
+      pooled_min_ = std::min(pooled_min_, b);
+    }
+    if (n > 0) {  // Chan et al.'s merge of (count, mean, M2) keeps the pooled variance exact without the values
+      const double na = double(pooled_n_), nb = double(n), delta = m - pooled_mean_;
+      pooled_n_ += n;
+      pooled_mean_ += delta * nb / double(pooled_n_);
+      pooled_m2_ += q + delta * delta * na * nb / double(pooled_n_);
+    }
+    add_frame(r, n > 0, m, std::sqrt(q / double(std::max<Index>(n, 1))));
   }
 
   RunSummary summary() const {
     RunSummary s;
     s.frames = frames_;
-    s.beta_frames = Index(frame_means_.size());
+    s.beta_frames = beta_frames_;
+    s.pooled_values = pooled_n_;
     if (frames_ > 0) s.mean_update_norm = update_norm_sum_ / double(frames_);
-    if (alpha_frames_ > 0) {
+    if (written_ > 0) {
       s.alpha_min = alpha_min_;
-      s.alpha_mean = alpha_sum_ / double(alpha_frames_);
+      s.alpha_mean = alpha_sum_ / double(written_);
     }
-    if (pooled_.empty()) return s;
-    std::vector<float> v = pooled_;
-    std::sort(v.begin(), v.end());
-    s.beta_median = sorted_quantile(v, 0.5);
-    s.beta_p99 = sorted_quantile(v, 0.99);
-    s.beta_max = double(v.back());
-    double m = 0;
-    for (float x : v) m += double(x);
-    m /= double(v.size());
-    double q = 0;
-    for (float x : v) q += (double(x) - m) * (double(x) - m);
-    s.beta_mean = m;
-    s.beta_std = std::sqrt(q / double(v.size()));
-    double ws = 0, fm = 0, fq = 0;
-    for (double x : frame_stds_) ws += x;
-    for (double x : frame_means_) fm += x;
-    fm /= double(frame_means_.size());
-    for (double x : frame_means_) fq += (x - fm) * (x - fm);
-    s.within_frame_std = ws / double(frame_stds_.size());
-    s.per_frame_mean_std = std::sqrt(fq / double(frame_means_.size()));
-    s.horizon_beta = 1.0 / m;
-    if (alpha_frames_ > 0) s.horizon_afg = 1.0 / (alpha_min_ * m);
+    if (beta_frames_ > 0) {
+      s.within_frame_std = frame_std_sum_ / double(beta_frames_);
+      s.per_frame_mean_std = std::sqrt(frame_mean_m2_ / double(beta_frames_));
+    }
+    if (written_beta_frames_ > 0) {
+      s.written_beta_mean = written_beta_sum_ / double(written_beta_frames_);
+      s.horizon_beta = 1.0 / s.written_beta_mean;
+      s.horizon_afg = 1.0 / (s.alpha_min * s.written_beta_mean);
+    }
+    if (pooled_n_ > 0) {
+      s.beta_mean = pooled_mean_;
+      s.beta_std = std::sqrt(pooled_m2_ / double(pooled_n_));
+      s.beta_max = pooled_max_;
+      s.beta_median = pooled_quantile(0.5);
+      s.beta_p99 = pooled_quantile(0.99);
+    }
     return s;
   }
 
  private:
-  Index frames_ = 0;
-  Index alpha_frames_ = 0;
-  double alpha_min_ = std::numeric_limits<double>::infinity();
-  double alpha_sum_ = 0;
-  double update_norm_sum_ = 0;
-  std::vector<float> pooled_;
-  std::vector<double> frame_means_, frame_stds_;
+  void add_frame(const FrameReport& r, bool has_beta, double beta_mean, double beta_std) {
+    ++frames_;
+    update_norm_sum_ += r.update_norm;
+    if (!r.bypass) {
+      alpha_min_ = std::min(alpha_min_, r.alpha);
+      alpha_sum_ += r.alpha;
+      ++written_;
+    }
+    if (!has_beta) return;
+    ++beta_frames_;
+    frame_std_sum_ += beta_std;
+    const double delta = beta_mean - frame_mean_mean_;  // Welford over the frame means
+    frame_mean_mean_ += delta / double(beta_frames_);
+    frame_mean_m2_ += delta * (beta_mean - frame_mean_mean_);
+    if (!r.bypass) written_beta_sum_ += beta_mean, ++written_beta_frames_;
+  }
+
+  // The i-th order statistic (0-based) placed inside its bin, clamped to the exact extremes.
+  double order_statistic(std::int64_t i) const {
+    std::int64_t below = 0;
+    for (int b = 0; b < kBetaBins; ++b) {
+      const std::int64_t c = histogram_[std::size_t(b)];
+      if (i < below + c) {
+        const double x = (double(b) + (double(i - below) + 0.5) / double(c)) / kBetaBins;
+        return std::clamp(x, pooled_min_, pooled_max_);
+      }
+      below += c;
+    }
+    return pooled_max_;
+  }
+
+  double pooled_quantile(double q) const {
+    const double pos = q * double(pooled_n_ - 1);
+    const auto lo = std::int64_t(std::floor(pos));
+    const std::int64_t hi = std::min<std::int64_t>(lo + 1, pooled_n_ - 1);
+    const double a = order_statistic(lo), b = order_statistic(hi);
+    return a + (pos - double(lo)) * (b - a);
+  }
+
+  Index frames_ = 0, written_ = 0, beta_frames_ = 0, written_beta_frames_ = 0;
+  double alpha_min_ = std::numeric_limits<double>::infinity(), alpha_sum_ = 0, update_norm_sum_ = 0;
+  double frame_std_sum_ = 0, frame_mean_mean_ = 0, frame_mean_m2_ = 0, written_beta_sum_ = 0;
+  Index pooled_n_ = 0;
+  double pooled_mean_ = 0, pooled_m2_ = 0;
+  double pooled_min_ = std::numeric_limits<double>::infinity(), pooled_max_ = -std::numeric_limits<double>::infinity();
+  std::array<std::int64_t, kBetaBins> histogram_{};
 };
 
 }  // namespace afg
