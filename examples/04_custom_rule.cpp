@@ -23,7 +23,7 @@
 #include <afg/afg.hpp>
 
 #include "cli/stream_commands.hpp"
-#include "cli/stream_runner.hpp"
+#include "runner/stream_runner.hpp"
 #include "model/session.hpp"
 
 template <class T>
@@ -93,7 +93,7 @@ int main(int argc, char** argv) try {
     return 0;
   }
 
-  afg::cli::RunConfig cfg;
+  afg::runner::RunConfig cfg;
   cfg.rule = "cosine-pose";  // parsed by make_rule in the runner, as `afg run --rule` is
   cfg.out = argc > 1 ? argv[1] : "out/04_custom_rule";
   cfg.size = 64;
@@ -102,7 +102,7 @@ int main(int argc, char** argv) try {
 
   const auto model = afg::ref::Model::random("tiny", 1);
   const auto source = afg::eval::open_source("synthetic:room,frames=24,static=12:24,size=64x48,seed=1");
-  const afg::cli::RunResult res = afg::cli::run_stream(model, *source, cfg);
+  const afg::runner::RunResult res = afg::runner::run_stream(model, *source, cfg);
   if (!res.error.empty()) throw std::runtime_error(res.error);
 
   std::printf("rule %s, %zu frames -> %s\n frame  alpha   beta_mean  update_norm\n",

@@ -9,8 +9,8 @@ target_link_libraries(afg_doctest_main PUBLIC doctest::doctest afg_project_flags
 set(AFG_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
 
 # The reference and eval tests need those libraries (AFG_BUILD_REFERENCE=ON builds them).
-set(_afg_test_needs_reference reference eval)
-foreach(part afg reference eval tools train consumer hardening)
+set(_afg_test_needs_reference reference eval runner cli)
+foreach(part afg reference eval runner cli tools train consumer hardening)
   if(part IN_LIST _afg_test_needs_reference AND NOT TARGET afg_reference)
     continue()
   endif()

@@ -11,13 +11,8 @@ add_executable(afg_cli
 )
 set_target_properties(afg_cli PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_cli PRIVATE afg_cli_commands afg_project_flags)
-if(TARGET afg::eval)
-  # The streaming runner behind `afg run` / `afg probe`, a library of its own so that examples can drive it too.
-  add_library(afg_runner STATIC stream_runner.cpp)
-  add_library(afg::runner ALIAS afg_runner)
-  target_include_directories(afg_runner PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
-  target_link_libraries(afg_runner PUBLIC afg::reference afg::eval PRIVATE afg_project_flags)
-  target_sources(afg_cli_commands PRIVATE run_command.cpp)  # afg run
+if(TARGET afg::runner)
+  target_sources(afg_cli_commands PRIVATE run_command.cpp eval_command.cpp)  # afg run, afg eval
   target_link_libraries(afg_cli_commands PUBLIC afg::runner)
   target_compile_definitions(afg_cli PRIVATE AFG_CLI_HAS_EVAL=1)
   target_sources(afg_cli PRIVATE probe_command.cpp)  # afg probe

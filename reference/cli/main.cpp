@@ -5,7 +5,7 @@
 #include "cli/commands.hpp"
 #ifdef AFG_CLI_HAS_EVAL
 #include "cli/stream_commands.hpp"
-#include "eval/cli_eval.hpp"
+#include "cli/eval_command.hpp"
 #endif
 
 int main(int argc, char** argv) {
@@ -14,7 +14,7 @@ int main(int argc, char** argv) {
   afg::cli::add_trace_command(app);
   afg::cli::add_info_command(app);
 #ifdef AFG_CLI_HAS_EVAL
-  afg::eval::add_eval_command(app);
+  afg::cli::add_eval_command(app);
   afg::cli::add_run_command(app);
   afg::cli::add_probe_command(app);
 #endif

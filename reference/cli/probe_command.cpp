@@ -1,9 +1,9 @@
 // `afg probe`: the AFG paper's redundancy-injection probe (appendix A). The input stream is followed by M
 // pixel-identical copies of its last frame (GT pose held); every rule runs on the same stream and we report, per
-// rule: β̄ before and on the injected segment, α_min on it, the mean update norm ‖ΔS_t‖ on it and its ratio to
-// ttt3r's, the drift ‖x̂_t − x̂_start‖ inside it (pure drift: the camera is still; scaled by the Sim(3) alignment
-// when ground truth exists), the ATE, and the horizons 1/β̄ and 1/(α_min·β̄). Outputs: a table on stdout,
-// probe.svg (four panels), probe.json, probe.csv, and each rule's run outputs in <out>/<rule>/.
+// rule (runner/probe.hpp computes them): β̄ before and on the injected segment, α_min on it, the mean update norm
+// ‖ΔS_t‖ on it and its ratio to ttt3r's, the drift inside it, the ATE, and the horizons 1/β̄ and 1/(α_min·β̄).
+// Outputs: a table on stdout, probe.svg (four panels), probe.json, probe.csv, and each rule's run outputs in
+// <out>/<rule>/.
 #include <algorithm>
 #include <CLI/CLI.hpp>
 #include <cmath>
@@ -16,10 +16,9 @@
 #include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
 #include "cli/stream_commands.hpp"
-#include "cli/stream_runner.hpp"
 #include "eval/frame_source.hpp"
 #include "eval/svg_plot.hpp"
-#include "eval/trajectory.hpp"
+#include "runner/probe.hpp"
 #include "model/session.hpp"
 
 namespace afg::cli {
@@ -32,16 +31,6 @@ std::string folder_name(const std::string& rule) {
   for (char c : rule) s += (std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '.' || c == '=') ? c : '_';
   return s.empty() ? "rule" : s;
 }
-
-struct RuleReport {
-  std::string rule;
-  afg::RunSummary before, on;
-  double ratio = std::nan(""), drift_max = std::nan(""), drift_final = std::nan(""), ate = std::nan("");
-  ev::ProbeCurve curve;
-  std::string error;
-};
-
-nlohmann::json num(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
 
 }  // namespace
 
@@ -98,12 +87,10 @@ void add_probe_command(CLI::App& app) {
       throw CLI::RuntimeError(std::string("afg probe: ") + e.what(), 1);
     }
     const std::size_t seg0 = n_input, seg1 = n_input + opt->copies;  // [seg0, seg1)
-    std::vector<RuleReport> reports;
+    std::vector<runner::ProbeRuleReport> reports;
     std::string first_error;
     for (const std::string& rule : rules) {
-      RuleReport rep;
-      rep.rule = rule;
-      RunConfig cfg;
+      runner::RunConfig cfg;
       cfg.rule = rule;
       cfg.size = opt->size > 0 ? opt->size : model->config().preferred_long_side();
       cfg.reset_interval = opt->reset_interval;
@@ -111,55 +98,17 @@ void add_probe_command(CLI::App& app) {
       cfg.write_depth = cfg.write_ply = false;
       cfg.keep_records = true;  // the probe's segment statistics and curves need every frame (short runs)
       cfg.model_label = opt->model.random.empty() ? opt->model.dir : "random:" + opt->model.random;
-      RunResult r;
+      runner::RunResult r;
       try {
         auto src = ev::append_copies(ev::open_source(opt->input, so), opt->copies);
-        r = run_stream(model, *src, cfg);
+        r = runner::run_stream(model, *src, cfg);
       } catch (const std::exception& e) {
         r.error = e.what();
       }
-      rep.error = r.error;
       if (!r.error.empty() && first_error.empty()) first_error = rule + ": " + r.error;
-      const auto& f = r.frames;
-      rep.before = gate_stats(f, 0, seg0);
-      rep.on = gate_stats(f, seg0, seg1);
-      // Sim(3) alignment to the ground truth (when there is one) gives the ATE and the unit of the drift.
-      ev::Trajectory gt, est;
-      for (const FrameRecord& x : f)
-        if (x.gt) gt.push_back(*x.gt), est.push_back(x.pose);
-      double scale = 1.0;
-      if (gt.size() >= 3 && gt.size() == f.size()) {
-        try {
-          const auto m = ev::evaluate_trajectory(gt, est);
-          rep.ate = m.ate.rmse;
-          scale = m.alignment.scale;
-          if (gt.size() <= 5000) rep.curve.cumulative_ate = ev::cumulative_ate_rmse(gt, est, ev::Alignment::kSim3);
-        } catch (const std::exception&) {
-        }
-      }
-      if (f.size() > seg0) {
-        const Eigen::Vector3d start = f[seg0].pose.translation;
-        rep.drift_max = 0;
-        for (std::size_t t = seg0; t < f.size(); ++t) {
-          const double d = scale * (f[t].pose.translation - start).norm();
-          rep.curve.drift.push_back(d);
-          rep.drift_max = std::max(rep.drift_max, d);
-        }
-        rep.drift_final = rep.curve.drift.back();
-      }
-      rep.curve.rule = rule;
-      for (const FrameRecord& x : f) {
-        rep.curve.alpha.push_back(x.gate.bypass ? std::nan("") : x.gate.alpha);
-        rep.curve.beta_mean.push_back(x.gate.beta_mean);
-        rep.curve.update_norm.push_back(x.gate.update_norm);
-      }
-      reports.push_back(std::move(rep));
+      reports.push_back(runner::analyse_probe_run(rule, r, seg0, seg1));
     }
-    const RuleReport* ref = nullptr;
-    for (const auto& r : reports)
-      if (r.rule == "ttt3r") ref = &r;
-    for (auto& r : reports)
-      if (ref && ref->on.mean_update_norm > 0) r.ratio = r.on.mean_update_norm / ref->on.mean_update_norm;
+    runner::set_update_ratios(reports, "ttt3r");
 
     // Table.
     std::printf("redundancy-injection probe: %zu input frames + %zu copies of the last (frames %zu-%zu)\n", n_input,
@@ -170,34 +119,15 @@ void add_probe_command(CLI::App& app) {
                 "update_seg", "vs_ttt3r", "drift_max", "ate_rmse", "1/beta", "1/(a*b)");
     for (const auto& r : reports)
       std::printf("%-*s %9.4f %9.4f %9.4f %11.4g %9.3f %10.4g %10.4g %8.2f %10.2f\n", name_width, r.rule.c_str(),
-                  r.before.written_beta_mean, r.on.written_beta_mean, r.on.alpha_min, r.on.mean_update_norm, r.ratio, r.drift_max, r.ate,
-                  r.on.horizon_beta, r.on.horizon_afg);
+                  r.before.written_beta_mean, r.on.written_beta_mean, r.on.alpha_min, r.on.mean_update_norm,
+                  r.update_ratio, r.drift_max, r.ate, r.on.horizon_beta, r.on.horizon_afg);
     try {
       std::vector<ev::ProbeCurve> curves;
-      nlohmann::ordered_json j;
-      j["input"] = opt->input;
-      j["input_frames"] = n_input;
-      j["copies"] = opt->copies;
-      j["segment"] = {seg0, seg1 - 1};
-      j["rules"] = nlohmann::json::array();
-      std::string csv = "rule,frame,alpha,beta_mean,update_norm\n";
-      for (const auto& r : reports) {
-        curves.push_back(r.curve);
-        j["rules"].push_back({{"rule", r.rule}, {"beta_before", num(r.before.written_beta_mean)}, {"beta_segment", num(r.on.written_beta_mean)},
-                              {"alpha_min_segment", num(r.on.alpha_min)}, {"alpha_mean_segment", num(r.on.alpha_mean)},
-                              {"update_norm_segment", num(r.on.mean_update_norm)}, {"update_ratio_vs_ttt3r", num(r.ratio)},
-                              {"drift_max", num(r.drift_max)}, {"drift_final", num(r.drift_final)}, {"ate_rmse", num(r.ate)},
-                              {"horizon_beta", num(r.on.horizon_beta)}, {"horizon_afg", num(r.on.horizon_afg)},
-                              {"error", r.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(r.error)}});
-        for (std::size_t t = 0; t < r.curve.alpha.size(); ++t) {
-          char b[160];
-          std::snprintf(b, sizeof b, "%zu,%.9g,%.9g,%.9g\n", t, r.curve.alpha[t], r.curve.beta_mean[t], r.curve.update_norm[t]);
-          csv += r.rule + "," + b;
-        }
-      }
+      for (const auto& r : reports) curves.push_back(r.curve);
       const std::filesystem::path o(opt->out);
-      ev::write_text_file((o / "probe.json").string(), j.dump(2) + "\n");
-      ev::write_text_file((o / "probe.csv").string(), csv);
+      ev::write_text_file((o / "probe.json").string(),
+                          runner::probe_json(reports, opt->input, opt->copies, seg0, seg1).dump(2) + "\n");
+      ev::write_text_file((o / "probe.csv").string(), runner::probe_csv(reports));
       ev::write_text_file((o / "probe.svg").string(),
                           ev::probe_svg(curves, {static_cast<double>(seg0), static_cast<double>(seg1 - 1)}));
     } catch (const std::exception& e) {

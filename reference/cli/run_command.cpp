@@ -8,7 +8,7 @@
 #include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
 #include "cli/stream_commands.hpp"
-#include "cli/stream_runner.hpp"
+#include "runner/stream_runner.hpp"
 #include "eval/frame_source.hpp"
 #include "eval/svg_plot.hpp"
 #include "model/profiling_backend.hpp"
@@ -19,7 +19,7 @@ namespace afg::cli {
 void add_run_command(CLI::App& app) {
   struct Options {
     ModelOptions model;
-    RunConfig run;
+    runner::RunConfig run;
     std::string input;
     std::size_t stride = 1, max_frames = 0;
     bool no_depth = false, no_ply = false, quiet = false, profile = false;
@@ -84,16 +84,16 @@ void add_run_command(CLI::App& app) {
     } catch (const std::exception& e) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }
-    RunConfig cfg = opt->run;
+    runner::RunConfig cfg = opt->run;
     if (cfg.size == 0) cfg.size = model->config().preferred_long_side();
     cfg.model_label = opt->model.random.empty() ? opt->model.dir : "random:" + opt->model.random + ":seed=" + std::to_string(opt->model.seed);
     cfg.write_depth = !opt->no_depth;
     cfg.write_ply = !opt->no_ply;
     cfg.progress = !opt->quiet && isatty(STDERR_FILENO);
     cfg.install_sigint = true;
-    RunResult r;
+    runner::RunResult r;
     try {
-      r = run_stream(model, *src, cfg);
+      r = runner::run_stream(model, *src, cfg);
     } catch (const std::exception& e) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }

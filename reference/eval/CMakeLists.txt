@@ -1,8 +1,7 @@
 # afg::eval — the model-independent half of the runner: trajectory/depth metrics, data formats (TUM, KITTI, PNG/JPEG,
-# 16-bit depth PNG, .npy, PLY), CUT3R preprocessing, SVG plots, synthetic scenes, frame sources and `afg eval`.
+# 16-bit depth PNG, .npy, PLY), CUT3R preprocessing, SVG plots, synthetic scenes and frame sources.
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
-find_package(CLI11 CONFIG QUIET)
 find_path(AFG_STB_INCLUDE_DIR stb/stb_image.h REQUIRED)
 
 add_library(afg_eval STATIC
@@ -15,15 +14,11 @@ add_library(afg_eval STATIC
   synthetic.cpp
   frame_source.cpp
   camera.cpp
-  cli_eval.cpp
   stb_impl.cpp)
 add_library(afg::eval ALIAS afg_eval)
 target_include_directories(afg_eval PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/..)
 target_include_directories(afg_eval SYSTEM PRIVATE ${AFG_STB_INCLUDE_DIR})
 target_link_libraries(afg_eval PUBLIC afg::afg Eigen3::Eigen nlohmann_json::nlohmann_json PRIVATE afg_project_flags)
-if(TARGET CLI11::CLI11)
-  target_link_libraries(afg_eval PUBLIC CLI11::CLI11)
-endif()
 target_compile_features(afg_eval PUBLIC cxx_std_17)
 # stb is third-party C: compile its single implementation unit without the project's warnings.
 set_source_files_properties(stb_impl.cpp PROPERTIES COMPILE_OPTIONS "-w")

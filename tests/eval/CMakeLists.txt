@@ -7,8 +7,7 @@ set(_eval_tests
   ply_test
   svg_plot_test
   synthetic_test
-  frame_source_test
-  cli_eval_test)
+  frame_source_test)
 
 foreach(t ${_eval_tests})
   if(NOT EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
@@ -30,11 +29,4 @@ if(TARGET afg_cli)
   add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test "-tce=SIGINT*")
   add_test(NAME eval_run_probe_sigint COMMAND eval_run_probe_test "-tc=SIGINT*")  # exits 77 without coreutils' timeout
   set_tests_properties(eval_run_probe_sigint PROPERTIES SKIP_RETURN_CODE 77)
-endif()
-
-# The streaming runner's library interface (reference/cli/stream_runner.hpp).
-if(TARGET afg_runner)
-  add_executable(eval_stream_runner_test stream_runner_test.cpp)
-  target_link_libraries(eval_stream_runner_test PRIVATE afg::runner afg::eval afg_doctest_main)
-  add_test(NAME eval_stream_runner_test COMMAND eval_stream_runner_test)
 endif()

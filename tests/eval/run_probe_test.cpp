@@ -1,4 +1,4 @@
-// End-to-end tests of `afg run` and `afg probe` (reference/cli/stream_runner.hpp) through the real executable:
+// End-to-end tests of `afg run` and `afg probe` (reference/runner/stream_runner.hpp, reference/runner/probe.hpp) through the real executable:
 // a random-weight tiny model on synthetic scenes, outputs re-read with afg::eval's readers.
 #include <doctest/doctest.h>
 

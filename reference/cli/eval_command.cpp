@@ -1,4 +1,4 @@
-#include "eval/cli_eval.hpp"
+#include "cli/eval_command.hpp"
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
@@ -14,7 +14,9 @@
 #include "eval/image.hpp"
 #include "eval/trajectory.hpp"
 
-namespace afg::eval {
+namespace afg::cli {
+
+using namespace afg::eval;  // the readers and metrics this command wraps
 namespace {
 
 struct TrajArgs {
@@ -227,4 +229,4 @@ int run_cli(CLI::App& app, const std::vector<std::string>& args, std::ostream& o
   return 0;
 }
 
-}  // namespace afg::eval
+}  // namespace afg::cli

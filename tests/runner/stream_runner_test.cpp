@@ -1,4 +1,4 @@
-// Tests of the streaming runner's library interface (reference/cli/stream_runner.hpp): bounded memory (no per-frame
+// Tests of the streaming runner's library interface (reference/runner/stream_runner.hpp): bounded memory (no per-frame
 // records unless asked, gates.svg from a bounded number of bins), running gate statistics, and the end-of-run ATE
 // read back from the files against the one computed from in-memory records.
 #include <doctest/doctest.h>
@@ -7,11 +7,11 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "cli/stream_runner.hpp"
+#include "runner/stream_runner.hpp"
 #include "eval/frame_source.hpp"
 #include "eval/trajectory.hpp"
 #include "model/session.hpp"
-#include "test_util.hpp"
+#include "../eval/test_util.hpp"
 
 namespace {
 
@@ -22,9 +22,9 @@ std::string slurp(const std::string& path) {
   return s.str();
 }
 
-afg::cli::RunResult run(const std::string& out, std::size_t plot_points, bool keep) {
+afg::runner::RunResult run(const std::string& out, std::size_t plot_points, bool keep) {
   static const auto model = afg::ref::Model::random("tiny", 3);
-  afg::cli::RunConfig cfg;
+  afg::runner::RunConfig cfg;
   cfg.rule = "afg-img";
   cfg.out = out;
   cfg.size = 64;
@@ -32,7 +32,7 @@ afg::cli::RunResult run(const std::string& out, std::size_t plot_points, bool ke
   cfg.plot_points = plot_points;
   cfg.keep_records = keep;
   const auto source = afg::eval::open_source("synthetic:room,frames=40,size=64x48,seed=2");
-  return afg::cli::run_stream(model, *source, cfg);
+  return afg::runner::run_stream(model, *source, cfg);
 }
 
 }  // namespace
@@ -69,7 +69,7 @@ TEST_CASE("a run keeps no per-frame records unless asked, and its statistics mat
   CHECK(s["gates"]["update_norm_mean"].get<double>() == doctest::Approx(norm_sum / 40).epsilon(1e-12));
   CHECK(s["horizon"]["beta"].get<double>() == doctest::Approx(written / beta_sum).epsilon(1e-12));
   CHECK(s["horizon"]["afg"].get<double>() == doctest::Approx(written / (alpha_min * beta_sum)).epsilon(1e-12));
-  const afg::RunSummary segment = afg::cli::gate_stats(full.frames, 10, 20);  // a segment of the records
+  const afg::RunSummary segment = afg::runner::gate_stats(full.frames, 10, 20);  // a segment of the records
   CHECK(segment.frames == 10);
   CHECK(segment.alpha_mean == doctest::Approx([&] {
           double a = 0;

@@ -18,7 +18,7 @@ namespace CLI {
 class App;
 }
 
-namespace afg::eval {
+namespace afg::cli {
 
 // Registers `eval` with its `traj` and `depth` subcommands on app. Results go to out; a runtime fault throws
 // CLI::RuntimeError(one-line message, 1) out of app.parse (err is unused, kept for symmetry).
@@ -29,4 +29,4 @@ void add_eval_command(CLI::App& app, std::ostream& out, std::ostream& err);
 // codes above (help/version → 0 printed to out, parse errors → 2 printed to err, CLI::RuntimeError → its message on err and its code).
 int run_cli(CLI::App& app, const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
-}  // namespace afg::eval
+}  // namespace afg::cli

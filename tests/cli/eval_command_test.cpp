@@ -1,4 +1,4 @@
-#include "eval/cli_eval.hpp"
+#include "cli/eval_command.hpp"
 
 #include <doctest/doctest.h>
 
@@ -9,9 +9,11 @@
 
 #include "eval/depth_io.hpp"
 #include "eval/trajectory.hpp"
-#include "test_util.hpp"
+#include "../eval/test_util.hpp"
 
 using namespace afg::eval;
+using afg::cli::add_eval_command;
+using afg::cli::run_cli;
 using afg::eval::test::TempDir;
 using afg::eval::test::write_text;
 
@@ -50,7 +52,7 @@ Trajectory line(int n, double scale, double z_offset) {
 
 }  // namespace
 
-TEST_SUITE("cli_eval") {
+TEST_SUITE("eval_command") {
 
 TEST_CASE("eval traj prints name: value lines and JSON") {
   TempDir dir;

@@ -35,7 +35,7 @@ namespace afg::ref {
 class Model;
 }
 
-namespace afg::cli {
+namespace afg::runner {
 
 struct RunConfig {
   std::string rule = "ttt3r";
@@ -86,4 +86,4 @@ afg::RunSummary gate_stats(const std::vector<FrameRecord>& frames, std::size_t f
 // Peak resident set size of this process in MiB.
 double peak_rss_mib();
 
-}  // namespace afg::cli
+}  // namespace afg::runner

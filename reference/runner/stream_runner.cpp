@@ -1,4 +1,4 @@
-#include "cli/stream_runner.hpp"
+#include "runner/stream_runner.hpp"
 
 #include <sys/resource.h>
 #include <unistd.h>
@@ -23,7 +23,7 @@
 #include "eval/svg_plot.hpp"
 #include "model/session.hpp"
 
-namespace afg::cli {
+namespace afg::runner {
 namespace {
 
 namespace ev = afg::eval;
@@ -490,4 +490,4 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
   return res;
 }
 
-}  // namespace afg::cli
+}  // namespace afg::runner
