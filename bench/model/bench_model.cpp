@@ -12,6 +12,7 @@
 //   BM_Sgemm (CPU binary)  every GEMM library of the build (model/cpu_gemm.hpp: oneDNN, OpenBLAS, BLIS, Eigen) on the
 //                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
+//   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM.
 #include <benchmark/benchmark.h>
 #include <omp.h>
 
@@ -268,9 +269,65 @@ void sgemm_shapes(benchmark::internal::Benchmark* b) {
   b->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 
+#if !AFG_BENCH_CUDA
+// 2-D convolution at the DPT head's shapes of CUT3R-512 (512x384 input): oneDNN's primitive (method 0) against the
+// CPU backend's im2col + GEMM (method 1; for a 1x1, one direct GEMM), on the OpenMP threads. The backend runs the
+// primitive for k > 1 and the direct GEMM for 1x1 convs. A method absent from this build reports an error.
+void BM_Conv(benchmark::State& state) {
+  const int in = int(state.range(0)), out = int(state.range(1)), k = int(state.range(2)), h = int(state.range(3)),
+            w = int(state.range(4)), stride = int(state.range(5));
+  const ConvMethod method = state.range(6) == 0 ? ConvMethod::onednn : ConvMethod::gemm;
+  if (!conv_method_available(method)) {
+    state.SkipWithError((std::string(to_string(method)) + " is not in this build").c_str());
+    return;
+  }
+  const int pad = k / 2, ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+  std::vector<float> x(std::size_t(in) * h * w), wt(std::size_t(out) * in * k * k), b(static_cast<std::size_t>(out)),
+      y(std::size_t(out) * ho * wo);
+  for (std::size_t i = 0; i < x.size(); ++i) x[i] = std::sin(0.01f * float(i));
+  for (std::size_t i = 0; i < wt.size(); ++i) wt[i] = 0.01f * std::cos(0.1f * float(i));
+  ConvW c;
+  c.w = wt.data();
+  c.b = b.data();
+  c.out = out, c.in = in, c.kh = c.kw = k;
+  const Backend& gemm = cpu_backend(ConvMethod::gemm);
+  auto conv = [&] {
+    if (method == ConvMethod::onednn) conv2d_onednn(x.data(), h, w, c, stride, pad, y.data());
+    else gemm.conv2d(x.data(), h, w, c, stride, pad, y.data());
+  };
+  conv();  // the primitive and the weights' layout made once
+  for (auto _ : state) {
+    conv();
+    benchmark::ClobberMemory();
+  }
+  state.counters["GFLOP/s"] = benchmark::Counter(2.0 * out * in * k * k * double(ho) * wo * double(state.iterations()) * 1e-9,
+                                                 benchmark::Counter::kIsRate);
+  state.SetLabel(method == ConvMethod::onednn ? conv2d_onednn_kernel(in, out, k, h, w, stride, pad, true) : "im2col + gemm");
+}
+
+void conv_shapes(benchmark::internal::Benchmark* b) {
+  b->ArgNames({"in", "out", "k", "h", "w", "stride", "method"});
+  const int shapes[][6] = {
+      {256, 256, 3, 96, 128, 1},   // refinenet residual units at 1/4 resolution
+      {256, 256, 3, 24, 32, 1},    // ... at 1/16
+      {768, 768, 3, 24, 32, 2},    // act_3 downsampling
+      {256, 128, 3, 192, 256, 1},  // head conv at 1/2
+      {128, 128, 3, 384, 512, 1},  // head conv at full resolution
+      {256, 256, 1, 96, 128, 1},   // a 1x1 (refinenet out_conv)
+      {128, 4, 1, 384, 512, 1},    // the 1x1 output conv (points + confidence)
+  };
+  for (const auto& s : shapes)
+    for (int method = 0; method < 2; ++method) b->Args({s[0], s[1], s[2], s[3], s[4], s[5], method});
+  b->Unit(benchmark::kMillisecond)->UseRealTime();
+}
+#endif
+
 }  // namespace
 
 BENCHMARK(BM_Sgemm)->Apply(sgemm_shapes);
+#if !AFG_BENCH_CUDA
+BENCHMARK(BM_Conv)->Apply(conv_shapes);
+#endif
 BENCHMARK_CAPTURE(BM_Gemm, fp32, Precision::fp32)->Apply(gemm_shapes);
 #if AFG_BENCH_CUDA
 BENCHMARK_CAPTURE(BM_Gemm, fp16, Precision::fp16)->Apply(gemm_shapes);

@@ -11,6 +11,7 @@ add_library(afg_reference STATIC
   backend.cpp
   cpu_backend.cpp
   cpu_gemm.cpp
+  cpu_conv.cpp
   profiling_backend.cpp
   network.cpp
   dpt_head.cpp
@@ -36,6 +37,8 @@ if(AFG_CPU_GEMM_LIBRARIES)
   if(TARGET DNNL::dnnl)
     target_link_libraries(afg_reference PRIVATE DNNL::dnnl)
     list(APPEND _afg_gemm_found onednn)
+    # and its convolution primitive (model/cpu_conv.hpp)
+    set_property(SOURCE cpu_conv.cpp APPEND PROPERTY COMPILE_DEFINITIONS AFG_CONV_HAS_ONEDNN=1)
   endif()
   # OpenBLAS: pkg-config's openblas (the exact variant's library and cblas.h, not the generic libblas alternative)
   find_package(PkgConfig QUIET)

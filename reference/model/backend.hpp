@@ -47,6 +47,7 @@
 #include <vector>
 
 #include "afg/update/element.hpp"
+#include "model/cpu_conv.hpp"
 #include "model/weights.hpp"
 
 namespace afg::ref {
@@ -128,8 +129,11 @@ double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n);
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
 const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch);
 
-// The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads).
+// The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads), its
+// convolutions by default_conv_method() (model/cpu_conv.hpp: oneDNN's primitive where the build has it).
 const Backend& cpu_backend();
+// The CPU backend with convolutions by the given method (ModelError where the build lacks it).
+const Backend& cpu_backend(ConvMethod conv);
 
 // The backend a user names: "cpu", or "cuda" (model/cuda_backend.hpp, builds with AFG_ENABLE_CUDA only). Throws
 // ModelError for an unknown name, a build without CUDA, or a machine without a usable CUDA device.

@@ -14,6 +14,7 @@
 #include "afg/update/cpu.hpp"
 #include "model/backend.hpp"
 #include "model/cpu_gemm.hpp"
+#include "model/error.hpp"
 #include "model/fp16.hpp"
 #include "model/vec_math.hpp"
 
@@ -95,6 +96,7 @@ void im2col_tile(const float* x, int h, int w, int in, int k, int stride, int pa
 
 class CpuBackend final : public Backend {
  public:
+  explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
   const char* name() const override { return "cpu"; }
 
   void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const override {
@@ -208,10 +210,16 @@ class CpuBackend final : public Backend {
   // faster here than one wide GEMM split by columns, and the tiling does not depend on the thread count.
   void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
     const int k = c.kh;
+    const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
+    // oneDNN's primitive for the others: faster than im2col + GEMM at every k = 3 shape of CUT3R-512's heads; at the
+    // 1x1 ones it was no faster than the direct GEMM, and 0.3x at the 4-channel output conv (bench/model BM_Conv)
+    if (conv_ == ConvMethod::onednn && !direct) {
+      conv2d_onednn(x, h, w, c, stride, pad, y);
+      return;
+    }
     const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
     const int kk = c.in * k * k;
     const Eigen::Index P = static_cast<Eigen::Index>(ho) * wo, HW = static_cast<Eigen::Index>(h) * w;
-    const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is
     const Eigen::Index tiles = (P + kConvTile - 1) / kConvTile, tile = (P + tiles - 1) / tiles;
     const bool par = static_cast<double>(c.out) * kk * P > kParallelMacs && tiles > 1;
 #pragma omp parallel for schedule(static) if (par)
@@ -378,12 +386,21 @@ class CpuBackend final : public Backend {
   afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
     return afg::CpuExecutor{}(afg::MatrixView<float>(S, rows, cols), afg::MatrixView<const float>(S_hat, rows, cols), G);
   }
+
+ private:
+  ConvMethod conv_;  // conv2d: oneDNN's primitive or im2col + GEMM (model/cpu_conv.hpp)
 };
 
 }  // namespace
 
+const Backend& cpu_backend(ConvMethod conv) {
+  static const CpuBackend onednn(ConvMethod::onednn), gemm(ConvMethod::gemm);
+  if (!conv_method_available(conv)) throw ModelError(std::string("cpu backend: this build has no ") + to_string(conv) + " convolution");
+  return conv == ConvMethod::onednn ? onednn : gemm;
+}
+
 const Backend& cpu_backend() {
-  static const CpuBackend backend;
+  static const Backend& backend = cpu_backend(default_conv_method());
   return backend;
 }
 

@@ -6,7 +6,9 @@
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "model/config.hpp"
@@ -28,6 +30,25 @@ struct NormW {  // LayerNorm(dim), affine
   int dim = 0;
 };
 
+// A backend's prepared forms of one weight (e.g. the CPU backend's oneDNN layout of a convolution's w), each made on
+// first use under its key and shared by every copy of the weight's struct: they live exactly as long as the weights,
+// so a freed and reused address never meets a stale copy. Safe to call from several threads.
+class PreparedForms {
+ public:
+  template <class Make>  // Make: () -> std::shared_ptr<const void>
+  std::shared_ptr<const void> get(const std::string& key, const Make& make) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& [k, form] : forms_)
+      if (k == key) return form;
+    forms_.emplace_back(key, make());
+    return forms_.back().second;
+  }
+
+ private:
+  std::mutex mutex_;
+  std::vector<std::pair<std::string, std::shared_ptr<const void>>> forms_;
+};
+
 struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh, kw]
   const float* w = nullptr;
   const float* b = nullptr;  // [out] or null (layer_rn has no bias)
@@ -35,6 +56,7 @@ struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh,
   int in = 0;
   int kh = 0;
   int kw = 0;
+  std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
 };
 
 struct MlpW {

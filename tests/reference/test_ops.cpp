@@ -317,3 +317,55 @@ TEST_CASE("layout ops: transpose, crop, unpatchify") {
   const float wm[16] = {1, 2, 11, 12, 3, 4, 13, 14, 5, 6, 15, 16, 7, 8, 17, 18};
   for (int i = 0; i < 16; ++i) CHECK(map[i] == wm[i]);
 }
+
+TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides, padding, bias)") {
+  struct Shape {
+    int in, out, k, h, w, stride, pad;
+    bool bias;
+  };
+  const Shape shapes[] = {{3, 5, 3, 7, 9, 1, 1, true},   {17, 33, 3, 10, 6, 2, 1, false}, {16, 16, 1, 5, 5, 1, 0, true},
+                          {8, 4, 3, 6, 5, 1, 0, true},   {40, 24, 3, 13, 11, 1, 1, true}, {64, 32, 3, 12, 16, 2, 1, true},
+                          {24, 7, 1, 9, 4, 2, 0, false}, {1, 1, 3, 1, 1, 1, 1, true}};
+  for (ConvMethod method : {ConvMethod::onednn, ConvMethod::gemm}) {
+    if (!conv_method_available(method)) {
+      MESSAGE("conv2d method " << to_string(method) << " is not in this build: not checked");
+      continue;
+    }
+    const Backend& backend = cpu_backend(method);
+    for (const Shape& s : shapes) {
+      INFO(to_string(method), " in ", s.in, " out ", s.out, " k ", s.k, " ", s.h, "x", s.w, " stride ", s.stride,
+           " pad ", s.pad, s.bias ? " bias" : "");
+      const int ho = (s.h + 2 * s.pad - s.k) / s.stride + 1, wo = (s.w + 2 * s.pad - s.k) / s.stride + 1;
+      std::vector<float> x(std::size_t(s.in) * s.h * s.w), wt(std::size_t(s.out) * s.in * s.k * s.k), b(s.out);
+      for (std::size_t i = 0; i < x.size(); ++i) x[i] = std::sin(0.7f * float(i) + 0.3f);
+      for (std::size_t i = 0; i < wt.size(); ++i) wt[i] = std::cos(1.3f * float(i));
+      for (int o = 0; o < s.out; ++o) b[std::size_t(o)] = 0.1f * float(o) - 1.0f;
+      ConvW c;
+      c.w = wt.data();
+      c.b = s.bias ? b.data() : nullptr;
+      c.out = s.out, c.in = s.in, c.kh = c.kw = s.k;
+      std::vector<float> y(std::size_t(s.out) * ho * wo, std::nanf(""));
+      backend.conv2d(x.data(), s.h, s.w, c, s.stride, s.pad, y.data());
+      std::vector<float> again(y.size(), std::nanf(""));  // the second call reuses the primitive and w's layout
+      backend.conv2d(x.data(), s.h, s.w, c, s.stride, s.pad, again.data());
+      for (int o = 0; o < s.out; ++o)
+        for (int oy = 0; oy < ho; ++oy)
+          for (int ox = 0; ox < wo; ++ox) {
+            double sum = s.bias ? b[std::size_t(o)] : 0.0, magnitude = std::abs(sum);
+            for (int ci = 0; ci < s.in; ++ci)
+              for (int dy = 0; dy < s.k; ++dy)
+                for (int dx = 0; dx < s.k; ++dx) {
+                  const int iy = oy * s.stride - s.pad + dy, ix = ox * s.stride - s.pad + dx;
+                  if (iy < 0 || iy >= s.h || ix < 0 || ix >= s.w) continue;
+                  const double t = double(wt[((std::size_t(o) * s.in + ci) * s.k + dy) * s.k + dx]) *
+                                   double(x[(std::size_t(ci) * s.h + iy) * s.w + ix]);
+                  sum += t, magnitude += std::abs(t);
+                }
+            const std::size_t i = (std::size_t(o) * ho + oy) * wo + ox;
+            // fp32 sums in any order: within a few ulps of the terms' magnitude per term
+            REQUIRE(std::abs(double(y[i]) - sum) <= 1e-6 * magnitude + 1e-30);
+            REQUIRE(again[i] == y[i]);
+          }
+    }
+  }
+}

@@ -1,0 +1,154 @@
+#include "model/cpu_conv.hpp"
+
+#include <array>
+#include <cstdlib>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "model/weights.hpp"
+
+#ifndef AFG_CONV_HAS_ONEDNN
+#define AFG_CONV_HAS_ONEDNN 0
+#endif
+#if AFG_CONV_HAS_ONEDNN
+#include <oneapi/dnnl/dnnl.hpp>
+#endif
+
+namespace afg::ref {
+
+const char* to_string(ConvMethod m) { return m == ConvMethod::onednn ? "onednn" : "gemm"; }
+
+bool conv_method_available(ConvMethod m) { return m == ConvMethod::gemm || AFG_CONV_HAS_ONEDNN; }
+
+ConvMethod default_conv_method() {
+  static const ConvMethod method = [] {
+    const char* env = std::getenv("AFG_CPU_CONV");
+    if (env == nullptr || *env == '\0') return AFG_CONV_HAS_ONEDNN ? ConvMethod::onednn : ConvMethod::gemm;
+    for (ConvMethod m : {ConvMethod::onednn, ConvMethod::gemm})
+      if (std::string(env) == to_string(m) && conv_method_available(m)) return m;
+    throw std::invalid_argument(std::string("AFG_CPU_CONV=") + env + ": not a convolution method of this build (" +
+                                (AFG_CONV_HAS_ONEDNN ? "onednn, gemm" : "gemm") + ")");
+  }();
+  return method;
+}
+
+#if AFG_CONV_HAS_ONEDNN
+namespace {
+
+using dnnl::memory;
+using Tag = memory::format_tag;
+constexpr memory::data_type kF32 = memory::data_type::f32;
+
+const dnnl::engine& cpu_engine() {
+  static const dnnl::engine engine(dnnl::engine::kind::cpu, 0);
+  return engine;
+}
+
+// One convolution shape: the primitive (its layouts chosen by oneDNN) and the reorders from and to NCHW.
+struct ConvPlan {
+  memory::desc src_nchw, dst_nchw, w_oihw, bias;
+  dnnl::convolution_forward::primitive_desc pd;
+  dnnl::convolution_forward conv;
+  bool reorder_src = false, reorder_dst = false, reorder_w = false;
+  dnnl::reorder to_src, from_dst;
+};
+
+using PlanKey = std::array<int, 8>;  // in, out, k, h, w, stride, pad, bias
+
+std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
+  const auto [in, out, k, h, w, stride, pad, bias] = key;
+  const memory::dim ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+  auto p = std::make_shared<ConvPlan>();
+  p->src_nchw = memory::desc({1, in, h, w}, kF32, Tag::nchw);
+  p->dst_nchw = memory::desc({1, out, ho, wo}, kF32, Tag::nchw);
+  p->w_oihw = memory::desc({out, in, k, k}, kF32, Tag::oihw);
+  p->bias = bias ? memory::desc({out}, kF32, Tag::x) : memory::desc();
+  const memory::desc src_any({1, in, h, w}, kF32, Tag::any), dst_any({1, out, ho, wo}, kF32, Tag::any),
+      w_any({out, in, k, k}, kF32, Tag::any);
+  const dnnl::convolution_forward::desc d(dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct,
+                                          src_any, w_any, p->bias, dst_any, {stride, stride}, {pad, pad}, {pad, pad});
+  p->pd = dnnl::convolution_forward::primitive_desc(d, cpu_engine());
+  p->conv = dnnl::convolution_forward(p->pd);
+  p->reorder_src = p->pd.src_desc() != p->src_nchw;
+  p->reorder_dst = p->pd.dst_desc() != p->dst_nchw;
+  p->reorder_w = p->pd.weights_desc() != p->w_oihw;
+  if (p->reorder_src) p->to_src = dnnl::reorder(dnnl::reorder::primitive_desc(cpu_engine(), p->src_nchw, cpu_engine(), p->pd.src_desc()));
+  if (p->reorder_dst)
+    p->from_dst = dnnl::reorder(dnnl::reorder::primitive_desc(cpu_engine(), p->pd.dst_desc(), cpu_engine(), p->dst_nchw));
+  return p;
+}
+
+// The plans by shape, made once (a model at one input size has a few dozen); bounded: beyond kMaxPlans shapes the
+// table starts over (plans in use stay alive through their shared_ptr).
+std::shared_ptr<const ConvPlan> plan_for(const PlanKey& key) {
+  constexpr std::size_t kMaxPlans = 512;
+  static std::mutex mutex;
+  static std::map<PlanKey, std::shared_ptr<const ConvPlan>> plans;
+  std::lock_guard<std::mutex> lock(mutex);
+  auto it = plans.find(key);
+  if (it != plans.end()) return it->second;
+  if (plans.size() >= kMaxPlans) plans.clear();
+  return plans.emplace(key, make_plan(key)).first->second;
+}
+
+// A grow-only buffer of this thread (the blocked copies of x and y).
+float* thread_buffer(int slot, std::size_t bytes) {
+  thread_local std::vector<float> buffers[2];
+  auto& b = buffers[slot];
+  if (b.size() * sizeof(float) < bytes) b.resize((bytes + sizeof(float) - 1) / sizeof(float));
+  return b.data();
+}
+
+}  // namespace
+
+void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) {
+  const std::shared_ptr<const ConvPlan> plan = plan_for({c.in, c.out, c.kh, h, w, stride, pad, c.b != nullptr ? 1 : 0});
+  const ConvPlan& p = *plan;
+  const dnnl::engine& engine = cpu_engine();
+  thread_local dnnl::stream stream(cpu_engine());
+  // w in the kernel's layout, made once per weight and layout (the layout depends on the shape's kernel)
+  std::shared_ptr<const void> w_form;
+  const memory::desc w_desc = p.pd.weights_desc();
+  if (p.reorder_w) {
+    w_form = c.prepared->get("onednn:" + std::to_string(w_desc.get_size()) + ":" + p.pd.impl_info_str(), [&] {
+      auto m = std::make_shared<memory>(w_desc, engine);
+      memory user(p.w_oihw, engine, const_cast<float*>(c.w));
+      dnnl::stream s(engine);
+      dnnl::reorder(user, *m).execute(s, user, *m);
+      s.wait();
+      return std::static_pointer_cast<const void>(std::shared_ptr<const memory>(m));
+    });
+  }
+  const memory weights = p.reorder_w ? *static_cast<const memory*>(w_form.get())
+                                     : memory(p.w_oihw, engine, const_cast<float*>(c.w));
+  memory src_user(p.src_nchw, engine, const_cast<float*>(x)), dst_user(p.dst_nchw, engine, y);
+  memory src = p.reorder_src ? memory(p.pd.src_desc(), engine, thread_buffer(0, p.pd.src_desc().get_size())) : src_user;
+  memory dst = p.reorder_dst ? memory(p.pd.dst_desc(), engine, thread_buffer(1, p.pd.dst_desc().get_size())) : dst_user;
+  if (p.reorder_src) p.to_src.execute(stream, src_user, src);
+  std::unordered_map<int, memory> args{{DNNL_ARG_SRC, src}, {DNNL_ARG_WEIGHTS, weights}, {DNNL_ARG_DST, dst}};
+  if (c.b != nullptr) args.emplace(DNNL_ARG_BIAS, memory(p.bias, engine, const_cast<float*>(c.b)));
+  p.conv.execute(stream, args);
+  if (p.reorder_dst) p.from_dst.execute(stream, dst, dst_user);
+  stream.wait();
+}
+
+std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias) {
+  return plan_for({in, out, k, h, w, stride, pad, bias ? 1 : 0})->pd.impl_info_str();
+}
+
+#else
+
+void conv2d_onednn(const float*, int, int, const ConvW&, int, int, float*) {
+  throw std::logic_error("conv2d_onednn: this build has no oneDNN (AFG_CPU_CONV=gemm)");
+}
+
+std::string conv2d_onednn_kernel(int, int, int, int, int, int, int, bool) { return ""; }
+
+#endif
+
+}  // namespace afg::ref

@@ -1,0 +1,36 @@
+// The CPU backend's 2-D convolution through oneDNN's convolution primitive:
+//
+//   y[o, oy, ox] = Σ_{ci, dy, dx} w[o, ci, dy, dx] · x[ci, oy·s − p + dy, ox·s − p + dx] (+ b[o]),   zero padding,
+//   x [in, h, w], y [out, ho, wo] (NCHW, batch 1), ho = (h + 2p − k) / s + 1, wo likewise
+//
+// oneDNN chooses its kernel for the CPU at run time (brgemm or JIT direct convolution in its blocked layouts, for the
+// ISA it finds, capped by ONEDNN_MAX_CPU_ISA); x and y are reordered from and to NCHW around it, w once into the
+// kernel's layout and kept with the weights (ConvW::prepared). The other method is the backend's own im2col + GEMM
+// (cpu_backend.cpp), the only one where the build has no oneDNN; AFG_CPU_CONV=onednn|gemm picks one at run time.
+// tests/reference/test_ops.cpp checks both against a double-precision loop; bench/model BM_Conv measures both.
+#pragma once
+
+#include <string>
+
+namespace afg::ref {
+
+struct ConvW;
+
+enum class ConvMethod { onednn, gemm };
+
+/// "onednn", "gemm".
+const char* to_string(ConvMethod m);
+/// Whether this build has m (gemm always).
+bool conv_method_available(ConvMethod m);
+/// The method conv2d uses: AFG_CPU_CONV where set (an available method by name; anything else throws
+/// std::invalid_argument naming the choices), else oneDNN where the build has it, else gemm.
+ConvMethod default_conv_method();
+
+/// oneDNN's convolution on OpenMP's threads. Throws std::logic_error where the build has no oneDNN.
+void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y);
+
+/// oneDNN's description of the kernel it runs for this shape on this CPU, e.g. "brgconv:avx512_core" ("" without
+/// oneDNN).
+std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias);
+
+}  // namespace afg::ref
