@@ -1,5 +1,6 @@
 #include "model/cpu_conv.hpp"
 
+#include <algorithm>
 #include <array>
 #include <cstdlib>
 #include <map>
@@ -49,6 +50,15 @@ const dnnl::engine& cpu_engine() {
   return engine;
 }
 
+// Every primitive here takes its scratchpad from the caller (a buffer of the calling thread): with oneDNN's default,
+// a scratchpad shared by the library's primitives, sessions convolving on several threads at once corrupted each
+// other's results (tests/hardening/concurrency_test.cpp).
+dnnl::primitive_attr user_scratchpad() {
+  dnnl::primitive_attr attr;
+  attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+  return attr;
+}
+
 // One convolution shape: the primitive (its layouts chosen by oneDNN) and the reorders from and to NCHW.
 struct ConvPlan {
   memory::desc src_nchw, dst_nchw, w_oihw, bias;
@@ -56,6 +66,8 @@ struct ConvPlan {
   dnnl::convolution_forward conv;
   bool reorder_src = false, reorder_dst = false, reorder_w = false;
   dnnl::reorder to_src, from_dst;
+  memory::desc to_src_scratchpad, from_dst_scratchpad;  // the reorders' scratchpads (zero size when none)
+  std::size_t scratchpad_bytes = 0;                     // the largest of the three
 };
 
 using PlanKey = std::array<int, 8>;  // in, out, k, h, w, stride, pad, bias
@@ -72,14 +84,24 @@ std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
       w_any({out, in, k, k}, kF32, Tag::any);
   const dnnl::convolution_forward::desc d(dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct,
                                           src_any, w_any, p->bias, dst_any, {stride, stride}, {pad, pad}, {pad, pad});
-  p->pd = dnnl::convolution_forward::primitive_desc(d, cpu_engine());
+  p->pd = dnnl::convolution_forward::primitive_desc(d, user_scratchpad(), cpu_engine());
   p->conv = dnnl::convolution_forward(p->pd);
   p->reorder_src = p->pd.src_desc() != p->src_nchw;
   p->reorder_dst = p->pd.dst_desc() != p->dst_nchw;
   p->reorder_w = p->pd.weights_desc() != p->w_oihw;
-  if (p->reorder_src) p->to_src = dnnl::reorder(dnnl::reorder::primitive_desc(cpu_engine(), p->src_nchw, cpu_engine(), p->pd.src_desc()));
-  if (p->reorder_dst)
-    p->from_dst = dnnl::reorder(dnnl::reorder::primitive_desc(cpu_engine(), p->pd.dst_desc(), cpu_engine(), p->dst_nchw));
+  p->scratchpad_bytes = p->pd.scratchpad_desc().get_size();
+  if (p->reorder_src) {
+    const dnnl::reorder::primitive_desc r(cpu_engine(), p->src_nchw, cpu_engine(), p->pd.src_desc(), user_scratchpad());
+    p->to_src = dnnl::reorder(r);
+    p->to_src_scratchpad = r.scratchpad_desc();
+    p->scratchpad_bytes = std::max(p->scratchpad_bytes, p->to_src_scratchpad.get_size());
+  }
+  if (p->reorder_dst) {
+    const dnnl::reorder::primitive_desc r(cpu_engine(), p->pd.dst_desc(), cpu_engine(), p->dst_nchw, user_scratchpad());
+    p->from_dst = dnnl::reorder(r);
+    p->from_dst_scratchpad = r.scratchpad_desc();
+    p->scratchpad_bytes = std::max(p->scratchpad_bytes, p->from_dst_scratchpad.get_size());
+  }
   return p;
 }
 
@@ -96,9 +118,9 @@ std::shared_ptr<const ConvPlan> plan_for(const PlanKey& key) {
   return plans.emplace(key, make_plan(key)).first->second;
 }
 
-// A grow-only buffer of this thread (the blocked copies of x and y).
+// A grow-only buffer of this thread: the blocked copies of x (slot 0) and y (1), the primitives' scratchpad (2).
 float* thread_buffer(int slot, std::size_t bytes) {
-  thread_local std::vector<float> buffers[2];
+  thread_local std::vector<float> buffers[3];
   auto& b = buffers[slot];
   if (b.size() * sizeof(float) < bytes) b.resize((bytes + sizeof(float) - 1) / sizeof(float));
   return b.data();
@@ -119,7 +141,7 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
       auto m = std::make_shared<memory>(w_desc, engine);
       memory user(p.w_oihw, engine, const_cast<float*>(c.w));
       dnnl::stream s(engine);
-      dnnl::reorder(user, *m).execute(s, user, *m);
+      dnnl::reorder(user, *m).execute(s, user, *m);  // a reorder without attributes: its own scratchpad, if any
       s.wait();
       return std::static_pointer_cast<const void>(std::shared_ptr<const memory>(m));
     });
@@ -129,11 +151,18 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   memory src_user(p.src_nchw, engine, const_cast<float*>(x)), dst_user(p.dst_nchw, engine, y);
   memory src = p.reorder_src ? memory(p.pd.src_desc(), engine, thread_buffer(0, p.pd.src_desc().get_size())) : src_user;
   memory dst = p.reorder_dst ? memory(p.pd.dst_desc(), engine, thread_buffer(1, p.pd.dst_desc().get_size())) : dst_user;
-  if (p.reorder_src) p.to_src.execute(stream, src_user, src);
-  std::unordered_map<int, memory> args{{DNNL_ARG_SRC, src}, {DNNL_ARG_WEIGHTS, weights}, {DNNL_ARG_DST, dst}};
+  float* const scratch = thread_buffer(2, p.scratchpad_bytes);  // one buffer for the three, used one after another
+  auto scratchpad = [&](const memory::desc& d) { return memory(d, engine, scratch); };
+  if (p.reorder_src)
+    p.to_src.execute(stream, {{DNNL_ARG_FROM, src_user}, {DNNL_ARG_TO, src},
+                              {DNNL_ARG_SCRATCHPAD, scratchpad(p.to_src_scratchpad)}});
+  std::unordered_map<int, memory> args{{DNNL_ARG_SRC, src}, {DNNL_ARG_WEIGHTS, weights}, {DNNL_ARG_DST, dst},
+                                       {DNNL_ARG_SCRATCHPAD, scratchpad(p.pd.scratchpad_desc())}};
   if (c.b != nullptr) args.emplace(DNNL_ARG_BIAS, memory(p.bias, engine, const_cast<float*>(c.b)));
   p.conv.execute(stream, args);
-  if (p.reorder_dst) p.from_dst.execute(stream, dst, dst_user);
+  if (p.reorder_dst)
+    p.from_dst.execute(stream, {{DNNL_ARG_FROM, dst}, {DNNL_ARG_TO, dst_user},
+                                {DNNL_ARG_SCRATCHPAD, scratchpad(p.from_dst_scratchpad)}});
   stream.wait();
 }
 

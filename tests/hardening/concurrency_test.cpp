@@ -123,3 +123,26 @@ TEST_CASE("concurrency: sessions created and destroyed on many threads over one 
   for (auto& t : threads) t.join();
   for (int i = 0; i < 8; ++i) CHECK(got[i] == reference);
 }
+
+TEST_CASE("concurrency: the DPT head's first frames on many threads at once (convolution weights prepared once)") {
+  // The reference comes from a second model of the same seed, so that the shared model's convolutions meet their
+  // weights for the first time on the eight threads together.
+  const auto model = Model::random("tiny-dpt", 5), twin = Model::random("tiny-dpt", 5);
+  const int h = 32, w = 48;
+  std::vector<float> img(3 * h * w);
+  for (std::size_t i = 0; i < img.size(); ++i) img[i] = static_cast<float>((i * 7907 % 255) / 127.5 - 1.0);
+  std::uint64_t reference = 0;
+  {
+    Session s(twin, "ttt3r");
+    for (int t = 0; t < 2; ++t) reference = digest(s.step({img.data(), h, w, true}));
+  }
+  std::vector<std::uint64_t> got(8);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 8; ++i)
+    threads.emplace_back([&, i] {
+      Session s(model, "ttt3r");
+      for (int t = 0; t < 2; ++t) got[i] = digest(s.step({img.data(), h, w, true}));
+    });
+  for (auto& t : threads) t.join();
+  for (int i = 0; i < 8; ++i) CHECK(got[i] == reference);
+}
