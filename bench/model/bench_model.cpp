@@ -271,8 +271,8 @@ void sgemm_shapes(benchmark::internal::Benchmark* b) {
 
 #if !AFG_BENCH_CUDA
 // 2-D convolution at the DPT head's shapes of CUT3R-512 (512x384 input): oneDNN's primitive (method 0) against the
-// CPU backend's im2col + GEMM (method 1; for a 1x1, one direct GEMM), on the OpenMP threads. The backend runs the
-// primitive for k > 1 and the direct GEMM for 1x1 convs. A method absent from this build reports an error.
+// CPU backend's im2col + GEMM (method 1; for a 1x1, one direct GEMM), on the OpenMP threads. Which one the backend
+// runs for a shape: onednn_takes (model/cpu_conv.hpp). A method absent from this build reports an error.
 void BM_Conv(benchmark::State& state) {
   const int in = int(state.range(0)), out = int(state.range(1)), k = int(state.range(2)), h = int(state.range(3)),
             w = int(state.range(4)), stride = int(state.range(5));

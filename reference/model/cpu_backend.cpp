@@ -211,9 +211,7 @@ class CpuBackend final : public Backend {
   void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
     const int k = c.kh;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
-    // oneDNN's primitive for the others: faster than im2col + GEMM at every k = 3 shape of CUT3R-512's heads; at the
-    // 1x1 ones it was no faster than the direct GEMM, and 0.3x at the 4-channel output conv (bench/model BM_Conv)
-    if (conv_ == ConvMethod::onednn && !direct) {
+    if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad)) {  // model/cpu_conv.hpp
       conv2d_onednn(x, h, w, c, stride, pad, y);
       return;
     }

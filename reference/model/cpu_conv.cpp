@@ -38,6 +38,12 @@ ConvMethod default_conv_method() {
   return method;
 }
 
+bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad) {
+  if (k == 1 && stride == 1 && pad == 0) return false;
+  const double ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+  return 4.0 * (double(in) * h * w + double(out) * ho * wo) <= kMaxBlockedBytes;
+}
+
 #if AFG_CONV_HAS_ONEDNN
 namespace {
 

@@ -26,6 +26,13 @@ bool conv_method_available(ConvMethod m);
 /// std::invalid_argument naming the choices), else oneDNN where the build has it, else gemm.
 ConvMethod default_conv_method();
 
+/// Whether the backend, set to oneDNN, gives this convolution to oneDNN: k > 1 (a 1x1 is one direct GEMM, as fast or
+/// faster: 0.3x for oneDNN at the 4-channel output conv) and oneDNN's blocked copies of x and y within
+/// kMaxBlockedBytes (the full-resolution head convs, where it was 1.1-1.3x faster, keep im2col + GEMM in tiles and
+/// most of the memory: peak RSS 3.61 GB against 3.34 without oneDNN). Measured: bench/model/RESULTS-frame.md (BM_Conv).
+inline constexpr double kMaxBlockedBytes = 128.0 * 1024 * 1024;
+bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad);
+
 /// oneDNN's convolution on OpenMP's threads. Throws std::logic_error where the build has no oneDNN.
 void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y);
 
