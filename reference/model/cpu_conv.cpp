@@ -73,6 +73,7 @@ struct ConvPlan {
   bool reorder_src = false, reorder_dst = false, reorder_w = false;
   dnnl::reorder to_src, from_dst;
   memory::desc to_src_scratchpad, from_dst_scratchpad;  // the reorders' scratchpads (zero size when none)
+  std::string weights_key;                              // w's prepared form for this kernel (ConvW::prepared)
   std::size_t scratchpad_bytes = 0;                     // the largest of the three
 };
 
@@ -95,6 +96,7 @@ std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
   p->reorder_src = p->pd.src_desc() != p->src_nchw;
   p->reorder_dst = p->pd.dst_desc() != p->dst_nchw;
   p->reorder_w = p->pd.weights_desc() != p->w_oihw;
+  p->weights_key = "onednn:" + std::to_string(p->pd.weights_desc().get_size()) + ":" + p->pd.impl_info_str();
   p->scratchpad_bytes = p->pd.scratchpad_desc().get_size();
   if (p->reorder_src) {
     const dnnl::reorder::primitive_desc r(cpu_engine(), p->src_nchw, cpu_engine(), p->pd.src_desc(), user_scratchpad());
@@ -143,7 +145,7 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   std::shared_ptr<const void> w_form;
   const memory::desc w_desc = p.pd.weights_desc();
   if (p.reorder_w) {
-    w_form = c.prepared->get("onednn:" + std::to_string(w_desc.get_size()) + ":" + p.pd.impl_info_str(), [&] {
+    w_form = c.prepared->get(p.weights_key, [&] {
       auto m = std::make_shared<memory>(w_desc, engine);
       memory user(p.w_oihw, engine, const_cast<float*>(c.w));
       dnnl::stream s(engine);

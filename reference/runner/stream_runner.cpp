@@ -105,8 +105,8 @@ nlohmann::ordered_json stats_json(const afg::RunSummary& s) {
 class GateSeries {
  public:
   explicit GateSeries(std::size_t cap) : cap_(std::max<std::size_t>(2, cap & ~std::size_t(1))) {}
-  void add(const FrameRecord& f) {
-    const double v[kSeries] = {f.gate.alpha, f.gate.beta_mean, f.gate.beta_std, f.gate.update_norm};
+  void add(const afg::FrameReport& g) {
+    const double v[kSeries] = {g.alpha, g.beta_mean, g.beta_std, g.update_norm};
     for (int i = 0; i < kSeries; ++i) open_[i] += v[i];
     if (++open_n_ < width_) return;
     for (int i = 0; i < kSeries; ++i) bins_[i].push_back(open_[i] / double(width_)), open_[i] = 0;
@@ -335,15 +335,28 @@ class PointCloudSink final : public OutputSink {
   std::vector<std::uint8_t> rgb_;
 };
 
-// gates.svg: α_t, β̄_t (± std) and ‖ΔS_t‖ from bounded bins (a frame counts once it is committed).
-class GatePlotSink final : public OutputSink {
+// A sink of the frames' gate reports, each taken once its frame is committed (a frame that fails in a file never
+// counts).
+class GateReportSink : public OutputSink {
+ public:
+  void frame(const FrameOutput& f) final { pending_ = f.record.gate; }
+  void commit() final {
+    if (pending_) add(*pending_), pending_.reset();
+  }
+  void rollback() final { pending_.reset(); }
+
+ protected:
+  virtual void add(const afg::FrameReport& report) = 0;
+
+ private:
+  std::optional<afg::FrameReport> pending_;
+};
+
+// gates.svg: α_t, β̄_t (± std) and ‖ΔS_t‖ from bounded bins.
+class GatePlotSink final : public GateReportSink {
  public:
   GatePlotSink(std::size_t plot_points, std::string rule) : series_(plot_points), rule_(std::move(rule)) {}
-  void frame(const FrameOutput& f) override { pending_ = f.record; }
-  void commit() override {
-    if (pending_) series_.add(*pending_), pending_.reset();
-  }
-  void rollback() override { pending_.reset(); }
+  void add(const afg::FrameReport& report) override { series_.add(report); }
   void finish(RunCompletion& c) override {
     c.write_file("gates.svg", [&](const std::string& p) { ev::write_text_file(p, ev::gates_svg(series_.trace(rule_))); });
   }
@@ -351,17 +364,12 @@ class GatePlotSink final : public OutputSink {
  private:
   GateSeries series_;
   std::string rule_;
-  std::optional<FrameRecord> pending_;
 };
 
 // summary.json's "gates" and "horizon": afg::RunStatistics of the committed frames' reports.
-class GateStatsSink final : public OutputSink {
+class GateStatsSink final : public GateReportSink {
  public:
-  void frame(const FrameOutput& f) override { pending_ = f.record.gate; }
-  void commit() override {
-    if (pending_) stats_.add(*pending_), pending_.reset();
-  }
-  void rollback() override { pending_.reset(); }
+  void add(const afg::FrameReport& report) override { stats_.add(report); }
   void finish(RunCompletion& c) override {
     const nlohmann::ordered_json gates = stats_json(stats_.summary());
     c.summary["gates"] = gates;
@@ -370,7 +378,6 @@ class GateStatsSink final : public OutputSink {
 
  private:
   afg::RunStatistics stats_;
-  std::optional<afg::FrameReport> pending_;
 };
 
 // The sinks of cfg, in the order they are fed and finished (summary.json's keys follow it).

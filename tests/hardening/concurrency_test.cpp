@@ -103,6 +103,24 @@ TEST_CASE("concurrency: N threads over one model equal N sequential runs, bitwis
   }
 }
 
+namespace {
+
+// The digest of the last of `frames` frames of `img` through a Session of `rule` on `model`, on `n` threads at once.
+std::vector<std::uint64_t> last_frames_on_threads(const std::shared_ptr<const Model>& model, const std::string& rule,
+                                                  const std::vector<float>& img, int h, int w, int frames, int n) {
+  std::vector<std::uint64_t> got(static_cast<std::size_t>(n));
+  std::vector<std::thread> threads;
+  for (int i = 0; i < n; ++i)
+    threads.emplace_back([&, i] {
+      Session s(model, rule);
+      for (int t = 0; t < frames; ++t) got[std::size_t(i)] = digest(s.step({img.data(), h, w, true}));
+    });
+  for (auto& t : threads) t.join();
+  return got;
+}
+
+}  // namespace
+
 TEST_CASE("concurrency: sessions created and destroyed on many threads over one random model") {
   const auto model = Model::random("tiny", 11);
   const int h = 24, w = 40;
@@ -113,15 +131,7 @@ TEST_CASE("concurrency: sessions created and destroyed on many threads over one 
     Session s(model, "afg-img");
     for (int t = 0; t < 3; ++t) reference = digest(s.step({img.data(), h, w, true}));
   }
-  std::vector<std::uint64_t> got(8);
-  std::vector<std::thread> threads;
-  for (int i = 0; i < 8; ++i)
-    threads.emplace_back([&, i] {
-      Session s(model, "afg-img");
-      for (int t = 0; t < 3; ++t) got[i] = digest(s.step({img.data(), h, w, true}));
-    });
-  for (auto& t : threads) t.join();
-  for (int i = 0; i < 8; ++i) CHECK(got[i] == reference);
+  for (std::uint64_t got : last_frames_on_threads(model, "afg-img", img, h, w, 3, 8)) CHECK(got == reference);
 }
 
 TEST_CASE("concurrency: the DPT head's first frames on many threads at once (convolution weights prepared once)") {
@@ -136,13 +146,5 @@ TEST_CASE("concurrency: the DPT head's first frames on many threads at once (con
     Session s(twin, "ttt3r");
     for (int t = 0; t < 2; ++t) reference = digest(s.step({img.data(), h, w, true}));
   }
-  std::vector<std::uint64_t> got(8);
-  std::vector<std::thread> threads;
-  for (int i = 0; i < 8; ++i)
-    threads.emplace_back([&, i] {
-      Session s(model, "ttt3r");
-      for (int t = 0; t < 2; ++t) got[i] = digest(s.step({img.data(), h, w, true}));
-    });
-  for (auto& t : threads) t.join();
-  for (int i = 0; i < 8; ++i) CHECK(got[i] == reference);
+  for (std::uint64_t got : last_frames_on_threads(model, "ttt3r", img, h, w, 2, 8)) CHECK(got == reference);
 }
