@@ -46,9 +46,39 @@ pybind11_add_module(afg_python MODULE NO_EXTRAS src/module.cpp src/array.cpp src
 set_target_properties(afg_python PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_python PRIVATE afg::afg afg::reference afg::eval afg_project_flags)
 
+# The companion `_afg_torch` (src/torch_bridge.hpp): torch tensors read from torch's C++ objects instead of a DLPack
+# capsule per call. Built where libtorch's headers and libtorch_python are found (Debian libtorch-dev); without it
+# torch tensors take the DLPack path (same results, a few microseconds more per tensor).
+find_path(AFG_TORCH_INCLUDE_DIR torch/csrc/autograd/python_variable.h PATHS /usr/include)
+find_library(AFG_TORCH_PYTHON_LIBRARY torch_python)
+find_library(AFG_C10_LIBRARY c10)
+if(AFG_TORCH_INCLUDE_DIR AND AFG_TORCH_PYTHON_LIBRARY AND AFG_C10_LIBRARY)
+  set(_afg_torch_found ON)
+else()
+  set(_afg_torch_found OFF)
+endif()
+option(AFG_BUILD_TORCH_BRIDGE "Build _afg_torch, the torch tensor reader of the Python extension (libtorch-dev)"
+       ${_afg_torch_found})
+if(AFG_BUILD_TORCH_BRIDGE)
+  if(NOT _afg_torch_found)
+    message(FATAL_ERROR "AFG_BUILD_TORCH_BRIDGE: libtorch's headers and libraries were not found (Debian libtorch-dev)")
+  endif()
+  # The library's real file: what the module compares with the libraries loaded in the process (RTLD_NOLOAD).
+  get_filename_component(_afg_torch_python_real ${AFG_TORCH_PYTHON_LIBRARY} REALPATH)
+  Python3_add_library(afg_torch_bridge MODULE WITH_SOABI src/torch_bridge.cpp)
+  set_target_properties(afg_torch_bridge PROPERTIES OUTPUT_NAME _afg_torch PREFIX "")
+  target_include_directories(afg_torch_bridge SYSTEM PRIVATE ${AFG_TORCH_INCLUDE_DIR})
+  target_link_libraries(afg_torch_bridge PRIVATE ${AFG_TORCH_PYTHON_LIBRARY} ${AFG_C10_LIBRARY})
+  target_compile_definitions(afg_python PRIVATE AFG_TORCH_PYTHON_LIBRARY="${_afg_torch_python_real}")
+  add_dependencies(afg_python afg_torch_bridge)
+endif()
+
 set(AFG_PYTHON_INSTALL_DIR "lib/python${Python3_VERSION_MAJOR}.${Python3_VERSION_MINOR}/site-packages"
     CACHE STRING "Where `cmake --install --component python` puts the extension, relative to the prefix")
 install(TARGETS afg_python LIBRARY DESTINATION ${AFG_PYTHON_INSTALL_DIR} COMPONENT python EXCLUDE_FROM_ALL)
+if(AFG_BUILD_TORCH_BRIDGE)
+  install(TARGETS afg_torch_bridge LIBRARY DESTINATION ${AFG_PYTHON_INSTALL_DIR} COMPONENT python EXCLUDE_FROM_ALL)
+endif()
 
 # ---- tests (pytest, run by ctest): tests/python ------------------------------------------------------------------
 if(AFG_BUILD_TESTS)
@@ -65,6 +95,9 @@ if(AFG_BUILD_TESTS)
   list(APPEND _afg_pytest_env AFG_UPDATE_REFERENCE=$<TARGET_FILE:afg_py_update_reference>)
   if(TARGET afg_cli)
     list(APPEND _afg_pytest_env AFG_CLI=$<TARGET_FILE:afg_cli>)
+  endif()
+  if(AFG_BUILD_TORCH_BRIDGE)
+    list(APPEND _afg_pytest_env AFG_EXPECT_TORCH_BRIDGE=1)
   endif()
   # One ctest entry per test file; run_pytest.py turns "all skipped" into exit 77 and "none collected" into a failure.
   foreach(t gates errors torch_tensors session examples)

@@ -2,6 +2,7 @@
 """The gate update from Python against the same update looped in C++ in the same process (afg._bench_update).
 
     PYTHONPATH=<folder of the afg module> /usr/bin/python3 bench/python/bench_update.py [--out bench/python/RESULTS.md]
+    (a CMake build: PYTHONPATH=build/python)
 
 Per shape (N x d, float32, rule alpha-only:img with g [16]): the seconds per rule.update(...) call in a Python loop on numpy
 arrays (and on torch tensors when torch is installed), and per update in the C++ loop on the same buffers. Rounds
@@ -80,7 +81,9 @@ def main():
     kinds = [("numpy", lambda a: a), ("numpy, GIL released", lambda a: a)]
     try:
         import torch
-        kinds.append(("torch", torch.from_numpy))
+        if afg._torch_tensor_path() == "bridge":
+            kinds.append(("torch, _afg_torch", torch.from_numpy))
+        kinds.append(("torch, DLPack", torch.from_numpy))
     except ImportError:
         pass
     rows = []
@@ -91,7 +94,9 @@ def main():
             # the module's default releases the GIL from 2^14 elements of S; "GIL released": the same call releasing
             # it at every size (afg._set_gil_release_elements), the cost of releasing it
             previous = afg._set_gil_release_elements(0) if "GIL released" in kind else None
+            bridge = afg._set_torch_bridge(kind != "torch, DLPack")  # "torch, DLPack": the path without the bridge
             py, cpp, repeats = measure(N, d, wrap, args.rounds)
+            afg._set_torch_bridge(bridge)
             if previous is not None:
                 afg._set_gil_release_elements(previous)
             rows.append((kind, f"{N}x{d}", py, cpp, repeats))
@@ -107,8 +112,10 @@ def main():
         f"- compiler: {afg._compiler}; Python {platform.python_version()}, numpy {np.__version__}",
         f"- rule {RULE} (g [{E}]), float32, one update per call, no observations; median of {args.rounds} rounds that "
         "alternate the Python loop and the C++ loop (afg._bench_update) on the same buffers",
-        "- numpy arrays reach C++ through the buffer protocol, torch tensors through DLPack (torch.utils.dlpack.to_dlpack); "
-        "the GIL is released from 2^14 elements of S; 'GIL released': the numpy call releasing it at every size",
+        "- numpy arrays reach C++ through the buffer protocol; torch tensors through the companion module _afg_torch "
+        "(read from torch's C++ tensor, where the build has it) or through DLPack (torch.utils.dlpack.to_dlpack, the "
+        "path without it); the GIL is released from 2^14 elements of S; 'GIL released': the numpy call releasing it at "
+        "every size",
         f"- a trivial call into the module (reading GateState.frame) took {trivial * 1e6:.3f} us in this run: the scale of "
         "Python call costs on this machine at this load",
         "",

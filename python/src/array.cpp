@@ -1,39 +1,18 @@
 // python/src/array.cpp — Borrowed: the buffer protocol and DLPack paths (array.hpp).
 #include "array.hpp"
 
+#include <dlfcn.h>
+
 #include <cstdint>
 #include <cstring>
 #include <sstream>
+#include <utility>
 
 namespace afg::python {
 
 namespace {
 
-// The DLPack ABI (v0.x, as torch 1.13 produces it): a capsule named "dltensor" holding a DLManagedTensor.
-struct DLDevice {
-  std::int32_t device_type;  // 1: CPU, 2: CUDA, 3: CUDA host, ...
-  std::int32_t device_id;
-};
-struct DLDataType {
-  std::uint8_t code;  // 0 int, 1 uint, 2 float, 4 bfloat
-  std::uint8_t bits;
-  std::uint16_t lanes;
-};
-struct DLTensor {
-  void* data;
-  DLDevice device;
-  std::int32_t ndim;
-  DLDataType dtype;
-  std::int64_t* shape;
-  std::int64_t* strides;  // in elements; null: compact row-major
-  std::uint64_t byte_offset;
-};
-struct DLManagedTensor {
-  DLTensor dl_tensor;
-  void* manager_ctx;
-  void (*deleter)(DLManagedTensor*);
-};
-constexpr std::int32_t kDLCPU = 1, kDLCUDA = 2, kDLCUDAHost = 3;
+namespace dl = dlpack;
 constexpr int kMaxRank = 4;
 
 std::string shape_text(const Index* shape, int ndim) {
@@ -46,10 +25,13 @@ std::string shape_text(const Index* shape, int ndim) {
 
 }  // namespace
 
-/// torch.Tensor and torch.utils.dlpack.to_dlpack (a C function, where Tensor.__dlpack__ is Python code that costs a
-/// few microseconds a call), looked up once torch is imported; null handles before that.
+/// torch.Tensor, and how its tensors are read: the companion `_afg_torch` (torch_bridge.hpp) where the build made it
+/// and the torch running here is the one it linked, else torch.utils.dlpack.to_dlpack (a C function, where
+/// Tensor.__dlpack__ is Python code that costs a few microseconds more). Looked up once torch is imported; null
+/// handles before that.
 struct Torch {
   py::handle tensor, to_dlpack;
+  const TorchBridge* bridge = nullptr;
   static const Torch& get() {
     static Torch t;
     if (!t.tensor) {
@@ -61,10 +43,47 @@ struct Torch {
       py::object m = py::reinterpret_steal<py::object>(mod);
       t.to_dlpack = py::object(m.attr("to_dlpack")).release();  // kept for the life of the process
       t.tensor = py::object(py::module_::import("torch").attr("Tensor")).release();
+      t.bridge = load_bridge();
     }
     return t;
   }
+
+ private:
+  static const TorchBridge* load_bridge() {
+#ifdef AFG_TORCH_PYTHON_LIBRARY
+    // RTLD_NOLOAD: a handle only if the process has that library loaded already (by the torch it imported); a
+    // torch from elsewhere keeps the DLPack path rather than getting a second libtorch.
+    void* lib = dlopen(AFG_TORCH_PYTHON_LIBRARY, RTLD_LAZY | RTLD_NOLOAD);
+    if (lib == nullptr) return nullptr;
+    dlclose(lib);
+    PyObject* mod = PyImport_ImportModule("_afg_torch");
+    const TorchBridge* bridge = nullptr;
+    if (mod != nullptr) {
+      PyObject* api = PyObject_GetAttrString(mod, "_api");
+      if (api != nullptr) bridge = static_cast<const TorchBridge*>(PyCapsule_GetPointer(api, kTorchBridgeCapsule));
+      Py_XDECREF(api);
+      Py_DECREF(mod);
+    }
+    if (bridge == nullptr || bridge->abi != kTorchBridgeAbi) {
+      PyErr_Clear();
+      return nullptr;
+    }
+    return bridge;
+#else
+    return nullptr;
+#endif
+  }
 };
+
+bool g_torch_bridge_enabled = true;
+
+bool set_torch_bridge_enabled(bool enabled) { return std::exchange(g_torch_bridge_enabled, enabled); }
+
+std::string torch_tensor_path() {
+  const Torch& torch = Torch::get();
+  if (!torch.tensor) return "torch not imported";
+  return torch.bridge && g_torch_bridge_enabled ? "bridge" : "dlpack";
+}
 
 Borrowed::Borrowed(py::handle obj, const char* name, Access access) : name_(name) {
   if (PyObject_CheckBuffer(obj.ptr())) {
@@ -74,9 +93,14 @@ Borrowed::Borrowed(py::handle obj, const char* name, Access access) : name_(name
   const Torch& torch = Torch::get();
   // the type check itself, not isinstance (torch.Tensor's metaclass hooks isinstance in Python)
   if (torch.tensor && PyType_IsSubtype(Py_TYPE(obj.ptr()), reinterpret_cast<PyTypeObject*>(torch.tensor.ptr()))) {
-    if (py::cast<bool>(obj.attr("requires_grad")))
-      throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor that does not require grad, got one "
-                            "that does; pass tensor.detach() (inside torch.no_grad() for a state updated in place)");
+    if (torch.bridge != nullptr && g_torch_bridge_enabled) {
+      from_torch(obj, *torch.bridge);
+      return;
+    }
+    if (py::cast<bool>(obj.attr("requires_grad"))) refuse_requires_grad();
+    // torch 1.13's to_dlpack exports a lazy negation view's memory as it is (the values' negatives): refused here
+    if (py::cast<bool>(obj.attr("is_neg")())) refuse_lazy_view(true);
+    if (py::cast<bool>(obj.attr("is_conj")())) refuse_lazy_view(false);
     capsule_ = torch.to_dlpack(obj);
     from_dlpack();
   } else if (PyObject_HasAttrString(obj.ptr(), "__dlpack__")) {
@@ -86,6 +110,30 @@ Borrowed::Borrowed(py::handle obj, const char* name, Access access) : name_(name
     throw py::type_error(std::string("afg: ") + name_ + ": expected a float32/float64 array (numpy, torch, or any "
                          "object with the buffer protocol or __dlpack__), got " + std::string(py::str(obj.get_type())));
   }
+}
+
+void Borrowed::refuse_requires_grad() const {
+  throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor that does not require grad, got one that "
+                        "does; pass tensor.detach() (inside torch.no_grad() for a state updated in place)");
+}
+
+void Borrowed::refuse_lazy_view(bool negation) const {
+  throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor whose memory holds its values, got a lazy " +
+                        (negation ? "negation view (is_neg()); pass x.resolve_neg()"
+                                  : "conjugation view (is_conj()); pass x.resolve_conj()"));
+}
+
+void Borrowed::from_torch(py::handle obj, const TorchBridge& bridge) {
+  TorchTensorView v;
+  if (bridge.view(obj.ptr(), &v) != 0) throw py::error_already_set();
+  bridge_ = &bridge;
+  torch_storage_ = v.storage;
+  if (v.flags & kRequiresGrad) refuse_requires_grad();
+  if (v.flags & kNotStrided)
+    throw py::value_error(std::string("afg: ") + name_ + ": expected a dense (strided) tensor, got layout " +
+                          std::string(py::str(obj.attr("layout"))) + "; pass x.to_dense()");
+  if (v.flags & (kNegativeBit | kConjugateBit)) refuse_lazy_view(v.flags & kNegativeBit);
+  from_dltensor(v.tensor);
 }
 
 void Borrowed::from_buffer(py::handle obj, Access access) {
@@ -122,19 +170,22 @@ void Borrowed::from_buffer(py::handle obj, Access access) {
 }
 
 void Borrowed::from_dlpack() {
-  auto* m = static_cast<DLManagedTensor*>(PyCapsule_GetPointer(capsule_.ptr(), "dltensor"));
+  auto* m = static_cast<dl::DLManagedTensor*>(PyCapsule_GetPointer(capsule_.ptr(), "dltensor"));
   if (m == nullptr) throw py::error_already_set();
-  const DLTensor& t = m->dl_tensor;
-  if (t.device.device_type != kDLCPU && t.device.device_type != kDLCUDAHost) {
+  from_dltensor(m->dl_tensor);
+}
+
+void Borrowed::from_dltensor(const dl::DLTensor& t) {
+  if (t.device.device_type != dl::kCPU && t.device.device_type != dl::kCUDAHost) {
     throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor in host memory, got DLPack device type " +
                           std::to_string(t.device.device_type) +
-                          (t.device.device_type == kDLCUDA
+                          (t.device.device_type == dl::kCUDA
                                ? " (CUDA): this module has no CUDA executor; pass tensor.cpu() and copy back"
                                : ""));
   }
-  if (t.dtype.code == 2 && t.dtype.lanes == 1 && t.dtype.bits == 32) {
+  if (t.dtype.code == dl::kFloat && t.dtype.lanes == 1 && t.dtype.bits == 32) {
     dtype_ = DType::f32;
-  } else if (t.dtype.code == 2 && t.dtype.lanes == 1 && t.dtype.bits == 64) {
+  } else if (t.dtype.code == dl::kFloat && t.dtype.lanes == 1 && t.dtype.bits == 64) {
     dtype_ = DType::f64;
   } else {
     throw py::type_error(std::string("afg: ") + name_ + ": expected float32 or float64 elements, got DLPack dtype (code " +

@@ -1,11 +1,13 @@
 // python/src/array.hpp — a borrowed, C-contiguous float32/float64 host buffer of any Python object, without a copy:
-// the buffer protocol (numpy arrays, memoryview, array.array) or DLPack (torch tensors, `__dlpack__`).
+// the buffer protocol (numpy arrays, memoryview, array.array), torch tensors (read by the companion module
+// `_afg_torch` where it is built for the running torch, else through DLPack) or any `__dlpack__` producer.
 //
 //   Borrowed b(obj, "S", Access::write);   b.matrix<float>() -> MatrixView<float> over the caller's memory
 //
 // Refused with a clear message (TypeError or ValueError; afg.ShapeError for a wrong rank): a dtype other than
 // float32/float64, a non-native byte order, a non-contiguous layout, a read-only buffer where the call writes, and a
-// DLPack tensor outside host memory. The object (and a DLPack capsule) stays referenced while the Borrowed lives.
+// DLPack tensor outside host memory. The object's memory (its buffer, DLPack capsule or torch storage) stays
+// referenced while the Borrowed lives.
 #pragma once
 
 #include <Python.h>
@@ -14,6 +16,9 @@
 #include <afg/afg.hpp>
 #include <array>
 #include <string>
+
+#include "dlpack.hpp"
+#include "torch_bridge.hpp"
 
 namespace afg::python {
 
@@ -33,6 +38,7 @@ class Borrowed {
   Borrowed(py::handle obj, const char* name, Access access);
   ~Borrowed() {
     if (has_view_) PyBuffer_Release(&view_);
+    if (torch_storage_ != nullptr) bridge_->release(torch_storage_);
   }
   Borrowed(const Borrowed&) = delete;
   Borrowed& operator=(const Borrowed&) = delete;
@@ -65,17 +71,29 @@ class Borrowed {
 
  private:
   void from_buffer(py::handle obj, Access access);
-  void from_dlpack();  // capsule_ holds the producer's DLPack capsule
+  void from_dlpack();                           // capsule_ holds the producer's DLPack capsule
+  void from_torch(py::handle obj, const TorchBridge& bridge);
+  void from_dltensor(const dlpack::DLTensor& t);  // one check of dtype, device, rank and layout for both
   [[noreturn]] void require_rank_failed(int rank) const;
+  [[noreturn]] void refuse_requires_grad() const;
+  [[noreturn]] void refuse_lazy_view(bool negation) const;
 
   const char* name_;
   Py_buffer view_{};
   bool has_view_ = false;
   py::object capsule_;  // DLPack: keeps the producer's tensor alive
+  const TorchBridge* bridge_ = nullptr;
+  void* torch_storage_ = nullptr;  // the torch bridge's reference on the tensor's storage
   void* data_ = nullptr;
   DType dtype_ = DType::f32;
   int ndim_ = 0;
   std::array<Index, 4> shape_{};
 };
+
+/// How torch tensors are read in this process: "bridge" (_afg_torch), "dlpack", or "torch not imported".
+std::string torch_tensor_path();
+/// Benchmark and test knob: false sends torch tensors through DLPack even where the bridge is loaded; returns the
+/// previous setting.
+bool set_torch_bridge_enabled(bool enabled);
 
 }  // namespace afg::python

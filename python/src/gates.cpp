@@ -298,6 +298,11 @@ void bind_gates(py::module_& m) {
         "The canonical form of a spec (raises SpecError pointing at the fault).");
   m.def("_set_gil_release_elements", [](Index n) { return std::exchange(g_gil_release_elements, n); }, py::arg("n"),
         "Benchmark knob: update() releases the GIL for S of at least n elements; returns the previous n.");
+  m.def("_torch_tensor_path", &torch_tensor_path,
+        "How torch tensors are read here: 'bridge' (the companion _afg_torch), 'dlpack', or 'torch not imported'.");
+  m.def("_set_torch_bridge", &set_torch_bridge_enabled, py::arg("enabled"),
+        "Benchmark and test knob: False reads torch tensors through DLPack even where _afg_torch is loaded; returns "
+        "the previous setting.");
   m.def("_bench_update", &bench_update, py::arg("rule"), py::arg("state"), py::arg("S"), py::arg("S_hat"),
         py::arg("repeats"), py::kw_only(), py::arg("image_feature") = py::none(), py::arg("pose_feature") = py::none(),
         "Benchmark helper: seconds per update, looped in C++ on the same buffers (bench/python).");

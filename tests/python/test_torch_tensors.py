@@ -1,5 +1,7 @@
-"""afg.Rule on torch CPU tensors (DLPack): bit for bit the C++ library's update, in place (same data_ptr), refusals;
-CUDA tensors where a GPU is present."""
+"""afg.Rule on torch CPU tensors: bit for bit the C++ library's update, in place (same data_ptr), refusals, on both
+ways a tensor is read (the companion _afg_torch and DLPack); CUDA tensors where a GPU is present."""
+import os
+
 import numpy as np
 import pytest
 
@@ -11,9 +13,30 @@ torch = pytest.importorskip("torch", reason="PyTorch is not installed (Debian py
 DTYPES = [np.float32, np.float64]
 
 
+def _paths():
+    """The tensor paths this build has: DLPack always, the bridge where _afg_torch is built and loads here."""
+    have_bridge = afg._torch_tensor_path() == "bridge"
+    return ["bridge", "dlpack"] if have_bridge else ["dlpack"]
+
+
+@pytest.fixture(params=_paths())
+def tensor_path(request):
+    """Runs the test with torch tensors read the given way, then restores the module's setting."""
+    previous = afg._set_torch_bridge(request.param == "bridge")
+    assert afg._torch_tensor_path() == request.param
+    yield request.param
+    afg._set_torch_bridge(previous)
+
+
+def test_the_bridge_is_loaded_where_the_build_made_it():
+    if os.environ.get("AFG_EXPECT_TORCH_BRIDGE") != "1":
+        pytest.skip("this build has no _afg_torch (libtorch-dev not found)")
+    assert afg._torch_tensor_path() == "bridge"
+
+
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: np.dtype(t).name)
 @pytest.mark.parametrize("spec", ["ttt3r", "afg-pose:tau=1.25,T=0.5", "or(img,pose)"])
-def test_update_equals_cpp_bitwise(spec, dtype):
+def test_update_equals_cpp_bitwise(spec, dtype, tensor_path):
     S0, frames = support.make_frames(dtype)
     expected = support.cpp_update(spec, dtype, S0, frames)
     S = torch.from_numpy(S0.copy())
@@ -25,7 +48,7 @@ def test_update_equals_cpp_bitwise(spec, dtype):
         assert rep.alpha == ref[0] and rep.update_norm == ref[3]
 
 
-def test_update_in_place_on_a_tensor_made_by_torch():
+def test_update_in_place_on_a_tensor_made_by_torch(tensor_path):
     N, d = 8, 6
     S = torch.zeros(N, d)
     S_hat = torch.arange(N * d, dtype=torch.float32).reshape(N, d)
@@ -36,7 +59,18 @@ def test_update_in_place_on_a_tensor_made_by_torch():
     assert torch.equal(S, S_hat)
 
 
-def test_refusals_on_tensors():
+def test_a_view_with_a_storage_offset_writes_its_own_rows(tensor_path):
+    N, d = 8, 6
+    base = torch.zeros(N + 2, d)
+    S = base[1 : N + 1]  # contiguous rows 1..N of a larger storage
+    S_hat = torch.arange(N * d, dtype=torch.float32).reshape(N, d) + 1
+    rule = afg.Rule("cut3r")
+    rule.update(rule.make_state(afg.GateShape(tokens=N, channels=d)), S, S_hat)
+    assert torch.equal(base[1 : N + 1], S_hat)
+    assert torch.count_nonzero(base[0]) == 0 and torch.count_nonzero(base[N + 1]) == 0
+
+
+def test_refusals_on_tensors(tensor_path):
     N, d = 8, 6
     rule = afg.Rule("alpha-only:fixed:0.5")
     state = rule.make_state(afg.GateShape(tokens=N, channels=d))
@@ -61,6 +95,20 @@ def test_refusals_on_tensors():
     with pytest.raises(ValueError, match="detach"):
         rule.update(state, leaf, S_hat)
     assert torch.count_nonzero(leaf.detach()) == 0
+
+
+def test_views_whose_memory_is_not_their_values_are_refused(tensor_path):
+    N, d = 8, 6
+    rule = afg.Rule("cut3r")
+    state = rule.make_state(afg.GateShape(tokens=N, channels=d))
+    S = torch.zeros(N, d)
+    negated = torch._neg_view(torch.ones(N, d))  # memory holds 1, values are -1
+    with pytest.raises((ValueError, RuntimeError), match="neg"):
+        rule.update(state, S, negated)
+    sparse = torch.ones(N, d).to_sparse()
+    with pytest.raises((ValueError, TypeError, RuntimeError), match="[Ss]parse|strided|dense"):
+        rule.update(state, S, sparse)
+    assert torch.count_nonzero(S) == 0
 
 
 def test_cuda_tensor():
