@@ -45,6 +45,14 @@ set_target_properties(afg_reference afg_eval PROPERTIES POSITION_INDEPENDENT_COD
 pybind11_add_module(afg_python MODULE NO_EXTRAS src/module.cpp src/array.cpp src/gates.cpp src/model.cpp)
 set_target_properties(afg_python PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_python PRIVATE afg::afg afg::reference afg::eval afg_project_flags)
+# CUDA tensors (S and Ŝ of Rule.update on a device) through the library's CUDA executor, where the build has CUDA.
+if(AFG_ENABLE_CUDA)
+  target_sources(afg_python PRIVATE src/cuda_update.cu)
+  target_compile_definitions(afg_python PRIVATE AFG_PYTHON_HAS_CUDA=1)
+  target_link_libraries(afg_python PRIVATE CUDA::cudart_static)
+else()
+  target_compile_definitions(afg_python PRIVATE AFG_PYTHON_HAS_CUDA=0)
+endif()
 
 # The companion `_afg_torch` (src/torch_bridge.hpp): torch tensors read from torch's C++ objects instead of a DLPack
 # capsule per call. Built where libtorch's headers and libtorch_python are found (Debian libtorch-dev); without it

@@ -13,6 +13,11 @@ namespace afg::python {
 namespace {
 
 namespace dl = dlpack;
+#if AFG_PYTHON_HAS_CUDA
+constexpr bool kHasCuda = true;
+#else
+constexpr bool kHasCuda = false;
+#endif
 constexpr int kMaxRank = 4;
 
 std::string shape_text(const Index* shape, int ndim) {
@@ -85,7 +90,7 @@ std::string torch_tensor_path() {
   return torch.bridge && g_torch_bridge_enabled ? "bridge" : "dlpack";
 }
 
-Borrowed::Borrowed(py::handle obj, const char* name, Access access) : name_(name) {
+Borrowed::Borrowed(py::handle obj, const char* name, Access access, Memory memory) : name_(name), memory_(memory) {
   if (PyObject_CheckBuffer(obj.ptr())) {
     from_buffer(obj, access);
     return;
@@ -176,12 +181,16 @@ void Borrowed::from_dlpack() {
 }
 
 void Borrowed::from_dltensor(const dl::DLTensor& t) {
-  if (t.device.device_type != dl::kCPU && t.device.device_type != dl::kCUDAHost) {
+  if (t.device.device_type == dl::kCUDA && memory_ == Memory::host_or_cuda && kHasCuda) {
+    cuda_device_ = t.device.device_id;
+  } else if (t.device.device_type == dl::kCUDA) {
+    throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor in host memory, got one on CUDA device " +
+                          std::to_string(t.device.device_id) +
+                          (kHasCuda ? " (signals are read on the host: pass x.cpu())"
+                                    : " (this build has no CUDA executor: pass x.cpu() and copy back)"));
+  } else if (t.device.device_type != dl::kCPU && t.device.device_type != dl::kCUDAHost) {
     throw py::value_error(std::string("afg: ") + name_ + ": expected a tensor in host memory, got DLPack device type " +
-                          std::to_string(t.device.device_type) +
-                          (t.device.device_type == dl::kCUDA
-                               ? " (CUDA): this module has no CUDA executor; pass tensor.cpu() and copy back"
-                               : ""));
+                          std::to_string(t.device.device_type));
   }
   if (t.dtype.code == dl::kFloat && t.dtype.lanes == 1 && t.dtype.bits == 32) {
     dtype_ = DType::f32;

@@ -25,6 +25,9 @@ namespace afg::python {
 namespace py = pybind11;
 
 enum class Access { read, write };
+/// Where the caller's memory may be: host only (every signal), or also a CUDA device (S and Ŝ of Rule.update in a
+/// build with CUDA: cuda_update.hpp).
+enum class Memory { host, host_or_cuda };
 enum class DType { f32, f64 };
 
 inline const char* dtype_name(DType t) { return t == DType::f32 ? "float32" : "float64"; }
@@ -35,7 +38,7 @@ constexpr DType dtype_of() {
 
 class Borrowed {
  public:
-  Borrowed(py::handle obj, const char* name, Access access);
+  Borrowed(py::handle obj, const char* name, Access access, Memory memory = Memory::host);
   ~Borrowed() {
     if (has_view_) PyBuffer_Release(&view_);
     if (torch_storage_ != nullptr) bridge_->release(torch_storage_);
@@ -47,6 +50,9 @@ class Borrowed {
   int ndim() const { return ndim_; }
   Index extent(int i) const { return shape_[static_cast<std::size_t>(i)]; }
   void* data() const { return data_; }
+  bool on_cuda() const { return cuda_device_ >= 0; }
+  int cuda_device() const { return cuda_device_; }  // −1: host memory
+  const char* name() const { return name_; }
 
   /// The buffer as an N x d matrix (rank 2; rank 1 of length n is refused: say which you mean).
   template <class T>
@@ -79,6 +85,8 @@ class Borrowed {
   [[noreturn]] void refuse_lazy_view(bool negation) const;
 
   const char* name_;
+  Memory memory_;
+  int cuda_device_ = -1;
   Py_buffer view_{};
   bool has_view_ = false;
   py::object capsule_;  // DLPack: keeps the producer's tensor alive

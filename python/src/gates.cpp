@@ -6,6 +6,7 @@
 #include <pybind11/stl.h>
 
 #include <chrono>
+#include <cstdint>
 #include <cstring>
 #include <mutex>
 #include <optional>
@@ -13,6 +14,9 @@
 
 #include "array.hpp"
 #include "bindings.hpp"
+#if AFG_PYTHON_HAS_CUDA
+#include "cuda_update.hpp"
+#endif
 
 namespace afg::python {
 
@@ -121,11 +125,67 @@ struct UpdateKeywords {
   }
 };
 
+/// The stream CUDA work on `S` is queued on: torch's current stream of its device for a torch tensor (ordered after
+/// the work that produced it), else the legacy default stream (null).
+void* cuda_stream_of(py::handle S_obj, int device) {
+  PyObject* torch_cuda = PyImport_GetModule(py::str("torch.cuda").ptr());
+  if (torch_cuda == nullptr) {
+    PyErr_Clear();
+    return nullptr;
+  }
+  py::object cuda = py::reinterpret_steal<py::object>(torch_cuda);
+  if (!py::hasattr(S_obj, "is_cuda")) return nullptr;
+  const auto handle = cuda.attr("current_stream")(device).attr("cuda_stream").cast<std::uintptr_t>();
+  return reinterpret_cast<void*>(handle);
+}
+
+/// Rule.update with S and Ŝ on a CUDA device: α, β and G formed on the host (update_elsewhere), the update and its
+/// norms by the library's CUDA executor where S lives (cuda_update.hpp); nothing written when it raises.
+template <class R, class T>
+FrameReport update_on_cuda(const R& rule, GateState<T>& st, py::handle S_obj, Borrowed& S, Borrowed& S_hat,
+                           const FrameSignals<T>& sig, bool check_finite) {
+  if (!S.on_cuda() || !S_hat.on_cuda() || S.cuda_device() != S_hat.cuda_device())
+    throw py::value_error("afg: S and S_hat: expected both on the same CUDA device (or both on the host), got S on " +
+                          (S.on_cuda() ? "CUDA device " + std::to_string(S.cuda_device()) : std::string("the host")) +
+                          " and S_hat on " +
+                          (S_hat.on_cuda() ? "CUDA device " + std::to_string(S_hat.cuda_device()) : std::string("the host")));
+  if (rule.needs().candidate)
+    throw py::value_error("afg: rule '" + rule.spec() + "' reads the candidate state Ŝ on the host (TTSA3R, MeMix): "
+                          "expected host tensors for it, got CUDA ones; pass S.cpu() and S_hat.cpu() and copy S back");
+  S.require<T>(2);
+  S_hat.require<T>(2);
+  const Index N = S.extent(0), d = S.extent(1);
+  if (S_hat.extent(0) != N || S_hat.extent(1) != d)
+    throw ShapeError("S_hat", std::to_string(N) + " x " + std::to_string(d) + " (the shape of S)",
+                     std::to_string(S_hat.extent(0)) + " x " + std::to_string(S_hat.extent(1)));
+  if (N != st.shape.tokens || d != st.shape.channels)
+    throw ShapeError("S", std::to_string(st.shape.tokens) + " x " + std::to_string(st.shape.channels) +
+                              " (the state's GateShape tokens x channels)",
+                     std::to_string(N) + " x " + std::to_string(d));
+#if AFG_PYTHON_HAS_CUDA
+  T* s = static_cast<T*>(S.data());
+  const T* s_hat = static_cast<const T*>(S_hat.data());
+  const int device = S.cuda_device();
+  void* stream = cuda_stream_of(S_obj, device);
+  py::gil_scoped_release nogil;
+  if (check_finite && !cuda::all_finite(static_cast<const T*>(s), s_hat, N, d, device, stream))
+    throw NumericError("afg: state S or candidate state Ŝ (CUDA memory): expected finite values, got NaN or Inf");
+  return rule.update_elsewhere(st, sig, [&](const T* G) { return cuda::apply(s, s_hat, G, N, d, device, stream); });
+#else
+  (void)S_obj, (void)sig, (void)check_finite;
+  throw py::value_error("afg: S: this build has no CUDA executor");  // Borrowed refuses CUDA memory before this
+#endif
+}
+
 FrameReport update(Rule& r, State& s, py::handle S_obj, py::handle S_hat_obj, const py::kwargs& kw) {
   const UpdateKeywords k(kw);
   return visit_rule(r, s, [&](const auto& rule, auto& st) {
     using T = typename std::decay_t<decltype(rule)>::scalar;
-    Borrowed S(S_obj, "S", Access::write), S_hat(S_hat_obj, "S_hat", Access::read);
+    Borrowed S(S_obj, "S", Access::write, Memory::host_or_cuda), S_hat(S_hat_obj, "S_hat", Access::read, Memory::host_or_cuda);
+    if (S.on_cuda() || S_hat.on_cuda()) {
+      Signals<T> sig(k.image_feature, k.pose_feature, k.patch_features, k.routing_query, k.update);
+      return update_on_cuda(rule, st, S_obj, S, S_hat, sig.sig, k.check_finite);
+    }
     const MatrixView<T> s_view = S.matrix<T>();
     const MatrixView<const T> s_hat_view = S_hat.matrix<T>();
     Signals<T> sig(k.image_feature, k.pose_feature, k.patch_features, k.routing_query, k.update);
@@ -298,6 +358,7 @@ void bind_gates(py::module_& m) {
         "The canonical form of a spec (raises SpecError pointing at the fault).");
   m.def("_set_gil_release_elements", [](Index n) { return std::exchange(g_gil_release_elements, n); }, py::arg("n"),
         "Benchmark knob: update() releases the GIL for S of at least n elements; returns the previous n.");
+  m.attr("_has_cuda") = bool(AFG_PYTHON_HAS_CUDA);
   m.def("_torch_tensor_path", &torch_tensor_path,
         "How torch tensors are read here: 'bridge' (the companion _afg_torch), 'dlpack', or 'torch not imported'.");
   m.def("_set_torch_bridge", &set_torch_bridge_enabled, py::arg("enabled"),

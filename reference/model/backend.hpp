@@ -35,9 +35,10 @@
 //                   backend memory (backend_doubles); accumulate = false writes x. CPU: the library's layer form
 //                   (layer_contribution_nothrow, bitwise the host rule's); CUDA: afg::attention_mean_layer (double).
 //   all_finite      no NaN/Inf in a and b, both [rows, cols] contiguous (the answer reaches the host: a device synchronises)
-//   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] contiguous, G [rows] (all backend memory); returns the applied
-//                   update's norms (afg::UpdateNorms, S before the update). CPU: afg::CpuExecutor, bitwise the host rule's;
-//                   CUDA: per-row ‖ŝ − s‖² in double summed in row order, then afg::apply_gated_update.
+//   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] contiguous backend memory, G [rows] HOST memory (what the
+//                   rule formed: update_elsewhere's apply); returns the applied update's norms (afg::UpdateNorms, S
+//                   before the update). The library's executors, one call shape: CPU afg::CpuExecutor (bitwise the host
+//                   rule's), CUDA afg::CudaExecutor.
 // synchronize waits for the queued ops (a no-op on the CPU). model/profiling_backend.hpp times every op of another backend.
 #pragma once
 

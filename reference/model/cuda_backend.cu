@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <memory>
 #include <mutex>
 #include <string>
 #include <unordered_map>
@@ -36,6 +37,7 @@ constexpr std::size_t kConvColumnFloats = std::size_t(1) << 24;      // im2col t
 struct CudaBackend::Impl {
   int device = 0;
   cudaStream_t stream = nullptr;
+  std::unique_ptr<afg::CudaExecutor> executor;  // all_finite and gated_update: the library's executor on `stream`
   CudaPrecision precision = CudaPrecision::fp32;
   bool sixteen_bit() const { return precision == CudaPrecision::fp16 || precision == CudaPrecision::bf16; }
 #if AFG_CUDA_CUBLAS
@@ -64,8 +66,6 @@ struct CudaBackend::Impl {
     kAttentionScores,  // attention: one block of queries' scores
     kMeanKeys,         // attention_mean: k̄ in double
     kWeightStaging,    // a GEMM weight in fp32 on its way to its 16-bit copy
-    kFiniteFlag,       // all_finite: the NaN/Inf flag
-    kRowSquares,       // gated_update: Σ (ŝ − s)² per row, then the two norms (double)
     kOperandA16,       // the 16-bit copies of the GEMM operands A / B that are not cached weights
     kOperandB16,
     kScratchCount
@@ -309,6 +309,7 @@ CudaBackend::CudaBackend(int device, CudaGemm gemm, CudaPrecision precision) : i
   impl_->precision = precision;
   check_cuda(cudaSetDevice(device), "cudaSetDevice");
   check_cuda(cudaStreamCreateWithFlags(&impl_->stream, cudaStreamNonBlocking), "cudaStreamCreate");
+  impl_->executor = std::make_unique<afg::CudaExecutor>(impl_->stream);
 #if AFG_CUDA_CUBLAS
   if (gemm == CudaGemm::automatic && cublas().ok()) {  // else the built-in GEMM
     if (cublas().create(&impl_->blas) != CUBLAS_STATUS_SUCCESS) throw ModelError("cuda backend: cublasCreate failed");
@@ -345,6 +346,7 @@ CudaBackend::~CudaBackend() {
   for (auto& s : impl_->scratch)
     if (s.ptr) cudaFree(s.ptr);
   for (auto& a : impl_->allocations) cudaFree(const_cast<float*>(a.first));  // buffers outliving the backend
+  impl_->executor.reset();
 #if AFG_CUDA_CUBLAS
   if (impl_->blas) cublas().destroy(impl_->blas);
 #endif
@@ -617,39 +619,17 @@ void CudaBackend::attention_mean(const float* q, int ldq, int n, const float* k,
 }
 
 bool CudaBackend::all_finite(const float* a, const float* b, int rows, int cols) const {
-  const std::size_t n = std::size_t(rows) * cols;
-  if (n == 0) return true;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
-  int* flag = reinterpret_cast<int*>(d.buffer(Impl::kFiniteFlag, 1));
-  check_cuda(cudaMemsetAsync(flag, 0, sizeof(int), d.stream), "all_finite (clear)");
-  non_finite_kernel<<<blocks_for(n, kThreads), kThreads, 0, d.stream>>>(a, b, n, flag);
-  check_launch("all_finite");
-  int h = 0;
-  check_cuda(cudaMemcpyAsync(&h, flag, sizeof(int), cudaMemcpyDeviceToHost, d.stream), "all_finite (read back)");
-  check_cuda(cudaStreamSynchronize(d.stream), "all_finite (read back)");
-  return h == 0;
+  return d.executor->all_finite(afg::device_matrix(a, rows, cols), afg::device_matrix(b, rows, cols));
 }
 
 afg::UpdateNorms CudaBackend::gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const {
-  if (rows == 0 || cols == 0) return {};
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
-  double* r = reinterpret_cast<double*>(d.buffer(Impl::kRowSquares, 2 * std::size_t(rows) + 4));  // r [rows], then the two norms
-  double* norms = r + rows;
-  row_square_kernel<<<unsigned(std::min(rows, 65535)), kRowThreads, 0, d.stream>>>(S, S_hat, rows, cols, r);
-  check_launch("gated_update (row norms)");
-  update_norms_kernel<<<1, 1, 0, d.stream>>>(r, G, rows, norms);
-  check_launch("gated_update (norms)");
-  const afg::Status st = afg::apply_gated_update(afg::device_matrix(S, rows, cols), afg::device_matrix(S_hat, rows, cols),
-                                                 afg::VectorView<const float, afg::Device>(G, rows), d.stream);
-  if (st != afg::Status::ok) throw ModelError(std::string("cuda backend: gated_update: ") + afg::to_string(st));
-  double h[2] = {0, 0};
-  check_cuda(cudaMemcpyAsync(h, norms, sizeof h, cudaMemcpyDeviceToHost, d.stream), "gated_update (read back)");
-  check_cuda(cudaStreamSynchronize(d.stream), "gated_update (read back)");
-  return {h[0], h[1]};
+  return (*d.executor)(afg::device_matrix(S, rows, cols), afg::device_matrix(S_hat, rows, cols), G);
 }
 
 void CudaBackend::synchronize() const {

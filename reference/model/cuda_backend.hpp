@@ -11,9 +11,9 @@
 //   element ops       add, add_row, column_mean (one thread per column, rows in order in double: the CPU's sum),
 //                     silu, modulate, relu, transpose, crop, unpatchify: grid-stride kernels
 //   attention_mean    afg::attention_mean_layer (afg/gate/cuda.cuh): k̄ and ⟨q_j, k̄⟩ in double, x stays on the device
-//   all_finite        a flag raised by any NaN/Inf, read back (one synchronisation)
-//   gated_update      per-row ‖ŝ − s‖² in double (one block per row), the two norms summed in row order by one block,
-//                     then afg::apply_gated_update (afg/update/cuda.cuh); the two doubles read back (one synchronisation)
+//   all_finite,       the library's afg::CudaExecutor (afg/update/cuda.cuh) on the backend's stream: G copied from the
+//   gated_update      host, per-row ‖ŝ − s‖² in double, the two norms summed in row order, the update; one
+//                     synchronisation each (the answer reaches the host)
 //
 // Memory: activations are device memory from allocate() (cudaMalloc, zero-filled); every op takes device pointers and
 // is enqueued on the backend's one stream without waiting for the GPU, so a frame runs as one stream of kernels. Only

@@ -317,11 +317,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
     if (!be.all_finite(state, state_new, N, D))
       throw afg::NumericError(std::string("afg: state S or candidate state Ŝ (") + be.name() +
                               " memory): expected finite values, got NaN or Inf");
-    float* G = dev_.gate.ensure(be, static_cast<std::size_t>(N));
-    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* host_G) {
-      be.upload(G, host_G, static_cast<std::size_t>(N));
-      return be.gated_update(state, state_new, G, N, D);
-    });
+    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* G) { return be.gated_update(state, state_new, G, N, D); });
     state_on_host_ = false;
   } else {
     r.report = rule_.update(gate_, afg::MatrixView<float>(host_state().data(), N, D),

@@ -135,7 +135,7 @@ class Session {
 
   // Backend copies of the per-frame tensors (used only when the backend's memory is not host memory).
   struct BackendCopies {
-    BackendBuffer feat, g, pose_in, state, state_new, mem, mem_after, gate;
+    BackendBuffer feat, g, pose_in, state, state_new, mem, mem_after;
   };
 
   std::shared_ptr<const Model> model_;

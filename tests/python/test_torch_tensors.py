@@ -111,11 +111,53 @@ def test_views_whose_memory_is_not_their_values_are_refused(tensor_path):
     assert torch.count_nonzero(S) == 0
 
 
-def test_cuda_tensor():
+def test_a_cuda_tensor_without_the_cuda_executor_is_refused():
+    if afg._has_cuda:
+        pytest.skip("this build has the CUDA executor (test_cuda_update_equals_the_cpu_update)")
     if not torch.cuda.is_available():
-        pytest.skip("no CUDA device")
+        pytest.skip("no CUDA device (this torch cannot make a CUDA tensor)")
     N, d = 8, 6
     rule = afg.Rule("cut3r")
     state = rule.make_state(afg.GateShape(tokens=N, channels=d))
     with pytest.raises(ValueError, match="CUDA"):
         rule.update(state, torch.zeros(N, d, device="cuda"), torch.ones(N, d, device="cuda"))
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: np.dtype(t).name)
+def test_cuda_update_equals_the_cpu_update(dtype, tensor_path):
+    """S and Ŝ on the GPU: the library's CUDA executor, in place, within one rounding of the CPU (nvcc's FMA), the same
+    α and norms to 1e-12; refusals of mixed memory, of a rule that reads Ŝ on the host, of NaN (nothing written)."""
+    if not afg._has_cuda:
+        pytest.skip("this build has no CUDA executor (configure with -DAFG_ENABLE_CUDA=ON)")
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    spec = "afg-pose:tau=1.25,T=0.5"
+    S0, frames = support.make_frames(dtype)
+    cpu_S = torch.from_numpy(S0.copy())
+    gpu_S = cpu_S.cuda()
+    ptr = gpu_S.data_ptr()
+    cpu_rule, gpu_rule = afg.Rule(spec, dtype=np.dtype(dtype).name), afg.Rule(spec, dtype=np.dtype(dtype).name)
+    shape = afg.GateShape(tokens=S0.shape[0], channels=S0.shape[1], image_feature_dim=len(frames[0][1]),
+                          pose_feature_dim=len(frames[0][2]))
+    cpu_state, gpu_state = cpu_rule.make_state(shape), gpu_rule.make_state(shape)
+    eps = float(np.finfo(dtype).eps)
+    for t, (S_hat, g, p, _) in enumerate(frames):
+        want = cpu_rule.update(cpu_state, cpu_S, torch.from_numpy(S_hat), image_feature=g, pose_feature=p)
+        got = gpu_rule.update(gpu_state, gpu_S, torch.from_numpy(S_hat).cuda(), image_feature=g, pose_feature=p)
+        assert gpu_S.data_ptr() == ptr
+        assert got.alpha == want.alpha and got.bypass == want.bypass
+        assert abs(got.update_norm - want.update_norm) <= 1e-12 * max(1.0, want.update_norm)
+        diff = (gpu_S.cpu() - cpu_S).abs().max().item()
+        assert diff <= 4 * eps * max(1.0, cpu_S.abs().max().item()), f"frame {t}: {diff}"
+    with pytest.raises(ValueError, match="same CUDA device"):
+        gpu_rule.update(gpu_state, gpu_S, torch.from_numpy(frames[0][0]), image_feature=frames[0][1],
+                        pose_feature=frames[0][2])
+    memix = afg.Rule("ttt3r+memix:k=4", dtype=np.dtype(dtype).name)
+    with pytest.raises(ValueError, match="host"):
+        memix.update(memix.make_state(shape), gpu_S, gpu_S.clone())
+    before = gpu_S.clone()
+    bad = gpu_S.clone()
+    bad[0, 0] = float("nan")
+    with pytest.raises(afg.NumericError):
+        gpu_rule.update(gpu_state, gpu_S, bad, image_feature=frames[0][1], pose_feature=frames[0][2])
+    assert torch.equal(gpu_S, before)

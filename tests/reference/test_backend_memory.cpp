@@ -177,7 +177,7 @@ class FenceBackend final : public Backend {
   afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
     Op op(*this, "gated_update");
     const std::size_t n = static_cast<std::size_t>(rows) * cols;
-    dev(S, n, op), dev(S_hat, n, op), dev(G, static_cast<std::size_t>(rows), op);
+    dev(S, n, op), dev(S_hat, n, op), hst(G, static_cast<std::size_t>(rows), op);  // G: the rule's host values
     return cpu().gated_update(S, S_hat, G, rows, cols);
   }
 

@@ -230,48 +230,6 @@ __global__ void unpatchify_kernel(const float* x, int gh, int gw, int c, int p, 
     y[e] = x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(cc) * p * p + dy * p + dx];
   }
 }
-// *flag = 1 when a[i] or b[i] is NaN/Inf, i < n
-__global__ void non_finite_kernel(const float* a, const float* b, std::size_t n, int* flag) {
-  bool bad = false;
-  AFG_GRID_STRIDE(i, n) bad = bad || !isfinite(a[i]) || !isfinite(b[i]);
-  if (bad) atomicOr(flag, 1);
-}
-
-constexpr int kRowThreads = 256;
-// one block per row j (grid-stride over rows): r[j] = Σ_c (ŝ − s)² in double (fixed tree order)
-__global__ void row_square_kernel(const float* S, const float* S_hat, int rows, int cols, double* r) {
-  __shared__ double part[kRowThreads];
-  for (int j = blockIdx.x; j < rows; j += gridDim.x) {
-    const float* s = S + std::size_t(j) * cols;
-    const float* sh = S_hat + std::size_t(j) * cols;
-    double acc = 0;
-    for (int c = threadIdx.x; c < cols; c += kRowThreads) {
-      const double e = double(sh[c]) - double(s[c]);
-      acc += e * e;
-    }
-    part[threadIdx.x] = acc;
-    __syncthreads();
-    for (int w = kRowThreads / 2; w > 0; w /= 2) {
-      if (int(threadIdx.x) < w) part[threadIdx.x] += part[threadIdx.x + w];
-      __syncthreads();
-    }
-    if (threadIdx.x == 0) r[j] = part[0];
-    __syncthreads();
-  }
-}
-// one thread: out = {Σ_j G_j² r_j, Σ_j G_j sqrt(r_j)} over rows with G_j != 0, in row order (the CPU executor's sums)
-__global__ void update_norms_kernel(const double* r, const float* G, int rows, double* out) {
-  double sq = 0, pt = 0;
-  for (int j = 0; j < rows; ++j) {
-    const double g = double(G[j]);
-    if (g == 0) continue;
-    sq += g * g * r[j];
-    pt += g * sqrt(r[j]);
-  }
-  out[0] = sq;
-  out[1] = pt;
-}
-
 
 }  // namespace
 }  // namespace afg::ref

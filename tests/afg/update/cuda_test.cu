@@ -1,11 +1,15 @@
 // Test of afg/update/cuda.cuh: the CUDA executor against the CPU executor on the same inputs (within one
 // rounding: nvcc contracts into FMA), strided views, g = 0 rows untouched bitwise, g = 1 rows equal to Ŝ bitwise,
-// bad shapes reported as Status; the scalar path (d = 333, row stride 340) and the 16-byte vector path (d = 768,
-// contiguous). Exits 77 (ctest: skipped) when no CUDA device is present.
+// the returned norms against the CPU executor's (the same double sums in another order), all_finite on a clean and a
+// poisoned pair, bad shapes reported (Status of the bare launch, ShapeError of the executor); the scalar path
+// (d = 333, row stride 340) and the 16-byte vector path (d = 768, contiguous). Exits 77 (ctest: skipped) when no
+// CUDA device is present.
 #include <afg/update/cpu.hpp>
 #include <afg/update/cuda.cuh>
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <cstdio>
 #include <vector>
 
@@ -26,7 +30,8 @@ void run(afg::Index N, afg::Index d, afg::Index stride) {
   for (afg::Index j = 0; j < N; ++j) G[std::size_t(j)] = j % 7 == 0 ? T(0) : j % 5 == 0 ? T(1) : T(double(j % 11) / 11.0);
   std::vector<T> want = S;
   afg::CpuExecutor cpu;
-  cpu(afg::host_matrix(want.data(), N, d, stride), afg::host_matrix<const T>(S_hat.data(), N, d), G.data());
+  const afg::UpdateNorms want_norms =
+      cpu(afg::host_matrix(want.data(), N, d, stride), afg::host_matrix<const T>(S_hat.data(), N, d), G.data());
 
   T *dS = nullptr, *dH = nullptr, *dG = nullptr;
   cudaMalloc(&dS, S.size() * sizeof(T));
@@ -38,7 +43,19 @@ void run(afg::Index N, afg::Index d, afg::Index stride) {
   const auto vS = afg::device_matrix(dS, N, d, stride);
   const auto vH = afg::device_matrix<const T>(dH, N, d);
   const auto vG = afg::device_vector<const T>(dG, N);
-  check(afg::CudaExecutor{}(vS, vH, vG) == afg::Status::ok, "launch");
+  afg::CudaExecutor cuda;
+  check(cuda.all_finite(afg::MatrixView<const T, afg::Device>(vS), vH), "a finite pair is finite");
+  const afg::UpdateNorms got_norms = cuda(vS, vH, G.data());
+  const auto close = [](double a, double b) { return std::abs(a - b) <= 1e-12 * std::max(1.0, std::abs(b)); };
+  check(close(got_norms.squared, want_norms.squared), "squared norm equals the CPU executor's");
+  check(close(got_norms.per_token_sum, want_norms.per_token_sum), "per-token norm sum equals the CPU executor's");
+  bool threw = false;
+  try {
+    (void)cuda(vS, afg::device_matrix<const T>(dH, N - 1, d), G.data());
+  } catch (const afg::ShapeError&) {
+    threw = true;
+  }
+  check(threw, "executor: shape mismatch throws ShapeError");
   check(afg::apply_gated_update(vS, afg::device_matrix<const T>(dH, N - 1, d), vG) == afg::Status::shape_mismatch,
         "shape mismatch reported");
   check(afg::apply_gated_update(vS, vH, afg::VectorView<const T, afg::Device>()) == afg::Status::empty_view,
@@ -46,6 +63,9 @@ void run(afg::Index N, afg::Index d, afg::Index stride) {
   check(cudaDeviceSynchronize() == cudaSuccess, "kernel ran");
   std::vector<T> got(S.size());
   cudaMemcpy(got.data(), dS, S.size() * sizeof(T), cudaMemcpyDeviceToHost);
+  const T nan = std::numeric_limits<T>::quiet_NaN();
+  cudaMemcpy(dH + std::size_t((N - 1) * d + d - 1), &nan, sizeof(T), cudaMemcpyHostToDevice);  // the last element
+  check(!cuda.all_finite(afg::MatrixView<const T, afg::Device>(vS), vH), "a NaN in the last element of Ŝ is found");
   cudaFree(dS);
   cudaFree(dH);
   cudaFree(dG);

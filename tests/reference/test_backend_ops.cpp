@@ -1,0 +1,484 @@
+// Every op of the Backend interface (model/backend.hpp) on every backend this build and machine have, against one
+// plain double-precision loop per op written here from the interface's contract (not from any backend's code): one
+// table of ops, one loop over backends x table (the pattern of ggml's test-backend-ops). Inputs enter and outputs
+// leave through the backend's own upload / download, so a device backend runs the same table.
+//   backends: cpu (oneDNN convolutions where built), cpu (im2col + GEMM convolutions), the profiling wrapper of the
+//             CPU backend, and cuda (fp32) when a device is present
+//   bound:    max |got − want| <= tol · max(1, max |want|) per output, tol per op (float arithmetic: 1e-5; the exact
+//             ops — layout, copies, relu, add — 0); outputs include the untouched padding of strided rows
+// Adding a backend op: a row in ops() with its reference loop; a backend: a line in backends().
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <deque>
+#include <functional>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "../afg/common.hpp"
+#include "model/backend.hpp"
+#include "model/error.hpp"
+#include "model/profiling_backend.hpp"
+
+using namespace afg::ref;
+
+namespace {
+
+using Floats = std::vector<float>;
+using Doubles = std::vector<double>;
+
+/// Seeded values in [-scale, scale); kept alive for the whole test, so that a backend caching weights by host
+/// address (CUDA) never meets a reused address.
+const Floats& seeded(std::size_t n, std::uint64_t seed, double scale = 1.0) {
+  static std::deque<Floats> keep;
+  keep.push_back(afg_test::noise_as<float>(n, seed, scale));
+  return keep.back();
+}
+Doubles widen(const Floats& v) { return Doubles(v.begin(), v.end()); }
+
+/// Host vectors into and out of one backend's memory (BackendBuffers released at the end of the op's run).
+class OnBackend {
+ public:
+  explicit OnBackend(const Backend& be) : be_(be) {}
+  float* put(const Floats& host) {
+    float* d = buffers_.emplace_back().ensure(be_, std::max<std::size_t>(host.size(), 1));
+    be_.upload(d, host.data(), host.size());
+    return d;
+  }
+  double* doubles(std::size_t n) { return backend_doubles(buffers_.emplace_back(), be_, n); }
+  Floats get(const float* d, std::size_t n) const {
+    Floats h(n);
+    be_.download(h.data(), d, n);
+    return h;
+  }
+  Doubles get_doubles(const double* d, std::size_t n) const {
+    Floats raw = get(reinterpret_cast<const float*>(d), 2 * n);
+    Doubles h(n);
+    std::memcpy(h.data(), raw.data(), n * sizeof(double));
+    return h;
+  }
+  const Backend& be() const { return be_; }
+
+ private:
+  const Backend& be_;
+  std::deque<BackendBuffer> buffers_;
+};
+
+/// One op's run on a backend: what it produced and what the reference loop says.
+struct Outcome {
+  Doubles got, want;
+};
+struct OpRow {
+  std::string name;
+  double tol;
+  std::function<Outcome(OnBackend&)> run;
+};
+
+Outcome outcome(const Floats& got, Doubles want) { return {widen(got), std::move(want)}; }
+
+double gelu_ref(double x) { return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0))); }
+
+// ---- the reference loops ----------------------------------------------------------------------------------------
+
+Doubles linear_ref(const Floats& x, int n, int ldx, const LinearW& w, Floats y, int ldy, bool accumulate) {
+  Doubles out = widen(y);
+  for (int i = 0; i < n; ++i)
+    for (int o = 0; o < w.out; ++o) {
+      double s = w.b[o];
+      for (int k = 0; k < w.in; ++k) s += double(x[std::size_t(i) * ldx + k]) * w.w[std::size_t(o) * w.in + k];
+      double& dst = out[std::size_t(i) * ldy + o];
+      dst = accumulate ? dst + s : s;
+    }
+  return out;
+}
+
+Doubles conv2d_ref(const Floats& x, int h, int w, const ConvW& c, int stride, int pad) {
+  const int ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
+  Doubles y(std::size_t(c.out) * ho * wo);
+  for (int o = 0; o < c.out; ++o)
+    for (int i = 0; i < ho; ++i)
+      for (int j = 0; j < wo; ++j) {
+        double s = c.b ? c.b[o] : 0.0;
+        for (int ci = 0; ci < c.in; ++ci)
+          for (int a = 0; a < c.kh; ++a)
+            for (int b = 0; b < c.kw; ++b) {
+              const int yy = i * stride - pad + a, xx = j * stride - pad + b;
+              if (yy < 0 || yy >= h || xx < 0 || xx >= w) continue;
+              s += double(x[(std::size_t(ci) * h + yy) * w + xx]) *
+                   c.w[((std::size_t(o) * c.in + ci) * c.kh + a) * c.kw + b];
+            }
+        y[(std::size_t(o) * ho + i) * wo + j] = s;
+      }
+  return y;
+}
+
+std::vector<std::int64_t> positions(int n, std::uint64_t seed) {
+  const auto v = afg_test::noise(std::size_t(2 * n), seed);
+  std::vector<std::int64_t> p(v.size());
+  for (std::size_t i = 0; i < v.size(); ++i) p[i] = std::int64_t(std::lround(v[i] * 20));  // negative ones included
+  return p;
+}
+
+// ---- the table ---------------------------------------------------------------------------------------------------
+
+std::vector<OpRow> ops() {
+  std::vector<OpRow> t;
+  struct LinearCase {
+    const char* name;
+    int n, in, out, ldx, ldy;
+    bool accumulate;
+  };
+  for (const LinearCase lc : {LinearCase{"linear (strided rows, bias)", 37, 50, 29, 53, 31, false},
+                              LinearCase{"linear accumulate", 9, 64, 40, 64, 48, true}}) {
+    t.push_back({lc.name, 1e-5, [lc](OnBackend& b) {
+                   const std::uint64_t s = std::uint64_t(lc.n * 1000 + lc.in);
+                   const LinearW w{seeded(std::size_t(lc.out) * lc.in, s, 0.2).data(), seeded(lc.out, s + 1).data(), lc.out,
+                                   lc.in};
+                   const Floats& x = seeded(std::size_t(lc.n) * lc.ldx, s + 2);
+                   const Floats& y0 = seeded(std::size_t(lc.n) * lc.ldy, s + 3);
+                   float* Y = b.put(y0);
+                   b.be().linear(b.put(x), lc.n, lc.ldx, w, Y, lc.ldy, lc.accumulate);
+                   return outcome(b.get(Y, y0.size()), linear_ref(x, lc.n, lc.ldx, w, y0, lc.ldy, lc.accumulate));
+                 }});
+  }
+  t.push_back({"layernorm (biased variance, eps)", 1e-5, [](OnBackend& b) {
+                 const int n = 11, d = 70, ldx = 75, ldy = 72;
+                 const float eps = 1e-6f;
+                 const NormW w{seeded(d, 9).data(), seeded(d, 10).data(), d};
+                 Floats x = seeded(std::size_t(n) * ldx, 11, 3.0);
+                 for (float& v : x) v += 2.0f;  // a mean to subtract
+                 const Floats& y0 = seeded(std::size_t(n) * ldy, 12);
+                 float* Y = b.put(y0);
+                 b.be().layernorm(b.put(x), n, ldx, w, eps, Y, ldy);
+                 Doubles want = widen(y0);
+                 for (int i = 0; i < n; ++i) {
+                   double m = 0, v = 0;
+                   for (int c = 0; c < d; ++c) m += x[std::size_t(i) * ldx + c];
+                   m /= d;
+                   for (int c = 0; c < d; ++c) v += (x[std::size_t(i) * ldx + c] - m) * (x[std::size_t(i) * ldx + c] - m);
+                   v /= d;
+                   for (int c = 0; c < d; ++c)
+                     want[std::size_t(i) * ldy + c] = (x[std::size_t(i) * ldx + c] - m) / std::sqrt(v + eps) * w.w[c] + w.b[c];
+                 }
+                 return outcome(b.get(Y, y0.size()), want);
+               }});
+  t.push_back({"gelu (exact, erf)", 1e-5, [](OnBackend& b) {
+                 const Floats& x = seeded(1000, 13, 4.0);
+                 float* X = b.put(x);
+                 b.be().gelu(X, x.size());
+                 Doubles want(x.size());
+                 for (std::size_t i = 0; i < x.size(); ++i) want[i] = gelu_ref(x[i]);
+                 return outcome(b.get(X, x.size()), want);
+               }});
+  t.push_back({"rope2d (y half, x half, negative positions)", 1e-5, [](OnBackend& b) {
+                 const int n = 6, heads = 2, hd = 8, ld = 20;  // columns 16..19 padding
+                 const float base = 100.0f;
+                 const Floats& x = seeded(std::size_t(n) * ld, 14);
+                 const auto pos = positions(n, 15);
+                 float* X = b.put(x);
+                 b.be().rope2d(X, n, ld, heads, hd, pos.data(), base, false);
+                 Doubles want = widen(x);
+                 const int q = hd / 4;
+                 for (int i = 0; i < n; ++i)
+                   for (int h = 0; h < heads; ++h)
+                     for (int half = 0; half < 2; ++half) {  // 0: rows by pos_y, 1: by pos_x
+                       const double p = double(pos[std::size_t(2 * i + half)]);
+                       for (int j = 0; j < q; ++j) {
+                         const double f = 1.0 / std::pow(double(base), double(j) / q);
+                         const std::size_t u = std::size_t(i) * ld + h * hd + half * (hd / 2) + j, v = u + q;
+                         const double cu = x[u], cv = x[v], c = std::cos(p * f), s = std::sin(p * f);
+                         want[u] = cu * c - cv * s;
+                         want[v] = cv * c + cu * s;
+                       }
+                     }
+                 return outcome(b.get(X, x.size()), want);
+               }});
+  t.push_back({"attention (heads, strides, softmax scale)", 1e-5, [](OnBackend& b) {
+                 const int nq = 7, nk = 9, heads = 2, hd = 4, C = heads * hd, ldq = 10, ldk = 11, ldv = 12, ldo = 9;
+                 const Floats& q = seeded(std::size_t(nq) * ldq, 16, 2.0);
+                 const Floats& k = seeded(std::size_t(nk) * ldk, 17, 2.0);
+                 const Floats& v = seeded(std::size_t(nk) * ldv, 18);
+                 const Floats& o0 = seeded(std::size_t(nq) * ldo, 19);
+                 float* O = b.put(o0);
+                 b.be().attention(b.put(q), ldq, b.put(k), ldk, b.put(v), ldv, nq, nk, heads, hd, O, ldo);
+                 Doubles want = widen(o0);
+                 for (int h = 0; h < heads; ++h)
+                   for (int i = 0; i < nq; ++i) {
+                     Doubles s(nk);
+                     double mx = -INFINITY, z = 0;
+                     for (int j = 0; j < nk; ++j) {
+                       double dot = 0;
+                       for (int c = 0; c < hd; ++c) dot += double(q[std::size_t(i) * ldq + h * hd + c]) * k[std::size_t(j) * ldk + h * hd + c];
+                       s[j] = dot / std::sqrt(double(hd));
+                       mx = std::max(mx, s[j]);
+                     }
+                     for (double& e : s) z += (e = std::exp(e - mx));
+                     for (int c = 0; c < hd; ++c) {
+                       double acc = 0;
+                       for (int j = 0; j < nk; ++j) acc += s[j] / z * v[std::size_t(j) * ldv + h * hd + c];
+                       want[std::size_t(i) * ldo + h * hd + c] = acc;
+                     }
+                   }
+                 (void)C;
+                 return outcome(b.get(O, o0.size()), want);
+               }});
+  struct ConvCase {
+    const char* name;
+    int in, out, h, w, k, stride, pad;
+    bool bias;
+  };
+  for (const ConvCase cc : {ConvCase{"conv2d 3x3 stride 1 pad 1, bias", 3, 5, 7, 6, 3, 1, 1, true},
+                            ConvCase{"conv2d 3x3 stride 2 pad 1, no bias", 4, 3, 9, 8, 3, 2, 1, false},
+                            ConvCase{"conv2d 1x1, bias", 6, 4, 5, 5, 1, 1, 0, true},
+                            ConvCase{"conv2d 4x4 stride 4 (patch embedding)", 3, 8, 8, 12, 4, 4, 0, true}}) {
+    t.push_back({cc.name, 1e-5, [cc](OnBackend& b) {
+                   const std::uint64_t s = std::uint64_t(cc.in * 100 + cc.k * 10 + cc.stride);
+                   ConvW c;
+                   c.w = seeded(std::size_t(cc.out) * cc.in * cc.k * cc.k, s, 0.3).data();
+                   c.b = cc.bias ? seeded(cc.out, s + 1).data() : nullptr;
+                   c.out = cc.out, c.in = cc.in, c.kh = c.kw = cc.k;
+                   const Floats& x = seeded(std::size_t(cc.in) * cc.h * cc.w, s + 2);
+                   const Doubles want = conv2d_ref(x, cc.h, cc.w, c, cc.stride, cc.pad);
+                   float* Y = b.put(Floats(want.size(), 0.0f));
+                   b.be().conv2d(b.put(x), cc.h, cc.w, c, cc.stride, cc.pad, Y);
+                   return outcome(b.get(Y, want.size()), want);
+                 }});
+  }
+  t.push_back({"conv_transpose2d (stride = kernel)", 1e-5, [](OnBackend& b) {
+                 const int in = 3, out = 2, k = 2, h = 3, w = 4;
+                 ConvW c;
+                 c.w = seeded(std::size_t(in) * out * k * k, 30).data();  // [in, out, k, k]
+                 c.b = seeded(out, 31).data();
+                 c.out = out, c.in = in, c.kh = c.kw = k;
+                 const Floats& x = seeded(std::size_t(in) * h * w, 32);
+                 Doubles want(std::size_t(out) * h * k * w * k);
+                 for (int o = 0; o < out; ++o)
+                   for (int i = 0; i < h * k; ++i)
+                     for (int j = 0; j < w * k; ++j) {
+                       double s = c.b[o];
+                       for (int ci = 0; ci < in; ++ci)
+                         s += double(x[(std::size_t(ci) * h + i / k) * w + j / k]) *
+                              c.w[((std::size_t(ci) * out + o) * k + i % k) * k + j % k];
+                       want[(std::size_t(o) * h * k + i) * w * k + j] = s;
+                     }
+                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 b.be().conv_transpose2d(b.put(x), h, w, c, Y);
+                 return outcome(b.get(Y, want.size()), want);
+               }});
+  t.push_back({"upsample2x (bilinear, align_corners)", 1e-6, [](OnBackend& b) {
+                 const int c = 2, h = 3, w = 5;
+                 const Floats& x = seeded(std::size_t(c) * h * w, 33);
+                 Doubles want(std::size_t(c) * 4 * h * w);
+                 for (int ch = 0; ch < c; ++ch)
+                   for (int i = 0; i < 2 * h; ++i)
+                     for (int j = 0; j < 2 * w; ++j) {
+                       const double sy = double(i) * (h - 1) / (2 * h - 1), sx = double(j) * (w - 1) / (2 * w - 1);
+                       const int y0 = int(std::floor(sy)), x0 = int(std::floor(sx));
+                       const int y1 = std::min(y0 + 1, h - 1), x1 = std::min(x0 + 1, w - 1);
+                       const double fy = sy - y0, fx = sx - x0;
+                       auto at = [&](int yy, int xx) { return double(x[(std::size_t(ch) * h + yy) * w + xx]); };
+                       want[(std::size_t(ch) * 2 * h + i) * 2 * w + j] =
+                           (1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x1)) + fy * ((1 - fx) * at(y1, x0) + fx * at(y1, x1));
+                     }
+                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 b.be().upsample2x(b.put(x), c, h, w, Y);
+                 return outcome(b.get(Y, want.size()), want);
+               }});
+  t.push_back({"add (first n only)", 0, [](OnBackend& b) {
+                 const Floats &x = seeded(50, 34), &y = seeded(50, 35);
+                 float* X = b.put(x);
+                 b.be().add(X, b.put(y), 45);
+                 Doubles want = widen(x);
+                 for (int i = 0; i < 45; ++i) want[i] = double(x[i] + y[i]);  // one float addition
+                 return outcome(b.get(X, x.size()), want);
+               }});
+  t.push_back({"add_row (strided rows)", 0, [](OnBackend& b) {
+                 const int rows = 4, n = 6, ld = 8;
+                 const Floats &x = seeded(std::size_t(rows) * ld, 36), &v = seeded(n, 37);
+                 float* X = b.put(x);
+                 b.be().add_row(X, rows, ld, b.put(v), n);
+                 Doubles want = widen(x);
+                 for (int r = 0; r < rows; ++r)
+                   for (int j = 0; j < n; ++j) want[std::size_t(r) * ld + j] = double(x[std::size_t(r) * ld + j] + v[j]);
+                 return outcome(b.get(X, x.size()), want);
+               }});
+  t.push_back({"column_mean (double sum)", 1e-7, [](OnBackend& b) {
+                 const int rows = 33, cols = 7, ld = 9;
+                 Floats x = seeded(std::size_t(rows) * ld, 38);
+                 x[0] = 16777216.0f;  // a float sum would lose the small values beside it
+                 float* M = b.put(Floats(cols, 0.0f));
+                 b.be().column_mean(b.put(x), rows, cols, ld, M);
+                 Doubles want(cols, 0.0);
+                 for (int j = 0; j < cols; ++j) {
+                   for (int r = 0; r < rows; ++r) want[j] += x[std::size_t(r) * ld + j];
+                   want[j] = double(float(want[j] / rows));
+                 }
+                 return outcome(b.get(M, cols), want);
+               }});
+  t.push_back({"silu", 1e-6, [](OnBackend& b) {
+                 const Floats& x = seeded(300, 39, 8.0);
+                 float* Y = b.put(Floats(x.size(), 0.0f));
+                 b.be().silu(b.put(x), Y, x.size());
+                 Doubles want(x.size());
+                 for (std::size_t i = 0; i < x.size(); ++i) want[i] = x[i] / (1.0 + std::exp(-double(x[i])));
+                 return outcome(b.get(Y, x.size()), want);
+               }});
+  t.push_back({"modulate (adaLN, strided rows)", 1e-6, [](OnBackend& b) {
+                 const int rows = 5, cols = 6, ld = 7;
+                 const Floats &x = seeded(std::size_t(rows) * ld, 40), &shift = seeded(cols, 41), &scale = seeded(cols, 42);
+                 float* X = b.put(x);
+                 b.be().modulate(X, rows, cols, ld, b.put(shift), b.put(scale));
+                 Doubles want = widen(x);
+                 for (int r = 0; r < rows; ++r)
+                   for (int j = 0; j < cols; ++j)
+                     want[std::size_t(r) * ld + j] = double(x[std::size_t(r) * ld + j]) * (1.0 + scale[j]) + shift[j];
+                 return outcome(b.get(X, x.size()), want);
+               }});
+  t.push_back({"relu", 0, [](OnBackend& b) {
+                 const Floats& x = seeded(101, 43);
+                 float* Y = b.put(Floats(x.size(), 0.0f));
+                 b.be().relu(b.put(x), Y, x.size());
+                 Doubles want(x.size());
+                 for (std::size_t i = 0; i < x.size(); ++i) want[i] = x[i] > 0 ? x[i] : 0.0;
+                 return outcome(b.get(Y, x.size()), want);
+               }});
+  t.push_back({"transpose (tokens -> channel maps)", 0, [](OnBackend& b) {
+                 const int rows = 5, cols = 3, ld = 4;
+                 const Floats& x = seeded(std::size_t(rows) * ld, 44);
+                 float* Y = b.put(Floats(std::size_t(rows) * cols, 0.0f));
+                 b.be().transpose(b.put(x), rows, cols, ld, Y);
+                 Doubles want(std::size_t(rows) * cols);
+                 for (int r = 0; r < rows; ++r)
+                   for (int c = 0; c < cols; ++c) want[std::size_t(c) * rows + r] = x[std::size_t(r) * ld + c];
+                 return outcome(b.get(Y, want.size()), want);
+               }});
+  t.push_back({"crop", 0, [](OnBackend& b) {
+                 const int c = 2, h = 5, w = 6, ho = 3, wo = 4;
+                 const Floats& x = seeded(std::size_t(c) * h * w, 45);
+                 float* Y = b.put(Floats(std::size_t(c) * ho * wo, 0.0f));
+                 b.be().crop(b.put(x), c, h, w, ho, wo, Y);
+                 Doubles want(std::size_t(c) * ho * wo);
+                 for (int ch = 0; ch < c; ++ch)
+                   for (int i = 0; i < ho; ++i)
+                     for (int j = 0; j < wo; ++j) want[(std::size_t(ch) * ho + i) * wo + j] = x[(std::size_t(ch) * h + i) * w + j];
+                 return outcome(b.get(Y, want.size()), want);
+               }});
+  t.push_back({"unpatchify", 0, [](OnBackend& b) {
+                 const int gh = 2, gw = 3, c = 2, p = 2;
+                 const Floats& x = seeded(std::size_t(gh) * gw * c * p * p, 46);
+                 Doubles want(std::size_t(c) * gh * p * gw * p);
+                 for (int gy = 0; gy < gh; ++gy)
+                   for (int gx = 0; gx < gw; ++gx)
+                     for (int ch = 0; ch < c; ++ch)
+                       for (int dy = 0; dy < p; ++dy)
+                         for (int dx = 0; dx < p; ++dx)
+                           want[(std::size_t(ch) * gh * p + gy * p + dy) * gw * p + gx * p + dx] =
+                               x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(ch) * p * p + dy * p + dx];
+                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 b.be().unpatchify(b.put(x), gh, gw, c, p, Y);
+                 return outcome(b.get(Y, want.size()), want);
+               }});
+  // k̄ rounded to float and the row products in float lanes (afg/gate/attention_mean.hpp): float rounding
+  t.push_back({"attention_mean (write, then accumulate)", 1e-6, [](OnBackend& b) {
+                 const int n = 13, m = 6, heads = 2, hd = 4, cols = heads * hd, ldq = 10, ldk = 9;
+                 const Floats &q = seeded(std::size_t(n) * ldq, 47), &k = seeded(std::size_t(m) * ldk, 48);
+                 double* X = b.doubles(std::size_t(n));
+                 const float *Q = b.put(q), *K = b.put(k);
+                 b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, false);
+                 b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, true);  // twice the one layer
+                 Doubles kbar(cols, 0.0), want(n, 0.0);
+                 for (int c = 0; c < cols; ++c) {
+                   for (int r = 0; r < m; ++r) kbar[c] += k[std::size_t(r) * ldk + c];
+                   kbar[c] /= m;
+                 }
+                 for (int j = 0; j < n; ++j) {
+                   for (int c = 0; c < cols; ++c) want[j] += double(q[std::size_t(j) * ldq + c]) * kbar[c];
+                   want[j] = 2 * want[j] / std::sqrt(double(hd));
+                 }
+                 return Outcome{b.get_doubles(X, std::size_t(n)), want};
+               }});
+  t.push_back({"all_finite (clean, NaN last, Inf first)", 0, [](OnBackend& b) {
+                 const int rows = 7, cols = 9;
+                 Floats a = seeded(std::size_t(rows) * cols, 49), c = seeded(std::size_t(rows) * cols, 50);
+                 const bool clean = b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 c.back() = std::numeric_limits<float>::quiet_NaN();
+                 const bool nan_found = !b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 c.back() = 0;
+                 a.front() = std::numeric_limits<float>::infinity();
+                 const bool inf_found = !b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 return Outcome{{double(clean), double(nan_found), double(inf_found)}, {1, 1, 1}};
+               }});
+  t.push_back({"gated_update (G on the host; g = 0 rows, g = 1 rows, norms)", 1e-6, [](OnBackend& b) {
+                 const int rows = 12, cols = 10;
+                 const Floats &S = seeded(std::size_t(rows) * cols, 51), &S_hat = seeded(std::size_t(rows) * cols, 52);
+                 Floats G(rows);
+                 for (int j = 0; j < rows; ++j) G[j] = j % 4 == 0 ? 0.0f : j % 4 == 1 ? 1.0f : float(j) / rows;
+                 float* dS = b.put(S);
+                 const afg::UpdateNorms n = b.be().gated_update(dS, b.put(S_hat), G.data(), rows, cols);
+                 Doubles want = widen(S);
+                 double squared = 0, per_token = 0;
+                 for (int j = 0; j < rows; ++j) {
+                   double r = 0;
+                   for (int c = 0; c < cols; ++c) {
+                     const std::size_t i = std::size_t(j) * cols + c;
+                     r += (double(S_hat[i]) - S[i]) * (double(S_hat[i]) - S[i]);
+                     want[i] = S[i] + double(G[j]) * (double(S_hat[i]) - S[i]);
+                   }
+                   squared += double(G[j]) * G[j] * r;
+                   per_token += G[j] * std::sqrt(r);
+                 }
+                 Doubles got = widen(b.get(dS, S.size()));
+                 got.push_back(n.squared), want.push_back(squared);
+                 got.push_back(n.per_token_sum), want.push_back(per_token);
+                 return Outcome{got, want};
+               }});
+  return t;
+}
+
+struct Named {
+  std::string name;
+  const Backend* backend;
+};
+
+/// The backends of this build and machine.
+std::vector<Named> backends() {
+  static const ProfilingBackend profiled(cpu_backend());
+  std::vector<Named> all;
+  for (ConvMethod m : {ConvMethod::onednn, ConvMethod::gemm})
+    if (conv_method_available(m)) all.push_back({std::string("cpu (") + to_string(m) + " convolutions)", &cpu_backend(m)});
+  all.push_back({"profiling(cpu)", &profiled});
+  try {
+    all.push_back({"cuda", &backend_named("cuda")});
+  } catch (const ModelError& e) {
+    MESSAGE("cuda: not run (" << std::string(e.what()) << ")");
+  }
+  return all;
+}
+
+}  // namespace
+
+TEST_CASE("every backend op on every backend equals its plain double-precision loop") {
+  const std::vector<OpRow> table = ops();
+  const std::vector<Named> bes = backends();
+  REQUIRE(bes.size() >= 2);
+  for (const Named& be : bes)
+    for (const OpRow& op : table) {
+      CAPTURE(be.name);
+      CAPTURE(op.name);
+      OnBackend on(*be.backend);
+      const Outcome r = op.run(on);
+      REQUIRE(r.got.size() == r.want.size());
+      double max_err = 0, max_want = 0;
+      for (std::size_t i = 0; i < r.got.size(); ++i) {
+        const double e = std::fabs(r.got[i] - r.want[i]);
+        max_err = std::isnan(e) ? INFINITY : std::max(max_err, e);
+        max_want = std::max(max_want, std::fabs(r.want[i]));
+      }
+      CHECK_MESSAGE(max_err <= op.tol * std::max(1.0, max_want), "max |got - want| " << max_err << " over "
+                                                                                   << r.got.size() << " values");
+    }
+}
