@@ -1,6 +1,8 @@
 // python/src/array.cpp — Borrowed: the buffer protocol and DLPack paths (array.hpp).
 #include "array.hpp"
 
+#include <pybind11/numpy.h>
+
 #include <dlfcn.h>
 
 #include <cstdint>
@@ -36,6 +38,7 @@ std::string shape_text(const Index* shape, int ndim) {
 /// handles before that.
 struct Torch {
   py::handle tensor, to_dlpack;
+  py::handle is_neg, is_conj, requires_grad;  // torch.Tensor's own methods and the attribute's name: no per-call lookup
   const TorchBridge* bridge = nullptr;
   static const Torch& get() {
     static Torch t;
@@ -48,6 +51,9 @@ struct Torch {
       py::object m = py::reinterpret_steal<py::object>(mod);
       t.to_dlpack = py::object(m.attr("to_dlpack")).release();  // kept for the life of the process
       t.tensor = py::object(py::module_::import("torch").attr("Tensor")).release();
+      t.is_neg = py::object(t.tensor.attr("is_neg")).release();
+      t.is_conj = py::object(t.tensor.attr("is_conj")).release();
+      t.requires_grad = py::str("requires_grad").release();
       t.bridge = load_bridge();
     }
     return t;
@@ -91,6 +97,10 @@ std::string torch_tensor_path() {
 }
 
 Borrowed::Borrowed(py::handle obj, const char* name, Access access, Memory memory) : name_(name), memory_(memory) {
+  if (py::isinstance<py::array>(obj)) {  // numpy's own fields: no buffer export per call
+    from_ndarray(obj, access);
+    return;
+  }
   if (PyObject_CheckBuffer(obj.ptr())) {
     from_buffer(obj, access);
     return;
@@ -102,10 +112,17 @@ Borrowed::Borrowed(py::handle obj, const char* name, Access access, Memory memor
       from_torch(obj, *torch.bridge);
       return;
     }
-    if (py::cast<bool>(obj.attr("requires_grad"))) refuse_requires_grad();
+    const auto flag = [&](py::handle method) {
+      const py::object r = py::reinterpret_steal<py::object>(PyObject_CallOneArg(method.ptr(), obj.ptr()));
+      if (!r) throw py::error_already_set();
+      return r.ptr() == Py_True;
+    };
+    const py::object grad = py::reinterpret_steal<py::object>(PyObject_GetAttr(obj.ptr(), torch.requires_grad.ptr()));
+    if (!grad) throw py::error_already_set();
+    if (grad.ptr() == Py_True) refuse_requires_grad();
     // torch 1.13's to_dlpack exports a lazy negation view's memory as it is (the values' negatives): refused here
-    if (py::cast<bool>(obj.attr("is_neg")())) refuse_lazy_view(true);
-    if (py::cast<bool>(obj.attr("is_conj")())) refuse_lazy_view(false);
+    if (flag(torch.is_neg)) refuse_lazy_view(true);
+    if (flag(torch.is_conj)) refuse_lazy_view(false);
     capsule_ = torch.to_dlpack(obj);
     from_dlpack();
   } else if (PyObject_HasAttrString(obj.ptr(), "__dlpack__")) {
@@ -151,27 +168,54 @@ void Borrowed::from_buffer(py::handle obj, Access access) {
   } else if (std::strcmp(f, "d") == 0 && view_.itemsize == 8) {
     dtype_ = DType::f64;
   } else {
-    throw py::type_error(std::string("afg: ") + name_ + ": expected float32 or float64 elements in native byte "
-                         "order, got buffer format '" + (view_.format ? view_.format : "B") + "'");
+    refuse_dtype(std::string("buffer format '") + (view_.format ? view_.format : "B") + "'");
   }
-  if (view_.ndim > kMaxRank)
-    throw ShapeError(std::string(name_), "at most " + std::to_string(kMaxRank) + " dimensions",
-                     std::to_string(view_.ndim));
-  ndim_ = view_.ndim;
-  for (int i = 0; i < ndim_; ++i) shape_[static_cast<std::size_t>(i)] = static_cast<Index>(view_.shape[i]);
-  if (!PyBuffer_IsContiguous(&view_, 'C')) {
+  adopt_host(view_.ndim, view_.shape, view_.strides, PyBuffer_IsContiguous(&view_, 'C') == 1, view_.readonly != 0,
+             view_.buf, access);
+}
+
+void Borrowed::from_ndarray(py::handle obj, Access access) {
+  const auto a = py::reinterpret_borrow<py::array>(obj);
+  array_ = a;
+  const py::dtype dt = a.dtype();
+  // native byte order: '=' (or '<' on a little-endian machine); '|' is for one-byte types, refused below anyway
+  const bool native = dt.byteorder() == '=' || (dt.byteorder() == '<' && PY_LITTLE_ENDIAN);
+  if (native && dt.kind() == 'f' && dt.itemsize() == 4) {
+    dtype_ = DType::f32;
+  } else if (native && dt.kind() == 'f' && dt.itemsize() == 8) {
+    dtype_ = DType::f64;
+  } else {
+    refuse_dtype("dtype " + std::string(py::str(static_cast<const py::handle&>(dt))) +
+                 (native ? "" : " (non-native byte order)"));
+  }
+  const bool c_contiguous = (a.flags() & py::detail::npy_api::NPY_ARRAY_C_CONTIGUOUS_) != 0;
+  adopt_host(int(a.ndim()), a.shape(), a.strides(), c_contiguous, !a.writeable(), const_cast<void*>(a.data()), access);
+}
+
+void Borrowed::refuse_dtype(const std::string& got) const {
+  throw py::type_error(std::string("afg: ") + name_ + ": expected float32 or float64 elements in native byte order, got " +
+                       got);
+}
+
+void Borrowed::adopt_host(int ndim, const Py_ssize_t* shape, const Py_ssize_t* strides, bool c_contiguous, bool readonly,
+                          void* data, Access access) {
+  if (ndim > kMaxRank)
+    throw ShapeError(std::string(name_), "at most " + std::to_string(kMaxRank) + " dimensions", std::to_string(ndim));
+  ndim_ = ndim;
+  for (int i = 0; i < ndim_; ++i) shape_[static_cast<std::size_t>(i)] = static_cast<Index>(shape[i]);
+  if (!c_contiguous) {
     std::ostringstream os;
     os << "afg: " << name_ << ": expected a C-contiguous array, got strides (";
-    for (int i = 0; i < ndim_; ++i) os << (i ? ", " : "") << view_.strides[i];
+    for (int i = 0; i < ndim_; ++i) os << (i ? ", " : "") << strides[i];
     os << ") bytes for shape " << shape_text(shape_.data(), ndim_)
        << (access == Access::write ? "; it is written in place, so pass a contiguous array (no copy is made)"
                                    : "; pass np.ascontiguousarray(x) or x.contiguous()");
     throw py::value_error(os.str());
   }
-  if (access == Access::write && view_.readonly)
+  if (access == Access::write && readonly)
     throw py::value_error(std::string("afg: ") + name_ + ": expected a writable array (it is updated in place), got "
                           "a read-only buffer");
-  data_ = view_.buf;
+  data_ = data;
 }
 
 void Borrowed::from_dlpack() {

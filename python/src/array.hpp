@@ -1,5 +1,5 @@
 // python/src/array.hpp — a borrowed, C-contiguous float32/float64 host buffer of any Python object, without a copy:
-// the buffer protocol (numpy arrays, memoryview, array.array), torch tensors (read by the companion module
+// numpy arrays (their fields, read directly), the buffer protocol (memoryview, array.array), torch tensors (read by the companion module
 // `_afg_torch` where it is built for the running torch, else through DLPack) or any `__dlpack__` producer.
 //
 //   Borrowed b(obj, "S", Access::write);   b.matrix<float>() -> MatrixView<float> over the caller's memory
@@ -76,7 +76,11 @@ class Borrowed {
   }
 
  private:
-  void from_buffer(py::handle obj, Access access);
+  void from_ndarray(py::handle obj, Access access);  // a numpy array (array_ keeps it)
+  void from_buffer(py::handle obj, Access access);   // any other buffer-protocol object
+  void adopt_host(int ndim, const Py_ssize_t* shape, const Py_ssize_t* strides, bool c_contiguous, bool readonly,
+                  void* data, Access access);       // one check of rank and layout for both
+  [[noreturn]] void refuse_dtype(const std::string& got) const;
   void from_dlpack();                           // capsule_ holds the producer's DLPack capsule
   void from_torch(py::handle obj, const TorchBridge& bridge);
   void from_dltensor(const dlpack::DLTensor& t);  // one check of dtype, device, rank and layout for both
@@ -89,6 +93,7 @@ class Borrowed {
   int cuda_device_ = -1;
   Py_buffer view_{};
   bool has_view_ = false;
+  py::object array_;    // numpy: keeps the array alive
   py::object capsule_;  // DLPack: keeps the producer's tensor alive
   const TorchBridge* bridge_ = nullptr;
   void* torch_storage_ = nullptr;  // the torch bridge's reference on the tensor's storage

@@ -114,6 +114,15 @@ def test_read_only_refused():
     rule.update(state, S.copy(), ro_hat)  # a read-only Ŝ is fine: it is only read
 
 
+def test_byte_order_and_buffers_other_than_numpy_refused():
+    rule, state, S, S_hat = stream()
+    refused(TypeError, "native byte order", rule, state, S.astype(">f4"), S_hat)
+    read_only = memoryview(S.tobytes()).cast("f", S.shape)  # the buffer protocol, not numpy: a read-only buffer
+    refused(ValueError, "writable", rule, state, read_only, S_hat)
+    ints = memoryview(bytearray(S.nbytes)).cast("i", S.shape)
+    refused(TypeError, "buffer format 'i'", rule, state, ints, S_hat)
+
+
 def test_dtype_refused():
     rule, state, S, S_hat = stream(dtype=np.float32)
     refused(TypeError, "expected float32", rule, state, S.astype(np.float64), S_hat)
