@@ -48,6 +48,40 @@ float* BackendBuffer::ensure(const Backend& be, std::size_t n) {
   return p_;
 }
 
+float* MirroredTensor::on_backend() {
+  if (shared()) return host_.data();
+  float* d = device_.ensure(*be_, host_.size());
+  if (!backend_current_) {
+    be_->upload(d, host_.data(), host_.size());
+    backend_current_ = true;
+  }
+  return d;
+}
+
+std::vector<float>& MirroredTensor::on_host() {
+  if (!host_current_) {
+    be_->download(host_.data(), device_.data(), host_.size());
+    host_current_ = true;
+  }
+  return host_;
+}
+
+void MirroredTensor::assign(const std::vector<float>& values) {
+  host_ = values;
+  host_current_ = true;
+  backend_current_ = shared();
+}
+
+void MirroredTensor::wrote_backend() {
+  backend_current_ = true;
+  host_current_ = shared();
+}
+
+void MirroredTensor::wrote_host() {
+  host_current_ = true;
+  backend_current_ = shared();
+}
+
 double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n) {
   static_assert(sizeof(double) == 2 * sizeof(float), "backend_doubles: a double is two floats");
   return reinterpret_cast<double*>(b.ensure(be, 2 * n));

@@ -45,6 +45,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "afg/update/element.hpp"
@@ -122,6 +123,36 @@ class BackendBuffer {
   const Backend* be_ = nullptr;
   float* p_ = nullptr;
   std::size_t n_ = 0;
+};
+
+// A tensor kept on both sides of a backend (the session's S and pose memory): a host vector and, on a backend whose
+// memory is not the host's, a BackendBuffer of the same size; it knows which side holds the current values and
+// moves them only when the other side is asked for. On a host-memory backend the vector is the backend memory, both
+// sides always current, nothing ever copied.
+//   on_backend()  backend memory holding the current values (uploaded first when only the host's are current)
+//   on_host()     the host vector holding the current values (downloaded first when only the backend's are)
+//   assign(v)     host values (e.g. the initial state): the host's are current
+//   wrote_backend() / wrote_host() / wrote_both()   after writing that side (wrote_host: through on_host())
+class MirroredTensor {
+ public:
+  MirroredTensor(const Backend& be, std::vector<float> values) : be_(&be), host_(std::move(values)) {
+    backend_current_ = shared();
+  }
+  std::size_t size() const { return host_.size(); }
+  float* on_backend();
+  std::vector<float>& on_host();
+  bool host_current() const { return host_current_; }
+  void assign(const std::vector<float>& values);
+  void wrote_backend();
+  void wrote_host();
+  void wrote_both() { host_current_ = backend_current_ = true; }
+
+ private:
+  bool shared() const { return be_->host_memory(); }
+  const Backend* be_;
+  std::vector<float> host_;
+  BackendBuffer device_;  // unused on a host-memory backend
+  bool host_current_ = true, backend_current_ = false;
 };
 
 // n doubles in a BackendBuffer (2n floats; allocate()d memory is aligned for double on every backend).

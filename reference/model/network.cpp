@@ -276,9 +276,9 @@ void Network::update_memory(const float* mem, const float* g, const float* pose_
   }
 }
 
-void Network::decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos,
-                     int K, const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer,
-                     Probe* probe) const {
+Decoded Network::decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos,
+                        int K, const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer,
+                        Probe* probe) const {
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, N = c.state_size, n = 1 + K;
   const std::size_t nd = static_cast<std::size_t>(n) * D, sd = static_cast<std::size_t>(N) * D;
@@ -316,17 +316,23 @@ void Network::decode(const float* state, const std::int64_t* state_pos, const fl
   be_.layernorm(st, N, D, w_.dec_norm_state, c.layernorm_eps, state_new, D);
   float* last = rb.dec_last.ensure(be_, nd);
   be_.layernorm(img, n, D, w_.dec_norm, c.layernorm_eps, last, D);
+  Decoded out;
+  out.tokens = last;
+  out.pose_out = last;
+  out.routing = rb.routing.data();
+  if (dpt) out.hooks[0] = rb.hooks[0].data(), out.hooks[1] = rb.hooks[1].data();
+  return out;
 }
 
-void Network::heads(const float* feat, const std::int64_t* pos, int height, int width, RunBuffers& rb, HeadOutputs& out,
-                    Probe* probe) const {
+void Network::heads(const float* feat, const std::int64_t* pos, int height, int width, const Decoded& decoded,
+                    RunBuffers& rb, HeadOutputs& out, Probe* probe) const {
   const ModelConfig& c = config();
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, D = c.dec_embed_dim, HW = height * width;
   const float eps = c.layernorm_eps;
-  const float* pose_out = rb.dec_last.data();
-  const float* tokens = rb.dec_last.data() + D;
+  const float* pose_out = decoded.pose_out;
+  const float* tokens = decoded.tokens + D;
   out.pose_raw.resize(7);
   out.camera_pose.resize(7);
   out.pts3d_self.resize(static_cast<std::size_t>(HW) * 3);
@@ -406,7 +412,7 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
     postprocess_pts_conf(on_host(raw_cross, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());
   } else {
-    const float* layers[4] = {feat, rb.hooks[0].data(), rb.hooks[1].data(), tokens};
+    const float* layers[4] = {feat, decoded.hooks[0], decoded.hooks[1], tokens};
     float* m = rb.map.ensure(be_, static_cast<std::size_t>(std::max(4, c.dpt.channels_self)) * HW);
     dpt_head(w_.dpt_self, layers, gh, gw, rb, m, probe, "dpt_self");
     postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
@@ -415,7 +421,7 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
       dpt_head(w_.dpt_rgb, layers, gh, gw, rb, m, probe, "dpt_rgb");
       postprocess_rgb(on_host(m, 3), height, width, out.rgb.data());
     }
-    const float* layers_cross[4] = {feat, rb.hooks[0].data(), rb.hooks[1].data(), cross};
+    const float* layers_cross[4] = {feat, decoded.hooks[0], decoded.hooks[1], cross};
     dpt_head(w_.dpt_cross, layers_cross, gh, gw, rb, m, probe, "dpt_cross");
     postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());

@@ -59,13 +59,22 @@ struct HeadOutputs {
 struct RunBuffers {
   BackendBuffer x, t, qkv, q, k, v, a, o, h, y, y2;       // token work buffers
   BackendBuffer img, img2, st, st2, dec_last;             // decoder streams
-  BackendBuffer routing;                                  // [D] mean over patches of decoder_embed(feat) (MeMix x̄)
-  std::vector<BackendBuffer> hooks;                       // DPT inputs taken from the image stream
+  BackendBuffer routing;                                  // Decoded::routing
+  std::vector<BackendBuffer> hooks;                       // Decoded::hooks
   BackendBuffer cross, map, map2, map3, map4;             // heads
   BackendBuffer silu, mod, pose_raw;                      // final_transform modulation [D], [2D]; pose head [7]
   std::vector<std::int64_t> ipos;                         // [(-1,-1); pos] (host)
   std::vector<BackendBuffer> dpt_layers;                  // DPT per-level maps
   std::vector<float> host_patches, host_map;  // host scratch: patchified image, a head map
+};
+
+// What Network::decode computed besides Ŝ: backend memory inside the RunBuffers it was given, valid until the next
+// decode on them.
+struct Decoded {
+  const float* tokens = nullptr;    // dec_L [1 + K, D] after dec_norm; row 0 is the pose output
+  const float* pose_out = nullptr;  // [D]: row 0 of tokens
+  const float* routing = nullptr;   // [D] mean over patches of decoder_embed(feat): MeMix's routing query x̄
+  const float* hooks[2] = {nullptr, nullptr};  // DPT: the image stream's patches after layers dpt.hooks[1], [2]: [K, D]
 };
 
 class Network {
@@ -83,17 +92,18 @@ class Network {
   void initial_state(float* state, std::int64_t* state_pos, float* mem) const;
   // pose [D] = inquire(g [E], mem [M, 2D]); backend memory
   void inquire(const float* g, const float* mem, RunBuffers& rb, float* pose, Probe* probe) const;
-  // Both decoder streams; state_new [N, D]; rb.dec_last [1+K, D] after dec_norm (row 0 = pose_out); DPT hooks kept in rb.
+  // Both decoder streams: Ŝ into state_new [N, D], and the rest of what they computed (Decoded, in rb's buffers).
   // state, feat, pose_in, state_new: backend memory; state_pos, pos: host.
-  void decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos, int tokens,
-              const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer, Probe* probe) const;
+  Decoded decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos,
+                 int tokens, const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer,
+                 Probe* probe) const;
   // mem_new [M, 2D] = update_mem(mem, g, pose_out); backend memory
   void update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
                      Probe* probe) const;
-  // Pose head, final_transform and the pixel head, from rb.dec_last (and the DPT hooks) of the frame just decoded.
+  // Pose head, final_transform and the pixel head, from what decode returned for this frame.
   // feat: backend memory; pos and out: host.
-  void heads(const float* feat, const std::int64_t* pos, int height, int width, RunBuffers& rb, HeadOutputs& out,
-             Probe* probe) const;
+  void heads(const float* feat, const std::int64_t* pos, int height, int width, const Decoded& decoded, RunBuffers& rb,
+             HeadOutputs& out, Probe* probe) const;
 
   // Shared pieces (also unit-tested on their own); x, y: backend memory, positions host.
   void decoder_block(const DecBlockW& b, float* x, int n, const float* y, int m, const std::int64_t* xpos,

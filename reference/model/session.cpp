@@ -121,13 +121,22 @@ class Session::Observer : public AttentionObserver {
 Session::Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options)
     : Session(std::move(model), afg::make_rule<float>(rule_spec), options) {}
 
+namespace {
+const Model& checked(const std::shared_ptr<const Model>& model) {
+  if (!model) throw ModelError("Session: expected a model, got null");
+  return *model;
+}
+}  // namespace
+
 Session::Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, SessionOptions options)
-    : model_(std::move(model)), rule_(std::move(rule)), needs_(rule_.needs()), options_(options) {
-  if (!model_) throw ModelError("Session: expected a model, got null");
+    : model_(std::move(model)),
+      rule_(std::move(rule)),
+      needs_(rule_.needs()),
+      options_(options),
+      state_(checked(model_).network().backend(), model_->initial_state()),
+      mem_(model_->network().backend(), model_->initial_memory()) {
   if (options_.reset_interval < 0)
     throw ModelError("Session: reset_interval must be >= 0, got " + std::to_string(options_.reset_interval));
-  state_ = model_->initial_state();
-  mem_ = model_->initial_memory();
   base_ = identity4();
   update_on_backend_ = !model_->network().backend().host_memory() && !needs_.candidate;
 }
@@ -135,10 +144,8 @@ Session::Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, S
 Session::~Session() = default;
 
 void Session::restart_chunk() {
-  std::memcpy(state_.data(), model_->initial_state().data(), sizeof(float) * state_.size());
-  std::memcpy(mem_.data(), model_->initial_memory().data(), sizeof(float) * mem_.size());
-  state_on_host_ = mem_on_host_ = true;
-  state_on_backend_ = mem_on_backend_ = false;
+  state_.assign(model_->initial_state());
+  mem_.assign(model_->initial_memory());
   if (gate_tokens_ >= 0) rule_.reset(gate_);
   first_of_chunk_ = true;
   chunk_frames_ = 0;
@@ -177,39 +184,22 @@ const FrameResult& Session::step(const FrameInput& frame) {
   return result_;
 }
 
-// Backend memory of n floats for a host vector: the vector itself (resized to n) on a host-memory backend, else `b`
-// (grown to n; the host vector is sized when something is downloaded into it).
-float* Session::mirror(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
+// Backend memory of n floats for one of FrameResult's vectors: the vector itself (resized to n) on a host-memory
+// backend, else `b` (grown to n; the vector is sized when something is downloaded into it).
+float* Session::output(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
   const Backend& be = model_->network().backend();
   if (be.host_memory()) {
     host.resize(n);
     return host.data();
   }
-  backend_sizes_[&host] = n;
   return b.ensure(be, n);
 }
 
-// host = d, sized to what mirror() gave d (nothing to copy when d is the host vector itself).
-void Session::to_host(std::vector<float>& host, const float* d) {
+// host = d[0, n) (nothing to copy when d is the host vector itself).
+void Session::to_host(std::vector<float>& host, const float* d, std::size_t n) {
   if (d == host.data()) return;
-  host.resize(backend_sizes_.at(&host));
-  model_->network().backend().download(host.data(), d, host.size());
-}
-
-// The current S / memory on the host (downloaded first when the backend's copy is the newer one).
-std::vector<float>& Session::host_state() const {
-  if (!state_on_host_) {
-    model_->network().backend().download(state_.data(), dev_.state.data(), state_.size());
-    state_on_host_ = true;
-  }
-  return state_;
-}
-std::vector<float>& Session::host_memory_copy() const {
-  if (!mem_on_host_) {
-    model_->network().backend().download(mem_.data(), dev_.mem.data(), mem_.size());
-    mem_on_host_ = true;
-  }
-  return mem_;
+  host.resize(n);
+  model_->network().backend().download(host.data(), d, n);
 }
 
 void Session::run(const FrameInput& frame, bool overlap) {
@@ -255,58 +245,56 @@ void Session::run(const FrameInput& frame, bool overlap) {
   // place (device backends, rules that do not read Ŝ on the host: S then stays on the device).
   const bool device = !be.host_memory(), lean = device && !options_.full_result;
   const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
-  float* feat = mirror(dev_.feat, r.feat, KE);
-  float* g = mirror(dev_.g, r.g, E);
-  float* pose_in = mirror(dev_.pose_in, r.pose_in, D);
-  float* state = mirror(dev_.state, state_, ND);
-  float* state_new = mirror(dev_.state_new, r.state_new, ND);
-  float* mem = mirror(dev_.mem, mem_, mem_.size());
-  float* mem_after = mirror(dev_.mem_after, r.mem_after, mem_.size());
-  if (!mem_on_backend_) {
-    if (mem != mem_.data()) be.upload(mem, mem_.data(), mem_.size());
-    mem_on_backend_ = true;
-  }
+  const std::size_t MD = mem_.size();
+  float* feat = output(dev_.feat, r.feat, KE);
+  float* g = output(dev_.g, r.g, E);
+  float* pose_in = output(dev_.pose_in, r.pose_in, D);
+  float* state_new = output(dev_.state_new, r.state_new, ND);
+  float* mem_after = output(dev_.mem_after, r.mem_after, MD);
+  float* mem = mem_.on_backend();
   // encoder and global feature
   net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
   be.column_mean(feat, K, E, E, g);
-  if (!lean || needs_.patch_features) to_host(r.feat, feat);
-  to_host(r.g, g);
+  if (!lean || needs_.patch_features) to_host(r.feat, feat, KE);
+  to_host(r.g, g, E);
   const auto t1 = Clock::now();
   // pose token
   r.bypass = first_of_chunk_;
   if (first_of_chunk_) be.upload(pose_in, model_->weights().pose_token, D);
   else net.inquire(g, mem, rb_, pose_in, probe);
-  to_host(r.pose_in, pose_in);
+  to_host(r.pose_in, pose_in, D);
   const auto t2 = Clock::now();
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
   observer_->begin_frame();
-  if (!state_on_backend_) {
-    if (state != state_.data()) be.upload(state, state_.data(), ND);
-    state_on_backend_ = true;
-  }
-  net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
+  float* state = state_.on_backend();
+  const Decoded dec =
+      net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
   observer_->finish();
-  if (!lean || !update_on_backend_) to_host(r.state_new, state_new);
-  be.download(r.pose_out.data(), rb_.dec_last.data(), D);
+  if (!lean || !update_on_backend_) to_host(r.state_new, state_new, ND);
+  be.download(r.pose_out.data(), dec.pose_out, D);
   const auto t3 = Clock::now();
   // heads (before the state update)
-  net.heads(feat, r.pos.data(), frame.height, frame.width, rb_, r.out, probe);
+  net.heads(feat, r.pos.data(), frame.height, frame.width, dec, rb_, r.out, probe);
   const auto t4 = Clock::now();
-  // memory (pose_out read where decode left it: row 0 of rb.dec_last); the backend's copy is the current one
-  net.update_memory(mem, g, rb_.dec_last.data(), rb_, mem_after, probe);
-  if (!lean) to_host(r.mem_after, mem_after);
+  // memory; the backend's copy is the current one
+  net.update_memory(mem, g, dec.pose_out, rb_, mem_after, probe);
+  if (!lean) to_host(r.mem_after, mem_after, MD);
   const auto t5 = Clock::now();
-  if (frame.update) {
-    if (mem != mem_.data()) be.copy(mem, mem_after, mem_.size());
-    if (!lean) std::memcpy(mem_.data(), r.mem_after.data(), sizeof(float) * mem_.size());
-    mem_on_host_ = !lean;
+  if (frame.update) {  // mem ← mem_after on the backend, and on the host where FrameResult has it
+    if (device) be.copy(mem, mem_after, MD);
+    if (!lean) {
+      std::memcpy(mem_.on_host().data(), r.mem_after.data(), sizeof(float) * MD);
+      mem_.wrote_both();
+    } else {
+      mem_.wrote_backend();
+    }
   } else if (!lean) {
-    std::memcpy(r.mem_after.data(), host_memory_copy().data(), sizeof(float) * mem_.size());
+    std::memcpy(r.mem_after.data(), mem_.on_host().data(), sizeof(float) * MD);
   }
   // state update through the rule
   const float* routing =
-      device && !needs_.routing_query ? nullptr : host_view(be, rb_.routing.data(), static_cast<std::size_t>(D), routing_);
+      device && !needs_.routing_query ? nullptr : host_view(be, dec.routing, static_cast<std::size_t>(D), routing_);
   afg::FrameSignals<float> sig;
   sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
   sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);
@@ -318,11 +306,11 @@ void Session::run(const FrameInput& frame, bool overlap) {
       throw afg::NumericError(std::string("afg: state S or candidate state Ŝ (") + be.name() +
                               " memory): expected finite values, got NaN or Inf");
     r.report = rule_.update_elsewhere(gate_, sig, [&](const float* G) { return be.gated_update(state, state_new, G, N, D); });
-    state_on_host_ = false;
+    state_.wrote_backend();
   } else {
-    r.report = rule_.update(gate_, afg::MatrixView<float>(host_state().data(), N, D),
+    r.report = rule_.update(gate_, afg::MatrixView<float>(state_.on_host().data(), N, D),
                             afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
-    state_on_backend_ = state == state_.data();  // a device copy is stale now
+    state_.wrote_host();
   }
   const auto t6 = Clock::now();
   tm.encoder = seconds(t0, t1);
@@ -333,7 +321,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   tm.total = seconds(t0, t6);
   if (!lean) {
     r.state_after.resize(ND);
-    if (state_on_host_) std::memcpy(r.state_after.data(), state_.data(), sizeof(float) * ND);
+    if (state_.host_current()) std::memcpy(r.state_after.data(), state_.on_host().data(), sizeof(float) * ND);
     else be.download(r.state_after.data(), state, ND);
   }
   if (lean) {  // left empty rather than stale

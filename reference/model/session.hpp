@@ -11,8 +11,8 @@
 //   initial values; the next chunk starts with the closing frame again (TTT3R demo's overlap view, outputs dropped) and
 //   its camera poses are left-multiplied by the closing frame's pose (camera_to_world chains over chunks).
 // Memory: every buffer is sized by the first frame of a given image size and reused: constant memory over any length.
-// Activations live in the backend's memory (model/network.hpp); S and the memory have host copies (state(), memory(),
-// FrameResult). On a device backend, for rules that do not read Ŝ on the host (all but TTSA3R and MeMix), S stays on
+// Activations live in the backend's memory (model/network.hpp); S and the memory are MirroredTensors
+// (model/backend.hpp: a host vector and a backend copy that know which one is current; state(), memory(), FrameResult). On a device backend, for rules that do not read Ŝ on the host (all but TTSA3R and MeMix), S stays on
 // the device: the rule forms G on the host (update_elsewhere) and the backend applies the update in place; state() and
 // memory() download the device's copy when it is the newer one. Otherwise the rule updates the host S, uploaded before
 // the next decode.
@@ -21,7 +21,6 @@
 
 #include <afg/afg.hpp>
 #include <array>
-#include <map>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -118,8 +117,8 @@ class Session {
 
   const Model& model() const { return *model_; }
   const afg::AnyRule<float>& rule() const { return rule_; }
-  const std::vector<float>& state() const { return host_state(); }     // S [N, D] (downloaded when the device's is newer)
-  const std::vector<float>& memory() const { return host_memory_copy(); }  // [M, 2D] (likewise)
+  const std::vector<float>& state() const { return state_.on_host(); }   // S [N, D] (downloaded when the device's is newer)
+  const std::vector<float>& memory() const { return mem_.on_host(); }    // [M, 2D] (likewise)
   const FrameResult& last() const { return result_; }
   // Optional taps (debugging); not owned.
   void set_probe(Probe* probe) { probe_ = probe; }
@@ -128,14 +127,12 @@ class Session {
   class Observer;
   void run(const FrameInput& frame, bool overlap);
   void restart_chunk();
-  float* mirror(BackendBuffer& b, std::vector<float>& host, std::size_t n);
-  void to_host(std::vector<float>& host, const float* d);
-  std::vector<float>& host_state() const;
-  std::vector<float>& host_memory_copy() const;
+  float* output(BackendBuffer& b, std::vector<float>& host, std::size_t n);
+  void to_host(std::vector<float>& host, const float* d, std::size_t n);
 
-  // Backend copies of the per-frame tensors (used only when the backend's memory is not host memory).
-  struct BackendCopies {
-    BackendBuffer feat, g, pose_in, state, state_new, mem, mem_after;
+  // Backend memory of FrameResult's per-frame tensors (used only when the backend's memory is not host memory).
+  struct BackendOutputs {
+    BackendBuffer feat, g, pose_in, state_new, mem_after;
   };
 
   std::shared_ptr<const Model> model_;
@@ -144,15 +141,12 @@ class Session {
   SessionOptions options_;
   afg::GateState<float> gate_;
   std::unique_ptr<Observer> observer_;
-  mutable std::vector<float> state_, mem_;  // host copies of S and the memory (see *_on_host_)
+  mutable MirroredTensor state_;  // S [N, D], on the host and the backend (model/backend.hpp)
+  mutable MirroredTensor mem_;    // the pose memory [M, 2D], likewise
   std::vector<float> routing_;
   RunBuffers rb_;
-  BackendCopies dev_;
-  bool mem_on_backend_ = false;    // dev_.mem holds mem_ (device backends; re-uploaded after a reset)
-  bool state_on_backend_ = false;  // dev_.state holds the current S (device backends)
-  mutable bool state_on_host_ = true, mem_on_host_ = true;  // state_ / mem_ are current (else the backend's copy is)
+  BackendOutputs dev_;
   bool update_on_backend_ = false;  // device backend and a rule that does not read Ŝ on the host: S stays there
-  std::map<const std::vector<float>*, std::size_t> backend_sizes_;  // floats behind each mirrored host vector
   FrameResult result_;
   std::vector<float> overlap_image_;
   bool pending_overlap_ = false;

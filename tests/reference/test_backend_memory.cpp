@@ -263,7 +263,7 @@ void check_set(const std::string& set) {
   const std::size_t ops_before = fence().ops();
   int runs = 0;
   // the host edges do not depend on the rule beyond these: full write, β from the observed attention, the MeMix
-  // routing query (rb.routing), and a reset run (memory re-uploaded, overlap frame)
+  // routing query (Decoded::routing), and a reset run (memory re-uploaded, overlap frame)
   // ttsa3r forms the patch logits itself: its q and k are downloaded per layer (the observer's host path); every other
   // rule hands the backend's mean-key sums over (one download of N doubles per frame)
   const char* kRules[] = {"cut3r", "ttt3r", "afg-pose", "ttt3r+memix", "ttsa3r"};

@@ -91,9 +91,10 @@ void check_debug_layers(const std::string& set) {
     }
     if (f == 0) std::memcpy(pose.data(), w.pose_token, sizeof(float) * D);
     else net.inquire(g.data(), mem.data(), rb, pose.data(), &rec);
-    net.decode(state.data(), spos.data(), feat.data(), pos.data(), K, pose.data(), rb, state_new.data(), nullptr, &rec);
-    net.heads(feat.data(), pos.data(), H, W, rb, out, &rec);
-    net.update_memory(mem.data(), g.data(), rb.dec_last.data(), rb, mem_new.data(), &rec);
+    const Decoded dec =
+        net.decode(state.data(), spos.data(), feat.data(), pos.data(), K, pose.data(), rb, state_new.data(), nullptr, &rec);
+    net.heads(feat.data(), pos.data(), H, W, dec, rb, out, &rec);
+    net.update_memory(mem.data(), g.data(), dec.pose_out, rb, mem_new.data(), &rec);
     state = state_new;  // cut3r: full write
     mem = mem_new;
     // positions
