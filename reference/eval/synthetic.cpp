@@ -11,7 +11,7 @@ namespace afg::eval {
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
-constexpr double kRoom[3] = {3.5, 1.5, 4.0};  // half extents (x, y, z)
+constexpr double kRoom[3] = {3.5, 1.5, 4.0};  // half extents (x, y, z) of the default room; layouts scale from it
 
 std::uint64_t splitmix(std::uint64_t x) {
   x += 0x9E3779B97F4A7C15ull;
@@ -134,8 +134,28 @@ SyntheticSpec parse_synthetic_spec(const std::string& spec) {
       s.boxes = static_cast<int>(get_int(key, val, 0, 16));
     } else if (key == "spheres") {
       s.spheres = static_cast<int>(get_int(key, val, 0, 16));
+    } else if (key == "tables") {
+      s.tables = static_cast<int>(get_int(key, val, 0, 8));
+    } else if (key == "room") {
+      std::vector<std::string> dims;
+      std::string cur;
+      for (char c : val + "x") {
+        if (c == 'x') dims.push_back(cur), cur.clear();
+        else cur.push_back(c);
+      }
+      if (dims.size() != 3) spec_error(spec, "room='" + val + "' is not WxHxD (metres)");
+      for (int a = 0; a < 3; ++a) {
+        double v = 0;
+        if (!detail::parse_double(dims[static_cast<std::size_t>(a)], v) || !(v >= 3 && v <= 30))
+          spec_error(spec, "room='" + val + "': each extent must be a number of metres in [3, 30]");
+        s.room[a] = v;
+      }
+    } else if (key == "path") {
+      if (val != "orbit" && val != "handheld") spec_error(spec, "path='" + val + "' (expected orbit or handheld)");
+      s.path = val;
     } else {
-      spec_error(spec, "unknown key '" + key + "' (expected frames, static, seed, size, fov, fps, boxes, spheres)");
+      spec_error(spec, "unknown key '" + key +
+                           "' (expected frames, static, seed, size, fov, fps, boxes, spheres, tables, room, path)");
     }
   }
   for (const auto& [a, b] : s.static_segments)
@@ -154,14 +174,27 @@ std::string to_string(const SyntheticSpec& s) {
   if (s.fps != 30.0) o << ",fps=" << s.fps;
   if (s.boxes != 3) o << ",boxes=" << s.boxes;
   if (s.spheres != 2) o << ",spheres=" << s.spheres;
+  if (s.tables != 0) o << ",tables=" << s.tables;
+  if (s.room[0] != 7.0 || s.room[1] != 3.0 || s.room[2] != 8.0)
+    o << ",room=" << s.room[0] << "x" << s.room[1] << "x" << s.room[2];
+  if (s.path != "orbit") o << ",path=" << s.path;
   return o.str();
 }
 
 SyntheticScene::SyntheticScene(const SyntheticSpec& spec) : spec_(spec) {
   if (spec.frames < 1 || spec.width < 1 || spec.height < 1) throw FormatError("synthetic scene: empty spec " + to_string(spec));
-  if (spec.boxes < 0 || spec.boxes > 16 || spec.spheres < 0 || spec.spheres > 16)
-    throw FormatError("synthetic scene: boxes and spheres must be in [0, 16], got " + std::to_string(spec.boxes) + " and " +
-                      std::to_string(spec.spheres));
+  if (spec.boxes < 0 || spec.boxes > 16 || spec.spheres < 0 || spec.spheres > 16 || spec.tables < 0 || spec.tables > 8)
+    throw FormatError("synthetic scene: boxes and spheres must be in [0, 16], tables in [0, 8], got " +
+                      std::to_string(spec.boxes) + ", " + std::to_string(spec.spheres) + " and " + std::to_string(spec.tables));
+  for (int a = 0; a < 3; ++a) {
+    if (!(spec.room[a] >= 3 && spec.room[a] <= 30))
+      throw FormatError("synthetic scene: room extents must be in [3, 30] m, got " + to_string(spec));
+    half_[a] = spec.room[a] / 2;
+  }
+  if (spec.path != "orbit" && spec.path != "handheld") throw FormatError("synthetic scene: unknown path '" + spec.path + "'");
+  // horizontal scale against the default room (exactly 1 for it: the default layout is unchanged bit for bit)
+  spread_ = std::min(half_[0] / kRoom[0], half_[2] / kRoom[2]);
+  const double lift = half_[1] / kRoom[1];
   merged_ = spec.static_segments;
   std::sort(merged_.begin(), merged_.end());
   std::vector<std::pair<int, int>> m;
@@ -176,19 +209,38 @@ SyntheticScene::SyntheticScene(const SyntheticSpec& spec) : spec_(spec) {
   for (double& h : wall_hue_) h = rng.next();
   // Objects stay within radius ~1.3 of the centre; the camera orbits at radius ≥ 1.9.
   for (int i = 0; i < spec.boxes; ++i) {
-    const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.2, 1.0);
+    const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.2, 1.0) * spread_;
     const double cx = rad * std::cos(ang), cz = rad * std::sin(ang);
     const double sx = rng.range(0.15, 0.35), sz = rng.range(0.15, 0.35), sy = rng.range(0.2, 0.7);
-    Box b{{cx - sx, kRoom[1] - 2 * sy, cz - sz}, {cx + sx, kRoom[1], cz + sz}, {0, 0, 0}};
+    Box b{{cx - sx, half_[1] - 2 * sy, cz - sz}, {cx + sx, half_[1], cz + sz}, {0, 0, 0}};
     hue_to_rgb(rng.next(), 0.65, 0.9, b.color);
     boxes_.push_back(b);
   }
   for (int i = 0; i < spec.spheres; ++i) {
-    const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.3, 1.0);
+    const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.3, 1.0) * spread_;
     const double r = rng.range(0.15, 0.3);
-    Sphere s{{rad * std::cos(ang), rng.range(-0.6, 0.9), rad * std::sin(ang)}, r, {0, 0, 0}};
+    Sphere s{{rad * std::cos(ang), rng.range(-0.6, 0.9) * lift, rad * std::sin(ang)}, r, {0, 0, 0}};
     hue_to_rgb(rng.next(), 0.75, 0.95, s.color);
     spheres_.push_back(s);
+  }
+  // Tables (drawn after everything the defaults draw): a top 4 cm thick on four 6 cm legs, standing on the floor.
+  for (int i = 0; i < spec.tables; ++i) {
+    const double ang = rng.range(0, 2 * kPi), rad = rng.range(0.3, 1.1) * spread_;
+    const double cx = rad * std::cos(ang), cz = rad * std::sin(ang);
+    const double sx = rng.range(0.3, 0.55), sz = rng.range(0.25, 0.45), height = rng.range(0.65, 0.8);
+    double color[3];
+    hue_to_rgb(rng.next(), 0.5, 0.8, color);
+    const double floor = half_[1], top = floor - height, leg = 0.03;
+    Box t{{cx - sx, top, cz - sz}, {cx + sx, top + 0.04, cz + sz}, {color[0], color[1], color[2]}};
+    boxes_.push_back(t);
+    for (int corner = 0; corner < 4; ++corner) {
+      const double lx = cx + (corner & 1 ? sx - leg : -sx + leg), lz = cz + (corner & 2 ? sz - leg : -sz + leg);
+      boxes_.push_back(Box{{lx - leg, top + 0.04, lz - leg}, {lx + leg, floor, lz + leg}, {color[0], color[1], color[2]}});
+    }
+  }
+  if (spec.path == "handheld") {
+    Rng shake{spec.seed * 0x9E3779B97F4A7C15ull + 13};  // a stream of its own: the orbit's draws are unchanged
+    for (double& p : shake_) p = shake.range(0, 2 * kPi);
   }
 }
 
@@ -222,11 +274,21 @@ double SyntheticScene::motion_time(int frame) const {
 Pose SyntheticScene::pose(int frame) const {
   if (frame < 0 || frame >= spec_.frames)
     throw EvalError("synthetic scene: frame " + std::to_string(frame) + " out of range [0, " + std::to_string(spec_.frames) + ")");
-  const double s = motion_time(frame);
+  const bool handheld = spec_.path == "handheld";
+  const double t = motion_time(frame);
+  // handheld: speed 1 + 0.225 cos(·) of the orbit's (0.78x .. 1.22x, never backwards)
+  const double s = handheld ? t + 0.5 * std::sin(0.45 * t + shake_[0]) : t;
   const double th = phase_[0] + 0.22 * s;
-  const Eigen::Vector3d pos(2.1 * std::cos(th), 0.25 * std::sin(phase_[1] + 0.5 * s), 2.5 * std::sin(th));
-  const Eigen::Vector3d target(0.6 * std::sin(phase_[2] + 0.31 * s), 0.15 + 0.2 * std::sin(phase_[3] + 0.43 * s),
-                               0.6 * std::cos(phase_[2] + 0.27 * s));
+  const double ox = half_[0] / kRoom[0], oy = half_[1] / kRoom[1], oz = half_[2] / kRoom[2];  // 1 in the default room
+  Eigen::Vector3d pos(2.1 * ox * std::cos(th), 0.25 * oy * std::sin(phase_[1] + 0.5 * s), 2.5 * oz * std::sin(th));
+  Eigen::Vector3d target(0.6 * spread_ * std::sin(phase_[2] + 0.31 * s), (0.15 + 0.2 * std::sin(phase_[3] + 0.43 * s)) * oy,
+                         0.6 * spread_ * std::cos(phase_[2] + 0.27 * s));
+  if (handheld) {
+    for (int a = 0; a < 3; ++a) {
+      pos[a] += 0.04 * std::sin((2.3 + 0.4 * a) * t + shake_[1 + a]);
+      target[a] += 0.05 * std::sin((5.1 + 0.7 * a) * t + shake_[4 + a]);  // ~2 m away: about ±1.5° of gaze
+    }
+  }
   const Eigen::Vector3d fwd = (target - pos).normalized();
   const Eigen::Vector3d down_w(0, 1, 0);
   const Eigen::Vector3d right = down_w.cross(fwd).normalized();
@@ -253,7 +315,7 @@ void SyntheticScene::render_pose(const Pose& cam, Image& rgb, DepthMap* depth) c
   }
   const Eigen::Matrix3d& r = cam.rotation;
   const double o[3] = {cam.translation.x(), cam.translation.y(), cam.translation.z()};
-  const double light[3] = {0.3, -1.35, 0.2};
+  const double light[3] = {0.3 * spread_, -1.35 * (half_[1] / kRoom[1]), 0.2 * spread_};
   const std::uint64_t seed = spec_.seed;
   for (int y = 0; y < h; ++y) {
     for (int x = 0; x < w; ++x) {
@@ -265,7 +327,7 @@ void SyntheticScene::render_pose(const Pose& cam, Image& rgb, DepthMap* depth) c
       int kind = 0, axis = 0, side = 0, obj = -1;  // kind 0 room, 1 box, 2 sphere
       for (int a = 0; a < 3; ++a) {
         if (d[a] == 0) continue;
-        const double bound = d[a] > 0 ? kRoom[a] : -kRoom[a];
+        const double bound = d[a] > 0 ? half_[a] : -half_[a];
         const double t = (bound - o[a]) / d[a];
         if (t > 0 && t < t_best) t_best = t, axis = a, side = d[a] > 0 ? 1 : 0;
       }

@@ -34,12 +34,96 @@ TEST_CASE("spec parsing: defaults, keys and errors quoting the spec") {
                                 "synthetic:room,static=5:3", "synthetic:room,frames=10,static=5:11", "synthetic:kitchen",
                                 "synthetic:room,colour=red", "synthetic:room,size=64", "synthetic:room,,seed=1",
                                 "synthetic:room,fov=500", "synthetic:room,room", "room,frames=3",
-                                "synthetic:room,boxes=17", "synthetic:room,spheres=-1", "synthetic:room,boxes=two"}) {
+                                "synthetic:room,boxes=17", "synthetic:room,spheres=-1", "synthetic:room,boxes=two",
+                                "synthetic:room,tables=9", "synthetic:room,room=7x3", "synthetic:room,room=2x3x8",
+                                "synthetic:room,room=7x3x31", "synthetic:room,room=7xhighx8", "synthetic:room,path=fly"}) {
     CAPTURE(bad);
     const std::string e = error_of([&] { parse_synthetic_spec(bad); });
     CHECK(e.find("invalid synthetic spec '" + bad + "'") != std::string::npos);
   }
   CHECK_THROWS_AS(parse_synthetic_spec("synthetic:room,frames=-1"), FormatError);
+  const SyntheticSpec r = parse_synthetic_spec("synthetic:room,room=12x3.5x6,path=handheld,tables=2");
+  CHECK(r.room[0] == 12.0);
+  CHECK(r.room[1] == 3.5);
+  CHECK(r.room[2] == 6.0);
+  CHECK(r.path == "handheld");
+  CHECK(r.tables == 2);
+  CHECK(to_string(r).find(",tables=2,room=12x3.5x6,path=handheld") != std::string::npos);
+  const SyntheticSpec back = parse_synthetic_spec(to_string(r));
+  CHECK(back.room[0] == 12.0);
+  CHECK(back.path == "handheld");
+  CHECK(to_string(d) == "synthetic:room,frames=120,seed=1,size=512x384");  // the defaults print nothing new
+}
+
+TEST_CASE("room=: the camera stays inside every room size, and a larger room is seen farther away") {
+  double mean_depth[2] = {0, 0};
+  int which = 0;
+  for (const char* room : {"7x3x8", "14x4x16", "4x3x12"}) {
+    CAPTURE(room);
+    const SyntheticScene scene(parse_synthetic_spec(std::string("synthetic:room,frames=300,size=32x24,room=") + room));
+    const double* full = scene.spec().room;
+    for (int f = 0; f < scene.frames(); f += 7) {
+      const auto t = scene.pose(f).translation;
+      CHECK(std::abs(t.x()) < full[0] / 2 - 0.3);
+      CHECK(std::abs(t.y()) < full[1] / 2 - 0.3);
+      CHECK(std::abs(t.z()) < full[2] / 2 - 0.3);
+    }
+    Image img;
+    DepthMap depth;
+    double sum = 0, far = 0;
+    for (int f : {0, 150}) {
+      scene.render(f, img, &depth);
+      for (float z : depth.data) sum += z, far = std::max(far, double(z));
+    }
+    CHECK(far <= std::sqrt(full[0] * full[0] + full[1] * full[1] + full[2] * full[2]));  // never beyond the room
+    if (which < 2) mean_depth[which] = sum / (2.0 * depth.data.size());
+    ++which;
+  }
+  CHECK(mean_depth[1] > 1.5 * mean_depth[0]);  // twice the room in x and z
+}
+
+TEST_CASE("tables= only adds surfaces: depth never grows, and shrinks where a table stands") {
+  const SyntheticScene bare(parse_synthetic_spec("synthetic:room,frames=60,size=64x48,seed=5"));
+  const SyntheticScene furnished(parse_synthetic_spec("synthetic:room,frames=60,size=64x48,seed=5,tables=3"));
+  Image ia, ib;
+  DepthMap da, db;
+  int closer = 0;
+  for (int f : {0, 20, 40, 59}) {
+    CHECK(bare.pose(f).translation == furnished.pose(f).translation);  // the tables draw after everything else
+    bare.render(f, ia, &da);
+    furnished.render(f, ib, &db);
+    for (std::size_t i = 0; i < da.data.size(); ++i) {
+      CHECK(db.data[i] <= da.data[i]);
+      closer += db.data[i] < da.data[i] - 1e-3f;
+    }
+  }
+  CHECK(closer > 50);
+}
+
+TEST_CASE("path=handheld: the orbit with a varying speed that never reverses, and a shake; deterministic") {
+  const SyntheticScene orbit(parse_synthetic_spec("synthetic:room,frames=900,size=32x24,seed=2"));
+  const SyntheticScene hand(parse_synthetic_spec("synthetic:room,frames=900,size=32x24,seed=2,path=handheld"));
+  const SyntheticScene again(parse_synthetic_spec("synthetic:room,frames=900,size=32x24,seed=2,path=handheld"));
+  double min_step = 1e9, max_step = 0, orbit_min = 1e9, orbit_max = 0, largest_gap = 0;
+  auto angle = [](const Eigen::Vector3d& t) { return std::atan2(t.z() / 2.5, t.x() / 2.1); };
+  auto step = [&](const SyntheticScene& s, int f) {
+    double a = angle(s.pose(f).translation) - angle(s.pose(f - 1).translation);
+    if (a < -3.14159) a += 2 * 3.14159265358979;  // the wrap of atan2
+    return a;
+  };
+  for (int f = 1; f < 900; ++f) {
+    const double h = step(hand, f), o = step(orbit, f);
+    CHECK(h > 0);  // never backwards
+    min_step = std::min(min_step, h), max_step = std::max(max_step, h);
+    orbit_min = std::min(orbit_min, o), orbit_max = std::max(orbit_max, o);
+    largest_gap = std::max(largest_gap, (hand.pose(f).translation - orbit.pose(f).translation).norm());
+    CHECK(hand.pose(f).translation == again.pose(f).translation);
+    const Eigen::Matrix3d R = hand.pose(f).rotation;
+    CHECK((R.transpose() * R - Eigen::Matrix3d::Identity()).norm() < 1e-12);
+  }
+  CHECK(max_step / min_step > 1.4);               // the speed varies (1.22 / 0.78 at the extremes)
+  CHECK(orbit_max / orbit_min < max_step / min_step);
+  CHECK(largest_gap > 0.05);                      // not the orbit
 }
 
 TEST_CASE("rendering is deterministic for a seed and differs across seeds") {
