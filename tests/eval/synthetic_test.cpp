@@ -121,9 +121,22 @@ TEST_CASE("path=handheld: the orbit with a varying speed that never reverses, an
     const Eigen::Matrix3d R = hand.pose(f).rotation;
     CHECK((R.transpose() * R - Eigen::Matrix3d::Identity()).norm() < 1e-12);
   }
-  CHECK(max_step / min_step > 1.4);               // the speed varies (1.22 / 0.78 at the extremes)
-  CHECK(orbit_max / orbit_min < max_step / min_step);
-  CHECK(largest_gap > 0.05);                      // not the orbit
+  CHECK(max_step / min_step > orbit_max / orbit_min);
+  CHECK(largest_gap > 0.05);  // not the orbit
+  // the speed over 2-second windows (the shake, ±4 cm over a 2.3 m radius, moves a window's angle by < 0.04 rad):
+  // the orbit's is constant, the hand-held one's varies 0.78x .. 1.22x
+  auto window_ratio = [&](const SyntheticScene& s) {
+    double lo = 1e9, hi = 0;
+    for (int f = 60; f < 900; f += 60) {
+      double a = 0;
+      for (int g = f - 59; g <= f; ++g) a += step(s, g);
+      lo = std::min(lo, a), hi = std::max(hi, a);
+    }
+    return hi / lo;
+  };
+  MESSAGE("2-second windows, fastest / slowest: orbit " << window_ratio(orbit) << ", hand-held " << window_ratio(hand));
+  CHECK(window_ratio(orbit) < 1.01);
+  CHECK(window_ratio(hand) > 1.3);
 }
 
 TEST_CASE("rendering is deterministic for a seed and differs across seeds") {
