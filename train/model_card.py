@@ -129,7 +129,9 @@ def main():
           "## Files", "",
           f"- `config.json`, `weights.safetensors` ({os.path.getsize(weights) / 1e6:.1f} MB, float32), "
           f"SHA-256 `{sha}`",
-          "- `loss.svg`: training and validation curves", ""]
+          "- `loss.svg`: training and validation curves",
+          "- `GENERALISATION.md`: the same metrics on renderer families it never saw (a larger room, tables, a hand-held "
+          "camera; `train/generalisation.py`)", ""]
     with open(os.path.join(a.model, "README.md"), "w") as f:
         f.write("\n".join(L))
     print("\n".join(L))

@@ -125,6 +125,7 @@ struct UpdateKeywords {
   }
 };
 
+#if AFG_PYTHON_HAS_CUDA
 /// The stream CUDA work on `S` is queued on: torch's current stream of its device for a torch tensor (ordered after
 /// the work that produced it), else the legacy default stream (null).
 void* cuda_stream_of(py::handle S_obj, int device) {
@@ -138,6 +139,7 @@ void* cuda_stream_of(py::handle S_obj, int device) {
   const auto handle = cuda.attr("current_stream")(device).attr("cuda_stream").cast<std::uintptr_t>();
   return reinterpret_cast<void*>(handle);
 }
+#endif
 
 /// Rule.update with S and Ŝ on a CUDA device: α, β and G formed on the host (update_elsewhere), the update and its
 /// norms by the library's CUDA executor where S lives (cuda_update.hpp); nothing written when it raises.
@@ -358,7 +360,11 @@ void bind_gates(py::module_& m) {
         "The canonical form of a spec (raises SpecError pointing at the fault).");
   m.def("_set_gil_release_elements", [](Index n) { return std::exchange(g_gil_release_elements, n); }, py::arg("n"),
         "Benchmark knob: update() releases the GIL for S of at least n elements; returns the previous n.");
-  m.attr("_has_cuda") = bool(AFG_PYTHON_HAS_CUDA);
+#if AFG_PYTHON_HAS_CUDA
+  m.attr("_has_cuda") = true;  // S and S_hat may be CUDA tensors (cuda_update.hpp)
+#else
+  m.attr("_has_cuda") = false;
+#endif
   m.def("_torch_tensor_path", &torch_tensor_path,
         "How torch tensors are read here: 'bridge' (the companion _afg_torch), 'dlpack', or 'torch not imported'.");
   m.def("_set_torch_bridge", &set_torch_bridge_enabled, py::arg("enabled"),
