@@ -4,13 +4,17 @@ afg: build/reference/cli/afg
 render: build/reference/eval/afg_render_scenes
 out: out/experiments          # runs and ground truth (large, not in the repository)
 report: docs/experiments      # RESULTS.md and the SVG figures
-# Held-out test sequences: a layout family never seen in training (train.py's data: the default boxes=3,spheres=2,
-# seeds 0-99), at the model's input size. In every 100 frames the camera holds still for the last 40: redundant frames,
-# the regime the paper's frame gate is for.
+# Held-out test sequences, seed: renderer keys of its family, each family never seen in training (train.py's data: the
+# default room 7x3x8 m, boxes=3,spheres=2, the smooth orbit, seeds 0-99): 8 boxes and no sphere; a larger room with
+# tables and 5 boxes seen by a hand-held camera. At the model's input size. In every 100 frames the camera holds still
+# for the last 40: redundant frames, the regime the paper's frame gate is for.
 frames: 2000
 size: 128x96
-family: boxes=8,spheres=0
-seeds: [3000, 3001]
+sequences:
+  3000: boxes=8,spheres=0
+  3001: boxes=8,spheres=0
+  5300: room=10x3x11,tables=3,path=handheld,boxes=5,spheres=1
+  5301: room=10x3x11,tables=3,path=handheld,boxes=5,spheres=1
 static_every: 100
 static_len: 40
 lengths: [100, 500, 1000, 2000]
