@@ -56,15 +56,27 @@ struct HeadOutputs {
   std::vector<float> camera_pose;  // [7] tx ty tz qw qx qy qz (camera to world, within the chunk)
 };
 
+// The activations of one stream, named as the network uses them (K patches, E / D encoder / decoder width, N state
+// tokens, M memory slots, P = 2D the pose retriever's width, n x C a block's tokens: K x E, (1+K) x D, N x D, M x P).
+// The work buffers serve every stage in turn and keep the size of their largest use.
 struct RunBuffers {
-  BackendBuffer x, t, qkv, q, k, v, a, o, h, y, y2;       // token work buffers
-  BackendBuffer img, img2, st, st2, dec_last;             // decoder streams
-  BackendBuffer routing;                                  // Decoded::routing
-  std::vector<BackendBuffer> hooks;                       // Decoded::hooks
-  BackendBuffer cross, map, map2, map3, map4;             // heads
-  BackendBuffer silu, mod, pose_raw;                      // final_transform modulation [D], [2D]; pose head [7]
-  std::vector<std::int64_t> ipos;                         // [(-1,-1); pos] (host)
-  std::vector<BackendBuffer> dpt_layers;                  // DPT per-level maps
+  BackendBuffer x;          // the encoder stream [K, E]
+  BackendBuffer t;          // a block's normalised input [n, C]
+  BackendBuffer qkv;        // self-attention q | k | v [n, 3C]
+  BackendBuffer q, k, v;    // cross-attention projections [n, C], [m, C], [m, C]
+  BackendBuffer a, o;       // attention output, projection or MLP output [n, C]
+  BackendBuffer h;          // MLP hidden [n, hidden]; the patchified image [K, 3p²]
+  BackendBuffer y;          // the other stream normalised, a cross-attention's keys and values [m, C]
+  BackendBuffer img, img2;  // the decoder's image stream and its next layer [1 + K, D]
+  BackendBuffer st, st2;    // the decoder's state stream and its next layer [N, D]
+  BackendBuffer dec_last;   // Decoded::tokens [1 + K, D]
+  BackendBuffer routing;    // Decoded::routing [D]
+  std::vector<BackendBuffer> hooks;  // Decoded::hooks [K, D] each
+  BackendBuffer cross;      // final_transform's output [K, D]
+  BackendBuffer map, map2, map3, map4;  // head maps [ch, H, W] and the DPT's work maps
+  BackendBuffer silu, mod, pose_raw;    // final_transform modulation [D], [2D]; pose head [7]
+  std::vector<std::int64_t> ipos;       // [(-1,-1); pos] (host)
+  std::vector<BackendBuffer> dpt_layers;  // DPT per-level maps
   std::vector<float> host_patches, host_map;  // host scratch: patchified image, a head map
 };
 
