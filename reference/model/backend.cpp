@@ -1,5 +1,7 @@
 #include "model/backend.hpp"
 
+#include <cstring>
+
 #include "model/error.hpp"
 
 #if AFG_REFERENCE_HAS_CUDA
@@ -64,6 +66,11 @@ std::vector<float>& MirroredTensor::on_host() {
     host_current_ = true;
   }
   return host_;
+}
+
+void MirroredTensor::copy_current(float* host) const {
+  if (host_current_) std::memcpy(host, host_.data(), sizeof(float) * host_.size());
+  else be_->download(host, device_.data(), host_.size());
 }
 
 void MirroredTensor::assign(const std::vector<float>& values) {

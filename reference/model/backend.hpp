@@ -131,6 +131,7 @@ class BackendBuffer {
 // sides always current, nothing ever copied.
 //   on_backend()  backend memory holding the current values (uploaded first when only the host's are current)
 //   on_host()     the host vector holding the current values (downloaded first when only the backend's are)
+//   copy_current(p)  the current values into other host memory, nothing marked
 //   assign(v)     host values (e.g. the initial state): the host's are current
 //   wrote_backend() / wrote_host() / wrote_both()   after writing that side (wrote_host: through on_host())
 class MirroredTensor {
@@ -141,7 +142,7 @@ class MirroredTensor {
   std::size_t size() const { return host_.size(); }
   float* on_backend();
   std::vector<float>& on_host();
-  bool host_current() const { return host_current_; }
+  void copy_current(float* host) const;  // host[0, size) = the current values, from whichever side holds them
   void assign(const std::vector<float>& values);
   void wrote_backend();
   void wrote_host();

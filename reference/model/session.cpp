@@ -321,8 +321,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   tm.total = seconds(t0, t6);
   if (!lean) {
     r.state_after.resize(ND);
-    if (state_.host_current()) std::memcpy(r.state_after.data(), state_.on_host().data(), sizeof(float) * ND);
-    else be.download(r.state_after.data(), state, ND);
+    state_.copy_current(r.state_after.data());
   }
   if (lean) {  // left empty rather than stale
     if (!needs_.patch_features) r.feat.clear();
