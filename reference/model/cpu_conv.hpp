@@ -29,7 +29,7 @@ ConvMethod default_conv_method();
 /// Whether the backend, set to oneDNN, gives this convolution to oneDNN: k > 1 (a 1x1 is one direct GEMM, as fast or
 /// faster: 0.3x for oneDNN at the 4-channel output conv) and oneDNN's blocked copies of x and y within
 /// kMaxBlockedBytes (the full-resolution head convs, where it was 1.1-1.3x faster, keep im2col + GEMM in tiles and
-/// most of the memory: peak RSS 3.61 GB against 3.34 without oneDNN). Measured: bench/model/RESULTS-frame.md (BM_Conv).
+/// most of the memory: peak RSS 3.61 GB against 3.34 without oneDNN). Measured: bench/results/<cpu>/frame.md (BM_Conv).
 inline constexpr double kMaxBlockedBytes = 128.0 * 1024 * 1024;
 bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad);
 
