@@ -184,8 +184,8 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
   const std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
       b(out, 0.f);
   BackendBuffer bx, by;
-  float* X = bx.ensure(be, x.size());
-  float* Y = by.ensure(be, static_cast<std::size_t>(n) * out);
+  BackendPtr<float> X = bx.ensure(be, x.size());
+  BackendPtr<float> Y = by.ensure(be, static_cast<std::size_t>(n) * out);
   be.upload(X, x.data(), x.size());
   const LinearW lw{w.data(), b.data(), out, in};
   std::vector<float> one(1);
@@ -199,7 +199,8 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
     t_linear += std::chrono::duration<double>(t1 - t0).count();
     state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
 #if !AFG_BENCH_CUDA
-    sgemm(library_kernel(), {n, out, in}, X, in, false, w.data(), in, true, Y, out, false);
+    // the CPU backend's memory is host memory: the library reads it directly
+    sgemm(library_kernel(), {n, out, in}, X.get(), in, false, w.data(), in, true, Y.get(), out, false);
     benchmark::ClobberMemory();
     t_library += std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
 #endif
@@ -293,7 +294,7 @@ void BM_Conv(benchmark::State& state) {
   const Backend& gemm = cpu_backend(ConvMethod::gemm);
   auto conv = [&] {
     if (method == ConvMethod::onednn) conv2d_onednn(x.data(), h, w, c, stride, pad, y.data());
-    else gemm.conv2d(x.data(), h, w, c, stride, pad, y.data());
+    else gemm.conv2d(host_as_backend(gemm, x.data()), h, w, c, stride, pad, host_as_backend(gemm, y.data()));
   };
   conv();  // the primitive and the weights' layout made once
   for (auto _ : state) {

@@ -20,7 +20,7 @@ BackendBuffer& BackendBuffer::operator=(BackendBuffer&& o) noexcept {
 }
 
 void BackendBuffer::reset() noexcept {
-  if (be_ != nullptr && p_ != nullptr) {
+  if (be_ != nullptr && p_) {
     try {
       be_->release(p_);
     } catch (...) {  // a destructor must not throw; the memory is the backend's to reclaim
@@ -31,11 +31,11 @@ void BackendBuffer::reset() noexcept {
   n_ = 0;
 }
 
-float* BackendBuffer::ensure(const Backend& be, std::size_t n) {
+BackendPtr<float> BackendBuffer::ensure(const Backend& be, std::size_t n) {
   if (be_ != &be) reset();
-  if (p_ != nullptr && n_ >= n) return p_;
-  float* q = be.allocate(n);
-  if (p_ != nullptr && n_ > 0) {
+  if (p_ && n_ >= n) return p_;
+  BackendPtr<float> q = be.allocate(n);
+  if (p_ && n_ > 0) {
     try {
       be.copy(q, p_, n_);
     } catch (...) {
@@ -50,9 +50,9 @@ float* BackendBuffer::ensure(const Backend& be, std::size_t n) {
   return p_;
 }
 
-float* MirroredTensor::on_backend() {
-  if (shared()) return host_.data();
-  float* d = device_.ensure(*be_, host_.size());
+BackendPtr<float> MirroredTensor::on_backend() {
+  if (shared()) return host_as_backend(*be_, host_.data());
+  BackendPtr<float> d = device_.ensure(*be_, host_.size());
   if (!backend_current_) {
     be_->upload(d, host_.data(), host_.size());
     backend_current_ = true;
@@ -89,16 +89,27 @@ void MirroredTensor::wrote_host() {
   backend_current_ = shared();
 }
 
-double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n) {
+BackendPtr<double> backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n) {
   static_assert(sizeof(double) == 2 * sizeof(float), "backend_doubles: a double is two floats");
-  return reinterpret_cast<double*>(b.ensure(be, 2 * n));
+  return BackendPtr<double>::adopt(reinterpret_cast<double*>(b.ensure(be, 2 * n).get()));
 }
 
-const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch) {
-  if (be.host_memory()) return p;
+void download_doubles(const Backend& be, double* host, BackendPtr<const double> src, std::size_t n) {
+  be.download(reinterpret_cast<float*>(host), BackendPtr<const float>::adopt(reinterpret_cast<const float*>(src.get())),
+              2 * n);
+}
+
+const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch) {
+  if (be.host_memory()) return p.get();
   if (scratch.size() < n) scratch.resize(n);
   be.download(scratch.data(), p, n);
   return scratch.data();
+}
+
+void require_host_memory(const Backend& be) {
+  if (!be.host_memory())
+    throw ModelError(std::string("host memory passed as backend memory of the ") + be.name() +
+                     " backend, whose memory is the device's (upload it instead)");
 }
 
 // "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend (model/cuda_backend.hpp).

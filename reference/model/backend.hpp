@@ -1,10 +1,12 @@
 // The small set of operations the network is written against; the CPU backend (Eigen + OpenMP) and the CUDA backend
 // (model/cuda_backend.hpp) implement it. All tensors are float32, row-major; "tokens" matrices are [n, C] with a row stride ld.
 //
-// Memory: every float* an op takes is BACKEND memory (allocate / BackendBuffer): host memory on the CPU backend
-// (host_memory() == true), device memory on the CUDA one. Host data enters only through upload and leaves only through
-// download. The exceptions are named: weights (LinearW / NormW / ConvW) and positions (int64 pos arrays) stay host
-// arrays (a device backend caches the weights and copies the positions per call).
+// Memory: every tensor an op takes is BACKEND memory, typed BackendPtr (model/backend_ptr.hpp; from allocate /
+// BackendBuffer): host memory on the CPU backend (host_memory() == true), device memory on the CUDA one. Host data
+// enters only through upload and leaves only through download (or host_view); host_as_backend names the one place
+// where host memory is used as backend memory on a host-memory backend. Host arrays stay plain pointers: weights
+// (LinearW / NormW / ConvW; a device backend caches them), positions (int64 pos arrays; copied per call) and the
+// gate's row factors G of gated_update.
 //   allocate    count floats of backend memory, zero-filled;  release frees them (null: nothing)
 //   upload      dst[0, n) = host[0, n)  (backend <- host);  download: host[0, n) = src[0, n)  (host <- backend)
 //   copy        dst[0, n) = src[0, n)   (both backend memory, not overlapping)
@@ -49,6 +51,7 @@
 #include <vector>
 
 #include "afg/update/element.hpp"
+#include "model/backend_ptr.hpp"
 #include "model/cpu_conv.hpp"
 #include "model/weights.hpp"
 
@@ -59,44 +62,50 @@ class Backend {
   virtual ~Backend() = default;
   virtual const char* name() const = 0;
 
-  virtual void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate = false) const = 0;
-  virtual void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const = 0;
-  virtual void gelu(float* x, std::size_t count) const = 0;
-  virtual void rope2d(float* x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
+  virtual void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
+                      bool accumulate = false) const = 0;
+  virtual void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
+                         int ldy) const = 0;
+  virtual void gelu(BackendPtr<float> x, std::size_t count) const = 0;
+  virtual void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
                       bool fp16) const = 0;
-  virtual void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk,
-                         int heads, int head_dim, float* out, int ldo) const = 0;
+  virtual void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
+                         BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
+                         BackendPtr<float> out, int ldo) const = 0;
   // x [in, h, w] -> y [out, ho, wo], ho = (h + 2 pad − k) / stride + 1
-  virtual void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const = 0;
+  virtual void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
+                      BackendPtr<float> y) const = 0;
   // x [in, h, w] -> y [out, h·k, w·k]
-  virtual void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const = 0;
+  virtual void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const = 0;
   // x [c, h, w] -> y [c, 2h, 2w]
-  virtual void upsample2x(const float* x, int c, int h, int w, float* y) const = 0;
+  virtual void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const = 0;
 
   // memory
   virtual bool host_memory() const = 0;
-  virtual float* allocate(std::size_t count) const = 0;
-  virtual void release(float* p) const = 0;
-  virtual void upload(float* dst, const float* host, std::size_t n) const = 0;
-  virtual void download(float* host, const float* src, std::size_t n) const = 0;
-  virtual void copy(float* dst, const float* src, std::size_t n) const = 0;
+  virtual BackendPtr<float> allocate(std::size_t count) const = 0;
+  virtual void release(BackendPtr<float> p) const = 0;
+  virtual void upload(BackendPtr<float> dst, const float* host, std::size_t n) const = 0;
+  virtual void download(float* host, BackendPtr<const float> src, std::size_t n) const = 0;
+  virtual void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const = 0;
 
   // element ops
-  virtual void add(float* x, const float* y, std::size_t n) const = 0;
-  virtual void add_row(float* x, int rows, int ld, const float* v, int n) const = 0;
-  virtual void column_mean(const float* x, int rows, int cols, int ld, float* mean) const = 0;
-  virtual void silu(const float* x, float* y, std::size_t n) const = 0;
-  virtual void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const = 0;
-  virtual void relu(const float* x, float* y, std::size_t n) const = 0;
-  virtual void transpose(const float* x, int rows, int cols, int ld, float* y) const = 0;
-  virtual void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const = 0;
-  virtual void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const = 0;
+  virtual void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const = 0;
+  virtual void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const = 0;
+  virtual void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const = 0;
+  virtual void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
+  virtual void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
+                        BackendPtr<const float> scale) const = 0;
+  virtual void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
+  virtual void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const = 0;
+  virtual void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const = 0;
+  virtual void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const = 0;
 
   // the gate's reduction
-  virtual void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
-                              double* x, bool accumulate) const = 0;
-  virtual bool all_finite(const float* a, const float* b, int rows, int cols) const = 0;
-  virtual afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const = 0;
+  virtual void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m,
+                              int cols, int head_dim, BackendPtr<double> x, bool accumulate) const = 0;
+  virtual bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const = 0;
+  virtual afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
+                                        int cols) const = 0;
 
   /// Waits until every op queued so far has finished (a device backend queues them; the CPU's ops return done).
   virtual void synchronize() const {}
@@ -114,14 +123,14 @@ class BackendBuffer {
   BackendBuffer(BackendBuffer&& o) noexcept : be_(o.be_), p_(o.p_), n_(o.n_) { o.be_ = nullptr, o.p_ = nullptr, o.n_ = 0; }
   BackendBuffer& operator=(BackendBuffer&& o) noexcept;
 
-  float* ensure(const Backend& be, std::size_t n);
-  float* data() const { return p_; }
+  BackendPtr<float> ensure(const Backend& be, std::size_t n);
+  BackendPtr<float> data() const { return p_; }
   std::size_t size() const { return n_; }
   void reset() noexcept;
 
  private:
   const Backend* be_ = nullptr;
-  float* p_ = nullptr;
+  BackendPtr<float> p_;
   std::size_t n_ = 0;
 };
 
@@ -140,7 +149,7 @@ class MirroredTensor {
     backend_current_ = shared();
   }
   std::size_t size() const { return host_.size(); }
-  float* on_backend();
+  BackendPtr<float> on_backend();
   std::vector<float>& on_host();
   void copy_current(float* host) const;  // host[0, size) = the current values, from whichever side holds them
   void assign(const std::vector<float>& values);
@@ -157,10 +166,20 @@ class MirroredTensor {
 };
 
 // n doubles in a BackendBuffer (2n floats; allocate()d memory is aligned for double on every backend).
-double* backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n);
+BackendPtr<double> backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n);
+// host[0, n) = src[0, n), n doubles of backend memory (downloaded as 2n floats).
+void download_doubles(const Backend& be, double* host, BackendPtr<const double> src, std::size_t n);
 
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
-const float* host_view(const Backend& be, const float* p, std::size_t n, std::vector<float>& scratch);
+const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch);
+
+// Host memory used as be's memory, on a host-memory backend only (ModelError on a device backend: upload instead).
+void require_host_memory(const Backend& be);
+template <class T>
+BackendPtr<T> host_as_backend(const Backend& be, T* host) {
+  require_host_memory(be);
+  return BackendPtr<T>::adopt(host);
+}
 
 // The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads), its
 // convolutions by default_conv_method() (model/cpu_conv.hpp: oneDNN's primitive where the build has it).

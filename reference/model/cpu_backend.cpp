@@ -94,12 +94,18 @@ void im2col_tile(const float* x, int h, int w, int in, int k, int stride, int pa
   }
 }
 
+void copy_floats(float* dst, const float* src, std::size_t n) {
+  if (n != 0 && dst != src) std::memcpy(dst, src, sizeof(float) * n);
+}
+
 class CpuBackend final : public Backend {
  public:
   explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
   const char* name() const override { return "cpu"; }
 
-  void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const override {
+  void linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy, bool accumulate) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     if (n == 0) return;
     gemm({n, w.out, w.in}, x, ldx, false, w.w, w.in, true, y, ldy, accumulate);  // Y = X · Wᵀ
     if (w.b == nullptr) return;
@@ -109,7 +115,9 @@ class CpuBackend final : public Backend {
     for (int i = 0; i < n; ++i) Y.row(i) += b;
   }
 
-  void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override {
+  void layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem, int ldy) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const int d = w.dim;
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * d > kParallelElems)
     for (int i = 0; i < n; ++i) {
@@ -131,7 +139,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void gelu(float* x, std::size_t count) const override {
+  void gelu(BackendPtr<float> x_mem, std::size_t count) const override {
+    float* x = x_mem.get();
     // x * 0.5 * (1 + erf(x / sqrt 2)); Eigen's vectorised float erf (rational approximation, a few ulp)
     constexpr std::size_t kChunk = 1 << 14;
     const auto chunks = static_cast<std::ptrdiff_t>((count + kChunk - 1) / kChunk);
@@ -143,7 +152,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+  void rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+    float* x = x_mem.get();
     const int q = hd / 4;
     float inv_freq[256];
     std::vector<float> big;
@@ -181,8 +191,11 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int heads,
-                 int hd, float* out, int ldo) const override {
+  void attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk, BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem, int ldo) const override {
+    const float* q = q_mem.get();
+    const float* k = k_mem.get();
+    const float* v = v_mem.get();
+    float* out = out_mem.get();
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
     const int tasks = heads * blocks;
@@ -208,7 +221,9 @@ class CpuBackend final : public Backend {
   // Tiles of at most kConvTile output pixels, the tiles spread over the OpenMP threads; each thread gathers its
   // tile's im2col columns (k = 1: none) and runs a one-thread GEMM on them. Narrow, cache-sized GEMMs ran 1.5x
   // faster here than one wide GEMM split by columns, and the tiling does not depend on the thread count.
-  void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
+  void conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const int k = c.kh;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
     if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad)) {  // model/cpu_conv.hpp
@@ -235,7 +250,9 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override {
+  void conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const int k = c.kh, kk = k * k;
     const Eigen::Index hw = static_cast<Eigen::Index>(h) * w;
     float* t = scratch_floats(1, static_cast<std::size_t>(c.out) * kk * hw);
@@ -255,7 +272,9 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void upsample2x(const float* x, int c, int h, int w, float* y) const override {
+  void upsample2x(BackendPtr<const float> x_mem, int c, int h, int w, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const int ho = 2 * h, wo = 2 * w;
     const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
     const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
@@ -282,34 +301,45 @@ class CpuBackend final : public Backend {
   bool host_memory() const override { return true; }
   // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
   // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
-  float* allocate(std::size_t count) const override {
+  BackendPtr<float> allocate(std::size_t count) const override {
     auto* p = static_cast<float*>(::operator new[](std::max<std::size_t>(count, 1) * sizeof(float), std::align_val_t(64)));
     std::fill(p, p + count, 0.0f);
-    return p;
+    return BackendPtr<float>::adopt(p);
   }
-  void release(float* p) const override {
+  void release(BackendPtr<float> p_mem) const override {
+    float* p = p_mem.get();
     if (p != nullptr) ::operator delete[](p, std::align_val_t(64));
   }
-  void upload(float* dst, const float* host, std::size_t n) const override { copy(dst, host, n); }
-  void download(float* host, const float* src, std::size_t n) const override { copy(host, src, n); }
-  void copy(float* dst, const float* src, std::size_t n) const override {
-    if (n != 0 && dst != src) std::memcpy(dst, src, sizeof(float) * n);
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
+    copy_floats(dst.get(), host, n);
+  }
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
+    copy_floats(host, src.get(), n);
+  }
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
+    copy_floats(dst.get(), src.get(), n);
   }
 
-  void add(float* x, const float* y, std::size_t n) const override {
+  void add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const override {
+    float* x = x_mem.get();
+    const float* y = y_mem.get();
     const auto m = static_cast<std::ptrdiff_t>(n);
 #pragma omp parallel for schedule(static) if (n > kParallelElementOps)
     for (std::ptrdiff_t i = 0; i < m; ++i) x[i] += y[i];
   }
 
-  void add_row(float* x, int rows, int ld, const float* v, int n) const override {
+  void add_row(BackendPtr<float> x_mem, int rows, int ld, BackendPtr<const float> v_mem, int n) const override {
+    float* x = x_mem.get();
+    const float* v = v_mem.get();
     for (int r = 0; r < rows; ++r) {
       float* xr = x + static_cast<std::size_t>(r) * ld;
       for (int j = 0; j < n; ++j) xr[j] += v[j];
     }
   }
 
-  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override {
+  void column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> mean_mem) const override {
+    const float* x = x_mem.get();
+    float* mean = mean_mem.get();
     // row by row (contiguous reads); each column still sums r = 0..rows-1 in order, so the result is unchanged
     std::vector<double> s(static_cast<std::size_t>(cols), 0.0);
     for (int r = 0; r < rows; ++r) {
@@ -319,11 +349,16 @@ class CpuBackend final : public Backend {
     for (int j = 0; j < cols; ++j) mean[j] = static_cast<float>(s[static_cast<std::size_t>(j)] / rows);
   }
 
-  void silu(const float* x, float* y, std::size_t n) const override {
+  void silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     for (std::size_t i = 0; i < n; ++i) y[i] = x[i] * (1.0f / (1.0f + std::exp(-x[i])));
   }
 
-  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override {
+  void modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem, BackendPtr<const float> scale_mem) const override {
+    float* x = x_mem.get();
+    const float* shift = shift_mem.get();
+    const float* scale = scale_mem.get();
     for (int r = 0; r < rows; ++r)
       for (int j = 0; j < cols; ++j) {
         float& e = x[static_cast<std::size_t>(r) * ld + j];
@@ -331,25 +366,33 @@ class CpuBackend final : public Backend {
       }
   }
 
-  void relu(const float* x, float* y, std::size_t n) const override {
+  void relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const auto m = static_cast<std::ptrdiff_t>(n);
 #pragma omp parallel for schedule(static) if (n > kParallelElementOps)
     for (std::ptrdiff_t i = 0; i < m; ++i) y[i] = x[i] > 0.0f ? x[i] : 0.0f;
   }
 
-  void transpose(const float* x, int rows, int cols, int ld, float* y) const override {
+  void transpose(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     for (int r = 0; r < rows; ++r)
       for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * rows + r] = x[static_cast<std::size_t>(r) * ld + c];
   }
 
-  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override {
+  void crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     for (int ch = 0; ch < c; ++ch)
       for (int i = 0; i < ho; ++i)
         std::memcpy(y + (static_cast<std::size_t>(ch) * ho + i) * wo, x + (static_cast<std::size_t>(ch) * h + i) * w,
                     sizeof(float) * wo);
   }
 
-  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override {
+  void unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p, BackendPtr<float> y_mem) const override {
+    const float* x = x_mem.get();
+    float* y = y_mem.get();
     const int pp = p * p, height = gh * p, width = gw * p;
     for (int gy = 0; gy < gh; ++gy)
       for (int gx = 0; gx < gw; ++gx) {
@@ -362,8 +405,10 @@ class CpuBackend final : public Backend {
   }
 
   // the library's layer form, as the host rule runs it (the result does not depend on the thread count)
-  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
-                      double* x, bool accumulate) const override {
+  void attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const override {
+    const float* q = q_mem.get();
+    const float* k = k_mem.get();
+    double* x = x_mem.get();
     thread_local std::vector<double> kbar, contrib;
     thread_local std::vector<float> kbar_t;
     kbar.resize(static_cast<std::size_t>(cols));
@@ -377,11 +422,15 @@ class CpuBackend final : public Backend {
                                                   kbar_t.data(), contrib.data(), threads);
     for (int j = 0; j < n; ++j) x[j] = accumulate ? x[j] + contrib[static_cast<std::size_t>(j)] : contrib[static_cast<std::size_t>(j)];
   }
-  bool all_finite(const float* a, const float* b, int rows, int cols) const override {
+  bool all_finite(BackendPtr<const float> a_mem, BackendPtr<const float> b_mem, int rows, int cols) const override {
+    const float* a = a_mem.get();
+    const float* b = b_mem.get();
     return afg::CpuExecutor{}.all_finite(afg::MatrixView<const float>(a, rows, cols),
                                          afg::MatrixView<const float>(b, rows, cols));
   }
-  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
+  afg::UpdateNorms gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows, int cols) const override {
+    float* S = S_mem.get();
+    const float* S_hat = S_hat_mem.get();
     return afg::CpuExecutor{}(afg::MatrixView<float>(S, rows, cols), afg::MatrixView<const float>(S_hat, rows, cols), G);
   }
 

@@ -367,7 +367,7 @@ std::size_t CudaBackend::device_bytes() const {
 }
 
 // ---- memory -----------------------------------------------------------------------------------------------------
-float* CudaBackend::allocate(std::size_t count) const {
+BackendPtr<float> CudaBackend::allocate(std::size_t count) const {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
@@ -377,10 +377,11 @@ float* CudaBackend::allocate(std::size_t count) const {
   check_cuda(cudaMemsetAsync(p, 0, std::max<std::size_t>(count, 1) * sizeof(float), d.stream), "cudaMemset (allocate)");
   d.allocations[p] = count;
   d.allocated_bytes += count * sizeof(float);
-  return p;
+  return BackendPtr<float>::adopt(p);
 }
 
-void CudaBackend::release(float* p) const {
+void CudaBackend::release(BackendPtr<float> p_mem) const {
+  float* p = p_mem.get();
   if (p == nullptr) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -403,15 +404,19 @@ void CudaBackend::Impl::transfer(void* dst, const void* src, std::size_t n, cuda
   check_cuda(cudaStreamSynchronize(stream), what);
 }
 
-void CudaBackend::upload(float* dst, const float* host, std::size_t n) const {
+void CudaBackend::upload(BackendPtr<float> dst_mem, const float* host, std::size_t n) const {
+  float* dst = dst_mem.get();
   impl_->transfer(dst, host, n, cudaMemcpyHostToDevice, "upload");
 }
 
-void CudaBackend::download(float* host, const float* src, std::size_t n) const {
+void CudaBackend::download(float* host, BackendPtr<const float> src_mem, std::size_t n) const {
+  const float* src = src_mem.get();
   impl_->transfer(host, src, n, cudaMemcpyDeviceToHost, "download");
 }
 
-void CudaBackend::copy(float* dst, const float* src, std::size_t n) const {
+void CudaBackend::copy(BackendPtr<float> dst_mem, BackendPtr<const float> src_mem, std::size_t n) const {
+  float* dst = dst_mem.get();
+  const float* src = src_mem.get();
   if (n == 0 || dst == src) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -420,7 +425,9 @@ void CudaBackend::copy(float* dst, const float* src, std::size_t n) const {
 }
 
 // ---- the network's ops (device pointers in and out; nothing waits) -------------------------------------------------
-void CudaBackend::linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate) const {
+void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy, bool accumulate) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -441,7 +448,9 @@ void CudaBackend::linear(const float* x, int n, int ldx, const LinearW& w, float
   }
 }
 
-void CudaBackend::layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const {
+void CudaBackend::layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem, int ldy) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -452,7 +461,8 @@ void CudaBackend::layernorm(const float* x, int n, int ldx, const NormW& w, floa
   check_launch("layernorm");
 }
 
-void CudaBackend::gelu(float* x, std::size_t count) const {
+void CudaBackend::gelu(BackendPtr<float> x_mem, std::size_t count) const {
+  float* x = x_mem.get();
   if (count == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -461,8 +471,8 @@ void CudaBackend::gelu(float* x, std::size_t count) const {
   check_launch("gelu");
 }
 
-void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
-                         bool fp16) const {
+void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const {
+  float* x = x_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -474,8 +484,11 @@ void CudaBackend::rope2d(float* x, int n, int ld, int heads, int hd, const std::
   check_launch("rope2d");
 }
 
-void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk,
-                            int heads, int hd, float* out, int ldo) const {
+void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk, BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem, int ldo) const {
+  const float* q = q_mem.get();
+  const float* k = k_mem.get();
+  const float* v = v_mem.get();
+  float* out = out_mem.get();
   if (nq == 0) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
@@ -506,7 +519,9 @@ void CudaBackend::attention(const float* q, int ldq, const float* k, int ldk, co
   }
 }
 
-void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const {
+void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
@@ -542,7 +557,9 @@ void CudaBackend::conv2d(const float* x, int h, int w, const ConvW& c, int strid
   }
 }
 
-void CudaBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const {
+void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
@@ -562,7 +579,9 @@ void CudaBackend::conv_transpose2d(const float* x, int h, int w, const ConvW& c,
   check_launch("conv_transpose2d scatter");
 }
 
-void CudaBackend::upsample2x(const float* x, int c, int h, int w, float* y) const {
+void CudaBackend::upsample2x(BackendPtr<const float> x_mem, int c, int h, int w, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
@@ -575,37 +594,58 @@ void CudaBackend::upsample2x(const float* x, int c, int h, int w, float* y) cons
 }
 
 // ---- element ops ------------------------------------------------------------------------------------------------
-void CudaBackend::add(float* x, const float* y, std::size_t n) const {
+void CudaBackend::add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const {
+  float* x = x_mem.get();
+  const float* y = y_mem.get();
   impl_->launch("add", n, add_kernel, x, y, n);
 }
-void CudaBackend::add_row(float* x, int rows, int ld, const float* v, int n) const {
+void CudaBackend::add_row(BackendPtr<float> x_mem, int rows, int ld, BackendPtr<const float> v_mem, int n) const {
+  float* x = x_mem.get();
+  const float* v = v_mem.get();
   impl_->launch("add_row", std::size_t(rows) * n, add_row_kernel, x, rows, (long long)ld, v, n);
 }
-void CudaBackend::column_mean(const float* x, int rows, int cols, int ld, float* mean) const {
+void CudaBackend::column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> mean_mem) const {
+  const float* x = x_mem.get();
+  float* mean = mean_mem.get();
   impl_->launch("column_mean", std::size_t(cols), column_mean_kernel, x, rows, cols, (long long)ld, mean);
 }
-void CudaBackend::silu(const float* x, float* y, std::size_t n) const {
+void CudaBackend::silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   impl_->launch("silu", n, silu_kernel, x, y, n);
 }
-void CudaBackend::modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const {
+void CudaBackend::modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem, BackendPtr<const float> scale_mem) const {
+  float* x = x_mem.get();
+  const float* shift = shift_mem.get();
+  const float* scale = scale_mem.get();
   impl_->launch("modulate", std::size_t(rows) * cols, modulate_kernel, x, rows, cols, (long long)ld, shift,
                   scale);
 }
-void CudaBackend::relu(const float* x, float* y, std::size_t n) const {
+void CudaBackend::relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   impl_->launch("relu", n, relu_kernel, x, y, n);
 }
-void CudaBackend::transpose(const float* x, int rows, int cols, int ld, float* y) const {
+void CudaBackend::transpose(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   impl_->launch("transpose", std::size_t(rows) * cols, transpose_kernel, x, rows, cols, (long long)ld, y);
 }
-void CudaBackend::crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const {
+void CudaBackend::crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   impl_->launch("crop", std::size_t(c) * ho * wo, crop_kernel, x, c, h, w, ho, wo, y);
 }
-void CudaBackend::unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const {
+void CudaBackend::unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p, BackendPtr<float> y_mem) const {
+  const float* x = x_mem.get();
+  float* y = y_mem.get();
   impl_->launch("unpatchify", std::size_t(c) * gh * p * gw * p, unpatchify_kernel, x, gh, gw, c, p, y);
 }
 
-void CudaBackend::attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols,
-                                 int head_dim, double* x, bool accumulate) const {
+void CudaBackend::attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const {
+  const float* q = q_mem.get();
+  const float* k = k_mem.get();
+  double* x = x_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
@@ -618,14 +658,18 @@ void CudaBackend::attention_mean(const float* q, int ldq, int n, const float* k,
                      std::to_string(m) + ", cols " + std::to_string(cols) + ", head_dim " + std::to_string(head_dim) + ")");
 }
 
-bool CudaBackend::all_finite(const float* a, const float* b, int rows, int cols) const {
+bool CudaBackend::all_finite(BackendPtr<const float> a_mem, BackendPtr<const float> b_mem, int rows, int cols) const {
+  const float* a = a_mem.get();
+  const float* b = b_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();
   return d.executor->all_finite(afg::device_matrix(a, rows, cols), afg::device_matrix(b, rows, cols));
 }
 
-afg::UpdateNorms CudaBackend::gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const {
+afg::UpdateNorms CudaBackend::gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows, int cols) const {
+  float* S = S_mem.get();
+  const float* S_hat = S_hat_mem.get();
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   d.lock_device();

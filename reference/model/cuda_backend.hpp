@@ -61,37 +61,47 @@ class CudaBackend final : public Backend {
 
   const char* name() const override { return "cuda"; }
 
-  void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool accumulate = false) const override;
-  void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override;
-  void gelu(float* x, std::size_t count) const override;
-  void rope2d(float* x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
+  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
+              bool accumulate = false) const override;
+  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
+                 int ldy) const override;
+  void gelu(BackendPtr<float> x, std::size_t count) const override;
+  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
               bool fp16) const override;
-  void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int heads,
-                 int head_dim, float* out, int ldo) const override;
-  void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override;
-  void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override;
-  void upsample2x(const float* x, int c, int h, int w, float* y) const override;
+  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
+                 BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
+                 BackendPtr<float> out, int ldo) const override;
+  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
+              BackendPtr<float> y) const override;
+  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override;
+  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override;
 
+  // memory
   bool host_memory() const override { return false; }
-  float* allocate(std::size_t count) const override;
-  void release(float* p) const override;
-  void upload(float* dst, const float* host, std::size_t n) const override;
-  void download(float* host, const float* src, std::size_t n) const override;
-  void copy(float* dst, const float* src, std::size_t n) const override;
+  BackendPtr<float> allocate(std::size_t count) const override;
+  void release(BackendPtr<float> p) const override;
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override;
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const override;
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override;
 
-  void add(float* x, const float* y, std::size_t n) const override;
-  void add_row(float* x, int rows, int ld, const float* v, int n) const override;
-  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override;
-  void silu(const float* x, float* y, std::size_t n) const override;
-  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override;
-  void relu(const float* x, float* y, std::size_t n) const override;
-  void transpose(const float* x, int rows, int cols, int ld, float* y) const override;
-  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override;
-  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override;
-  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int head_dim,
-                      double* x, bool accumulate) const override;
-  bool all_finite(const float* a, const float* b, int rows, int cols) const override;
-  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override;
+  // element ops
+  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override;
+  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override;
+  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override;
+  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
+  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
+                BackendPtr<const float> scale) const override;
+  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
+  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override;
+  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override;
+  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override;
+
+  // the gate's reduction
+  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m,
+                      int cols, int head_dim, BackendPtr<double> x, bool accumulate) const override;
+  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override;
+  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
+                                int cols) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const override;

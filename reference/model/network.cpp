@@ -27,7 +27,8 @@ LinearW v_part(const LinearW& qkv) {
 
 // Taps allocate nothing when no probe is attached (names stay in SSO buffers or literals; shapes are initializer lists).
 // The data is handed to the probe on the host (downloaded into a scratch vector on a device backend).
-void Network::rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> s) const {
+void Network::rec(Probe* p, const std::string& name, BackendPtr<const float> d,
+                  std::initializer_list<std::int64_t> s) const {
   if (p == nullptr) return;
   std::size_t n = 1;
   for (auto v : s) n *= static_cast<std::size_t>(v);
@@ -36,7 +37,8 @@ void Network::rec(Probe* p, const std::string& name, const float* d, std::initia
 }
 
 // Records a [n, heads*hd] head-interleaved matrix (row stride ld) as [heads, n, hd].
-void Network::rec_heads(Probe* p, const std::string& name, const float* d, int n, int ld, int heads, int hd) const {
+void Network::rec_heads(Probe* p, const std::string& name, BackendPtr<const float> d, int n, int ld, int heads,
+                        int hd) const {
   if (p == nullptr) return;
   std::vector<float> scratch;
   const float* hst = host_view(be_, d, span(n, ld, heads * hd), scratch);
@@ -47,7 +49,7 @@ void Network::rec_heads(Probe* p, const std::string& name, const float* d, int n
   p->record(name, t.data(), {heads, n, hd});
 }
 
-void Network::rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> s) const {
+void Network::rec(Probe* p, const char* name, BackendPtr<const float> d, std::initializer_list<std::int64_t> s) const {
   if (p != nullptr) rec(p, std::string(name), d, s);
 }
 
@@ -60,28 +62,25 @@ void Network::grid(int height, int width, int& gh, int& gw) const {
   gw = width / p;
 }
 
-void Network::mlp(const MlpW& m, const float* x, int n, int ld, RunBuffers& rb, float* y) const {
-  float* h = rb.h.ensure(be_, static_cast<std::size_t>(n) * m.fc1.out);
+void Network::mlp(const MlpW& m, BackendPtr<const float> x, int n, int ld, RunBuffers& rb, BackendPtr<float> y) const {
+  BackendPtr<float> h = rb.h.ensure(be_, static_cast<std::size_t>(n) * m.fc1.out);
   be_.linear(x, n, ld, m.fc1, h, m.fc1.out);
   be_.gelu(h, static_cast<std::size_t>(n) * m.fc1.out);
   be_.linear(h, n, m.fc1.out, m.fc2, y, m.fc2.out);
 }
 
-void Network::encode(const float* img, int height, int width, RunBuffers& rb, float* feat, std::int64_t* pos,
-                     Probe* probe) const {
+void Network::encode(const float* img, int height, int width, RunBuffers& rb, BackendPtr<float> feat,
+                     std::int64_t* pos, Probe* probe) const {
   const ModelConfig& c = config();
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, H = c.enc_num_heads, hd = c.enc_head_dim();
-  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host (into backend memory directly
-  // when that is host memory), then uploaded
+  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host, then uploaded (a copy of
+  // 3·H·W floats, also on a host-memory backend)
   const std::size_t patch_floats = static_cast<std::size_t>(K) * 3 * pp;
-  float* patches = rb.h.ensure(be_, patch_floats);
-  float* gather = patches;
-  if (!be_.host_memory()) {
-    if (rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
-    gather = rb.host_patches.data();
-  }
+  BackendPtr<float> patches = rb.h.ensure(be_, patch_floats);
+  if (rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
+  float* gather = rb.host_patches.data();
   for (int gy = 0; gy < gh; ++gy)
     for (int gx = 0; gx < gw; ++gx) {
       const int k = gy * gw + gx;
@@ -93,15 +92,15 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
           std::memcpy(dst + ch * pp + dy * p, img + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p,
                       sizeof(float) * p);
     }
-  if (gather != patches) be_.upload(patches, gather, patch_floats);
+  be_.upload(patches, gather, patch_floats);
   const LinearW pe{w_.patch_embed.w, w_.patch_embed.b, E, 3 * pp};
-  float* x = rb.x.ensure(be_, static_cast<std::size_t>(K) * E);
+  BackendPtr<float> x = rb.x.ensure(be_, static_cast<std::size_t>(K) * E);
   be_.linear(patches, K, 3 * pp, pe, x, E);
   rec(probe, "patch_embed.out", x, {K, E});
-  float* t = rb.t.ensure(be_, static_cast<std::size_t>(K) * E);
-  float* qkv = rb.qkv.ensure(be_, static_cast<std::size_t>(K) * 3 * E);
-  float* a = rb.a.ensure(be_, static_cast<std::size_t>(K) * E);
-  float* o = rb.o.ensure(be_, static_cast<std::size_t>(K) * E);
+  BackendPtr<float> t = rb.t.ensure(be_, static_cast<std::size_t>(K) * E);
+  BackendPtr<float> qkv = rb.qkv.ensure(be_, static_cast<std::size_t>(K) * 3 * E);
+  BackendPtr<float> a = rb.a.ensure(be_, static_cast<std::size_t>(K) * E);
+  BackendPtr<float> o = rb.o.ensure(be_, static_cast<std::size_t>(K) * E);
   for (std::size_t i = 0; i < w_.enc_blocks.size(); ++i) {
     const EncBlockW& b = w_.enc_blocks[i];
     const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
@@ -130,13 +129,14 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, fl
 void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) const {
   const ModelConfig& c = config();
   const std::size_t nd = static_cast<std::size_t>(c.state_size) * c.dec_embed_dim;
-  if (be_.host_memory()) {
-    be_.linear(w_.register_tokens, c.state_size, c.enc_embed_dim, w_.decoder_embed_state, state, c.dec_embed_dim);
+  if (be_.host_memory()) {  // the weights and the host arrays are the backend's memory
+    be_.linear(host_as_backend(be_, w_.register_tokens), c.state_size, c.enc_embed_dim, w_.decoder_embed_state,
+               host_as_backend(be_, state), c.dec_embed_dim);
   } else {
     BackendBuffer tokens, out;
-    float* t = tokens.ensure(be_, static_cast<std::size_t>(c.state_size) * c.enc_embed_dim);
+    BackendPtr<float> t = tokens.ensure(be_, static_cast<std::size_t>(c.state_size) * c.enc_embed_dim);
     be_.upload(t, w_.register_tokens, static_cast<std::size_t>(c.state_size) * c.enc_embed_dim);
-    float* s = out.ensure(be_, nd);
+    BackendPtr<float> s = out.ensure(be_, nd);
     be_.linear(t, c.state_size, c.enc_embed_dim, w_.decoder_embed_state, s, c.dec_embed_dim);
     be_.download(state, s, nd);
   }
@@ -148,16 +148,16 @@ void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) c
   std::memcpy(mem, w_.memory, sizeof(float) * static_cast<std::size_t>(c.local_mem_size) * c.pose_retriever.dim);
 }
 
-void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y, int m, const std::int64_t* xpos,
-                            const std::int64_t* ypos, RunBuffers& rb, int layer, AttentionObserver* observer,
-                            Probe* probe, const std::string& pre) const {
+void Network::decoder_block(const DecBlockW& b, BackendPtr<float> x, int n, BackendPtr<const float> y, int m,
+                            const std::int64_t* xpos, const std::int64_t* ypos, RunBuffers& rb, int layer,
+                            AttentionObserver* observer, Probe* probe, const std::string& pre) const {
   const int C = b.norm1.dim, H = b.attn.heads, hd = C / H;
   const float eps = config().layernorm_eps;
   const std::size_t nc = static_cast<std::size_t>(n) * C, mc = static_cast<std::size_t>(m) * C;
-  float* t = rb.t.ensure(be_, nc);
-  float* qkv = rb.qkv.ensure(be_, 3 * nc);
-  float* a = rb.a.ensure(be_, nc);
-  float* o = rb.o.ensure(be_, nc);
+  BackendPtr<float> t = rb.t.ensure(be_, nc);
+  BackendPtr<float> qkv = rb.qkv.ensure(be_, 3 * nc);
+  BackendPtr<float> a = rb.a.ensure(be_, nc);
+  BackendPtr<float> o = rb.o.ensure(be_, nc);
   // self-attention
   be_.layernorm(x, n, C, b.norm1, eps, t, C);
   be_.linear(t, n, C, b.attn.qkv, qkv, 3 * C);
@@ -172,13 +172,13 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   rec(probe, pre + ".self_out", o, {n, C});
   be_.add(x, o, nc);
   // cross-attention to the other stream
-  float* yn = rb.y.ensure(be_, mc);
+  BackendPtr<float> yn = rb.y.ensure(be_, mc);
   be_.layernorm(y, m, C, b.norm_y, eps, yn, C);
   rec(probe, pre + ".norm_y", yn, {m, C});
   be_.layernorm(x, n, C, b.norm2, eps, t, C);
-  float* q = rb.q.ensure(be_, nc);
-  float* k = rb.k.ensure(be_, mc);
-  float* v = rb.v.ensure(be_, mc);
+  BackendPtr<float> q = rb.q.ensure(be_, nc);
+  BackendPtr<float> k = rb.k.ensure(be_, mc);
+  BackendPtr<float> v = rb.v.ensure(be_, mc);
   be_.linear(t, n, C, b.cross.projq, q, C);
   be_.linear(yn, m, C, b.cross.projk, k, C);
   be_.linear(yn, m, C, b.cross.projv, v, C);
@@ -199,21 +199,22 @@ void Network::decoder_block(const DecBlockW& b, float* x, int n, const float* y,
   rec(probe, pre + ".out", x, {n, C});
 }
 
-void Network::inquire(const float* g, const float* mem, RunBuffers& rb, float* pose, Probe* probe) const {
+void Network::inquire(BackendPtr<const float> g, BackendPtr<const float> mem, RunBuffers& rb, BackendPtr<float> pose,
+                      Probe* probe) const {
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
   const float eps = c.layernorm_eps;
-  float* x = rb.img2.ensure(be_, P);  // one token, 2D wide
+  BackendPtr<float> x = rb.img2.ensure(be_, P);  // one token, 2D wide
   be_.linear(g, 1, c.enc_embed_dim, w_.proj_q, x, D);
   be_.upload(x + D, w_.masked_token, D);
   rec(probe, "pose_ret.inquire.in", x, {1, P});
-  float* t = rb.t.ensure(be_, static_cast<std::size_t>(M) * P);
-  float* a = rb.a.ensure(be_, P);
-  float* o = rb.o.ensure(be_, P);
-  float* yn = rb.y.ensure(be_, static_cast<std::size_t>(M) * P);
-  float* q = rb.q.ensure(be_, P);
-  float* k = rb.k.ensure(be_, static_cast<std::size_t>(M) * P);
-  float* v = rb.v.ensure(be_, static_cast<std::size_t>(M) * P);
+  BackendPtr<float> t = rb.t.ensure(be_, static_cast<std::size_t>(M) * P);
+  BackendPtr<float> a = rb.a.ensure(be_, P);
+  BackendPtr<float> o = rb.o.ensure(be_, P);
+  BackendPtr<float> yn = rb.y.ensure(be_, static_cast<std::size_t>(M) * P);
+  BackendPtr<float> q = rb.q.ensure(be_, P);
+  BackendPtr<float> k = rb.k.ensure(be_, static_cast<std::size_t>(M) * P);
+  BackendPtr<float> v = rb.v.ensure(be_, static_cast<std::size_t>(M) * P);
   for (std::size_t i = 0; i < w_.read_blocks.size(); ++i) {
     const DecBlockW& b = w_.read_blocks[i];
     // self-attention over one token: softmax = 1, the branch is proj(v)
@@ -238,25 +239,25 @@ void Network::inquire(const float* g, const float* mem, RunBuffers& rb, float* p
   be_.copy(pose, x + D, D);
 }
 
-void Network::update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
-                            Probe* probe) const {
+void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float> g, BackendPtr<const float> pose_out,
+                            RunBuffers& rb, BackendPtr<float> mem_new, Probe* probe) const {
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
   const float eps = c.layernorm_eps;
   const std::size_t mp = static_cast<std::size_t>(M) * P;
-  float* feat = rb.img2.ensure(be_, P);
+  BackendPtr<float> feat = rb.img2.ensure(be_, P);
   be_.linear(g, 1, c.enc_embed_dim, w_.proj_q, feat, D);
   be_.copy(feat + D, pose_out, D);
   rec(probe, "pose_ret.update.feat", feat, {1, P});
-  float* x = mem_new;
+  BackendPtr<float> x = mem_new;
   be_.copy(x, mem, mp);
-  float* t = rb.t.ensure(be_, mp);
-  float* qkv = rb.qkv.ensure(be_, 3 * mp);
-  float* a = rb.a.ensure(be_, mp);
-  float* o = rb.o.ensure(be_, mp);
-  float* yn = rb.y.ensure(be_, P);
-  float* v = rb.v.ensure(be_, P);
-  float* cv = rb.q.ensure(be_, P);
+  BackendPtr<float> t = rb.t.ensure(be_, mp);
+  BackendPtr<float> qkv = rb.qkv.ensure(be_, 3 * mp);
+  BackendPtr<float> a = rb.a.ensure(be_, mp);
+  BackendPtr<float> o = rb.o.ensure(be_, mp);
+  BackendPtr<float> yn = rb.y.ensure(be_, P);
+  BackendPtr<float> v = rb.v.ensure(be_, P);
+  BackendPtr<float> cv = rb.q.ensure(be_, P);
   for (std::size_t i = 0; i < w_.write_blocks.size(); ++i) {
     const DecBlockW& b = w_.write_blocks[i];
     be_.layernorm(x, M, P, b.norm1, eps, t, P);
@@ -276,16 +277,16 @@ void Network::update_memory(const float* mem, const float* g, const float* pose_
   }
 }
 
-Decoded Network::decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos,
-                        int K, const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer,
-                        Probe* probe) const {
+Decoded Network::decode(BackendPtr<const float> state, const std::int64_t* state_pos, BackendPtr<const float> feat,
+                        const std::int64_t* pos, int K, BackendPtr<const float> pose_in, RunBuffers& rb,
+                        BackendPtr<float> state_new, AttentionObserver* observer, Probe* probe) const {
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, N = c.state_size, n = 1 + K;
   const std::size_t nd = static_cast<std::size_t>(n) * D, sd = static_cast<std::size_t>(N) * D;
-  float* img = rb.img.ensure(be_, nd);
-  float* img2 = rb.img2.ensure(be_, nd);
-  float* st = rb.st.ensure(be_, sd);
-  float* st2 = rb.st2.ensure(be_, sd);
+  BackendPtr<float> img = rb.img.ensure(be_, nd);
+  BackendPtr<float> img2 = rb.img2.ensure(be_, nd);
+  BackendPtr<float> st = rb.st.ensure(be_, sd);
+  BackendPtr<float> st2 = rb.st2.ensure(be_, sd);
   if (rb.ipos.size() < static_cast<std::size_t>(2 * n)) rb.ipos.resize(2 * n);
   rb.ipos[0] = rb.ipos[1] = -1;
   std::memcpy(rb.ipos.data() + 2, pos, sizeof(std::int64_t) * 2 * K);
@@ -309,12 +310,12 @@ Decoded Network::decode(const float* state, const std::int64_t* state_pos, const
     if (dpt)
       for (int hk = 1; hk <= 2; ++hk)
         if (c.dpt.hooks[hk] == l + 1) {
-          float* dst = rb.hooks[hk - 1].ensure(be_, static_cast<std::size_t>(K) * D);
+          BackendPtr<float> dst = rb.hooks[hk - 1].ensure(be_, static_cast<std::size_t>(K) * D);
           be_.copy(dst, img + D, static_cast<std::size_t>(K) * D);
         }
   }
   be_.layernorm(st, N, D, w_.dec_norm_state, c.layernorm_eps, state_new, D);
-  float* last = rb.dec_last.ensure(be_, nd);
+  BackendPtr<float> last = rb.dec_last.ensure(be_, nd);
   be_.layernorm(img, n, D, w_.dec_norm, c.layernorm_eps, last, D);
   Decoded out;
   out.tokens = last;
@@ -324,15 +325,15 @@ Decoded Network::decode(const float* state, const std::int64_t* state_pos, const
   return out;
 }
 
-void Network::heads(const float* feat, const std::int64_t* pos, int height, int width, const Decoded& decoded,
-                    RunBuffers& rb, HeadOutputs& out, Probe* probe) const {
+void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int height, int width,
+                    const Decoded& decoded, RunBuffers& rb, HeadOutputs& out, Probe* probe) const {
   const ModelConfig& c = config();
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, D = c.dec_embed_dim, HW = height * width;
   const float eps = c.layernorm_eps;
-  const float* pose_out = decoded.pose_out;
-  const float* tokens = decoded.tokens + D;
+  BackendPtr<const float> pose_out = decoded.pose_out;
+  BackendPtr<const float> tokens = decoded.tokens + D;
   out.pose_raw.resize(7);
   out.camera_pose.resize(7);
   out.pts3d_self.resize(static_cast<std::size_t>(HW) * 3);
@@ -341,22 +342,22 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
   out.conf.resize(HW);
   out.rgb.resize(c.rgb_head ? static_cast<std::size_t>(HW) * 3 : 0);
   // pose head
-  float* pose_raw = rb.pose_raw.ensure(be_, 7);
+  BackendPtr<float> pose_raw = rb.pose_raw.ensure(be_, 7);
   mlp(w_.pose_head, pose_out, 1, D, rb, pose_raw);
   be_.download(out.pose_raw.data(), pose_raw, 7);
   if (probe != nullptr) probe->record("pose_head.raw", out.pose_raw.data(), {7});
   postprocess_pose(out.pose_raw.data(), out.camera_pose.data());
   // final_transform: pose-modulated image tokens
   const std::size_t kd = static_cast<std::size_t>(K) * D;
-  float* x = rb.cross.ensure(be_, kd);
+  BackendPtr<float> x = rb.cross.ensure(be_, kd);
   be_.copy(x, tokens, kd);
-  float* silu = rb.silu.ensure(be_, D);
-  float* mod = rb.mod.ensure(be_, 2 * static_cast<std::size_t>(D));
+  BackendPtr<float> silu = rb.silu.ensure(be_, D);
+  BackendPtr<float> mod = rb.mod.ensure(be_, 2 * static_cast<std::size_t>(D));
   be_.silu(pose_out, silu, D);
-  float* t = rb.t.ensure(be_, kd);
-  float* qkv = rb.qkv.ensure(be_, 3 * kd);
-  float* a = rb.a.ensure(be_, kd);
-  float* o = rb.o.ensure(be_, kd);
+  BackendPtr<float> t = rb.t.ensure(be_, kd);
+  BackendPtr<float> qkv = rb.qkv.ensure(be_, 3 * kd);
+  BackendPtr<float> a = rb.a.ensure(be_, kd);
+  BackendPtr<float> o = rb.o.ensure(be_, kd);
   auto modln = [&](const ModNormW& mn, const std::string& pre) {
     be_.linear(silu, 1, D, mn.mod, mod, 2 * D);
     rec(probe, pre + ".shift", mod, {D});
@@ -382,38 +383,38 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
     rec(probe, pre + ".out", x, {K, D});
   }
   rec(probe, "final_transform.out", x, {K, D});
-  const float* cross = x;
+  BackendPtr<const float> cross = x;
   // a [ch, H, W] head map on the host, for postprocess
-  auto on_host = [&](const float* map, int ch) {
+  auto on_host = [&](BackendPtr<const float> map, int ch) {
     return host_view(be_, map, static_cast<std::size_t>(ch) * HW, rb.host_map);
   };
 
   if (c.head_type == HeadType::Linear) {
     const int p = c.patch_size, pp = p * p;
-    auto shuffle = [&](const MlpW& m, const float* in, int ch, const char* name, BackendBuffer& mapbuf) {
-      float* tok = rb.map4.ensure(be_, static_cast<std::size_t>(K) * ch * pp);
+    auto shuffle = [&](const MlpW& m, BackendPtr<const float> in, int ch, const char* name, BackendBuffer& mapbuf) {
+      BackendPtr<float> tok = rb.map4.ensure(be_, static_cast<std::size_t>(K) * ch * pp);
       mlp(m, in, K, D, rb, tok);
       if (probe != nullptr) rec(probe, "head." + std::string(name) + ".out", tok, {K, ch * pp});
-      float* map = mapbuf.ensure(be_, static_cast<std::size_t>(ch) * HW);
+      BackendPtr<float> map = mapbuf.ensure(be_, static_cast<std::size_t>(ch) * HW);
       be_.unpatchify(tok, gh, gw, ch, p, map);
       return map;
     };
-    float* raw_self = shuffle(w_.lin_proj, tokens, 4, "proj", rb.map);
+    BackendPtr<float> raw_self = shuffle(w_.lin_proj, tokens, 4, "proj", rb.map);
     rec(probe, "head.raw_self", raw_self, {4, height, width});
     postprocess_pts_conf(on_host(raw_self, 4), height, width, true, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
                          out.conf_self.data());
     if (c.rgb_head) {
-      float* raw_rgb = shuffle(w_.lin_rgb, tokens, 3, "rgb_proj", rb.map2);
+      BackendPtr<float> raw_rgb = shuffle(w_.lin_rgb, tokens, 3, "rgb_proj", rb.map2);
       rec(probe, "head.raw_rgb", raw_rgb, {3, height, width});
       postprocess_rgb(on_host(raw_rgb, 3), height, width, out.rgb.data());
     }
-    float* raw_cross = shuffle(w_.lin_cross, cross, 4, "cross_proj", rb.map3);
+    BackendPtr<float> raw_cross = shuffle(w_.lin_cross, cross, 4, "cross_proj", rb.map3);
     rec(probe, "head.raw_cross", raw_cross, {4, height, width});
     postprocess_pts_conf(on_host(raw_cross, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());
   } else {
-    const float* layers[4] = {feat, decoded.hooks[0], decoded.hooks[1], tokens};
-    float* m = rb.map.ensure(be_, static_cast<std::size_t>(std::max(4, c.dpt.channels_self)) * HW);
+    const BackendPtr<const float> layers[4] = {feat, decoded.hooks[0], decoded.hooks[1], tokens};
+    BackendPtr<float> m = rb.map.ensure(be_, static_cast<std::size_t>(std::max(4, c.dpt.channels_self)) * HW);
     dpt_head(w_.dpt_self, layers, gh, gw, rb, m, probe, "dpt_self");
     postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_self.data(),
                          out.conf_self.data());
@@ -421,7 +422,7 @@ void Network::heads(const float* feat, const std::int64_t* pos, int height, int 
       dpt_head(w_.dpt_rgb, layers, gh, gw, rb, m, probe, "dpt_rgb");
       postprocess_rgb(on_host(m, 3), height, width, out.rgb.data());
     }
-    const float* layers_cross[4] = {feat, decoded.hooks[0], decoded.hooks[1], cross};
+    const BackendPtr<const float> layers_cross[4] = {feat, decoded.hooks[0], decoded.hooks[1], cross};
     dpt_head(w_.dpt_cross, layers_cross, gh, gw, rb, m, probe, "dpt_cross");
     postprocess_pts_conf(on_host(m, 4), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());

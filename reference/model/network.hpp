@@ -11,10 +11,11 @@
 //                  cross = final_transform(dec_L[1:], pose_out); linear or DPT head; postprocess (exp depth, exp conf, rgb)
 // RunBuffers only grow: after the first frame of a given size no allocation happens (constant memory).
 // Memory: activations live in the backend's memory (model/backend.hpp: host on the CPU backend, device on the CUDA one).
-// Pointers named "backend" below are backend memory; "host" ones are host memory. Host edges: the image (patchified on
-// the host, then uploaded), positions (int64, host), the weights used as activations (register_tokens, memory,
-// masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host) and probes. The attention
-// observer is handed backend memory: it reduces q and k on the backend or downloads them itself (model/session.cpp).
+// Backend memory is typed BackendPtr (model/backend_ptr.hpp); plain pointers are host memory. Host edges: the image
+// (patchified on the host, then uploaded), positions (int64, host), the weights used as activations (register_tokens,
+// memory, masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host) and probes. The
+// attention observer is handed backend memory: it reduces q and k on the backend or downloads them itself
+// (model/session.cpp).
 #pragma once
 
 #include <cstdint>
@@ -41,8 +42,8 @@ class AttentionObserver {
   virtual ~AttentionObserver() = default;
   /// All heads of one decoder layer: q [nq x heads*hd] (row stride ldq), k [nk x heads*hd] (row stride ldk, pose
   /// key first); head h is columns h*hd .. (h+1)*hd. Backend memory.
-  virtual void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
-                             int hd) = 0;
+  virtual void observe_layer(int layer, BackendPtr<const float> q, int ldq, int nq, BackendPtr<const float> k, int ldk,
+                             int nk, int heads, int hd) = 0;
 };
 
 // Per-pixel outputs, channel-last as the golden traces store them.
@@ -83,10 +84,10 @@ struct RunBuffers {
 // What Network::decode computed besides Ŝ: backend memory inside the RunBuffers it was given, valid until the next
 // decode on them.
 struct Decoded {
-  const float* tokens = nullptr;    // dec_L [1 + K, D] after dec_norm; row 0 is the pose output
-  const float* pose_out = nullptr;  // [D]: row 0 of tokens
-  const float* routing = nullptr;   // [D] mean over patches of decoder_embed(feat): MeMix's routing query x̄
-  const float* hooks[2] = {nullptr, nullptr};  // DPT: the image stream's patches after layers dpt.hooks[1], [2]: [K, D]
+  BackendPtr<const float> tokens;    // dec_L [1 + K, D] after dec_norm; row 0 is the pose output
+  BackendPtr<const float> pose_out;  // [D]: row 0 of tokens
+  BackendPtr<const float> routing;   // [D] mean over patches of decoder_embed(feat): MeMix's routing query x̄
+  BackendPtr<const float> hooks[2];  // DPT: the image stream's patches after layers dpt.hooks[1], [2]: [K, D]
 };
 
 class Network {
@@ -99,36 +100,40 @@ class Network {
   // Patch grid of an image (throws ConfigError unless H and W are positive multiples of the patch size).
   void grid(int height, int width, int& gh, int& gw) const;
   // img [3, H, W] (host) -> feat [K, E] (backend), pos [K, 2] (host)
-  void encode(const float* img, int height, int width, RunBuffers& rb, float* feat, std::int64_t* pos, Probe* probe) const;
+  void encode(const float* img, int height, int width, RunBuffers& rb, BackendPtr<float> feat, std::int64_t* pos,
+              Probe* probe) const;
   // S_0 = decoder_embed_state(register_tokens) [N, D], positions [N, 2], mem_0 [M, 2D]; all three host arrays
   void initial_state(float* state, std::int64_t* state_pos, float* mem) const;
   // pose [D] = inquire(g [E], mem [M, 2D]); backend memory
-  void inquire(const float* g, const float* mem, RunBuffers& rb, float* pose, Probe* probe) const;
+  void inquire(BackendPtr<const float> g, BackendPtr<const float> mem, RunBuffers& rb, BackendPtr<float> pose,
+               Probe* probe) const;
   // Both decoder streams: Ŝ into state_new [N, D], and the rest of what they computed (Decoded, in rb's buffers).
   // state, feat, pose_in, state_new: backend memory; state_pos, pos: host.
-  Decoded decode(const float* state, const std::int64_t* state_pos, const float* feat, const std::int64_t* pos,
-                 int tokens, const float* pose_in, RunBuffers& rb, float* state_new, AttentionObserver* observer,
-                 Probe* probe) const;
+  Decoded decode(BackendPtr<const float> state, const std::int64_t* state_pos, BackendPtr<const float> feat,
+                 const std::int64_t* pos, int tokens, BackendPtr<const float> pose_in, RunBuffers& rb,
+                 BackendPtr<float> state_new, AttentionObserver* observer, Probe* probe) const;
   // mem_new [M, 2D] = update_mem(mem, g, pose_out); backend memory
-  void update_memory(const float* mem, const float* g, const float* pose_out, RunBuffers& rb, float* mem_new,
-                     Probe* probe) const;
+  void update_memory(BackendPtr<const float> mem, BackendPtr<const float> g, BackendPtr<const float> pose_out,
+                     RunBuffers& rb, BackendPtr<float> mem_new, Probe* probe) const;
   // Pose head, final_transform and the pixel head, from what decode returned for this frame.
   // feat: backend memory; pos and out: host.
-  void heads(const float* feat, const std::int64_t* pos, int height, int width, const Decoded& decoded, RunBuffers& rb,
-             HeadOutputs& out, Probe* probe) const;
+  void heads(BackendPtr<const float> feat, const std::int64_t* pos, int height, int width, const Decoded& decoded,
+             RunBuffers& rb, HeadOutputs& out, Probe* probe) const;
 
   // Shared pieces (also unit-tested on their own); x, y: backend memory, positions host.
-  void decoder_block(const DecBlockW& b, float* x, int n, const float* y, int m, const std::int64_t* xpos,
-                     const std::int64_t* ypos, RunBuffers& rb, int layer, AttentionObserver* observer, Probe* probe,
-                     const std::string& prefix) const;
-  void mlp(const MlpW& m, const float* x, int n, int ld, RunBuffers& rb, float* y) const;  // y [n, out]
+  void decoder_block(const DecBlockW& b, BackendPtr<float> x, int n, BackendPtr<const float> y, int m,
+                     const std::int64_t* xpos, const std::int64_t* ypos, RunBuffers& rb, int layer,
+                     AttentionObserver* observer, Probe* probe, const std::string& prefix) const;
+  void mlp(const MlpW& m, BackendPtr<const float> x, int n, int ld, RunBuffers& rb,
+           BackendPtr<float> y) const;  // y [n, out]
 
  private:
-  void dpt_head(const DptW& d, const float* const layers[4], int gh, int gw, RunBuffers& rb, float* out, Probe* probe,
-                const std::string& prefix) const;
-  void rec(Probe* p, const std::string& name, const float* d, std::initializer_list<std::int64_t> shape) const;
-  void rec_heads(Probe* p, const std::string& name, const float* d, int n, int ld, int heads, int hd) const;
-  void rec(Probe* p, const char* name, const float* d, std::initializer_list<std::int64_t> shape) const;
+  void dpt_head(const DptW& d, const BackendPtr<const float> layers[4], int gh, int gw, RunBuffers& rb,
+                BackendPtr<float> out, Probe* probe, const std::string& prefix) const;
+  // Probe taps of backend memory (downloaded for the probe on a device backend).
+  void rec(Probe* p, const std::string& name, BackendPtr<const float> d, std::initializer_list<std::int64_t> shape) const;
+  void rec_heads(Probe* p, const std::string& name, BackendPtr<const float> d, int n, int ld, int heads, int hd) const;
+  void rec(Probe* p, const char* name, BackendPtr<const float> d, std::initializer_list<std::int64_t> shape) const;
   const Weights& w_;
   const Backend& be_;
 };

@@ -77,8 +77,8 @@ class Session::Observer : public AttentionObserver {
   Observer(const Backend& be, const afg::AnyRule<float>& rule, afg::GateState<float>& st)
       : be_(be), rule_(rule), st_(st), on_backend_(!be.host_memory() && !rule.needs().attention_logits) {}
   void begin_frame() { layers_ = 0; }
-  void observe_layer(int layer, const float* q, int ldq, int nq, const float* k, int ldk, int nk, int heads,
-                     int hd) override {
+  void observe_layer(int layer, BackendPtr<const float> q, int ldq, int nq, BackendPtr<const float> k, int ldk, int nk,
+                     int heads, int hd) override {
     const int C = heads * hd;
     if (!on_backend_) {
       const float* hq = host_view(be_, q, span(nq, ldq, C), host_q_);
@@ -90,8 +90,8 @@ class Session::Observer : public AttentionObserver {
     if (layer != layers_)
       throw ModelError("Session: expected decoder layer " + std::to_string(layers_) + " next, got layer " +
                        std::to_string(layer));
-    double* x = backend_doubles(x_, be_, static_cast<std::size_t>(nq));
-    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, x, layers_ > 0);
+    x_doubles_ = backend_doubles(x_, be_, static_cast<std::size_t>(nq));
+    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, x_doubles_, layers_ > 0);
     tokens_ = nq;
     keys_ = nk;
     ++layers_;
@@ -100,7 +100,7 @@ class Session::Observer : public AttentionObserver {
   void finish() {
     if (!on_backend_ || layers_ == 0) return;
     host_x_.resize(static_cast<std::size_t>(tokens_));
-    be_.download(reinterpret_cast<float*>(host_x_.data()), x_.data(), 2 * host_x_.size());
+    download_doubles(be_, host_x_.data(), x_doubles_, host_x_.size());
     rule_.observe_attention_sums(st_, 0, layers_, afg::VectorView<const double>(host_x_.data(), tokens_), keys_);
   }
 
@@ -112,7 +112,8 @@ class Session::Observer : public AttentionObserver {
   const afg::AnyRule<float>& rule_;
   afg::GateState<float>& st_;
   const bool on_backend_;
-  BackendBuffer x_;                    // x [N] doubles, backend memory
+  BackendBuffer x_;                    // holds x [N] doubles, backend memory
+  BackendPtr<double> x_doubles_;       // x in x_
   std::vector<double> host_x_;
   std::vector<float> host_q_, host_k_;  // host copies of q, k (host path on a device backend)
   int layers_ = 0, tokens_ = 0, keys_ = 0;
@@ -186,20 +187,21 @@ const FrameResult& Session::step(const FrameInput& frame) {
 
 // Backend memory of n floats for one of FrameResult's vectors: the vector itself (resized to n) on a host-memory
 // backend, else `b` (grown to n; the vector is sized when something is downloaded into it).
-float* Session::output(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
+BackendPtr<float> Session::output(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
   const Backend& be = model_->network().backend();
   if (be.host_memory()) {
     host.resize(n);
-    return host.data();
+    return host_as_backend(be, host.data());
   }
   return b.ensure(be, n);
 }
 
 // host = d[0, n) (nothing to copy when d is the host vector itself).
-void Session::to_host(std::vector<float>& host, const float* d, std::size_t n) {
-  if (d == host.data()) return;
+void Session::to_host(std::vector<float>& host, BackendPtr<const float> d, std::size_t n) {
+  const Backend& be = model_->network().backend();
+  if (be.host_memory() && d == host_as_backend(be, static_cast<const float*>(host.data()))) return;
   host.resize(n);
-  model_->network().backend().download(host.data(), d, n);
+  be.download(host.data(), d, n);
 }
 
 void Session::run(const FrameInput& frame, bool overlap) {
@@ -246,12 +248,12 @@ void Session::run(const FrameInput& frame, bool overlap) {
   const bool device = !be.host_memory(), lean = device && !options_.full_result;
   const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
   const std::size_t MD = mem_.size();
-  float* feat = output(dev_.feat, r.feat, KE);
-  float* g = output(dev_.g, r.g, E);
-  float* pose_in = output(dev_.pose_in, r.pose_in, D);
-  float* state_new = output(dev_.state_new, r.state_new, ND);
-  float* mem_after = output(dev_.mem_after, r.mem_after, MD);
-  float* mem = mem_.on_backend();
+  BackendPtr<float> feat = output(dev_.feat, r.feat, KE);
+  BackendPtr<float> g = output(dev_.g, r.g, E);
+  BackendPtr<float> pose_in = output(dev_.pose_in, r.pose_in, D);
+  BackendPtr<float> state_new = output(dev_.state_new, r.state_new, ND);
+  BackendPtr<float> mem_after = output(dev_.mem_after, r.mem_after, MD);
+  BackendPtr<float> mem = mem_.on_backend();
   // encoder and global feature
   net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
   be.column_mean(feat, K, E, E, g);
@@ -267,7 +269,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   // decoder (the rule observes the state stream's cross-attention)
   rule_.begin_frame(gate_);
   observer_->begin_frame();
-  float* state = state_.on_backend();
+  BackendPtr<float> state = state_.on_backend();
   const Decoded dec =
       net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
   observer_->finish();

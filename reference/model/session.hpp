@@ -127,8 +127,8 @@ class Session {
   class Observer;
   void run(const FrameInput& frame, bool overlap);
   void restart_chunk();
-  float* output(BackendBuffer& b, std::vector<float>& host, std::size_t n);
-  void to_host(std::vector<float>& host, const float* d, std::size_t n);
+  BackendPtr<float> output(BackendBuffer& b, std::vector<float>& host, std::size_t n);
+  void to_host(std::vector<float>& host, BackendPtr<const float> d, std::size_t n);
 
   // Backend memory of FrameResult's per-frame tensors (used only when the backend's memory is not host memory).
   struct BackendOutputs {

@@ -36,145 +36,143 @@ class FenceBackend final : public Backend {
   const char* name() const override { return "fence"; }
   bool host_memory() const override { return false; }
 
-  float* allocate(std::size_t count) const override {
+  BackendPtr<float> allocate(std::size_t count) const override {
     std::lock_guard<std::mutex> lock(m_);
     const std::size_t bytes = round_up(std::max<std::size_t>(count, 1) * sizeof(float));
     void* p = mmap(nullptr, bytes, PROT_NONE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);  // zero-filled on first access
     if (p == MAP_FAILED) throw std::runtime_error("fence: mmap failed");
     regions_[static_cast<float*>(p)] = Region{count, bytes};
-    return static_cast<float*>(p);
+    return BackendPtr<float>::adopt(static_cast<float*>(p));
   }
-  void release(float* p) const override {
-    if (p == nullptr) return;
+  void release(BackendPtr<float> p) const override {
+    if (!p) return;
     std::lock_guard<std::mutex> lock(m_);
-    const auto it = regions_.find(p);
+    const auto it = regions_.find(p.get());
     if (it == regions_.end()) fail("release of a pointer it did not allocate");
-    munmap(p, it->second.bytes);
+    munmap(p.get(), it->second.bytes);
     regions_.erase(it);
   }
-  void upload(float* dst, const float* host, std::size_t n) const override {
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
     Op op(*this, "upload");
     dev(dst, n, op), hst(host, n, op);
-    cpu().copy(dst, host, n);
+    cpu().upload(dst, host, n);
   }
-  void download(float* host, const float* src, std::size_t n) const override {
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
     Op op(*this, "download");
     dev(src, n, op), hst(host, n, op);
     downloaded_ += n;
-    cpu().copy(host, src, n);
+    cpu().download(host, src, n);
   }
-  void copy(float* dst, const float* src, std::size_t n) const override {
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
     Op op(*this, "copy");
     dev(dst, n, op), dev(src, n, op);
     cpu().copy(dst, src, n);
   }
 
-  void linear(const float* x, int n, int ldx, const LinearW& w, float* y, int ldy, bool acc) const override {
+  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy, bool acc) const override {
     Op op(*this, "linear");
     dev(x, span(n, ldx, w.in), op), dev(y, span(n, ldy, w.out), op);
     cpu().linear(x, n, ldx, w, y, ldy, acc);
   }
-  void layernorm(const float* x, int n, int ldx, const NormW& w, float eps, float* y, int ldy) const override {
+  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y, int ldy) const override {
     Op op(*this, "layernorm");
     dev(x, span(n, ldx, w.dim), op), dev(y, span(n, ldy, w.dim), op);
     cpu().layernorm(x, n, ldx, w, eps, y, ldy);
   }
-  void gelu(float* x, std::size_t count) const override {
+  void gelu(BackendPtr<float> x, std::size_t count) const override {
     Op op(*this, "gelu");
     dev(x, count, op);
     cpu().gelu(x, count);
   }
-  void rope2d(float* x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
     Op op(*this, "rope2d");
     dev(x, span(n, ld, heads * hd), op);
     cpu().rope2d(x, n, ld, heads, hd, pos, base, fp16);
   }
-  void attention(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int heads,
-                 int hd, float* out, int ldo) const override {
+  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out, int ldo) const override {
     Op op(*this, "attention");
     const int c = heads * hd;
     dev(q, span(nq, ldq, c), op), dev(k, span(nk, ldk, c), op), dev(v, span(nk, ldv, c), op);
     dev(out, span(nq, ldo, c), op);
     cpu().attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, hd, out, ldo);
   }
-  void conv2d(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) const override {
+  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y) const override {
     Op op(*this, "conv2d");
     const std::size_t ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kh) / stride + 1;
     dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * ho * wo, op);
     cpu().conv2d(x, h, w, c, stride, pad, y);
   }
-  void conv_transpose2d(const float* x, int h, int w, const ConvW& c, float* y) const override {
+  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override {
     Op op(*this, "conv_transpose2d");
     dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * h * w * c.kh * c.kh, op);
     cpu().conv_transpose2d(x, h, w, c, y);
   }
-  void upsample2x(const float* x, int c, int h, int w, float* y) const override {
+  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override {
     Op op(*this, "upsample2x");
     dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * 4 * h * w, op);
     cpu().upsample2x(x, c, h, w, y);
   }
-  void add(float* x, const float* y, std::size_t n) const override {
+  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
     Op op(*this, "add");
     dev(x, n, op), dev(y, n, op);
     cpu().add(x, y, n);
   }
-  void add_row(float* x, int rows, int ld, const float* v, int n) const override {
+  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override {
     Op op(*this, "add_row");
     dev(x, span(rows, ld, n), op), dev(v, std::size_t(n), op);
     cpu().add_row(x, rows, ld, v, n);
   }
-  void column_mean(const float* x, int rows, int cols, int ld, float* mean) const override {
+  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override {
     Op op(*this, "column_mean");
     dev(x, span(rows, ld, cols), op), dev(mean, std::size_t(cols), op);
     cpu().column_mean(x, rows, cols, ld, mean);
   }
-  void silu(const float* x, float* y, std::size_t n) const override {
+  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
     Op op(*this, "silu");
     dev(x, n, op), dev(y, n, op);
     cpu().silu(x, y, n);
   }
-  void modulate(float* x, int rows, int cols, int ld, const float* shift, const float* scale) const override {
+  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift, BackendPtr<const float> scale) const override {
     Op op(*this, "modulate");
     dev(x, span(rows, ld, cols), op), dev(shift, std::size_t(cols), op), dev(scale, std::size_t(cols), op);
     cpu().modulate(x, rows, cols, ld, shift, scale);
   }
-  void relu(const float* x, float* y, std::size_t n) const override {
+  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
     Op op(*this, "relu");
     dev(x, n, op), dev(y, n, op);
     cpu().relu(x, y, n);
   }
-  void transpose(const float* x, int rows, int cols, int ld, float* y) const override {
+  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override {
     Op op(*this, "transpose");
     dev(x, span(rows, ld, cols), op), dev(y, std::size_t(rows) * cols, op);
     cpu().transpose(x, rows, cols, ld, y);
   }
-  void crop(const float* x, int c, int h, int w, int ho, int wo, float* y) const override {
+  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override {
     Op op(*this, "crop");
     dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * ho * wo, op);
     cpu().crop(x, c, h, w, ho, wo, y);
   }
-  void unpatchify(const float* x, int gh, int gw, int c, int p, float* y) const override {
+  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override {
     Op op(*this, "unpatchify");
     const std::size_t n = std::size_t(gh) * gw * c * p * p;
     dev(x, n, op), dev(y, n, op);
     cpu().unpatchify(x, gh, gw, c, p, y);
   }
 
-  void attention_mean(const float* q, int ldq, int n, const float* k, int ldk, int m, int cols, int hd, double* x,
-                      bool accumulate) const override {
+  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols, int hd, BackendPtr<double> x, bool accumulate) const override {
     Op op(*this, "attention_mean");
     dev(q, span(n, ldq, cols), op), dev(k, span(m, ldk, cols), op);
-    dev(reinterpret_cast<const float*>(x), 2 * static_cast<std::size_t>(n), op);
+    dev(BackendPtr<const float>::adopt(reinterpret_cast<const float*>(x.get())), 2 * static_cast<std::size_t>(n), op);
     cpu().attention_mean(q, ldq, n, k, ldk, m, cols, hd, x, accumulate);
   }
 
-  bool all_finite(const float* a, const float* b, int rows, int cols) const override {
+  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override {
     Op op(*this, "all_finite");
     const std::size_t n = static_cast<std::size_t>(rows) * cols;
     dev(a, n, op), dev(b, n, op);
     return cpu().all_finite(a, b, rows, cols);
   }
-  afg::UpdateNorms gated_update(float* S, const float* S_hat, const float* G, int rows, int cols) const override {
+  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows, int cols) const override {
     Op op(*this, "gated_update");
     const std::size_t n = static_cast<std::size_t>(rows) * cols;
     dev(S, n, op), dev(S_hat, n, op), hst(G, static_cast<std::size_t>(rows), op);  // G: the rule's host values
@@ -217,8 +215,8 @@ class FenceBackend final : public Backend {
     --it;
     return p >= it->first && p + n <= it->first + it->second.count;
   }
-  void dev(const float* p, std::size_t n, const Op& op) const {
-    if (n != 0 && !owns_locked(p, n)) fail(std::string(op.what()) + ": expected backend memory, got a host pointer");
+  void dev(BackendPtr<const float> p, std::size_t n, const Op& op) const {
+    if (n != 0 && !owns_locked(p.get(), n)) fail(std::string(op.what()) + ": expected backend memory, got a host pointer");
     ++ops_;
   }
   void hst(const float* p, std::size_t n, const Op& op) const {
@@ -326,17 +324,18 @@ void check_set(const std::string& set) {
 
 TEST_CASE("fence backend: a host access to its memory faults, pointers are checked") {
   BackendBuffer b;
-  float* p = b.ensure(fence(), 4);
+  BackendPtr<float> p = b.ensure(fence(), 4);
   const float host[4] = {1, 2, 3, 4};
   fence().upload(p, host, 4);
   float back[4] = {};
   fence().download(back, p, 4);
   CHECK(back[3] == 4.0f);
-  CHECK(fence().owns(p, 4));
-  CHECK_FALSE(fence().owns(p, 5));
+  CHECK(fence().owns(p.get(), 4));
+  CHECK_FALSE(fence().owns(p.get(), 5));
   CHECK_FALSE(fence().owns(host, 1));
-  CHECK_THROWS_AS(fence().add(back, p, 4), std::logic_error);       // a host pointer where backend memory belongs
-  CHECK_THROWS_AS(fence().upload(p, p + 1, 2), std::logic_error);   // backend memory where a host pointer belongs
+  // the types refuse both mix-ups at compile time; minted by hand, the fence still catches them at run time
+  CHECK_THROWS_AS(fence().add(BackendPtr<float>::adopt(back), p, 4), std::logic_error);  // host memory as the backend's
+  CHECK_THROWS_AS(fence().upload(p, (p + 1).get(), 2), std::logic_error);  // backend memory where a host pointer belongs
   std::vector<float> scratch;
   const float* view = host_view(fence(), p, 4, scratch);
   CHECK(view == scratch.data());  // a download into the scratch

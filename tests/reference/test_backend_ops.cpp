@@ -44,21 +44,20 @@ Doubles widen(const Floats& v) { return Doubles(v.begin(), v.end()); }
 class OnBackend {
  public:
   explicit OnBackend(const Backend& be) : be_(be) {}
-  float* put(const Floats& host) {
-    float* d = buffers_.emplace_back().ensure(be_, std::max<std::size_t>(host.size(), 1));
+  BackendPtr<float> put(const Floats& host) {
+    BackendPtr<float> d = buffers_.emplace_back().ensure(be_, std::max<std::size_t>(host.size(), 1));
     be_.upload(d, host.data(), host.size());
     return d;
   }
-  double* doubles(std::size_t n) { return backend_doubles(buffers_.emplace_back(), be_, n); }
-  Floats get(const float* d, std::size_t n) const {
+  BackendPtr<double> doubles(std::size_t n) { return backend_doubles(buffers_.emplace_back(), be_, n); }
+  Floats get(BackendPtr<const float> d, std::size_t n) const {
     Floats h(n);
     be_.download(h.data(), d, n);
     return h;
   }
-  Doubles get_doubles(const double* d, std::size_t n) const {
-    Floats raw = get(reinterpret_cast<const float*>(d), 2 * n);
+  Doubles get_doubles(BackendPtr<const double> d, std::size_t n) const {
     Doubles h(n);
-    std::memcpy(h.data(), raw.data(), n * sizeof(double));
+    download_doubles(be_, h.data(), d, n);
     return h;
   }
   const Backend& be() const { return be_; }
@@ -140,7 +139,7 @@ std::vector<OpRow> ops() {
                                    lc.in};
                    const Floats& x = seeded(std::size_t(lc.n) * lc.ldx, s + 2);
                    const Floats& y0 = seeded(std::size_t(lc.n) * lc.ldy, s + 3);
-                   float* Y = b.put(y0);
+                   BackendPtr<float> Y = b.put(y0);
                    b.be().linear(b.put(x), lc.n, lc.ldx, w, Y, lc.ldy, lc.accumulate);
                    return outcome(b.get(Y, y0.size()), linear_ref(x, lc.n, lc.ldx, w, y0, lc.ldy, lc.accumulate));
                  }});
@@ -152,7 +151,7 @@ std::vector<OpRow> ops() {
                  Floats x = seeded(std::size_t(n) * ldx, 11, 3.0);
                  for (float& v : x) v += 2.0f;  // a mean to subtract
                  const Floats& y0 = seeded(std::size_t(n) * ldy, 12);
-                 float* Y = b.put(y0);
+                 BackendPtr<float> Y = b.put(y0);
                  b.be().layernorm(b.put(x), n, ldx, w, eps, Y, ldy);
                  Doubles want = widen(y0);
                  for (int i = 0; i < n; ++i) {
@@ -168,7 +167,7 @@ std::vector<OpRow> ops() {
                }});
   t.push_back({"gelu (exact, erf)", 1e-5, [](OnBackend& b) {
                  const Floats& x = seeded(1000, 13, 4.0);
-                 float* X = b.put(x);
+                 BackendPtr<float> X = b.put(x);
                  b.be().gelu(X, x.size());
                  Doubles want(x.size());
                  for (std::size_t i = 0; i < x.size(); ++i) want[i] = gelu_ref(x[i]);
@@ -179,7 +178,7 @@ std::vector<OpRow> ops() {
                  const float base = 100.0f;
                  const Floats& x = seeded(std::size_t(n) * ld, 14);
                  const auto pos = positions(n, 15);
-                 float* X = b.put(x);
+                 BackendPtr<float> X = b.put(x);
                  b.be().rope2d(X, n, ld, heads, hd, pos.data(), base, false);
                  Doubles want = widen(x);
                  const int q = hd / 4;
@@ -203,7 +202,7 @@ std::vector<OpRow> ops() {
                  const Floats& k = seeded(std::size_t(nk) * ldk, 17, 2.0);
                  const Floats& v = seeded(std::size_t(nk) * ldv, 18);
                  const Floats& o0 = seeded(std::size_t(nq) * ldo, 19);
-                 float* O = b.put(o0);
+                 BackendPtr<float> O = b.put(o0);
                  b.be().attention(b.put(q), ldq, b.put(k), ldk, b.put(v), ldv, nq, nk, heads, hd, O, ldo);
                  Doubles want = widen(o0);
                  for (int h = 0; h < heads; ++h)
@@ -243,7 +242,7 @@ std::vector<OpRow> ops() {
                    c.out = cc.out, c.in = cc.in, c.kh = c.kw = cc.k;
                    const Floats& x = seeded(std::size_t(cc.in) * cc.h * cc.w, s + 2);
                    const Doubles want = conv2d_ref(x, cc.h, cc.w, c, cc.stride, cc.pad);
-                   float* Y = b.put(Floats(want.size(), 0.0f));
+                   BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
                    b.be().conv2d(b.put(x), cc.h, cc.w, c, cc.stride, cc.pad, Y);
                    return outcome(b.get(Y, want.size()), want);
                  }});
@@ -265,7 +264,7 @@ std::vector<OpRow> ops() {
                               c.w[((std::size_t(ci) * out + o) * k + i % k) * k + j % k];
                        want[(std::size_t(o) * h * k + i) * w * k + j] = s;
                      }
-                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
                  b.be().conv_transpose2d(b.put(x), h, w, c, Y);
                  return outcome(b.get(Y, want.size()), want);
                }});
@@ -284,13 +283,13 @@ std::vector<OpRow> ops() {
                        want[(std::size_t(ch) * 2 * h + i) * 2 * w + j] =
                            (1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x1)) + fy * ((1 - fx) * at(y1, x0) + fx * at(y1, x1));
                      }
-                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
                  b.be().upsample2x(b.put(x), c, h, w, Y);
                  return outcome(b.get(Y, want.size()), want);
                }});
   t.push_back({"add (first n only)", 0, [](OnBackend& b) {
                  const Floats &x = seeded(50, 34), &y = seeded(50, 35);
-                 float* X = b.put(x);
+                 BackendPtr<float> X = b.put(x);
                  b.be().add(X, b.put(y), 45);
                  Doubles want = widen(x);
                  for (int i = 0; i < 45; ++i) want[i] = double(x[i] + y[i]);  // one float addition
@@ -299,7 +298,7 @@ std::vector<OpRow> ops() {
   t.push_back({"add_row (strided rows)", 0, [](OnBackend& b) {
                  const int rows = 4, n = 6, ld = 8;
                  const Floats &x = seeded(std::size_t(rows) * ld, 36), &v = seeded(n, 37);
-                 float* X = b.put(x);
+                 BackendPtr<float> X = b.put(x);
                  b.be().add_row(X, rows, ld, b.put(v), n);
                  Doubles want = widen(x);
                  for (int r = 0; r < rows; ++r)
@@ -310,7 +309,7 @@ std::vector<OpRow> ops() {
                  const int rows = 33, cols = 7, ld = 9;
                  Floats x = seeded(std::size_t(rows) * ld, 38);
                  x[0] = 16777216.0f;  // a float sum would lose the small values beside it
-                 float* M = b.put(Floats(cols, 0.0f));
+                 BackendPtr<float> M = b.put(Floats(cols, 0.0f));
                  b.be().column_mean(b.put(x), rows, cols, ld, M);
                  Doubles want(cols, 0.0);
                  for (int j = 0; j < cols; ++j) {
@@ -321,7 +320,7 @@ std::vector<OpRow> ops() {
                }});
   t.push_back({"silu", 1e-6, [](OnBackend& b) {
                  const Floats& x = seeded(300, 39, 8.0);
-                 float* Y = b.put(Floats(x.size(), 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(x.size(), 0.0f));
                  b.be().silu(b.put(x), Y, x.size());
                  Doubles want(x.size());
                  for (std::size_t i = 0; i < x.size(); ++i) want[i] = x[i] / (1.0 + std::exp(-double(x[i])));
@@ -330,7 +329,7 @@ std::vector<OpRow> ops() {
   t.push_back({"modulate (adaLN, strided rows)", 1e-6, [](OnBackend& b) {
                  const int rows = 5, cols = 6, ld = 7;
                  const Floats &x = seeded(std::size_t(rows) * ld, 40), &shift = seeded(cols, 41), &scale = seeded(cols, 42);
-                 float* X = b.put(x);
+                 BackendPtr<float> X = b.put(x);
                  b.be().modulate(X, rows, cols, ld, b.put(shift), b.put(scale));
                  Doubles want = widen(x);
                  for (int r = 0; r < rows; ++r)
@@ -340,7 +339,7 @@ std::vector<OpRow> ops() {
                }});
   t.push_back({"relu", 0, [](OnBackend& b) {
                  const Floats& x = seeded(101, 43);
-                 float* Y = b.put(Floats(x.size(), 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(x.size(), 0.0f));
                  b.be().relu(b.put(x), Y, x.size());
                  Doubles want(x.size());
                  for (std::size_t i = 0; i < x.size(); ++i) want[i] = x[i] > 0 ? x[i] : 0.0;
@@ -349,7 +348,7 @@ std::vector<OpRow> ops() {
   t.push_back({"transpose (tokens -> channel maps)", 0, [](OnBackend& b) {
                  const int rows = 5, cols = 3, ld = 4;
                  const Floats& x = seeded(std::size_t(rows) * ld, 44);
-                 float* Y = b.put(Floats(std::size_t(rows) * cols, 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(std::size_t(rows) * cols, 0.0f));
                  b.be().transpose(b.put(x), rows, cols, ld, Y);
                  Doubles want(std::size_t(rows) * cols);
                  for (int r = 0; r < rows; ++r)
@@ -359,7 +358,7 @@ std::vector<OpRow> ops() {
   t.push_back({"crop", 0, [](OnBackend& b) {
                  const int c = 2, h = 5, w = 6, ho = 3, wo = 4;
                  const Floats& x = seeded(std::size_t(c) * h * w, 45);
-                 float* Y = b.put(Floats(std::size_t(c) * ho * wo, 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(std::size_t(c) * ho * wo, 0.0f));
                  b.be().crop(b.put(x), c, h, w, ho, wo, Y);
                  Doubles want(std::size_t(c) * ho * wo);
                  for (int ch = 0; ch < c; ++ch)
@@ -378,7 +377,7 @@ std::vector<OpRow> ops() {
                          for (int dx = 0; dx < p; ++dx)
                            want[(std::size_t(ch) * gh * p + gy * p + dy) * gw * p + gx * p + dx] =
                                x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(ch) * p * p + dy * p + dx];
-                 float* Y = b.put(Floats(want.size(), 0.0f));
+                 BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
                  b.be().unpatchify(b.put(x), gh, gw, c, p, Y);
                  return outcome(b.get(Y, want.size()), want);
                }});
@@ -386,8 +385,8 @@ std::vector<OpRow> ops() {
   t.push_back({"attention_mean (write, then accumulate)", 1e-6, [](OnBackend& b) {
                  const int n = 13, m = 6, heads = 2, hd = 4, cols = heads * hd, ldq = 10, ldk = 9;
                  const Floats &q = seeded(std::size_t(n) * ldq, 47), &k = seeded(std::size_t(m) * ldk, 48);
-                 double* X = b.doubles(std::size_t(n));
-                 const float *Q = b.put(q), *K = b.put(k);
+                 BackendPtr<double> X = b.doubles(std::size_t(n));
+                 const BackendPtr<const float> Q = b.put(q), K = b.put(k);
                  b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, false);
                  b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, true);  // twice the one layer
                  Doubles kbar(cols, 0.0), want(n, 0.0);
@@ -417,7 +416,7 @@ std::vector<OpRow> ops() {
                  const Floats &S = seeded(std::size_t(rows) * cols, 51), &S_hat = seeded(std::size_t(rows) * cols, 52);
                  Floats G(rows);
                  for (int j = 0; j < rows; ++j) G[j] = j % 4 == 0 ? 0.0f : j % 4 == 1 ? 1.0f : float(j) / rows;
-                 float* dS = b.put(S);
+                 BackendPtr<float> dS = b.put(S);
                  const afg::UpdateNorms n = b.be().gated_update(dS, b.put(S_hat), G.data(), rows, cols);
                  Doubles want = widen(S);
                  double squared = 0, per_token = 0;

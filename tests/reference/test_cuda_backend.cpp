@@ -23,6 +23,7 @@
 
 #include "../afg/common.hpp"
 #include "golden.hpp"
+#include "cpu_memory.hpp"
 #include "model/cuda_backend.hpp"
 #include "model/error.hpp"
 #include "model/trace.hpp"
@@ -43,13 +44,13 @@ std::vector<const CudaBackend*> engines() {
 std::string tag(const CudaBackend* g, const std::string& what) { return what + " [" + g->gemm_name() + "]"; }
 
 /// A device copy of a host vector, through the backend's memory (allocate + upload).
-float* on_device(const CudaBackend* g, BackendBuffer& b, const std::vector<float>& host) {
-  float* d = b.ensure(*g, host.size());
+BackendPtr<float> on_device(const CudaBackend* g, BackendBuffer& b, const std::vector<float>& host) {
+  BackendPtr<float> d = b.ensure(*g, host.size());
   g->upload(d, host.data(), host.size());
   return d;
 }
 /// n floats of device memory back on the host.
-std::vector<float> on_host(const CudaBackend* g, const float* d, std::size_t n) {
+std::vector<float> on_host(const CudaBackend* g, BackendPtr<const float> d, std::size_t n) {
   std::vector<float> h(n);
   g->download(h.data(), d, n);
   return h;
@@ -91,15 +92,15 @@ TEST_CASE("memory: device buffers, zero fill, upload / copy / download exact") {
     CHECK_FALSE(g->host_memory());
     const auto x = seeded(1000, 30);
     BackendBuffer a, b;
-    float* da = on_device(g, a, x);
-    float* db = b.ensure(*g, 1200);
+    BackendPtr<float> da = on_device(g, a, x);
+    BackendPtr<float> db = b.ensure(*g, 1200);
     CHECK(on_host(g, db, 1200) == std::vector<float>(1200, 0.0f));
     g->copy(db + 100, da, 1000);
     const auto back = on_host(g, db, 1200);
     CHECK(std::equal(x.begin(), x.end(), back.begin() + 100));
     CHECK(back[99] == 0.0f);
     CHECK(back[1100] == 0.0f);
-    float* grown = a.ensure(*g, 3000);  // grows keeping the contents, zero past them
+    BackendPtr<float> grown = a.ensure(*g, 3000);  // grows keeping the contents, zero past them
     const auto gb = on_host(g, grown, 3000);
     CHECK(std::equal(x.begin(), x.end(), gb.begin()));
     CHECK(gb[2999] == 0.0f);
@@ -118,11 +119,11 @@ TEST_CASE("linear: strided rows, bias, accumulate") {
     LinearW lw{w.data(), b.data(), out, in};
     const auto x = seeded(std::size_t(n) * ldx, 3);
     BackendBuffer dx, dy;
-    const float* X = on_device(g, dx, x);
+    BackendPtr<const float> X = on_device(g, dx, x);
     for (bool acc : {false, true}) {
       auto y0 = seeded(std::size_t(n) * ldy, 4);
-      float* Y = on_device(g, dy, y0);
-      cpu().linear(x.data(), n, ldx, lw, y0.data(), ldy, acc);
+      BackendPtr<float> Y = on_device(g, dy, y0);
+      cpu().linear(cpu_mem(x.data()), n, ldx, lw, cpu_mem(y0.data()), ldy, acc);
       g->linear(X, n, ldx, lw, Y, ldy, acc);
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, acc ? "linear accumulate" : "linear"));  // padding included
     }
@@ -139,14 +140,14 @@ TEST_CASE("layernorm, gelu") {
     for (std::size_t i = 0; i < x.size(); ++i) x[i] += 2.0f;  // a mean to subtract
     std::vector<float> y0(std::size_t(n) * ld, 0.0f);
     BackendBuffer dx, dy, dg;
-    const float* X = on_device(g, dx, x);
-    float* Y = on_device(g, dy, y0);
-    cpu().layernorm(x.data(), n, ld, nw, 1e-6f, y0.data(), ld);
+    BackendPtr<const float> X = on_device(g, dx, x);
+    BackendPtr<float> Y = on_device(g, dy, y0);
+    cpu().layernorm(cpu_mem(x.data()), n, ld, nw, 1e-6f, cpu_mem(y0.data()), ld);
     g->layernorm(X, n, ld, nw, 1e-6f, Y, ld);
     expect_close(on_host(g, Y, y0.size()), y0, tag(g, "layernorm"));
     auto g0 = seeded(10007, 8, 4.0f);
-    float* G = on_device(g, dg, g0);
-    cpu().gelu(g0.data(), g0.size());
+    BackendPtr<float> G = on_device(g, dg, g0);
+    cpu().gelu(cpu_mem(g0.data()), g0.size());
     g->gelu(G, g0.size());
     expect_close(on_host(g, G, g0.size()), g0, tag(g, "gelu"));
   }
@@ -161,8 +162,8 @@ TEST_CASE("rope2d fp32 and fp16") {
     for (bool fp16 : {false, true}) {
       auto x0 = seeded(std::size_t(n) * ld, 9);
       BackendBuffer dx;
-      float* X = on_device(g, dx, x0);
-      cpu().rope2d(x0.data(), n, ld, heads, hd, pos.data(), 100.0f, fp16);
+      BackendPtr<float> X = on_device(g, dx, x0);
+      cpu().rope2d(cpu_mem(x0.data()), n, ld, heads, hd, pos.data(), 100.0f, fp16);
       g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, fp16);  // positions: a host array
       expect_close(on_host(g, X, x0.size()), x0, tag(g, fp16 ? "rope2d fp16" : "rope2d"));
     }
@@ -172,9 +173,9 @@ TEST_CASE("rope2d fp32 and fp16") {
       if (round > 0) pos[std::size_t(round % 2 == 0 ? 0 : 2 * n - 1)] += round;  // rounds 1..11: new content
       auto x0 = seeded(std::size_t(n) * ld, 20 + round);
       BackendBuffer dx;
-      float* X = on_device(g, dx, x0);
+      BackendPtr<float> X = on_device(g, dx, x0);
       for (int again = 0; again < 2; ++again) {  // the second call reuses the table the first uploaded
-        cpu().rope2d(x0.data(), n, ld, heads, hd, pos.data(), 100.0f, false);
+        cpu().rope2d(cpu_mem(x0.data()), n, ld, heads, hd, pos.data(), 100.0f, false);
         g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, false);
         expect_close(on_host(g, X, x0.size()), x0, tag(g, "rope2d, tables by content"));
       }
@@ -189,10 +190,10 @@ TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block")
     const auto qkv = seeded(std::size_t(nq) * ld, 10, 2.0f), kv = seeded(std::size_t(nk) * ld, 11, 2.0f);
     std::vector<float> o0(std::size_t(nq) * (C + 3), 0.5f);
     BackendBuffer dq, dkv, dout;
-    const float* Q = on_device(g, dq, qkv);
-    const float* KV = on_device(g, dkv, kv);
-    float* O = on_device(g, dout, o0);
-    cpu().attention(qkv.data(), ld, kv.data() + C, ld, kv.data() + 2 * C, ld, nq, nk, heads, hd, o0.data(), C + 3);
+    BackendPtr<const float> Q = on_device(g, dq, qkv);
+    BackendPtr<const float> KV = on_device(g, dkv, kv);
+    BackendPtr<float> O = on_device(g, dout, o0);
+    cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads, hd, cpu_mem(o0.data()), C + 3);
     g->attention(Q, ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C + 3);
     expect_close(on_host(g, O, o0.size()), o0, tag(g, "attention"));
   }
@@ -204,7 +205,7 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
     const int in = 6, out = 10, h = 19, w = 23;
     const auto x = seeded(std::size_t(in) * h * w, 12);
     BackendBuffer dx, dy;
-    const float* X = on_device(g, dx, x);
+    BackendPtr<const float> X = on_device(g, dx, x);
     struct Case {
       int k, stride, pad;
       bool bias;
@@ -216,8 +217,8 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
       ConvW cw{wt.data(), c.bias ? b.data() : nullptr, out, in, c.k, c.k};
       const int ho = (h + 2 * c.pad - c.k) / c.stride + 1, wo = (w + 2 * c.pad - c.k) / c.stride + 1;
       std::vector<float> y0(std::size_t(out) * ho * wo);
-      float* Y = dy.ensure(*g, y0.size());
-      cpu().conv2d(x.data(), h, w, cw, c.stride, c.pad, y0.data());
+      BackendPtr<float> Y = dy.ensure(*g, y0.size());
+      cpu().conv2d(cpu_mem(x.data()), h, w, cw, c.stride, c.pad, cpu_mem(y0.data()));
       g->conv2d(X, h, w, cw, c.stride, c.pad, Y);
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, c.name));
     }
@@ -225,14 +226,14 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
       const auto wt = seeded(std::size_t(in) * out * k * k, 15, 0.3f), b = seeded(out, 16);
       ConvW cw{wt.data(), b.data(), out, in, k, k};
       std::vector<float> y0(std::size_t(out) * h * k * w * k);
-      float* Y = dy.ensure(*g, y0.size());
-      cpu().conv_transpose2d(x.data(), h, w, cw, y0.data());
+      BackendPtr<float> Y = dy.ensure(*g, y0.size());
+      cpu().conv_transpose2d(cpu_mem(x.data()), h, w, cw, cpu_mem(y0.data()));
       g->conv_transpose2d(X, h, w, cw, Y);
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, k == 2 ? "conv_transpose2d k=2" : "conv_transpose2d k=4"));
     }
     std::vector<float> u0(std::size_t(in) * 4 * h * w);
-    float* U = dy.ensure(*g, u0.size());
-    cpu().upsample2x(x.data(), in, h, w, u0.data());
+    BackendPtr<float> U = dy.ensure(*g, u0.size());
+    cpu().upsample2x(cpu_mem(x.data()), in, h, w, cpu_mem(u0.data()));
     g->upsample2x(X, in, h, w, U);
     expect_close(on_host(g, U, u0.size()), u0, tag(g, "upsample2x"));
   }
@@ -272,8 +273,8 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       BackendBuffer dx, dy;
       for (bool acc : {false, true}) {
         auto y0 = seeded(std::size_t(n) * ldy, 4);
-        float* Y = on_device(&g, dy, y0);
-        cpu().linear(x.data(), n, ldx, lw, y0.data(), ldy, acc);
+        BackendPtr<float> Y = on_device(&g, dy, y0);
+        cpu().linear(cpu_mem(x.data()), n, ldx, lw, cpu_mem(y0.data()), ldy, acc);
         g.linear(on_device(&g, dx, x), n, ldx, lw, Y, ldy, acc);
         expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "linear " + p + (acc ? " accumulate" : ""));
       }
@@ -283,9 +284,9 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       const auto qkv = seeded(std::size_t(nq) * ld, 10, 2.0f), kv = seeded(std::size_t(nk) * ld, 11, 2.0f);
       std::vector<float> o0(std::size_t(nq) * C);
       BackendBuffer dq, dkv, dout;
-      const float* KV = on_device(&g, dkv, kv);
-      float* O = dout.ensure(g, o0.size());
-      cpu().attention(qkv.data(), ld, kv.data() + C, ld, kv.data() + 2 * C, ld, nq, nk, heads, hd, o0.data(), C);
+      BackendPtr<const float> KV = on_device(&g, dkv, kv);
+      BackendPtr<float> O = dout.ensure(g, o0.size());
+      cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads, hd, cpu_mem(o0.data()), C);
       g.attention(on_device(&g, dq, qkv), ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C);
       expect_nmse(on_host(&g, O, o0.size()), o0, c.bound, "attention " + p);
     }
@@ -296,16 +297,16 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       const ConvW cw{wt.data(), b.data(), out, in, 3, 3};
       std::vector<float> y0(std::size_t(out) * h * w);
       BackendBuffer dx, dy;
-      const float* X = on_device(&g, dx, x);
-      float* Y = dy.ensure(g, y0.size());
-      cpu().conv2d(x.data(), h, w, cw, 1, 1, y0.data());
+      BackendPtr<const float> X = on_device(&g, dx, x);
+      BackendPtr<float> Y = dy.ensure(g, y0.size());
+      cpu().conv2d(cpu_mem(x.data()), h, w, cw, 1, 1, cpu_mem(y0.data()));
       g.conv2d(X, h, w, cw, 1, 1, Y);
       expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "conv2d 3x3 " + p);
       const auto wtt = seeded(std::size_t(in) * out * 16, 15, 0.3f);
       const ConvW ct{wtt.data(), b.data(), out, in, 4, 4};
       std::vector<float> t0(std::size_t(out) * h * 4 * w * 4);
-      float* T = dy.ensure(g, t0.size());
-      cpu().conv_transpose2d(x.data(), h, w, ct, t0.data());
+      BackendPtr<float> T = dy.ensure(g, t0.size());
+      cpu().conv_transpose2d(cpu_mem(x.data()), h, w, ct, cpu_mem(t0.data()));
       g.conv_transpose2d(X, h, w, ct, T);
       expect_nmse(on_host(&g, T, t0.size()), t0, c.bound, "conv_transpose2d 4x4 " + p);
     }
@@ -318,9 +319,9 @@ TEST_CASE("all_finite and gated_update (S in device memory) against the CPU back
   const auto S = seeded(std::size_t(rows) * cols, 60), S_hat = seeded(std::size_t(rows) * cols, 61);
   std::vector<float> G(rows);
   for (int j = 0; j < rows; ++j) G[j] = j % 7 == 0 ? 0.0f : j % 5 == 0 ? 1.0f : 0.1f + 0.8f * float(j) / rows;
-  BackendBuffer bs, bh, bg;
-  float* dS = on_device(g, bs, S);
-  const float* dH = on_device(g, bh, S_hat);
+  BackendBuffer bs, bh;
+  BackendPtr<float> dS = on_device(g, bs, S);
+  BackendPtr<const float> dH = on_device(g, bh, S_hat);
   CHECK(g->all_finite(dS, dH, rows, cols));
   auto bad = S_hat;
   bad[1234] = std::numeric_limits<float>::quiet_NaN();
@@ -329,8 +330,8 @@ TEST_CASE("all_finite and gated_update (S in device memory) against the CPU back
   bad[1234] = -std::numeric_limits<float>::infinity();
   CHECK_FALSE(g->all_finite(on_device(g, bb, bad), dH, rows, cols));
   auto want = S;
-  const afg::UpdateNorms cn = cpu().gated_update(want.data(), S_hat.data(), G.data(), rows, cols);
-  const afg::UpdateNorms dn = g->gated_update(dS, dH, on_device(g, bg, G), rows, cols);
+  const afg::UpdateNorms cn = cpu().gated_update(cpu_mem(want.data()), cpu_mem(S_hat.data()), G.data(), rows, cols);
+  const afg::UpdateNorms dn = g->gated_update(dS, dH, G.data(), rows, cols);  // G: host memory, as the rule forms it
   expect_close(on_host(g, dS, want.size()), want, "gated_update");
   CHECK(dn.squared == doctest::Approx(cn.squared).epsilon(1e-6));
   CHECK(dn.per_token_sum == doctest::Approx(cn.per_token_sum).epsilon(1e-6));
@@ -344,13 +345,13 @@ TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, ag
   const int n = 37, m = 29, heads = 4, hd = 12, cols = heads * hd, ldq = 53, ldk = 50;
   std::vector<double> want(n), got(n);
   BackendBuffer bq, bk, bx;
-  double* X = backend_doubles(bx, *g, n);
+  BackendPtr<double> X = backend_doubles(bx, *g, n);
   for (int layer = 0; layer < 2; ++layer) {
     const auto q = seeded(std::size_t(n) * ldq, 40 + layer), k = seeded(std::size_t(m) * ldk, 50 + layer);
-    cpu().attention_mean(q.data(), ldq, n, k.data(), ldk, m, cols, hd, want.data(), layer > 0);
+    cpu().attention_mean(cpu_mem(q.data()), ldq, n, cpu_mem(k.data()), ldk, m, cols, hd, cpu_mem(want.data()), layer > 0);
     g->attention_mean(on_device(g, bq, q), ldq, n, on_device(g, bk, k), ldk, m, cols, hd, X, layer > 0);
   }
-  g->download(reinterpret_cast<float*>(got.data()), reinterpret_cast<const float*>(X), 2 * std::size_t(n));
+  download_doubles(*g, got.data(), X, std::size_t(n));
   // the device sums in double, the CPU multiplies in float lanes: equal to float rounding
   double worst = 0;
   for (int j = 0; j < n; ++j) {
@@ -368,50 +369,50 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
   BackendBuffer bx, by, bv, bv2, bo;
   {
     auto want = x;
-    float* X = on_device(g, bx, x);
-    cpu().add(want.data(), y.data(), want.size());
+    BackendPtr<float> X = on_device(g, bx, x);
+    cpu().add(cpu_mem(want.data()), cpu_mem(y.data()), want.size());
     g->add(X, on_device(g, by, y), want.size());
     CHECK(on_host(g, X, want.size()) == want);  // one float addition per element: exact
   }
   {
     auto want = x;
-    float* X = on_device(g, bx, x);
-    cpu().add_row(want.data(), rows, ld, v.data(), cols);
+    BackendPtr<float> X = on_device(g, bx, x);
+    cpu().add_row(cpu_mem(want.data()), rows, ld, cpu_mem(v.data()), cols);
     g->add_row(X, rows, ld, on_device(g, bv, v), cols);
     CHECK(on_host(g, X, want.size()) == want);
   }
   {
     std::vector<float> want(cols);
-    cpu().column_mean(x.data(), rows, cols, ld, want.data());
-    float* M = bo.ensure(*g, cols);
+    cpu().column_mean(cpu_mem(x.data()), rows, cols, ld, cpu_mem(want.data()));
+    BackendPtr<float> M = bo.ensure(*g, cols);
     g->column_mean(on_device(g, bx, x), rows, cols, ld, M);
     CHECK(on_host(g, M, cols) == want);  // the same double sum in the same order
   }
   {
     std::vector<float> want(x.size());
-    cpu().silu(x.data(), want.data(), x.size());
-    float* S = bo.ensure(*g, x.size());
+    cpu().silu(cpu_mem(x.data()), cpu_mem(want.data()), x.size());
+    BackendPtr<float> S = bo.ensure(*g, x.size());
     g->silu(on_device(g, bx, x), S, x.size());
     expect_close(on_host(g, S, x.size()), want, "silu");
   }
   {
     auto want = x;
-    float* X = on_device(g, bx, x);
-    cpu().modulate(want.data(), rows, cols, ld, v.data(), v2.data());
+    BackendPtr<float> X = on_device(g, bx, x);
+    cpu().modulate(cpu_mem(want.data()), rows, cols, ld, cpu_mem(v.data()), cpu_mem(v2.data()));
     g->modulate(X, rows, cols, ld, on_device(g, bv, v), on_device(g, bv2, v2));
     CHECK(on_host(g, X, want.size()) == want);  // unfused multiply and add, as the CPU
   }
   {
     std::vector<float> want(x.size());
-    cpu().relu(x.data(), want.data(), x.size());
-    float* R = bo.ensure(*g, x.size());
+    cpu().relu(cpu_mem(x.data()), cpu_mem(want.data()), x.size());
+    BackendPtr<float> R = bo.ensure(*g, x.size());
     g->relu(on_device(g, bx, x), R, x.size());
     CHECK(on_host(g, R, x.size()) == want);
   }
   {
     std::vector<float> want(std::size_t(rows) * cols);
-    cpu().transpose(x.data(), rows, cols, ld, want.data());
-    float* T = bo.ensure(*g, want.size());
+    cpu().transpose(cpu_mem(x.data()), rows, cols, ld, cpu_mem(want.data()));
+    BackendPtr<float> T = bo.ensure(*g, want.size());
     g->transpose(on_device(g, bx, x), rows, cols, ld, T);
     CHECK(on_host(g, T, want.size()) == want);
   }
@@ -419,8 +420,8 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
     const int c = 3, h = 11, w = 13, ho = 7, wo = 12;
     const auto m = seeded(std::size_t(c) * h * w, 24);
     std::vector<float> want(std::size_t(c) * ho * wo);
-    cpu().crop(m.data(), c, h, w, ho, wo, want.data());
-    float* C = bo.ensure(*g, want.size());
+    cpu().crop(cpu_mem(m.data()), c, h, w, ho, wo, cpu_mem(want.data()));
+    BackendPtr<float> C = bo.ensure(*g, want.size());
     g->crop(on_device(g, bx, m), c, h, w, ho, wo, C);
     CHECK(on_host(g, C, want.size()) == want);
   }
@@ -428,8 +429,8 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
     const int gh = 3, gw = 5, c = 4, p = 4;
     const auto t = seeded(std::size_t(gh) * gw * c * p * p, 25);
     std::vector<float> want(t.size());
-    cpu().unpatchify(t.data(), gh, gw, c, p, want.data());
-    float* U = bo.ensure(*g, want.size());
+    cpu().unpatchify(cpu_mem(t.data()), gh, gw, c, p, cpu_mem(want.data()));
+    BackendPtr<float> U = bo.ensure(*g, want.size());
     g->unpatchify(on_device(g, bx, t), gh, gw, c, p, U);
     CHECK(on_host(g, U, want.size()) == want);
   }

@@ -10,6 +10,7 @@
 #include <map>
 
 #include "golden.hpp"
+#include "cpu_memory.hpp"
 #include "model/network.hpp"
 #include "model/safetensors.hpp"
 
@@ -83,18 +84,19 @@ void check_debug_layers(const std::string& set) {
     char pre[32];
     std::snprintf(pre, sizeof pre, "frame%03d.", f);
     rec.prefix = pre;
-    net.encode(in.f32(std::string(pre) + "img").data, H, W, rb, feat.data(), pos.data(), &rec);
+    net.encode(in.f32(std::string(pre) + "img").data, H, W, rb, cpu_mem(feat.data()), pos.data(), &rec);
     for (int j = 0; j < E; ++j) {
       double s = 0;
       for (int k = 0; k < K; ++k) s += feat[k * E + j];
       g[j] = static_cast<float>(s / K);
     }
     if (f == 0) std::memcpy(pose.data(), w.pose_token, sizeof(float) * D);
-    else net.inquire(g.data(), mem.data(), rb, pose.data(), &rec);
+    else net.inquire(cpu_mem(g.data()), cpu_mem(mem.data()), rb, cpu_mem(pose.data()), &rec);
     const Decoded dec =
-        net.decode(state.data(), spos.data(), feat.data(), pos.data(), K, pose.data(), rb, state_new.data(), nullptr, &rec);
-    net.heads(feat.data(), pos.data(), H, W, dec, rb, out, &rec);
-    net.update_memory(mem.data(), g.data(), dec.pose_out, rb, mem_new.data(), &rec);
+        net.decode(cpu_mem(state.data()), spos.data(), cpu_mem(feat.data()), pos.data(), K, cpu_mem(pose.data()), rb,
+                   cpu_mem(state_new.data()), nullptr, &rec);
+    net.heads(cpu_mem(feat.data()), pos.data(), H, W, dec, rb, out, &rec);
+    net.update_memory(cpu_mem(mem.data()), cpu_mem(g.data()), dec.pose_out, rb, cpu_mem(mem_new.data()), &rec);
     state = state_new;  // cut3r: full write
     mem = mem_new;
     // positions

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <vector>
 
+#include "cpu_memory.hpp"
 #include "model/backend.hpp"
 #include "model/dpt_head.hpp"
 #include "model/network.hpp"
@@ -22,7 +23,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
   // hd = 8: Q = 2, inv_freq = {1, 1/10}; y rotates dims (0,2), (1,3); x rotates (4,6), (5,7)
   std::vector<float> x = {1, 2, 3, 4, 5, 6, 7, 8};
   const std::int64_t pos[2] = {-1, 2};
-  be().rope2d(x.data(), 1, 8, 1, 8, pos, 100.0f, false);
+  be().rope2d(cpu_mem(x.data()), 1, 8, 1, 8, pos, 100.0f, false);
   auto rot = [](double u, double v, double a, bool first) {
     return first ? u * std::cos(a) - v * std::sin(a) : v * std::cos(a) + u * std::sin(a);
   };
@@ -37,7 +38,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
   // position (0, 0) is the identity; two heads rotate alike; rows use their own positions
   std::vector<float> y = {1, 2, 3, 4, 1, 2, 3, 4, 9, 9, 9, 9, 9, 9, 9, 9};
   const std::int64_t p2[4] = {0, 0, -1, -1};
-  be().rope2d(y.data(), 2, 8, 2, 4, p2, 100.0f, false);
+  be().rope2d(cpu_mem(y.data()), 2, 8, 2, 4, p2, 100.0f, false);
   CHECK(y[0] == 1.0f);
   CHECK(y[3] == 4.0f);
   CHECK(y[8] == doctest::Approx(9 * std::cos(-1.0) - 9 * std::sin(-1.0)).epsilon(1e-6));
@@ -47,7 +48,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
 TEST_CASE("rope2d fp16: inputs and outputs are binary16 values") {
   std::vector<float> x = {0.1f, 0.2f, 0.3f, 0.4f};
   const std::int64_t pos[2] = {3, -5};
-  be().rope2d(x.data(), 1, 4, 1, 4, pos, 100.0f, true);
+  be().rope2d(cpu_mem(x.data()), 1, 4, 1, 4, pos, 100.0f, true);
   for (float v : x) {
     const float r = std::ldexp(std::round(std::ldexp(v, 13)), -13);  // |v| in [0.0625, 1): fp16 step <= 2^-11
     CHECK(std::fabs(v - r) <= std::ldexp(1.0f, -11));
@@ -61,20 +62,20 @@ TEST_CASE("layernorm, gelu, linear") {
   const float x[4] = {1, 2, 3, 4};
   const float w[4] = {1, 2, 1, 1}, b[4] = {0, 0, 1, 0};
   float y[4];
-  be().layernorm(x, 1, 4, NormW{w, b, 4}, 1e-6f, y, 4);
+  be().layernorm(cpu_mem(x), 1, 4, NormW{w, b, 4}, 1e-6f, cpu_mem(y), 4);
   const double s = std::sqrt(1.25 + 1e-6);
   CHECK(y[0] == doctest::Approx(-1.5 / s).epsilon(1e-6));
   CHECK(y[1] == doctest::Approx(2 * -0.5 / s).epsilon(1e-6));
   CHECK(y[2] == doctest::Approx(0.5 / s + 1).epsilon(1e-6));
   float g[3] = {1, -1, 0};
-  be().gelu(g, 3);
+  be().gelu(cpu_mem(g), 3);
   CHECK(g[0] == doctest::Approx(0.8413447460685429).epsilon(1e-6));
   CHECK(g[1] == doctest::Approx(-0.15865525393145707).epsilon(1e-6));
   CHECK(g[2] == 0.0f);
   const float W[6] = {1, 2, 3, 4, 5, 6}, B[2] = {0.5f, -1};  // [2, 3]
   const float X[6] = {1, 0, -1, 2, 1, 0};                     // [2, 3]
   float Y[4];
-  be().linear(X, 2, 3, LinearW{W, B, 2, 3}, Y, 2);
+  be().linear(cpu_mem(X), 2, 3, LinearW{W, B, 2, 3}, cpu_mem(Y), 2);
   CHECK(Y[0] == -1.5f);  // 1 - 3 + 0.5
   CHECK(Y[1] == -3.0f);  // 4 - 6 - 1
   CHECK(Y[2] == 4.5f);   // 2 + 2 + 0.5
@@ -86,12 +87,12 @@ TEST_CASE("attention: softmax(q k^T / sqrt(hd)) v per head; one key gives v exac
   const float k[4] = {1, 0, 0, 1};
   const float v[4] = {10, 20, 30, 40};
   float o[2];
-  be().attention(q, 2, k, 2, v, 2, 1, 2, 1, 2, o, 2);
+  be().attention(cpu_mem(q), 2, cpu_mem(k), 2, cpu_mem(v), 2, 1, 2, 1, 2, cpu_mem(o), 2);
   const double s = 1 / std::sqrt(2.0), w0 = std::exp(s) / (std::exp(s) + 1), w1 = 1 - w0;
   CHECK(o[0] == doctest::Approx(10 * w0 + 30 * w1).epsilon(1e-6));
   CHECK(o[1] == doctest::Approx(20 * w0 + 40 * w1).epsilon(1e-6));
   float o1[2];
-  be().attention(q, 2, k, 2, v, 2, 1, 1, 1, 2, o1, 2);
+  be().attention(cpu_mem(q), 2, cpu_mem(k), 2, cpu_mem(v), 2, 1, 1, 1, 2, cpu_mem(o1), 2);
   CHECK(o1[0] == 10.0f);
   CHECK(o1[1] == 20.0f);
   // many queries (more than one query block), two heads: each row sums its value rows with weights summing to one
@@ -99,7 +100,7 @@ TEST_CASE("attention: softmax(q k^T / sqrt(hd)) v per head; one key gives v exac
   std::vector<float> Q(nq * H * hd), K(nk * H * hd), V(nk * H * hd, 1.0f), O(nq * H * hd);
   for (std::size_t i = 0; i < Q.size(); ++i) Q[i] = std::sin(0.37f * i);
   for (std::size_t i = 0; i < K.size(); ++i) K[i] = std::cos(0.91f * i);
-  be().attention(Q.data(), H * hd, K.data(), H * hd, V.data(), H * hd, nq, nk, H, hd, O.data(), H * hd);
+  be().attention(cpu_mem(Q.data()), H * hd, cpu_mem(K.data()), H * hd, cpu_mem(V.data()), H * hd, nq, nk, H, hd, cpu_mem(O.data()), H * hd);
   for (float e : O) CHECK(e == doctest::Approx(1.0f).epsilon(1e-6));
 }
 
@@ -108,25 +109,25 @@ TEST_CASE("conv2d, conv_transpose2d (stride = kernel), bilinear x2 with align_co
   const float k9[9] = {1, 1, 1, 1, 1, 1, 1, 1, 1};
   const float bias = 0.5f;
   float y[4];
-  be().conv2d(ones, 2, 2, ConvW{k9, &bias, 1, 1, 3, 3}, 1, 1, y);
+  be().conv2d(cpu_mem(ones), 2, 2, ConvW{k9, &bias, 1, 1, 3, 3}, 1, 1, cpu_mem(y));
   for (float e : y) CHECK(e == 4.5f);
   const float img[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
   float y4[4];  // stride 2, pad 1: 2x2 output, the first window centred on the top-left pixel
-  be().conv2d(img, 3, 3, ConvW{k9, nullptr, 1, 1, 3, 3}, 2, 1, y4);
+  be().conv2d(cpu_mem(img), 3, 3, ConvW{k9, nullptr, 1, 1, 3, 3}, 2, 1, cpu_mem(y4));
   CHECK(y4[0] == 1 + 2 + 4 + 5);
   CHECK(y4[3] == 5 + 6 + 8 + 9);
   const float x = 2;
   const float kt[4] = {1, 2, 3, 4};
   const float b1 = 1;
   float t[4];
-  be().conv_transpose2d(&x, 1, 1, ConvW{kt, &b1, 1, 1, 2, 2}, t);
+  be().conv_transpose2d(cpu_mem(&x), 1, 1, ConvW{kt, &b1, 1, 1, 2, 2}, cpu_mem(t));
   CHECK(t[0] == 3);
   CHECK(t[1] == 5);
   CHECK(t[2] == 7);
   CHECK(t[3] == 9);
   const float m[4] = {0, 1, 2, 3};
   float u[16];
-  be().upsample2x(m, 1, 2, 2, u);
+  be().upsample2x(cpu_mem(m), 1, 2, 2, cpu_mem(u));
   CHECK(u[0] == 0.0f);
   CHECK(u[1] == doctest::Approx(1.0 / 3));
   CHECK(u[2] == doctest::Approx(2.0 / 3));
@@ -141,7 +142,7 @@ TEST_CASE("DPT residual conv unit: x + conv2(relu(conv1(relu(x))))") {
   const float zero = 0;
   const ConvW id{center, &zero, 1, 1, 3, 3};
   float tmp[8], y[4];
-  dpt_residual_conv_unit(be(), id, id, x, 1, 2, 2, tmp, y);
+  dpt_residual_conv_unit(be(), id, id, cpu_mem(x), 1, 2, 2, cpu_mem(tmp), cpu_mem(y));
   CHECK(y[0] == -1);
   CHECK(y[1] == 4);
   CHECK(y[2] == -3);
@@ -211,32 +212,32 @@ TEST_CASE("vec_math: exp_f32 within 2 ulp of exp; softmax_row the same on any al
 
 TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, BackendBuffer grows keeping contents") {
   CHECK(be().host_memory());
-  float* p = be().allocate(5);
+  float* p = be().allocate(5).get();  // the CPU backend's memory is host memory: read it here
   for (int i = 0; i < 5; ++i) CHECK(p[i] == 0.0f);
   for (std::size_t n : {std::size_t(1), std::size_t(5), std::size_t(1) << 20}) {  // 64-byte aligned, small and large
-    float* a = be().allocate(n);
+    float* a = be().allocate(n).get();
     CHECK(reinterpret_cast<std::uintptr_t>(a) % 64 == 0);
     CHECK(a[n - 1] == 0.0f);
-    be().release(a);
+    be().release(cpu_mem(a));
   }
   const float host[5] = {1, 2, 3, 4, 5};
-  be().upload(p, host, 5);
-  float* q = be().allocate(5);
-  be().copy(q, p, 4);
+  be().upload(cpu_mem(p), host, 5);
+  float* q = be().allocate(5).get();
+  be().copy(cpu_mem(q), cpu_mem(p), 4);
   float back[5] = {9, 9, 9, 9, 9};
-  be().download(back, q, 5);
+  be().download(back, cpu_mem(q), 5);
   CHECK(back[0] == 1.0f);
   CHECK(back[3] == 4.0f);
   CHECK(back[4] == 0.0f);  // not copied: still the zero fill
-  be().release(p);
-  be().release(q);
+  be().release(cpu_mem(p));
+  be().release(cpu_mem(q));
   be().release(nullptr);
   BackendBuffer b;
   CHECK(b.data() == nullptr);
-  float* d = b.ensure(be(), 3);
+  float* d = b.ensure(be(), 3).get();
   d[0] = 7, d[1] = 8, d[2] = 9;
-  CHECK(b.ensure(be(), 2) == d);  // smaller: the same memory
-  float* e = b.ensure(be(), 6);  // grows: the old values kept, the new ones zero
+  CHECK(b.ensure(be(), 2).get() == d);  // smaller: the same memory
+  float* e = b.ensure(be(), 6).get();  // grows: the old values kept, the new ones zero
   CHECK(b.size() == 6);
   CHECK(e[0] == 7.0f);
   CHECK(e[2] == 9.0f);
@@ -244,22 +245,22 @@ TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, Bac
   CHECK(e[5] == 0.0f);
   BackendBuffer moved(std::move(b));
   CHECK(b.data() == nullptr);
-  CHECK(moved.data() == e);
+  CHECK(moved.data().get() == e);
   std::vector<float> scratch;
-  CHECK(host_view(be(), e, 6, scratch) == e);  // host memory: no copy
+  CHECK(host_view(be(), cpu_mem(e), 6, scratch) == e);  // host memory: no copy
   CHECK(scratch.empty());
 }
 
 TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   float x[6] = {1, 2, 3, 4, 5, 6};
   const float y[6] = {10, 20, 30, 40, 50, 60};
-  be().add(x, y, 5);
+  be().add(cpu_mem(x), cpu_mem(y), 5);
   CHECK(x[0] == 11.0f);
   CHECK(x[4] == 55.0f);
   CHECK(x[5] == 6.0f);  // past n: untouched
   float m[6] = {1, 2, 0, 3, 4, 0};  // [2 x 2], ld 3 (a pad column)
   const float v[2] = {10, -1};
-  be().add_row(m, 2, 3, v, 2);
+  be().add_row(cpu_mem(m), 2, 3, cpu_mem(v), 2);
   CHECK(m[0] == 11.0f);
   CHECK(m[1] == 1.0f);
   CHECK(m[2] == 0.0f);
@@ -267,22 +268,22 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   CHECK(m[4] == 3.0f);
   const float c[6] = {1, 2, 100, 4, 7, 100};  // [2 x 2], ld 3
   float mean[2];
-  be().column_mean(c, 2, 2, 3, mean);
+  be().column_mean(cpu_mem(c), 2, 2, 3, cpu_mem(mean));
   CHECK(mean[0] == 2.5f);
   CHECK(mean[1] == 4.5f);
   const float big[3] = {16777216.0f, 1.0f, 1.0f};  // float sums would lose the ones: the sum is in double
   float bm;
-  be().column_mean(big, 3, 1, 1, &bm);
+  be().column_mean(cpu_mem(big), 3, 1, 1, cpu_mem(&bm));
   CHECK(bm == static_cast<float>((16777216.0 + 2.0) / 3.0));
   const float s[3] = {0, 1, -2};
   float so[3];
-  be().silu(s, so, 3);
+  be().silu(cpu_mem(s), cpu_mem(so), 3);
   CHECK(so[0] == 0.0f);
   CHECK(so[1] == doctest::Approx(1.0 / (1.0 + std::exp(-1.0))).epsilon(1e-6));
   CHECK(so[2] == doctest::Approx(-2.0 / (1.0 + std::exp(2.0))).epsilon(1e-6));
   float t[6] = {1, 2, 9, 3, 4, 9};  // [2 x 2], ld 3
   const float shift[2] = {0.5f, -1}, scale[2] = {1, -0.5f};
-  be().modulate(t, 2, 2, 3, shift, scale);
+  be().modulate(cpu_mem(t), 2, 2, 3, cpu_mem(shift), cpu_mem(scale));
   CHECK(t[0] == 2.5f);   // 1 * 2 + 0.5
   CHECK(t[1] == 0.0f);   // 2 * 0.5 - 1
   CHECK(t[2] == 9.0f);   // pad column untouched
@@ -290,11 +291,11 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   CHECK(t[4] == 1.0f);   // 4 * 0.5 - 1
   float r[4] = {-1, 2, 0, -0.5f};
   float ro[4];
-  be().relu(r, ro, 4);
+  be().relu(cpu_mem(r), cpu_mem(ro), 4);
   CHECK(ro[0] == 0.0f);
   CHECK(ro[1] == 2.0f);
   CHECK(ro[3] == 0.0f);
-  be().relu(r, r, 4);  // in place
+  be().relu(cpu_mem(r), cpu_mem(r), 4);  // in place
   CHECK(r[0] == 0.0f);
   CHECK(r[1] == 2.0f);
 }
@@ -302,18 +303,18 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
 TEST_CASE("layout ops: transpose, crop, unpatchify") {
   const float x[8] = {1, 2, 3, 0, 4, 5, 6, 0};  // [2 x 3], ld 4
   float y[6];
-  be().transpose(x, 2, 3, 4, y);  // [3 x 2]
+  be().transpose(cpu_mem(x), 2, 3, 4, cpu_mem(y));  // [3 x 2]
   const float want[6] = {1, 4, 2, 5, 3, 6};
   for (int i = 0; i < 6; ++i) CHECK(y[i] == want[i]);
   const float m[18] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14, 15, 16, 17, 18, 19};  // [2, 3, 3]
   float c[8];
-  be().crop(m, 2, 3, 3, 2, 2, c);  // [2, 2, 2]
+  be().crop(cpu_mem(m), 2, 3, 3, 2, 2, cpu_mem(c));  // [2, 2, 2]
   const float wc[8] = {1, 2, 4, 5, 11, 12, 14, 15};
   for (int i = 0; i < 8; ++i) CHECK(c[i] == wc[i]);
   // 1 x 2 grid of 2x2 patches, 2 channels: token k holds (ch, dy, dx) row-major
   const float tok[16] = {1, 2, 3, 4, 5, 6, 7, 8, 11, 12, 13, 14, 15, 16, 17, 18};
   float map[16];
-  be().unpatchify(tok, 1, 2, 2, 2, map);  // [2, 2, 4]
+  be().unpatchify(cpu_mem(tok), 1, 2, 2, 2, cpu_mem(map));  // [2, 2, 4]
   const float wm[16] = {1, 2, 11, 12, 3, 4, 13, 14, 5, 6, 15, 16, 7, 8, 17, 18};
   for (int i = 0; i < 16; ++i) CHECK(map[i] == wm[i]);
 }
@@ -345,9 +346,9 @@ TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides
       c.b = s.bias ? b.data() : nullptr;
       c.out = s.out, c.in = s.in, c.kh = c.kw = s.k;
       std::vector<float> y(std::size_t(s.out) * ho * wo, std::nanf(""));
-      backend.conv2d(x.data(), s.h, s.w, c, s.stride, s.pad, y.data());
+      backend.conv2d(cpu_mem(x.data()), s.h, s.w, c, s.stride, s.pad, cpu_mem(y.data()));
       std::vector<float> again(y.size(), std::nanf(""));  // the second call reuses the primitive and w's layout
-      backend.conv2d(x.data(), s.h, s.w, c, s.stride, s.pad, again.data());
+      backend.conv2d(cpu_mem(x.data()), s.h, s.w, c, s.stride, s.pad, cpu_mem(again.data()));
       for (int o = 0; o < s.out; ++o)
         for (int oy = 0; oy < ho; ++oy)
           for (int ox = 0; ox < wo; ++ox) {
