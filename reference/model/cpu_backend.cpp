@@ -103,7 +103,8 @@ class CpuBackend final : public Backend {
   explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
   const char* name() const override { return "cpu"; }
 
-  void linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy, bool accumulate) const override {
+  void linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy,
+              bool accumulate) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     if (n == 0) return;
@@ -115,7 +116,8 @@ class CpuBackend final : public Backend {
     for (int i = 0; i < n; ++i) Y.row(i) += b;
   }
 
-  void layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem, int ldy) const override {
+  void layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem,
+                 int ldy) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     const int d = w.dim;
@@ -152,7 +154,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+  void rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
+              bool fp16) const override {
     float* x = x_mem.get();
     const int q = hd / 4;
     float inv_freq[256];
@@ -191,7 +194,9 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk, BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem, int ldo) const override {
+  void attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk,
+                 BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem,
+                 int ldo) const override {
     const float* q = q_mem.get();
     const float* k = k_mem.get();
     const float* v = v_mem.get();
@@ -221,7 +226,8 @@ class CpuBackend final : public Backend {
   // Tiles of at most kConvTile output pixels, the tiles spread over the OpenMP threads; each thread gathers its
   // tile's im2col columns (k = 1: none) and runs a one-thread GEMM on them. Narrow, cache-sized GEMMs ran 1.5x
   // faster here than one wide GEMM split by columns, and the tiling does not depend on the thread count.
-  void conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y_mem) const override {
+  void conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad,
+              BackendPtr<float> y_mem) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     const int k = c.kh;
@@ -250,7 +256,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, BackendPtr<float> y_mem) const override {
+  void conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c,
+                        BackendPtr<float> y_mem) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     const int k = c.kh, kk = k * k;
@@ -337,7 +344,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> mean_mem) const override {
+  void column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld,
+                   BackendPtr<float> mean_mem) const override {
     const float* x = x_mem.get();
     float* mean = mean_mem.get();
     // row by row (contiguous reads); each column still sums r = 0..rows-1 in order, so the result is unchanged
@@ -355,7 +363,8 @@ class CpuBackend final : public Backend {
     for (std::size_t i = 0; i < n; ++i) y[i] = x[i] * (1.0f / (1.0f + std::exp(-x[i])));
   }
 
-  void modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem, BackendPtr<const float> scale_mem) const override {
+  void modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem,
+                BackendPtr<const float> scale_mem) const override {
     float* x = x_mem.get();
     const float* shift = shift_mem.get();
     const float* scale = scale_mem.get();
@@ -381,7 +390,8 @@ class CpuBackend final : public Backend {
       for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * rows + r] = x[static_cast<std::size_t>(r) * ld + c];
   }
 
-  void crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo, BackendPtr<float> y_mem) const override {
+  void crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo,
+            BackendPtr<float> y_mem) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     for (int ch = 0; ch < c; ++ch)
@@ -405,7 +415,8 @@ class CpuBackend final : public Backend {
   }
 
   // the library's layer form, as the host rule runs it (the result does not depend on the thread count)
-  void attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const override {
+  void attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m,
+                      int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const override {
     const float* q = q_mem.get();
     const float* k = k_mem.get();
     double* x = x_mem.get();
@@ -428,7 +439,8 @@ class CpuBackend final : public Backend {
     return afg::CpuExecutor{}.all_finite(afg::MatrixView<const float>(a, rows, cols),
                                          afg::MatrixView<const float>(b, rows, cols));
   }
-  afg::UpdateNorms gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows, int cols) const override {
+  afg::UpdateNorms gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows,
+                                int cols) const override {
     float* S = S_mem.get();
     const float* S_hat = S_hat_mem.get();
     return afg::CpuExecutor{}(afg::MatrixView<float>(S, rows, cols), afg::MatrixView<const float>(S_hat, rows, cols), G);

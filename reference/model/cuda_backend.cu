@@ -425,7 +425,8 @@ void CudaBackend::copy(BackendPtr<float> dst_mem, BackendPtr<const float> src_me
 }
 
 // ---- the network's ops (device pointers in and out; nothing waits) -------------------------------------------------
-void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy, bool accumulate) const {
+void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem,
+                         int ldy, bool accumulate) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   if (n == 0) return;
@@ -448,7 +449,8 @@ void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const Li
   }
 }
 
-void CudaBackend::layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem, int ldy) const {
+void CudaBackend::layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps,
+                            BackendPtr<float> y_mem, int ldy) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   if (n == 0) return;
@@ -471,7 +473,8 @@ void CudaBackend::gelu(BackendPtr<float> x_mem, std::size_t count) const {
   check_launch("gelu");
 }
 
-void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const {
+void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
+                         bool fp16) const {
   float* x = x_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
@@ -484,7 +487,9 @@ void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int 
   check_launch("rope2d");
 }
 
-void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk, BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem, int ldo) const {
+void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk,
+                            BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd,
+                            BackendPtr<float> out_mem, int ldo) const {
   const float* q = q_mem.get();
   const float* k = k_mem.get();
   const float* v = v_mem.get();
@@ -519,7 +524,8 @@ void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<c
   }
 }
 
-void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y_mem) const {
+void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad,
+                         BackendPtr<float> y_mem) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   Impl& d = *impl_;
@@ -557,7 +563,8 @@ void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const Conv
   }
 }
 
-void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, BackendPtr<float> y_mem) const {
+void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c,
+                                   BackendPtr<float> y_mem) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   Impl& d = *impl_;
@@ -604,7 +611,8 @@ void CudaBackend::add_row(BackendPtr<float> x_mem, int rows, int ld, BackendPtr<
   const float* v = v_mem.get();
   impl_->launch("add_row", std::size_t(rows) * n, add_row_kernel, x, rows, (long long)ld, v, n);
 }
-void CudaBackend::column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> mean_mem) const {
+void CudaBackend::column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld,
+                              BackendPtr<float> mean_mem) const {
   const float* x = x_mem.get();
   float* mean = mean_mem.get();
   impl_->launch("column_mean", std::size_t(cols), column_mean_kernel, x, rows, cols, (long long)ld, mean);
@@ -614,7 +622,8 @@ void CudaBackend::silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, s
   float* y = y_mem.get();
   impl_->launch("silu", n, silu_kernel, x, y, n);
 }
-void CudaBackend::modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem, BackendPtr<const float> scale_mem) const {
+void CudaBackend::modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem,
+                           BackendPtr<const float> scale_mem) const {
   float* x = x_mem.get();
   const float* shift = shift_mem.get();
   const float* scale = scale_mem.get();
@@ -631,18 +640,21 @@ void CudaBackend::transpose(BackendPtr<const float> x_mem, int rows, int cols, i
   float* y = y_mem.get();
   impl_->launch("transpose", std::size_t(rows) * cols, transpose_kernel, x, rows, cols, (long long)ld, y);
 }
-void CudaBackend::crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo, BackendPtr<float> y_mem) const {
+void CudaBackend::crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo,
+                       BackendPtr<float> y_mem) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   impl_->launch("crop", std::size_t(c) * ho * wo, crop_kernel, x, c, h, w, ho, wo, y);
 }
-void CudaBackend::unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p, BackendPtr<float> y_mem) const {
+void CudaBackend::unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p,
+                             BackendPtr<float> y_mem) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   impl_->launch("unpatchify", std::size_t(c) * gh * p * gw * p, unpatchify_kernel, x, gh, gw, c, p, y);
 }
 
-void CudaBackend::attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const {
+void CudaBackend::attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk,
+                                 int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const {
   const float* q = q_mem.get();
   const float* k = k_mem.get();
   double* x = x_mem.get();
@@ -667,7 +679,8 @@ bool CudaBackend::all_finite(BackendPtr<const float> a_mem, BackendPtr<const flo
   return d.executor->all_finite(afg::device_matrix(a, rows, cols), afg::device_matrix(b, rows, cols));
 }
 
-afg::UpdateNorms CudaBackend::gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows, int cols) const {
+afg::UpdateNorms CudaBackend::gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G,
+                                           int rows, int cols) const {
   float* S = S_mem.get();
   const float* S_hat = S_hat_mem.get();
   Impl& d = *impl_;

@@ -82,27 +82,34 @@ void ProfilingBackend::reset() {
   for (auto& s : stats_) s = OpProfile{};
 }
 
-void ProfilingBackend::linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy, bool accumulate) const {
+void ProfilingBackend::linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
+                              bool accumulate) const {
   timed(kLinear, 2 * d(n) * w.in * w.out, [&] { inner_.linear(x, n, ldx, w, y, ldy, accumulate); });
 }
-void ProfilingBackend::layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y, int ldy) const {
+void ProfilingBackend::layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps,
+                                 BackendPtr<float> y, int ldy) const {
   timed(kLayernorm, 0, [&] { inner_.layernorm(x, n, ldx, w, eps, y, ldy); });
 }
 void ProfilingBackend::gelu(BackendPtr<float> x, std::size_t count) const {
   timed(kGelu, 0, [&] { inner_.gelu(x, count); });
 }
-void ProfilingBackend::rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base, bool fp16) const {
+void ProfilingBackend::rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos,
+                              float base, bool fp16) const {
   timed(kRope2d, 0, [&] { inner_.rope2d(x, n, ld, heads, head_dim, pos, base, fp16); });
 }
-void ProfilingBackend::attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim, BackendPtr<float> out, int ldo) const {
+void ProfilingBackend::attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
+                                 BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
+                                 BackendPtr<float> out, int ldo) const {
   timed(kAttention, 4 * d(nq) * nk * head_dim * heads,
         [&] { inner_.attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim, out, ldo); });
 }
-void ProfilingBackend::conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y) const {
+void ProfilingBackend::conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
+                              BackendPtr<float> y) const {
   const double ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
   timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * ho * wo, [&] { inner_.conv2d(x, h, w, c, stride, pad, y); });
 }
-void ProfilingBackend::conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const {
+void ProfilingBackend::conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c,
+                                        BackendPtr<float> y) const {
   timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * h * w, [&] { inner_.conv_transpose2d(x, h, w, c, y); });
 }
 void ProfilingBackend::upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const {
@@ -129,13 +136,15 @@ void ProfilingBackend::add(BackendPtr<float> x, BackendPtr<const float> y, std::
 void ProfilingBackend::add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const {
   timed(kAddRow, 0, [&] { inner_.add_row(x, rows, ld, v, n); });
 }
-void ProfilingBackend::column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const {
+void ProfilingBackend::column_mean(BackendPtr<const float> x, int rows, int cols, int ld,
+                                   BackendPtr<float> mean) const {
   timed(kColumnMean, 0, [&] { inner_.column_mean(x, rows, cols, ld, mean); });
 }
 void ProfilingBackend::silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
   timed(kSilu, 0, [&] { inner_.silu(x, y, n); });
 }
-void ProfilingBackend::modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift, BackendPtr<const float> scale) const {
+void ProfilingBackend::modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
+                                BackendPtr<const float> scale) const {
   timed(kModulate, 0, [&] { inner_.modulate(x, rows, cols, ld, shift, scale); });
 }
 void ProfilingBackend::relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
@@ -150,13 +159,15 @@ void ProfilingBackend::crop(BackendPtr<const float> x, int c, int h, int w, int 
 void ProfilingBackend::unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const {
   timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, gh, gw, c, p, y); });
 }
-void ProfilingBackend::attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols, int head_dim, BackendPtr<double> x, bool accumulate) const {
+void ProfilingBackend::attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk,
+                                      int m, int cols, int head_dim, BackendPtr<double> x, bool accumulate) const {
   timed(kAttentionMean, (2 * d(n) + d(m)) * cols, [&] { inner_.attention_mean(q, ldq, n, k, ldk, m, cols, head_dim, x, accumulate); });
 }
 bool ProfilingBackend::all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const {
   return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b, rows, cols); });
 }
-afg::UpdateNorms ProfilingBackend::gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows, int cols) const {
+afg::UpdateNorms ProfilingBackend::gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G,
+                                                int rows, int cols) const {
   return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G, rows, cols); });
 }
 

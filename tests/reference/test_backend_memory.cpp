@@ -69,12 +69,14 @@ class FenceBackend final : public Backend {
     cpu().copy(dst, src, n);
   }
 
-  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy, bool acc) const override {
+  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
+              bool acc) const override {
     Op op(*this, "linear");
     dev(x, span(n, ldx, w.in), op), dev(y, span(n, ldy, w.out), op);
     cpu().linear(x, n, ldx, w, y, ldy, acc);
   }
-  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y, int ldy) const override {
+  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
+                 int ldy) const override {
     Op op(*this, "layernorm");
     dev(x, span(n, ldx, w.dim), op), dev(y, span(n, ldy, w.dim), op);
     cpu().layernorm(x, n, ldx, w, eps, y, ldy);
@@ -84,19 +86,22 @@ class FenceBackend final : public Backend {
     dev(x, count, op);
     cpu().gelu(x, count);
   }
-  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base, bool fp16) const override {
+  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
+              bool fp16) const override {
     Op op(*this, "rope2d");
     dev(x, span(n, ld, heads * hd), op);
     cpu().rope2d(x, n, ld, heads, hd, pos, base, fp16);
   }
-  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out, int ldo) const override {
+  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v,
+                 int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out, int ldo) const override {
     Op op(*this, "attention");
     const int c = heads * hd;
     dev(q, span(nq, ldq, c), op), dev(k, span(nk, ldk, c), op), dev(v, span(nk, ldv, c), op);
     dev(out, span(nq, ldo, c), op);
     cpu().attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, hd, out, ldo);
   }
-  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad, BackendPtr<float> y) const override {
+  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
+              BackendPtr<float> y) const override {
     Op op(*this, "conv2d");
     const std::size_t ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kh) / stride + 1;
     dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * ho * wo, op);
@@ -132,7 +137,8 @@ class FenceBackend final : public Backend {
     dev(x, n, op), dev(y, n, op);
     cpu().silu(x, y, n);
   }
-  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift, BackendPtr<const float> scale) const override {
+  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
+                BackendPtr<const float> scale) const override {
     Op op(*this, "modulate");
     dev(x, span(rows, ld, cols), op), dev(shift, std::size_t(cols), op), dev(scale, std::size_t(cols), op);
     cpu().modulate(x, rows, cols, ld, shift, scale);
@@ -159,7 +165,8 @@ class FenceBackend final : public Backend {
     cpu().unpatchify(x, gh, gw, c, p, y);
   }
 
-  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols, int hd, BackendPtr<double> x, bool accumulate) const override {
+  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols,
+                      int hd, BackendPtr<double> x, bool accumulate) const override {
     Op op(*this, "attention_mean");
     dev(q, span(n, ldq, cols), op), dev(k, span(m, ldk, cols), op);
     dev(BackendPtr<const float>::adopt(reinterpret_cast<const float*>(x.get())), 2 * static_cast<std::size_t>(n), op);
@@ -172,7 +179,8 @@ class FenceBackend final : public Backend {
     dev(a, n, op), dev(b, n, op);
     return cpu().all_finite(a, b, rows, cols);
   }
-  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows, int cols) const override {
+  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
+                                int cols) const override {
     Op op(*this, "gated_update");
     const std::size_t n = static_cast<std::size_t>(rows) * cols;
     dev(S, n, op), dev(S_hat, n, op), hst(G, static_cast<std::size_t>(rows), op);  // G: the rule's host values

@@ -193,7 +193,8 @@ TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block")
     BackendPtr<const float> Q = on_device(g, dq, qkv);
     BackendPtr<const float> KV = on_device(g, dkv, kv);
     BackendPtr<float> O = on_device(g, dout, o0);
-    cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads, hd, cpu_mem(o0.data()), C + 3);
+    cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads,
+                    hd, cpu_mem(o0.data()), C + 3);
     g->attention(Q, ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C + 3);
     expect_close(on_host(g, O, o0.size()), o0, tag(g, "attention"));
   }
@@ -286,7 +287,8 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       BackendBuffer dq, dkv, dout;
       BackendPtr<const float> KV = on_device(&g, dkv, kv);
       BackendPtr<float> O = dout.ensure(g, o0.size());
-      cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads, hd, cpu_mem(o0.data()), C);
+      cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk,
+                      heads, hd, cpu_mem(o0.data()), C);
       g.attention(on_device(&g, dq, qkv), ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C);
       expect_nmse(on_host(&g, O, o0.size()), o0, c.bound, "attention " + p);
     }
@@ -348,7 +350,8 @@ TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, ag
   BackendPtr<double> X = backend_doubles(bx, *g, n);
   for (int layer = 0; layer < 2; ++layer) {
     const auto q = seeded(std::size_t(n) * ldq, 40 + layer), k = seeded(std::size_t(m) * ldk, 50 + layer);
-    cpu().attention_mean(cpu_mem(q.data()), ldq, n, cpu_mem(k.data()), ldk, m, cols, hd, cpu_mem(want.data()), layer > 0);
+    cpu().attention_mean(cpu_mem(q.data()), ldq, n, cpu_mem(k.data()), ldk, m, cols, hd, cpu_mem(want.data()),
+                         layer > 0);
     g->attention_mean(on_device(g, bq, q), ldq, n, on_device(g, bk, k), ldk, m, cols, hd, X, layer > 0);
   }
   download_doubles(*g, got.data(), X, std::size_t(n));
