@@ -7,6 +7,8 @@
 //   BM_Update/<rule>/N/d/threads/offset   S ← S + G ⊙ (Ŝ − S) through CpuExecutor with the G pattern of each rule kind;
 //                                  counter vs_stream = t(stream) / t(update) for the in-place stream
 //                                  a += s·(b − a) over the same arrays (>= 0.95 is the target at N = d = 768)
+//                                  and vs_stream_norm = t(stream_norm) / t(update): the stream that also sums
+//                                  (b − a)² in the update's 16 lanes, i.e. the update's arithmetic as a plain loop
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
 //   BM_StreamPrefetched            the stream written as the update's row loop (vector types, prefetches), one thread,
 //                                  alternated with the plain stream: counter vs_stream = t(plain) / t(prefetching)
@@ -94,6 +96,46 @@ void stream_prefetched(float* __restrict a, const float* __restrict b, float s, 
 }
 #endif
 
+/// The stream plus the update's norm, as a plain loop: a += s·(b − a) and Σ (b − a)² in 16 float lanes (the lanes
+/// the update's row loop keeps), one pass: the update's arithmetic per element without its row structure, G or
+/// prefetches. Where the loop is bound by arithmetic rather than memory (S and Ŝ in cache, no FMA), this, not the
+/// stream, is what the update can reach.
+float stream_norm(float* __restrict a, const float* __restrict b, float s, afg::Index n, int threads) {
+  constexpr afg::Index W = 16;
+  auto chunk = [&](afg::Index from, afg::Index to) {
+    float lane[W] = {};
+    afg::Index i = from;
+    for (; i + W <= to; i += W)
+      for (afg::Index w = 0; w < W; ++w) {
+        const float e = b[i + w] - a[i + w];
+        lane[w] += e * e;
+        a[i + w] += s * e;
+      }
+    float r = 0;
+    for (afg::Index w = 0; w < W; ++w) r += lane[w];
+    for (; i < to; ++i) {
+      const float e = b[i] - a[i];
+      r += e * e;
+      a[i] += s * e;
+    }
+    return r;
+  };
+#if AFG_HAS_OPENMP
+  if (threads != 1 && n >= afg::CpuExecutor::kDefaultParallelThreshold) {
+    const int nt = threads > 0 ? threads : omp_get_max_threads();
+    float total = 0;
+#pragma omp parallel num_threads(nt) reduction(+ : total)
+    {
+      const afg::Index t = omp_get_thread_num(), k = omp_get_num_threads();
+      total += chunk(n * t / k, n * (t + 1) / k);
+    }
+    return total;
+  }
+#endif
+  (void)threads;
+  return chunk(0, n);
+}
+
 /// Triad a = b + s·c (its byte count leaves out the write-allocate of a).
 void triad(float* __restrict a, const float* __restrict b, const float* __restrict c, float s, afg::Index n,
            int threads) {
@@ -135,7 +177,7 @@ void BM_Update(benchmark::State& state, GatePattern pattern) {
   exec.threads = threads;
   const auto Sv = afg::host_matrix(S, N, d);
   const auto Hv = afg::host_matrix<const float>(S_hat, N, d);
-  double t_update = 0, t_stream = 0;
+  double t_update = 0, t_stream = 0, t_stream_norm = 0;
   std::int64_t n = 0;
   for (auto _ : state) {
     const auto t0 = Clock::now();
@@ -144,13 +186,18 @@ void BM_Update(benchmark::State& state, GatePattern pattern) {
     stream(S, S_hat, 0.3f, N * d, threads);
     benchmark::ClobberMemory();
     const auto t2 = Clock::now();
+    benchmark::DoNotOptimize(stream_norm(S, S_hat, 0.3f, N * d, threads));
+    benchmark::ClobberMemory();
+    const auto t3 = Clock::now();
     t_update += std::chrono::duration<double>(t1 - t0).count();
     t_stream += std::chrono::duration<double>(t2 - t1).count();
+    t_stream_norm += std::chrono::duration<double>(t3 - t2).count();
     state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
     ++n;
   }
   state.SetBytesProcessed(n * N * d * 3 * std::int64_t(sizeof(float)));
   state.counters["vs_stream"] = t_stream / t_update;
+  state.counters["vs_stream_norm"] = t_stream_norm / t_update;
   state.counters["stream_us"] = 1e6 * t_stream / double(n);
 }
 

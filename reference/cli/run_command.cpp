@@ -73,7 +73,7 @@ void add_run_command(CLI::App& app) {
     std::shared_ptr<const afg::ref::Model> model;
     std::unique_ptr<afg::eval::FrameSource> src;
     try {
-      if (opt->profile) profiler = std::make_unique<afg::ref::ProfilingBackend>(afg::ref::backend_named(opt->model.device));
+      if (opt->profile) profiler = afg::ref::make_profiling_backend(afg::ref::backend_named(opt->model.device));
       model = load_model(opt->model, profiler.get());
       if (profiler) profiler->reset();
       afg::eval::SourceOptions so;

@@ -205,13 +205,18 @@ struct CudaBackend::Impl {
   /// Every call runs on this backend's device (the ops do not wait for the GPU: an enqueued kernel's error surfaces
   /// at the next synchronising call).
   void lock_device() { check_cuda(cudaSetDevice(device), "cudaSetDevice"); }
+  /// The backend's mutex held and its device current: every op's first step.
+  std::unique_lock<std::mutex> enter() {
+    std::unique_lock<std::mutex> held(mutex);
+    lock_device();
+    return held;
+  }
   void transfer(void* dst, const void* src, std::size_t n, cudaMemcpyKind kind, const char* what);
   /// Launches `kernel` over `total` elements on the stream, under the mutex (nothing when total is 0).
   template <class Kernel, class... Args>
   void launch(const char* what, std::size_t total, Kernel kernel, Args... args) {
     if (total == 0) return;
-    std::lock_guard<std::mutex> lock(mutex);
-    lock_device();
+    const auto held = enter();
     kernel<<<blocks_for(total, kThreads), kThreads, 0, stream>>>(args...);
     check_launch(what);
   }
@@ -369,8 +374,7 @@ std::size_t CudaBackend::device_bytes() const {
 // ---- memory -----------------------------------------------------------------------------------------------------
 BackendPtr<float> CudaBackend::allocate(std::size_t count) const {
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   float* p = nullptr;
   check_cuda(cudaMalloc(&p, std::max<std::size_t>(count, 1) * sizeof(float)),
              ("cudaMalloc of " + std::to_string(count) + " floats (activations)").c_str());
@@ -384,8 +388,7 @@ void CudaBackend::release(BackendPtr<float> p_mem) const {
   float* p = p_mem.get();
   if (p == nullptr) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const auto it = d.allocations.find(p);
   if (it == d.allocations.end()) throw ModelError("cuda backend: release of a pointer this backend did not allocate");
   d.allocated_bytes -= it->second * sizeof(float);
@@ -398,8 +401,7 @@ void CudaBackend::release(BackendPtr<float> p_mem) const {
 // may change after return).
 void CudaBackend::Impl::transfer(void* dst, const void* src, std::size_t n, cudaMemcpyKind kind, const char* what) {
   if (n == 0) return;
-  std::lock_guard<std::mutex> lock(mutex);
-  lock_device();
+  const auto held = enter();
   check_cuda(cudaMemcpyAsync(dst, src, n * sizeof(float), kind, stream), what);
   check_cuda(cudaStreamSynchronize(stream), what);
 }
@@ -419,8 +421,7 @@ void CudaBackend::copy(BackendPtr<float> dst_mem, BackendPtr<const float> src_me
   const float* src = src_mem.get();
   if (n == 0 || dst == src) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   check_cuda(cudaMemcpyAsync(dst, src, n * sizeof(float), cudaMemcpyDeviceToDevice, d.stream), "copy");
 }
 
@@ -431,8 +432,7 @@ void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const Li
   float* y = y_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const float* b = d.weight(w.b, std::size_t(w.out));
   GemmArgs g;  // Y [n x out] = X [n x in] · Wᵀ (W [out x in])
   g.tb = true;
@@ -449,17 +449,14 @@ void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const Li
   }
 }
 
-void CudaBackend::layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps,
-                            BackendPtr<float> y_mem, int ldy) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
+                            int ldy) const {
   if (n == 0) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const float* W = d.weight(w.w, std::size_t(w.dim));
   const float* B = d.weight(w.b, std::size_t(w.dim));
-  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(x, ldx, w.dim, W, B, eps, y, ldy);
+  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(x.get(), ldx, w.dim, W, B, eps, y.get(), ldy);
   check_launch("layernorm");
 }
 
@@ -467,8 +464,7 @@ void CudaBackend::gelu(BackendPtr<float> x_mem, std::size_t count) const {
   float* x = x_mem.get();
   if (count == 0) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   gelu_kernel<<<blocks_for(count, kThreads), kThreads, 0, d.stream>>>(x, count);
   check_launch("gelu");
 }
@@ -478,8 +474,7 @@ void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int 
   float* x = x_mem.get();
   if (n == 0) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const int q = hd / 4;
   const Impl::RopeTable& t = d.rope_table(pos, n, base, q);  // the frequencies and positions, uploaded once
   rope2d_kernel<<<blocks_for(std::size_t(n) * 2 * q * heads, kThreads), kThreads, 0, d.stream>>>(x, n, ld, heads, hd, t.P,
@@ -496,8 +491,7 @@ void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<c
   float* out = out_mem.get();
   if (nq == 0) return;
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
   const std::size_t per_query = std::size_t(heads) * std::max(nk, 1);
   const int block = static_cast<int>(std::max<std::size_t>(1, std::min<std::size_t>(nq, kAttentionScoreFloats / per_query)));
@@ -529,8 +523,7 @@ void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const Conv
   const float* x = x_mem.get();
   float* y = y_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const int k = c.kh;
   const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   const int kk = c.in * k * k;
@@ -568,8 +561,7 @@ void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, 
   const float* x = x_mem.get();
   float* y = y_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const int k = c.kh, kk = k * k;
   const std::size_t hw = std::size_t(h) * w;
   const float* B = d.weight(c.b, std::size_t(c.out));
@@ -590,8 +582,7 @@ void CudaBackend::upsample2x(BackendPtr<const float> x_mem, int c, int h, int w,
   const float* x = x_mem.get();
   float* y = y_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   const int ho = 2 * h, wo = 2 * w;
   const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
   const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
@@ -659,8 +650,7 @@ void CudaBackend::attention_mean(BackendPtr<const float> q_mem, int ldq, int n, 
   const float* k = k_mem.get();
   double* x = x_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   double* kbar = reinterpret_cast<double*>(d.buffer(Impl::kMeanKeys, 2 * std::size_t(cols)));  // cols doubles
   // no flag: a non-finite value stays in x, and the rule's observe_attention_sums rejects it on the host
   const afg::Status s = afg::attention_mean_layer(afg::device_matrix(q, n, cols, ldq), afg::device_matrix(k, m, cols, ldk),
@@ -674,8 +664,7 @@ bool CudaBackend::all_finite(BackendPtr<const float> a_mem, BackendPtr<const flo
   const float* a = a_mem.get();
   const float* b = b_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   return d.executor->all_finite(afg::device_matrix(a, rows, cols), afg::device_matrix(b, rows, cols));
 }
 
@@ -684,15 +673,13 @@ afg::UpdateNorms CudaBackend::gated_update(BackendPtr<float> S_mem, BackendPtr<c
   float* S = S_mem.get();
   const float* S_hat = S_hat_mem.get();
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   return (*d.executor)(afg::device_matrix(S, rows, cols), afg::device_matrix(S_hat, rows, cols), G);
 }
 
 void CudaBackend::synchronize() const {
   Impl& d = *impl_;
-  std::lock_guard<std::mutex> lock(d.mutex);
-  d.lock_device();
+  const auto held = d.enter();
   check_cuda(cudaStreamSynchronize(d.stream), "synchronise");
 }
 

@@ -1,7 +1,9 @@
 #include "model/profiling_backend.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
+#include <type_traits>
 
 namespace afg::ref {
 
@@ -12,29 +14,7 @@ constexpr const char* kOpNames[] = {
     "add", "add_row", "column_mean", "silu", "modulate", "relu", "transpose", "crop", "unpatchify",
     "attention_mean", "all_finite", "gated_update"};
 double d(long long v) { return static_cast<double>(v); }
-}  // namespace
 
-void ProfilingBackend::charge(Op op, double flops, std::chrono::steady_clock::time_point t0) const {
-  if (!inner_.host_memory()) inner_.synchronize();
-  OpProfile& s = stats_[op];
-  s.calls += 1;
-  s.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  s.flops += flops;
-}
-
-std::vector<OpProfile> ProfilingBackend::profile() const {
-  static_assert(sizeof(kOpNames) / sizeof(kOpNames[0]) == kOpCount, "one name per op");
-  std::vector<OpProfile> out;
-  for (int op = 0; op < kOpCount; ++op)
-    if (stats_[op].calls > 0) {
-      out.push_back(stats_[op]);
-      out.back().op = kOpNames[op];
-    }
-  std::stable_sort(out.begin(), out.end(), [](const OpProfile& a, const OpProfile& b) { return a.seconds > b.seconds; });
-  return out;
-}
-
-namespace {
 struct Row {
   double seconds_per_frame, share, gflops;
 };
@@ -67,108 +47,170 @@ std::string profile_table(const std::vector<OpProfile>& profile, long long frame
   double total = 0;
   const auto rows = rows_of(profile, frames, total);
   char line[192];
-  std::snprintf(line, sizeof line, "%-18s %9s %10s %10s %7s %9s\n", "op", "calls", "seconds", "s/frame", "share", "GFLOP/s");
+  std::snprintf(line, sizeof line, "%-18s %9s %10s %10s %7s %9s\n", "op", "calls", "seconds", "s/frame", "share",
+                "GFLOP/s");
   std::string out = line;
   for (std::size_t i = 0; i < rows.size(); ++i) {
-    std::snprintf(line, sizeof line, "%-18s %9lld %10.4f %10.4f %6.1f%% %9.1f\n", profile[i].op.c_str(), profile[i].calls,
-                  profile[i].seconds, rows[i].seconds_per_frame, 100 * rows[i].share, rows[i].gflops);
+    std::snprintf(line, sizeof line, "%-18s %9lld %10.4f %10.4f %6.1f%% %9.1f\n", profile[i].op.c_str(),
+                  profile[i].calls, profile[i].seconds, rows[i].seconds_per_frame, 100 * rows[i].share, rows[i].gflops);
     out += line;
   }
-  std::snprintf(line, sizeof line, "%-18s %9s %10.4f %10.4f\n", "all ops", "", total, total / (frames > 0 ? d(frames) : 1.0));
+  std::snprintf(line, sizeof line, "%-18s %9s %10.4f %10.4f\n", "all ops", "", total,
+                total / (frames > 0 ? d(frames) : 1.0));
   return out + line;
 }
 
-void ProfilingBackend::reset() {
-  for (auto& s : stats_) s = OpProfile{};
-}
+namespace {
 
-void ProfilingBackend::linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
-                              bool accumulate) const {
-  timed(kLinear, 2 * d(n) * w.in * w.out, [&] { inner_.linear(x, n, ldx, w, y, ldy, accumulate); });
-}
-void ProfilingBackend::layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps,
-                                 BackendPtr<float> y, int ldy) const {
-  timed(kLayernorm, 0, [&] { inner_.layernorm(x, n, ldx, w, eps, y, ldy); });
-}
-void ProfilingBackend::gelu(BackendPtr<float> x, std::size_t count) const {
-  timed(kGelu, 0, [&] { inner_.gelu(x, count); });
-}
-void ProfilingBackend::rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos,
-                              float base, bool fp16) const {
-  timed(kRope2d, 0, [&] { inner_.rope2d(x, n, ld, heads, head_dim, pos, base, fp16); });
-}
-void ProfilingBackend::attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
-                                 BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
-                                 BackendPtr<float> out, int ldo) const {
-  timed(kAttention, 4 * d(nq) * nk * head_dim * heads,
-        [&] { inner_.attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim, out, ldo); });
-}
-void ProfilingBackend::conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
-                              BackendPtr<float> y) const {
-  const double ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
-  timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * ho * wo, [&] { inner_.conv2d(x, h, w, c, stride, pad, y); });
-}
-void ProfilingBackend::conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c,
-                                        BackendPtr<float> y) const {
-  timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * h * w, [&] { inner_.conv_transpose2d(x, h, w, c, y); });
-}
-void ProfilingBackend::upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const {
-  timed(kUpsample2x, 0, [&] { inner_.upsample2x(x, c, h, w, y); });
-}
-BackendPtr<float> ProfilingBackend::allocate(std::size_t count) const {
-  return timed(kAllocate, 0, [&] { return inner_.allocate(count); });
-}
-void ProfilingBackend::release(BackendPtr<float> p) const {
-  timed(kRelease, 0, [&] { inner_.release(p); });
-}
-void ProfilingBackend::upload(BackendPtr<float> dst, const float* host, std::size_t n) const {
-  timed(kUpload, 0, [&] { inner_.upload(dst, host, n); });
-}
-void ProfilingBackend::download(float* host, BackendPtr<const float> src, std::size_t n) const {
-  timed(kDownload, 0, [&] { inner_.download(host, src, n); });
-}
-void ProfilingBackend::copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const {
-  timed(kCopy, 0, [&] { inner_.copy(dst, src, n); });
-}
-void ProfilingBackend::add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const {
-  timed(kAdd, 0, [&] { inner_.add(x, y, n); });
-}
-void ProfilingBackend::add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const {
-  timed(kAddRow, 0, [&] { inner_.add_row(x, rows, ld, v, n); });
-}
-void ProfilingBackend::column_mean(BackendPtr<const float> x, int rows, int cols, int ld,
-                                   BackendPtr<float> mean) const {
-  timed(kColumnMean, 0, [&] { inner_.column_mean(x, rows, cols, ld, mean); });
-}
-void ProfilingBackend::silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
-  timed(kSilu, 0, [&] { inner_.silu(x, y, n); });
-}
-void ProfilingBackend::modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
-                                BackendPtr<const float> scale) const {
-  timed(kModulate, 0, [&] { inner_.modulate(x, rows, cols, ld, shift, scale); });
-}
-void ProfilingBackend::relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
-  timed(kRelu, 0, [&] { inner_.relu(x, y, n); });
-}
-void ProfilingBackend::transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const {
-  timed(kTranspose, 0, [&] { inner_.transpose(x, rows, cols, ld, y); });
-}
-void ProfilingBackend::crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const {
-  timed(kCrop, 0, [&] { inner_.crop(x, c, h, w, ho, wo, y); });
-}
-void ProfilingBackend::unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const {
-  timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, gh, gw, c, p, y); });
-}
-void ProfilingBackend::attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk,
-                                      int m, int cols, int head_dim, BackendPtr<double> x, bool accumulate) const {
-  timed(kAttentionMean, (2 * d(n) + d(m)) * cols, [&] { inner_.attention_mean(q, ldq, n, k, ldk, m, cols, head_dim, x, accumulate); });
-}
-bool ProfilingBackend::all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const {
-  return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b, rows, cols); });
-}
-afg::UpdateNorms ProfilingBackend::gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G,
-                                                int rows, int cols) const {
-  return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G, rows, cols); });
+class Profiler final : public ProfilingBackend {
+ private:
+  enum Op : int {
+    kLinear, kLayernorm, kGelu, kRope2d, kAttention, kConv2d, kConvTranspose2d, kUpsample2x,
+    kAllocate, kRelease, kUpload, kDownload, kCopy,
+    kAdd, kAddRow, kColumnMean, kSilu, kModulate, kRelu, kTranspose, kCrop, kUnpatchify,
+    kAttentionMean, kAllFinite, kGatedUpdate, kOpCount
+  };
+  /// Runs f() (the forwarded call), synchronises a device backend, and charges the time and flops to op (an op that
+  /// throws is not charged: the exception goes on as it came).
+  template <class F>
+  decltype(auto) timed(Op op, double flops, F&& f) const {
+    const auto t0 = std::chrono::steady_clock::now();
+    if constexpr (std::is_void_v<decltype(f())>) {
+      f();
+      charge(op, flops, t0);
+    } else {
+      auto r = f();
+      charge(op, flops, t0);
+      return r;
+    }
+  }
+
+  void charge(Op op, double flops, std::chrono::steady_clock::time_point t0) const {
+    if (!inner_.host_memory()) inner_.synchronize();
+    OpProfile& s = stats_[op];
+    s.calls += 1;
+    s.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    s.flops += flops;
+  }
+
+ public:
+  explicit Profiler(const Backend& inner) : inner_(inner) {}
+  const char* name() const override { return inner_.name(); }
+  bool host_memory() const override { return inner_.host_memory(); }
+  void synchronize() const override { inner_.synchronize(); }
+  const Backend& inner() const override { return inner_; }
+  std::vector<OpProfile> profile() const override {
+    static_assert(sizeof(kOpNames) / sizeof(kOpNames[0]) == kOpCount, "one name per op");
+    std::vector<OpProfile> out;
+    for (int op = 0; op < kOpCount; ++op)
+      if (stats_[op].calls > 0) {
+        out.push_back(stats_[op]);
+        out.back().op = kOpNames[op];
+      }
+    std::stable_sort(out.begin(), out.end(),
+                     [](const OpProfile& a, const OpProfile& b) { return a.seconds > b.seconds; });
+    return out;
+  }
+  void reset() override {
+    for (auto& s : stats_) s = OpProfile{};
+  }
+
+  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
+              bool accumulate) const override {
+    timed(kLinear, 2 * d(n) * w.in * w.out, [&] { inner_.linear(x, n, ldx, w, y, ldy, accumulate); });
+  }
+  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
+                 int ldy) const override {
+    timed(kLayernorm, 0, [&] { inner_.layernorm(x, n, ldx, w, eps, y, ldy); });
+  }
+  void gelu(BackendPtr<float> x, std::size_t count) const override {
+    timed(kGelu, 0, [&] { inner_.gelu(x, count); });
+  }
+  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
+              bool fp16) const override {
+    timed(kRope2d, 0, [&] { inner_.rope2d(x, n, ld, heads, head_dim, pos, base, fp16); });
+  }
+  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v,
+                 int ldv, int nq, int nk, int heads, int head_dim, BackendPtr<float> out, int ldo) const override {
+    timed(kAttention, 4 * d(nq) * nk * head_dim * heads,
+          [&] { inner_.attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim, out, ldo); });
+  }
+  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
+              BackendPtr<float> y) const override {
+    const double ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
+    timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * ho * wo, [&] { inner_.conv2d(x, h, w, c, stride, pad, y); });
+  }
+  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override {
+    timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * h * w, [&] { inner_.conv_transpose2d(x, h, w, c, y); });
+  }
+  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override {
+    timed(kUpsample2x, 0, [&] { inner_.upsample2x(x, c, h, w, y); });
+  }
+  BackendPtr<float> allocate(std::size_t count) const override {
+    return timed(kAllocate, 0, [&] { return inner_.allocate(count); });
+  }
+  void release(BackendPtr<float> p) const override {
+    timed(kRelease, 0, [&] { inner_.release(p); });
+  }
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
+    timed(kUpload, 0, [&] { inner_.upload(dst, host, n); });
+  }
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
+    timed(kDownload, 0, [&] { inner_.download(host, src, n); });
+  }
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
+    timed(kCopy, 0, [&] { inner_.copy(dst, src, n); });
+  }
+  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
+    timed(kAdd, 0, [&] { inner_.add(x, y, n); });
+  }
+  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override {
+    timed(kAddRow, 0, [&] { inner_.add_row(x, rows, ld, v, n); });
+  }
+  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override {
+    timed(kColumnMean, 0, [&] { inner_.column_mean(x, rows, cols, ld, mean); });
+  }
+  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+    timed(kSilu, 0, [&] { inner_.silu(x, y, n); });
+  }
+  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
+                BackendPtr<const float> scale) const override {
+    timed(kModulate, 0, [&] { inner_.modulate(x, rows, cols, ld, shift, scale); });
+  }
+  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+    timed(kRelu, 0, [&] { inner_.relu(x, y, n); });
+  }
+  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override {
+    timed(kTranspose, 0, [&] { inner_.transpose(x, rows, cols, ld, y); });
+  }
+  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override {
+    timed(kCrop, 0, [&] { inner_.crop(x, c, h, w, ho, wo, y); });
+  }
+  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override {
+    timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, gh, gw, c, p, y); });
+  }
+  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols,
+                      int head_dim, BackendPtr<double> x, bool accumulate) const override {
+    timed(kAttentionMean, (2 * d(n) + d(m)) * cols,
+          [&] { inner_.attention_mean(q, ldq, n, k, ldk, m, cols, head_dim, x, accumulate); });
+  }
+  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override {
+    return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b, rows, cols); });
+  }
+  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
+                                int cols) const override {
+    return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G, rows, cols); });
+  }
+
+ private:
+  const Backend& inner_;
+  mutable OpProfile stats_[kOpCount];
+};
+
+}  // namespace
+
+std::unique_ptr<ProfilingBackend> make_profiling_backend(const Backend& inner) {
+  return std::make_unique<Profiler>(inner);
 }
 
 }  // namespace afg::ref

@@ -16,6 +16,7 @@
 #include <deque>
 #include <functional>
 #include <limits>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -445,11 +446,11 @@ struct Named {
 
 /// The backends of this build and machine.
 std::vector<Named> backends() {
-  static const ProfilingBackend profiled(cpu_backend());
+  static const std::unique_ptr<ProfilingBackend> profiled = make_profiling_backend(cpu_backend());
   std::vector<Named> all;
   for (ConvMethod m : {ConvMethod::onednn, ConvMethod::gemm})
     if (conv_method_available(m)) all.push_back({std::string("cpu (") + to_string(m) + " convolutions)", &cpu_backend(m)});
-  all.push_back({"profiling(cpu)", &profiled});
+  all.push_back({"profiling(cpu)", profiled.get()});
   try {
     all.push_back({"cuda", &backend_named("cuda")});
   } catch (const ModelError& e) {

@@ -26,7 +26,8 @@ const OpProfile* find(const std::vector<OpProfile>& p, const std::string& op) {
 }  // namespace
 
 TEST_CASE("profiling backend: one linear and one conv2d, counted and charged, results the inner backend's") {
-  ProfilingBackend prof(cpu_backend());
+  const auto prof_owner = make_profiling_backend(cpu_backend());
+  ProfilingBackend& prof = *prof_owner;
   CHECK(std::string(prof.name()) == "cpu");
   CHECK(prof.host_memory());
   CHECK(prof.profile().empty());
@@ -77,7 +78,8 @@ TEST_CASE("profiling backend: a golden trace through it is byte-identical and ev
   for (const char* set : {"golden_linear", "golden_dpt"}) {
     INFO(std::string(set));
     const std::string dir = afg::test::golden_dir(set);
-    ProfilingBackend prof(cpu_backend());
+    const auto prof_owner = make_profiling_backend(cpu_backend());
+    ProfilingBackend& prof = *prof_owner;
     const auto on_cpu = Model::load(dir, cpu_backend());
     const auto profiled = Model::load(dir, prof);
     const SafeTensors inputs = SafeTensors::open(dir + "/inputs.safetensors");
