@@ -8,7 +8,7 @@
 //                                  counter vs_stream = t(stream) / t(update) for the in-place stream
 //                                  a += s·(b − a) over the same arrays (>= 0.95 is the target at N = d = 768)
 //                                  and vs_stream_norm = t(stream_norm) / t(update): the stream that also sums
-//                                  (b − a)² in the update's 16 lanes, i.e. the update's arithmetic as a plain loop
+//                                  (b − a)² in the update's 16 lanes, i.e. the update's arithmetic in one flat loop
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
 //   BM_StreamPrefetched            the stream written as the update's row loop (vector types, prefetches), one thread,
 //                                  alternated with the plain stream: counter vs_stream = t(plain) / t(prefetching)
@@ -96,30 +96,48 @@ void stream_prefetched(float* __restrict a, const float* __restrict b, float s, 
 }
 #endif
 
-/// The stream plus the update's norm, as a plain loop: a += s·(b − a) and Σ (b − a)² in 16 float lanes (the lanes
-/// the update's row loop keeps), one pass: the update's arithmetic per element without its row structure, G or
-/// prefetches. Where the loop is bound by arithmetic rather than memory (S and Ŝ in cache, no FMA), this, not the
-/// stream, is what the update can reach.
-float stream_norm(float* __restrict a, const float* __restrict b, float s, afg::Index n, int threads) {
+/// The stream plus the update's norm: a += s·(b − a) and Σ (b − a)² in 16 float lanes, one pass: the update's
+/// arithmetic per element without its rows, G or prefetches. Where the loop is bound by arithmetic rather than memory
+/// (S and Ŝ in cache, no FMA), this, not the stream, is what the update can reach. Written on register-wide vector
+/// types where the compiler has them (Clang does not vectorise the plain form's lane sums), else as a plain loop.
+float stream_norm_range(float* __restrict a, const float* __restrict b, float s, afg::Index from, afg::Index to) {
   constexpr afg::Index W = 16;
-  auto chunk = [&](afg::Index from, afg::Index to) {
-    float lane[W] = {};
-    afg::Index i = from;
-    for (; i + W <= to; i += W)
-      for (afg::Index w = 0; w < W; ++w) {
-        const float e = b[i + w] - a[i + w];
-        lane[w] += e * e;
-        a[i + w] += s * e;
-      }
-    float r = 0;
-    for (afg::Index w = 0; w < W; ++w) r += lane[w];
-    for (; i < to; ++i) {
-      const float e = b[i] - a[i];
-      r += e * e;
-      a[i] += s * e;
+  float lane[W] = {};
+  afg::Index i = from;
+#if AFG_CPU_VECTOR_TYPES
+  typedef float Lanes __attribute__((vector_size(AFG_CPU_VECTOR_BYTES)));
+  constexpr afg::Index R = AFG_CPU_VECTOR_BYTES / sizeof(float), K = W / R;
+  Lanes acc[K] = {};
+  for (; i + W <= to; i += W)
+    for (afg::Index k = 0; k < K; ++k) {
+      Lanes x, y;
+      __builtin_memcpy(&x, a + i + k * R, sizeof x);
+      __builtin_memcpy(&y, b + i + k * R, sizeof y);
+      const Lanes e = y - x;
+      acc[k] += e * e;
+      x += s * e;
+      __builtin_memcpy(a + i + k * R, &x, sizeof x);
     }
-    return r;
-  };
+  __builtin_memcpy(lane, acc, sizeof lane);
+#else
+  for (; i + W <= to; i += W)
+    for (afg::Index w = 0; w < W; ++w) {
+      const float e = b[i + w] - a[i + w];
+      lane[w] += e * e;
+      a[i + w] += s * e;
+    }
+#endif
+  float r = 0;
+  for (afg::Index w = 0; w < W; ++w) r += lane[w];
+  for (; i < to; ++i) {
+    const float e = b[i] - a[i];
+    r += e * e;
+    a[i] += s * e;
+  }
+  return r;
+}
+
+float stream_norm(float* __restrict a, const float* __restrict b, float s, afg::Index n, int threads) {
 #if AFG_HAS_OPENMP
   if (threads != 1 && n >= afg::CpuExecutor::kDefaultParallelThreshold) {
     const int nt = threads > 0 ? threads : omp_get_max_threads();
@@ -127,13 +145,13 @@ float stream_norm(float* __restrict a, const float* __restrict b, float s, afg::
 #pragma omp parallel num_threads(nt) reduction(+ : total)
     {
       const afg::Index t = omp_get_thread_num(), k = omp_get_num_threads();
-      total += chunk(n * t / k, n * (t + 1) / k);
+      total += stream_norm_range(a, b, s, n * t / k, n * (t + 1) / k);
     }
     return total;
   }
 #endif
   (void)threads;
-  return chunk(0, n);
+  return stream_norm_range(a, b, s, 0, n);
 }
 
 /// Triad a = b + s·c (its byte count leaves out the write-allocate of a).

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "golden.hpp"
+#include "model/error.hpp"
 #include "model/session.hpp"
 #include "model/trace.hpp"
 
@@ -341,6 +342,9 @@ TEST_CASE("fence backend: a host access to its memory faults, pointers are check
   CHECK(fence().owns(p.get(), 4));
   CHECK_FALSE(fence().owns(p.get(), 5));
   CHECK_FALSE(fence().owns(host, 1));
+  // host memory is backend memory only on a host-memory backend
+  CHECK_THROWS_AS(host_as_backend(fence(), back), ModelError);
+  CHECK(host_as_backend(cpu_backend(), back).get() == back);
   // the types refuse both mix-ups at compile time; minted by hand, the fence still catches them at run time
   CHECK_THROWS_AS(fence().add(BackendPtr<float>::adopt(back), p, 4), std::logic_error);  // host memory as the backend's
   CHECK_THROWS_AS(fence().upload(p, (p + 1).get(), 2), std::logic_error);  // backend memory where a host pointer belongs
