@@ -199,8 +199,9 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
     t_linear += std::chrono::duration<double>(t1 - t0).count();
     state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
 #if !AFG_BENCH_CUDA
-    // the CPU backend's memory is host memory: the library reads it directly
-    sgemm(library_kernel(), {n, out, in}, X.get(), in, false, w.data(), in, true, Y.get(), out, false);
+    // the CPU backend's memory is host memory: the library reads it in place
+    sgemm(library_kernel(), {n, out, in}, backend_as_host(be, X), in, false, w.data(), in, true, backend_as_host(be, Y),
+          out, false);
     benchmark::ClobberMemory();
     t_library += std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
 #endif

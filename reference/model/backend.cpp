@@ -100,7 +100,7 @@ void download_doubles(const Backend& be, double* host, BackendPtr<const double> 
 }
 
 const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch) {
-  if (be.host_memory()) return p.get();
+  if (be.host_memory()) return backend_as_host(be, p);
   if (scratch.size() < n) scratch.resize(n);
   be.download(scratch.data(), p, n);
   return scratch.data();

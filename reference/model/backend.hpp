@@ -3,8 +3,8 @@
 //
 // Memory: every tensor an op takes is BACKEND memory, typed BackendPtr (model/backend_ptr.hpp; from allocate /
 // BackendBuffer): host memory on the CPU backend (host_memory() == true), device memory on the CUDA one. Host data
-// enters only through upload and leaves only through download (or host_view); host_as_backend names the one place
-// where host memory is used as backend memory on a host-memory backend. Host arrays stay plain pointers: weights
+// enters only through upload and leaves only through download (or host_view); host_as_backend / backend_as_host name
+// the places where the two are the same memory (a host-memory backend). Host arrays stay plain pointers: weights
 // (LinearW / NormW / ConvW; a device backend caches them), positions (int64 pos arrays; copied per call) and the
 // gate's row factors G of gated_update.
 //   allocate    count floats of backend memory, zero-filled;  release frees them (null: nothing)
@@ -173,12 +173,19 @@ void download_doubles(const Backend& be, double* host, BackendPtr<const double> 
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
 const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch);
 
-// Host memory used as be's memory, on a host-memory backend only (ModelError on a device backend: upload instead).
+// The two doors between host and backend memory on a host-memory backend, where they are the same memory
+// (ModelError on a device backend: upload / download instead): host memory used as be's, and be's memory written
+// or read in place on the host.
 void require_host_memory(const Backend& be);
 template <class T>
 BackendPtr<T> host_as_backend(const Backend& be, T* host) {
   require_host_memory(be);
   return BackendPtr<T>::adopt(host);
+}
+template <class T>
+T* backend_as_host(const Backend& be, BackendPtr<T> p) {
+  require_host_memory(be);
+  return p.get();
 }
 
 // The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads), its

@@ -5,8 +5,9 @@
 //   p + i            the element i places on (within the same allocation), as for a T*
 //   BackendPtr<T> -> BackendPtr<const T>   (never back)
 //   BackendPtr<T>::adopt(raw)              a backend's own allocation (Backend::allocate implementations only)
-//   host_as_backend(be, raw)               host memory as backend memory on a host-memory backend (model/backend.hpp;
-//                                          refused on a device backend: upload instead)
+//   host_as_backend(be, raw)               host memory as backend memory on a host-memory backend, and
+//   backend_as_host(be, p)                 back (model/backend.hpp; both refused on a device backend: upload /
+//                                          download instead)
 //
 // There is no conversion from T* and none to it, so passing a host vector's data() to an op, or reading backend
 // memory on the host without download / host_view, does not compile.

@@ -75,12 +75,12 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, H = c.enc_num_heads, hd = c.enc_head_dim();
-  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host, then uploaded (a copy of
-  // 3·H·W floats, also on a host-memory backend)
+  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host: in place on a host-memory
+  // backend, else into a host buffer, then uploaded
   const std::size_t patch_floats = static_cast<std::size_t>(K) * 3 * pp;
   BackendPtr<float> patches = rb.h.ensure(be_, patch_floats);
-  if (rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
-  float* gather = rb.host_patches.data();
+  if (!be_.host_memory() && rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
+  float* gather = be_.host_memory() ? backend_as_host(be_, patches) : rb.host_patches.data();
   for (int gy = 0; gy < gh; ++gy)
     for (int gx = 0; gx < gw; ++gx) {
       const int k = gy * gw + gx;
@@ -92,7 +92,7 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
           std::memcpy(dst + ch * pp + dy * p, img + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p,
                       sizeof(float) * p);
     }
-  be_.upload(patches, gather, patch_floats);
+  if (!be_.host_memory()) be_.upload(patches, gather, patch_floats);
   const LinearW pe{w_.patch_embed.w, w_.patch_embed.b, E, 3 * pp};
   BackendPtr<float> x = rb.x.ensure(be_, static_cast<std::size_t>(K) * E);
   be_.linear(patches, K, 3 * pp, pe, x, E);

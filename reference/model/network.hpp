@@ -78,7 +78,7 @@ struct RunBuffers {
   BackendBuffer silu, mod, pose_raw;    // final_transform modulation [D], [2D]; pose head [7]
   std::vector<std::int64_t> ipos;       // [(-1,-1); pos] (host)
   std::vector<BackendBuffer> dpt_layers;  // DPT per-level maps
-  std::vector<float> host_patches, host_map;  // host scratch: patchified image, a head map
+  std::vector<float> host_patches, host_map;  // host scratch (device backends): patchified image, a head map
 };
 
 // What Network::decode computed besides Ŝ: backend memory inside the RunBuffers it was given, valid until the next

@@ -90,8 +90,8 @@ class Session::Observer : public AttentionObserver {
     if (layer != layers_)
       throw ModelError("Session: expected decoder layer " + std::to_string(layers_) + " next, got layer " +
                        std::to_string(layer));
-    x_doubles_ = backend_doubles(x_, be_, static_cast<std::size_t>(nq));
-    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, x_doubles_, layers_ > 0);
+    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, backend_doubles(x_, be_, static_cast<std::size_t>(nq)),
+                       layers_ > 0);
     tokens_ = nq;
     keys_ = nk;
     ++layers_;
@@ -100,7 +100,7 @@ class Session::Observer : public AttentionObserver {
   void finish() {
     if (!on_backend_ || layers_ == 0) return;
     host_x_.resize(static_cast<std::size_t>(tokens_));
-    download_doubles(be_, host_x_.data(), x_doubles_, host_x_.size());
+    download_doubles(be_, host_x_.data(), backend_doubles(x_, be_, host_x_.size()), host_x_.size());
     rule_.observe_attention_sums(st_, 0, layers_, afg::VectorView<const double>(host_x_.data(), tokens_), keys_);
   }
 
@@ -112,8 +112,7 @@ class Session::Observer : public AttentionObserver {
   const afg::AnyRule<float>& rule_;
   afg::GateState<float>& st_;
   const bool on_backend_;
-  BackendBuffer x_;                    // holds x [N] doubles, backend memory
-  BackendPtr<double> x_doubles_;       // x in x_
+  BackendBuffer x_;                    // x [N] doubles, backend memory
   std::vector<double> host_x_;
   std::vector<float> host_q_, host_k_;  // host copies of q, k (host path on a device backend)
   int layers_ = 0, tokens_ = 0, keys_ = 0;
@@ -199,7 +198,7 @@ BackendPtr<float> Session::output(BackendBuffer& b, std::vector<float>& host, st
 // host = d[0, n) (nothing to copy when d is the host vector itself).
 void Session::to_host(std::vector<float>& host, BackendPtr<const float> d, std::size_t n) {
   const Backend& be = model_->network().backend();
-  if (be.host_memory() && d == host_as_backend(be, static_cast<const float*>(host.data()))) return;
+  if (be.host_memory() && backend_as_host(be, d) == host.data()) return;
   host.resize(n);
   be.download(host.data(), d, n);
 }

@@ -344,7 +344,8 @@ TEST_CASE("fence backend: a host access to its memory faults, pointers are check
   CHECK_FALSE(fence().owns(host, 1));
   // host memory is backend memory only on a host-memory backend
   CHECK_THROWS_AS(host_as_backend(fence(), back), ModelError);
-  CHECK(host_as_backend(cpu_backend(), back).get() == back);
+  CHECK_THROWS_AS(backend_as_host(fence(), p), ModelError);
+  CHECK(backend_as_host(cpu_backend(), host_as_backend(cpu_backend(), back)) == back);
   // the types refuse both mix-ups at compile time; minted by hand, the fence still catches them at run time
   CHECK_THROWS_AS(fence().add(BackendPtr<float>::adopt(back), p, 4), std::logic_error);  // host memory as the backend's
   CHECK_THROWS_AS(fence().upload(p, (p + 1).get(), 2), std::logic_error);  // backend memory where a host pointer belongs

@@ -212,17 +212,17 @@ TEST_CASE("vec_math: exp_f32 within 2 ulp of exp; softmax_row the same on any al
 
 TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, BackendBuffer grows keeping contents") {
   CHECK(be().host_memory());
-  float* p = be().allocate(5).get();  // the CPU backend's memory is host memory: read it here
+  float* p = backend_as_host(be(), be().allocate(5));  // the CPU backend's memory is host memory: read it here
   for (int i = 0; i < 5; ++i) CHECK(p[i] == 0.0f);
   for (std::size_t n : {std::size_t(1), std::size_t(5), std::size_t(1) << 20}) {  // 64-byte aligned, small and large
-    float* a = be().allocate(n).get();
+    float* a = backend_as_host(be(), be().allocate(n));
     CHECK(reinterpret_cast<std::uintptr_t>(a) % 64 == 0);
     CHECK(a[n - 1] == 0.0f);
     be().release(cpu_mem(a));
   }
   const float host[5] = {1, 2, 3, 4, 5};
   be().upload(cpu_mem(p), host, 5);
-  float* q = be().allocate(5).get();
+  float* q = backend_as_host(be(), be().allocate(5));
   be().copy(cpu_mem(q), cpu_mem(p), 4);
   float back[5] = {9, 9, 9, 9, 9};
   be().download(back, cpu_mem(q), 5);
@@ -234,10 +234,10 @@ TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, Bac
   be().release(nullptr);
   BackendBuffer b;
   CHECK(b.data() == nullptr);
-  float* d = b.ensure(be(), 3).get();
+  float* d = backend_as_host(be(), b.ensure(be(), 3));
   d[0] = 7, d[1] = 8, d[2] = 9;
-  CHECK(b.ensure(be(), 2).get() == d);  // smaller: the same memory
-  float* e = b.ensure(be(), 6).get();  // grows: the old values kept, the new ones zero
+  CHECK(backend_as_host(be(), b.ensure(be(), 2)) == d);  // smaller: the same memory
+  float* e = backend_as_host(be(), b.ensure(be(), 6));  // grows: the old values kept, the new ones zero
   CHECK(b.size() == 6);
   CHECK(e[0] == 7.0f);
   CHECK(e[2] == 9.0f);
@@ -245,7 +245,7 @@ TEST_CASE("memory: allocate zero-fills, upload / download / copy round trip, Bac
   CHECK(e[5] == 0.0f);
   BackendBuffer moved(std::move(b));
   CHECK(b.data() == nullptr);
-  CHECK(moved.data().get() == e);
+  CHECK(backend_as_host(be(), moved.data()) == e);
   std::vector<float> scratch;
   CHECK(host_view(be(), cpu_mem(e), 6, scratch) == e);  // host memory: no copy
   CHECK(scratch.empty());
