@@ -31,7 +31,7 @@ void BackendBuffer::reset() noexcept {
   n_ = 0;
 }
 
-BackendPtr<float> BackendBuffer::ensure(const Backend& be, std::size_t n) {
+BackendPtr<float> BackendBuffer::ensure(const BackendMemory& be, std::size_t n) {
   if (be_ != &be) reset();
   if (p_ && n_ >= n) return p_;
   BackendPtr<float> q = be.allocate(n);
@@ -89,24 +89,24 @@ void MirroredTensor::wrote_host() {
   backend_current_ = shared();
 }
 
-BackendPtr<double> backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n) {
+BackendPtr<double> backend_doubles(BackendBuffer& b, const BackendMemory& be, std::size_t n) {
   static_assert(sizeof(double) == 2 * sizeof(float), "backend_doubles: a double is two floats");
   return BackendPtr<double>::adopt(reinterpret_cast<double*>(b.ensure(be, 2 * n).get()));
 }
 
-void download_doubles(const Backend& be, double* host, BackendPtr<const double> src, std::size_t n) {
+void download_doubles(const BackendMemory& be, double* host, BackendPtr<const double> src, std::size_t n) {
   be.download(reinterpret_cast<float*>(host), BackendPtr<const float>::adopt(reinterpret_cast<const float*>(src.get())),
               2 * n);
 }
 
-const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch) {
+const float* host_view(const BackendMemory& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch) {
   if (be.host_memory()) return backend_as_host(be, p);
   if (scratch.size() < n) scratch.resize(n);
   be.download(scratch.data(), p, n);
   return scratch.data();
 }
 
-void require_host_memory(const Backend& be) {
+void require_host_memory(const BackendMemory& be) {
   if (!be.host_memory())
     throw ModelError(std::string("host memory passed as backend memory of the ") + be.name() +
                      " backend, whose memory is the device's (upload it instead)");

@@ -57,11 +57,29 @@
 
 namespace afg::ref {
 
-class Backend {
- public:
-  virtual ~Backend() = default;
-  virtual const char* name() const = 0;
+// The interface in three parts, each what one kind of caller needs: BackendMemory (buffers, mirrored tensors, host
+// views: model/backend.hpp below), NetworkOps (the network and the DPT head) and GateOps (the session's gate and its
+// attention observer). A backend implements all three: Backend.
 
+// Memory of a backend and its queue.
+class BackendMemory {
+ public:
+  virtual ~BackendMemory() = default;
+  virtual const char* name() const = 0;  // the backend's name, for messages
+  virtual bool host_memory() const = 0;
+  virtual BackendPtr<float> allocate(std::size_t count) const = 0;
+  virtual void release(BackendPtr<float> p) const = 0;
+  virtual void upload(BackendPtr<float> dst, const float* host, std::size_t n) const = 0;
+  virtual void download(float* host, BackendPtr<const float> src, std::size_t n) const = 0;
+  virtual void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const = 0;
+  /// Waits until every op queued so far has finished (a device backend queues them; the CPU's ops return done).
+  virtual void synchronize() const {}
+};
+
+// The network's ops: tensor ops, then the element ops.
+class NetworkOps {
+ public:
+  virtual ~NetworkOps() = default;
   virtual void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
                       bool accumulate = false) const = 0;
   virtual void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
@@ -80,15 +98,6 @@ class Backend {
   // x [c, h, w] -> y [c, 2h, 2w]
   virtual void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const = 0;
 
-  // memory
-  virtual bool host_memory() const = 0;
-  virtual BackendPtr<float> allocate(std::size_t count) const = 0;
-  virtual void release(BackendPtr<float> p) const = 0;
-  virtual void upload(BackendPtr<float> dst, const float* host, std::size_t n) const = 0;
-  virtual void download(float* host, BackendPtr<const float> src, std::size_t n) const = 0;
-  virtual void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const = 0;
-
-  // element ops
   virtual void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const = 0;
   virtual void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const = 0;
   virtual void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const = 0;
@@ -99,17 +108,20 @@ class Backend {
   virtual void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const = 0;
   virtual void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const = 0;
   virtual void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const = 0;
+};
 
-  // the gate's reduction
+// The gate's device side: its reduction, the finite check and the update, through the library's public API.
+class GateOps {
+ public:
+  virtual ~GateOps() = default;
   virtual void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m,
                               int cols, int head_dim, BackendPtr<double> x, bool accumulate) const = 0;
   virtual bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const = 0;
   virtual afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
                                         int cols) const = 0;
-
-  /// Waits until every op queued so far has finished (a device backend queues them; the CPU's ops return done).
-  virtual void synchronize() const {}
 };
+
+class Backend : public BackendMemory, public NetworkOps, public GateOps {};
 
 // Grow-only backend memory (RunBuffers, sessions): ensure(be, n) returns at least n floats of be's memory, keeping the
 // contents and zero-filling the rest when it grows (std::vector::resize semantics), so a buffer sized by the first frame
@@ -123,13 +135,13 @@ class BackendBuffer {
   BackendBuffer(BackendBuffer&& o) noexcept : be_(o.be_), p_(o.p_), n_(o.n_) { o.be_ = nullptr, o.p_ = nullptr, o.n_ = 0; }
   BackendBuffer& operator=(BackendBuffer&& o) noexcept;
 
-  BackendPtr<float> ensure(const Backend& be, std::size_t n);
+  BackendPtr<float> ensure(const BackendMemory& be, std::size_t n);
   BackendPtr<float> data() const { return p_; }
   std::size_t size() const { return n_; }
   void reset() noexcept;
 
  private:
-  const Backend* be_ = nullptr;
+  const BackendMemory* be_ = nullptr;
   BackendPtr<float> p_;
   std::size_t n_ = 0;
 };
@@ -145,7 +157,7 @@ class BackendBuffer {
 //   wrote_backend() / wrote_host() / wrote_both()   after writing that side (wrote_host: through on_host())
 class MirroredTensor {
  public:
-  MirroredTensor(const Backend& be, std::vector<float> values) : be_(&be), host_(std::move(values)) {
+  MirroredTensor(const BackendMemory& be, std::vector<float> values) : be_(&be), host_(std::move(values)) {
     backend_current_ = shared();
   }
   std::size_t size() const { return host_.size(); }
@@ -159,31 +171,31 @@ class MirroredTensor {
 
  private:
   bool shared() const { return be_->host_memory(); }
-  const Backend* be_;
+  const BackendMemory* be_;
   std::vector<float> host_;
   BackendBuffer device_;  // unused on a host-memory backend
   bool host_current_ = true, backend_current_ = false;
 };
 
 // n doubles in a BackendBuffer (2n floats; allocate()d memory is aligned for double on every backend).
-BackendPtr<double> backend_doubles(BackendBuffer& b, const Backend& be, std::size_t n);
+BackendPtr<double> backend_doubles(BackendBuffer& b, const BackendMemory& be, std::size_t n);
 // host[0, n) = src[0, n), n doubles of backend memory (downloaded as 2n floats).
-void download_doubles(const Backend& be, double* host, BackendPtr<const double> src, std::size_t n);
+void download_doubles(const BackendMemory& be, double* host, BackendPtr<const double> src, std::size_t n);
 
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
-const float* host_view(const Backend& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch);
+const float* host_view(const BackendMemory& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch);
 
 // The two doors between host and backend memory on a host-memory backend, where they are the same memory
 // (ModelError on a device backend: upload / download instead): host memory used as be's, and be's memory written
 // or read in place on the host.
-void require_host_memory(const Backend& be);
+void require_host_memory(const BackendMemory& be);
 template <class T>
-BackendPtr<T> host_as_backend(const Backend& be, T* host) {
+BackendPtr<T> host_as_backend(const BackendMemory& be, T* host) {
   require_host_memory(be);
   return BackendPtr<T>::adopt(host);
 }
 template <class T>
-T* backend_as_host(const Backend& be, BackendPtr<T> p) {
+T* backend_as_host(const BackendMemory& be, BackendPtr<T> p) {
   require_host_memory(be);
   return p.get();
 }
