@@ -4,9 +4,9 @@ afg: build/reference/cli/afg
 render: build/reference/eval/afg_render_scenes
 out: out/experiments          # runs and ground truth (large, not in the repository)
 report: docs/experiments      # RESULTS.md and the SVG figures
-# Held-out test sequences, seed: renderer keys of its family, each family never seen in training (train.py's data: the
-# default room 7x3x8 m, boxes=3,spheres=2, the smooth orbit, seeds 0-99): 8 boxes and no sphere; a larger room with
-# tables and 5 boxes seen by a hand-held camera. At the model's input size. In every 100 frames the camera holds still
+# Held-out test sequences, seed: renderer keys of its family, two of train/families.py's HELD_OUT families, which no
+# training family produces (those: rooms 5-9 x 3-3.4 x 6-10 m, 2-6 boxes, 0-2 tables): 8 boxes and no sphere; a larger
+# room with 3 tables and 5 boxes seen by a hand-held camera. At the model's input size. In every 100 frames the camera holds still
 # for the last 40: redundant frames, the regime the paper's frame gate is for.
 frames: 2000
 size: 128x96

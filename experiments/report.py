@@ -9,22 +9,14 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 
 import numpy as np
 import yaml
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "train"))
+from machine import cpu_model  # noqa: E402
 from train import write_svg  # noqa: E402
-
-
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or "unknown"
 
 
 def fmt(v, digits=4):

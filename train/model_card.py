@@ -11,7 +11,6 @@ import argparse
 import hashlib
 import json
 import os
-import platform
 import re
 import shutil
 import sys
@@ -22,17 +21,14 @@ import torch
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import cut3r_torch  # noqa: E402
+import families  # noqa: E402
+from machine import cpu_model  # noqa: E402
 import reconstruction_metrics as rm  # noqa: E402
 
 METRICS = [("ate_over_path", "ATE / path length", 3), ("rotation_deg", "rotation error, max (deg)", 3),
            ("first_rotation_deg", "first camera's rotation (deg)", 3),
            ("abs_rel", "depth abs-rel", 3), ("delta_1_25", "depth δ<1.25", 3),
            ("accuracy", "points accuracy / room", 3), ("completeness", "points completeness / room", 3)]
-
-
-def cpu_model():
-    with open("/proc/cpuinfo") as f:
-        return next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), platform.processor())
 
 
 def progress(log):
@@ -91,8 +87,10 @@ def main():
          f"`img_size_ctor`: `afg run --model` and `afg probe --model` run at that size without `--size`). It "
          "reconstructs synthetic rooms; it has never seen a real image.", "",
          "## Retrain", "", "```",
-         f"afg_render_scenes --spec synthetic:room,frames=64,size={W}x{H} --seeds 0:100    --out data/train",
-         f"afg_render_scenes --spec synthetic:room,frames=64,size={W}x{H} --seeds 1000:1010 --out data/val",
+         "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes --split train "
+         "--out data/train",
+         "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes --split val   "
+         "--out data/val",
          f"/usr/bin/python3 train/train.py --data data/train --val data/val --out runs/{args['preset']} "
          f"--preset {args['preset']} --steps {args['steps']} --threads {args['threads']} --log-every {args['log_every']} "
          f"--save-every {args['save_every']} --val-every {args['val_every']}",
@@ -101,8 +99,12 @@ def main():
          "an interrupted run from `runs/.../last.pth`. Then `cp runs/" + args["preset"] + "/model/* " + a.model.rstrip("/")
          + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
-         f"- data: 100 sequences (seeds 0-99) of 64 frames at {W}x{H}, the default layout (3 boxes, 2 spheres); "
-         "validation: seeds 1000-1009",
+         f"- data: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences of 64 frames at {W}x{H}, "
+         f"{families.TRAIN_PER_FAMILY} seeds of each of {len(families.TRAIN_FAMILIES)} renderer families "
+         f"(train/families.py; validation: {families.VAL_PER_FAMILY} other seeds of each):",
+         *[f"  - {name}: `{keys or '(the defaults: room=7x3x8, boxes=3, spheres=2, path=orbit)'}`, seeds "
+           f"{families.seeds('train', i)[0]}-{families.seeds('train', i)[1] - 1}"
+           for i, (name, keys) in enumerate(families.TRAIN_FAMILIES)],
          f"- {steps} steps of batch {args['batch']} x {args['frames']}-frame windows (stride 1 or 2), CUT3R's update "
          f"rule inside each window; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g})",
          f"- wall time {wall / 3600:.2f} h, {cpu / 3600:.2f} CPU-hours ({args['threads']} torch thread) on "
@@ -116,22 +118,22 @@ def main():
                  f"{v['cross']:.4f}, pose {v['pose']:.4f}, depth abs-rel {v['abs_rel']:.4f} (8-frame windows)")
     L += ["- curves: [loss.svg](loss.svg)", "",
           "## Reconstruction (measured by train/model_card.py; bounds in tests/train/test_trained_model.py)", "",
-          f"`afg run --rule cut3r` on {rm.T}-frame sequences at {W}x{H}: three of the training layout with unseen "
-          "seeds, three of a layout family never seen in training (`boxes=8,spheres=0`), against the renderer's ground "
-          "truth (train/reconstruction_metrics.py says how each is measured). Each cell: this model / a random-weight "
+          f"`afg run --rule cut3r` on {rm.T}-frame sequences at {W}x{H}: one unseen seed of each training family, "
+          f"three of a layout family never seen in training (`{families.HELD_OUT[0][1]}`), against the renderer's "
+          "ground truth (train/reconstruction_metrics.py says how each is measured). Each cell: this model / a random-weight "
           f"model of the same size (train.py's initialisation, seed {a.random_seed}).", "",
           "| sequence | " + " | ".join(t for _, t, _ in METRICS) + " |", "|---|" + "---:|" * len(METRICS)]
     for (family, seed), (mine, rnd) in rows.items():
         L.append(f"| {family} {seed} | " + " | ".join(f"{mine[k]:.{d}g} / {rnd[k]:.{d}g}" for k, _, d in METRICS) + " |")
     worst = {k: max(r[0][k] for r in rows.values()) if k != "delta_1_25" else min(r[0][k] for r in rows.values())
              for k, _, _ in METRICS}
-    L += ["| worst of the six (this model) | " + " | ".join(f"{worst[k]:.{d}g}" for k, _, d in METRICS) + " |", "",
+    L += [f"| worst of the {len(rows)} (this model) | " + " | ".join(f"{worst[k]:.{d}g}" for k, _, d in METRICS) + " |", "",
           "## Files", "",
           f"- `config.json`, `weights.safetensors` ({os.path.getsize(weights) / 1e6:.1f} MB, float32), "
           f"SHA-256 `{sha}`",
           "- `loss.svg`: training and validation curves",
-          "- `GENERALISATION.md`: the same metrics on renderer families it never saw (a larger room, tables, a hand-held "
-          "camera; `train/generalisation.py`)", ""]
+          "- `GENERALISATION.md`: the same metrics on renderer families it never saw (larger and narrower rooms, more "
+          "tables and boxes; `train/generalisation.py`)", ""]
     with open(os.path.join(a.model, "README.md"), "w") as f:
         f.write("\n".join(L))
     print("\n".join(L))

@@ -10,7 +10,7 @@ README).
   depth       depth/*.npy against the rendered depth: abs-rel after one median scale per sequence, δ < 1.25
   points      points.ply (binary: 3 float32 + 3 uint8) in the estimated first camera's frame, scaled by the depth's
               median scale, placed at the rendered first camera: accuracy (median distance of a point to the
-              ground-truth surface points) and completeness (the other way), over the room's height
+              ground-truth surface points) and completeness (the other way), over the room's height (3 m by default)
 """
 
 import os
@@ -22,14 +22,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import families  # noqa: E402
 import safetensors_np  # noqa: E402
 
-ROOM = 3.0  # the rendered room is 3 m high (eval/synthetic.hpp: floor y = +1.5, ceiling -1.5)
-# The sequences: seeds 2000-2002 of the training layout (train.py's data: seeds 0-99) and seeds 3000-3002 of a layout
-# family never seen in training; 16 frames at the shipped model's input size (no resize or crop).
+# The sequences: the test seeds of every training family (train/families.py; train.py's data holds other seeds of
+# the same families) and three seeds of a layout family never seen in training; 16 frames at the shipped model's input
+# size (no resize or crop). (family, seed, renderer keys as a spec suffix)
 W, H, T = 128, 96, 16
-SEQUENCES = [("train-layout", s, "") for s in (2000, 2001, 2002)] + \
-            [("held-out", s, ",boxes=8,spheres=0") for s in (3000, 3001, 3002)]
+SEQUENCES = [(name, s, families.suffix(keys)) for f, (name, keys) in enumerate(families.TRAIN_FAMILIES)
+             for s in range(*families.seeds("test", f))] + \
+            [(f"held-out: {families.HELD_OUT[0][0]}", s, families.suffix(families.HELD_OUT[0][1]))
+             for s in families.HELD_OUT[0][2]]
 
 
 def run(cmd):
@@ -153,8 +156,9 @@ def evaluate(afg, render, model, family_suffix, seed, tmp):
     rng = np.random.default_rng(seed)
     a = pts[rng.choice(len(pts), min(len(pts), 3000), replace=False)]
     b = surface[rng.choice(len(surface), min(len(surface), 3000), replace=False)]
-    accuracy = float(np.median(nearest_distances(a, surface[::3]))) / ROOM
-    completeness = float(np.median(nearest_distances(b, pts[::2]))) / ROOM
+    room = families.room_height(family_suffix.lstrip(","))
+    accuracy = float(np.median(nearest_distances(a, surface[::3]))) / room
+    completeness = float(np.median(nearest_distances(b, pts[::2]))) / room
     return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg,
             "first_rotation_deg": first_rotation_deg(tum_to_c2w(est)), "abs_rel": abs_rel, "delta_1_25": delta,
             "accuracy": accuracy, "completeness": completeness, "points": len(pts)}
