@@ -311,7 +311,7 @@ def main(argv=None):
     ap.add_argument("--val", help="folder of validation seed_*.safetensors")
     ap.add_argument("--out", required=True, help="output folder (resumed from OUT/last.pth when present)")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--steps", type=int, default=2500, help="optimiser steps (the shipped model: 2500)")
     ap.add_argument("--batch", type=int, default=2)
     ap.add_argument("--frames", type=int, default=8, help="frames per training window")
     ap.add_argument("--lr", type=float, default=3e-4)
