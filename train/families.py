@@ -45,12 +45,20 @@ def seeds(split, family):
     raise ValueError(f"unknown split {split!r}: expected train, val or test")
 
 
+# The renderer's defaults of the keys a family sets (reference/eval/synthetic.hpp)
+RENDERER_DEFAULTS = {"room": "7x3x8", "boxes": "3", "spheres": "2", "tables": "0", "path": "orbit"}
+
+
+def keys_of(keys):
+    """A family's keys as a dict, the renderer's defaults filled in for those it leaves out."""
+    out = dict(RENDERER_DEFAULTS)
+    out.update(kv.split("=", 1) for kv in keys.split(",") if kv)
+    return out
+
+
 def room_height(keys):
-    """The room's height in metres from a family's keys (the renderer's default: 3 m)."""
-    for kv in keys.split(","):
-        if kv.startswith("room="):
-            return float(kv[len("room="):].split("x")[1])
-    return 3.0
+    """The room's height in metres from a family's keys."""
+    return float(keys_of(keys)["room"].split("x")[1])
 
 
 def suffix(keys):

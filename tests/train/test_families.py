@@ -36,26 +36,22 @@ def test_no_seed_is_in_two_splits_or_families():
     assert len(groups[("train", 0)]) == families.TRAIN_PER_FAMILY
 
 
-def keys_of(spec):
-    return dict(kv.split("=", 1) for kv in spec.split(",") if kv)
-
-
 def test_held_out_families_are_not_training_families():
-    train = [keys_of(k) for _, k in families.TRAIN_FAMILIES]
+    train = [families.keys_of(k) for _, k in families.TRAIN_FAMILIES]
+    most = {k: max(int(t[k]) for t in train) for k in ("boxes", "tables")}
+    rooms = {t["room"] for t in train}
     for name, keys, _ in families.HELD_OUT:
-        assert keys_of(keys) not in train, f"held-out family {name!r} is a training family"
+        held = families.keys_of(keys)
+        assert held not in train, f"held-out family {name!r} is a training family"
         # something the training families never produce: a count above every training family's, or another room
-        held = keys_of(keys)
-        counts = {k: max(int(t.get(k, {"boxes": 3, "spheres": 2, "tables": 0}[k])) for t in train)
-                  for k in ("boxes", "tables")}
-        rooms = {t.get("room", "7x3x8") for t in train}
-        assert (int(held.get("boxes", 3)) > counts["boxes"] or int(held.get("tables", 0)) > counts["tables"]
-                or held.get("room", "7x3x8") not in rooms), f"held-out family {name!r} has nothing unseen"
+        assert (int(held["boxes"]) > most["boxes"] or int(held["tables"]) > most["tables"]
+                or held["room"] not in rooms), f"held-out family {name!r} has nothing unseen"
 
 
 def test_room_height_and_suffix():
     assert families.room_height("") == 3.0
     assert families.room_height("boxes=2,room=9x3.4x7,tables=1") == 3.4
+    assert families.keys_of("boxes=8")["boxes"] == "8" and families.keys_of("boxes=8")["spheres"] == "2"
     assert families.suffix("") == "" and families.suffix("boxes=8") == ",boxes=8"
     with pytest.raises(ValueError):
         families.seeds("training", 0)

@@ -41,6 +41,18 @@ def tmp(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def trained(tmp):
+    """The shipped model's metrics per sequence, each sequence run once for every test of the module."""
+    cache = {}
+
+    def metrics(seed, suffix):
+        if seed not in cache:
+            cache[seed] = evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
+        return cache[seed]
+    return metrics
+
+
+@pytest.fixture(scope="module")
 def random_model(tmp):
     """train.py's initialisation of the shipped model's layout, exported as train.py exports: no training step."""
     pytest.importorskip("torch")
@@ -55,8 +67,8 @@ def test_the_shipped_model_exists_and_names_its_input_size():
 
 
 @pytest.mark.parametrize("family,seed,suffix", SEQUENCES, ids=[f"{f}-{s}" for f, s, _ in SEQUENCES])
-def test_trained_model_meets_the_bounds(tmp, family, seed, suffix):
-    m = evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
+def test_trained_model_meets_the_bounds(trained, family, seed, suffix):
+    m = trained(seed, suffix)
     print(f"\ntrained {family} seed {seed}: " + "  ".join(f"{k} {v:.4g}" for k, v in m.items()))
     assert m["ate_over_path"] <= ATE_OVER_PATH
     assert m["rotation_deg"] <= ROTATION_DEG
@@ -67,8 +79,8 @@ def test_trained_model_meets_the_bounds(tmp, family, seed, suffix):
     assert m["completeness"] <= POINTS_COMPLETENESS
 
 
-def test_trained_model_meets_the_mean_trajectory_bound(tmp):
-    ate = [evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)["ate_over_path"] for _, seed, suffix in SEQUENCES]
+def test_trained_model_meets_the_mean_trajectory_bound(trained):
+    ate = [trained(seed, suffix)["ate_over_path"] for _, seed, suffix in SEQUENCES]
     print(f"\ntrained ATE / path, mean over {len(ate)} sequences: {np.mean(ate):.4g}")
     assert np.mean(ate) <= ATE_MEAN
 
@@ -84,11 +96,11 @@ def test_a_random_model_of_the_same_size_misses_them(tmp, random_model, family, 
     assert m["accuracy"] > 2 * POINTS_ACCURACY and m["completeness"] > 2 * POINTS_COMPLETENESS
 
 
-def test_convention_checks_fail_on_a_convention_bug(tmp):
+def test_convention_checks_fail_on_a_convention_bug(tmp, trained):
     """The trajectory check itself: the shipped model's trajectory.txt read with the quaternion in [w, x, y, z] order,
     or as world-to-camera (each pose inverted), fails the bounds the correct reading meets."""
     family, seed, suffix = SEQUENCES[0]
-    evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
+    trained(seed, suffix)  # runs it (once), writing trajectory.txt and the ground truth into tmp
     est = np.loadtxt(tmp / f"{os.path.basename(MODEL)}_{seed}" / "trajectory.txt")
     gt = safetensors_np.read(str(tmp / f"gt_{seed}" / f"seed_{seed:06d}.safetensors"))
     c2w = gt["camera_to_world"].astype(np.float64)
