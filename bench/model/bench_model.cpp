@@ -184,23 +184,23 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
   const std::vector<float> x(static_cast<std::size_t>(n) * in, 0.5f), w(static_cast<std::size_t>(out) * in, 0.25f),
       b(out, 0.f);
   BackendBuffer bx, by;
-  BackendPtr<float> X = bx.ensure(be, x.size());
-  BackendPtr<float> Y = by.ensure(be, static_cast<std::size_t>(n) * out);
-  be.upload(X, x.data(), x.size());
+  const BackendMatrix<float> X = bx.matrix(be, n, in);
+  const BackendMatrix<float> Y = by.matrix(be, n, out);
+  be.upload(X.data(), x.data(), x.size());
   const LinearW lw{w.data(), b.data(), out, in};
   std::vector<float> one(1);
   double t_linear = 0, t_library = 0;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
-    be.linear(X, n, in, lw, Y, out);
-    be.download(one.data(), Y, 1);  // waits for the GEMM (a device backend enqueues it)
+    be.linear(X, lw, Y);
+    be.download(one.data(), Y.data(), 1);  // waits for the GEMM (a device backend enqueues it)
     benchmark::ClobberMemory();
     const auto t1 = std::chrono::steady_clock::now();
     t_linear += std::chrono::duration<double>(t1 - t0).count();
     state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
 #if !AFG_BENCH_CUDA
     // the CPU backend's memory is host memory: the library reads it in place
-    sgemm(library_kernel(), {n, out, in}, backend_as_host(be, X), in, false, w.data(), in, true, backend_as_host(be, Y),
+    sgemm(library_kernel(), {n, out, in}, backend_as_host(be, X.data()), in, false, w.data(), in, true, backend_as_host(be, Y.data()),
           out, false);
     benchmark::ClobberMemory();
     t_library += std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
@@ -295,7 +295,9 @@ void BM_Conv(benchmark::State& state) {
   const Backend& gemm = cpu_backend(ConvMethod::gemm);
   auto conv = [&] {
     if (method == ConvMethod::onednn) conv2d_onednn(x.data(), h, w, c, stride, pad, y.data());
-    else gemm.conv2d(host_as_backend(gemm, x.data()), h, w, c, stride, pad, host_as_backend(gemm, y.data()));
+    else
+      gemm.conv2d(BackendMaps<const float>(host_as_backend(gemm, x.data()), in, h, w), c, stride, pad,
+                  BackendMaps<float>(host_as_backend(gemm, y.data()), out, ho, wo));
   };
   conv();  // the primitive and the weights' layout made once
   for (auto _ : state) {

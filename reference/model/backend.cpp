@@ -50,6 +50,18 @@ BackendPtr<float> BackendBuffer::ensure(const BackendMemory& be, std::size_t n) 
   return p_;
 }
 
+BackendMatrix<float> BackendBuffer::matrix(const BackendMemory& be, int rows, int cols) {
+  if (rows < 0 || cols < 0) detail::tensor_error("non-negative extents", detail::bracketed({rows, cols}));
+  return BackendMatrix<float>(ensure(be, static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols)), rows, cols);
+}
+
+BackendMaps<float> BackendBuffer::maps(const BackendMemory& be, int channels, int height, int width) {
+  if (channels < 0 || height < 0 || width < 0)
+    detail::tensor_error("non-negative extents", detail::bracketed({channels, height, width}));
+  const std::size_t n = static_cast<std::size_t>(channels) * static_cast<std::size_t>(height) * static_cast<std::size_t>(width);
+  return BackendMaps<float>(ensure(be, n), channels, height, width);
+}
+
 BackendPtr<float> MirroredTensor::on_backend() {
   if (shared()) return host_as_backend(*be_, host_.data());
   BackendPtr<float> d = device_.ensure(*be_, host_.size());
@@ -110,6 +122,168 @@ void require_host_memory(const BackendMemory& be) {
   if (!be.host_memory())
     throw ModelError(std::string("host memory passed as backend memory of the ") + be.name() +
                      " backend, whose memory is the device's (upload it instead)");
+}
+
+// ---- the ops' shape contracts (model/backend.hpp: each public op checks, then runs the backend's do_<op>) ----
+
+namespace {
+
+// Throws ModelError "<op>: expected <what>, got <got>" unless ok (the message is formed only then).
+template <class Got>
+void require(bool ok, const char* op, const char* what, Got&& got) {
+  if (!ok) throw ModelError(std::string(op) + ": expected " + what + ", got " + got());
+}
+
+std::string str(int v) { return std::to_string(v); }
+
+template <class T>
+void require_memory(const char* op, const char* name, BackendPtr<T> p, std::size_t n) {
+  require(p || n == 0, op, "memory for every tensor", [&] { return std::string("a null ") + name; });
+}
+
+}  // namespace
+
+void NetworkOps::linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const {
+  require(x.cols() == w.in && y.cols() == w.out && y.rows() == x.rows(), "linear", "x [n, in] and y [n, out]",
+          [&] { return "x " + x.shape() + ", y " + y.shape() + " for a weight of in " + str(w.in) + ", out " + str(w.out); });
+  do_linear(x, w, y, accumulate);
+}
+
+void NetworkOps::layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const {
+  require(x.cols() == w.dim && y.cols() == w.dim && y.rows() == x.rows(), "layernorm", "x and y [n, dim]",
+          [&] { return "x " + x.shape() + ", y " + y.shape() + " for dim " + str(w.dim); });
+  do_layernorm(x, w, eps, y);
+}
+
+void NetworkOps::gelu(BackendPtr<float> x, std::size_t count) const {
+  require_memory("gelu", "x", x, count);
+  do_gelu(x, count);
+}
+
+void NetworkOps::rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const {
+  require(heads > 0 && x.cols() % heads == 0 && (x.cols() / heads) % 4 == 0, "rope2d",
+          "x [n, heads·hd] with hd a multiple of 4", [&] { return "x " + x.shape() + " for " + str(heads) + " heads"; });
+  require(pos != nullptr || x.rows() == 0, "rope2d", "positions [n, 2]", [] { return std::string("none"); });
+  do_rope2d(x, heads, pos, base, fp16);
+}
+
+void NetworkOps::attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v,
+                           int heads, BackendMatrix<float> out) const {
+  require(k.cols() == q.cols() && v.cols() == q.cols() && v.rows() == k.rows() && out.rows() == q.rows() &&
+              out.cols() == q.cols() && heads > 0 && q.cols() % heads == 0,
+          "attention", "q, out [nq, heads·hd] and k, v [nk, heads·hd]", [&] {
+            return "q " + q.shape() + ", k " + k.shape() + ", v " + v.shape() + ", out " + out.shape() + " for " +
+                   str(heads) + " heads";
+          });
+  do_attention(q, k, v, heads, out);
+}
+
+void NetworkOps::conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const {
+  require(stride > 0 && pad >= 0 && c.kh == c.kw && x.height() + 2 * pad >= c.kh && x.width() + 2 * pad >= c.kw,
+          "conv2d", "a square kernel inside the padded input, stride > 0",
+          [&] { return "a " + str(c.kh) + "x" + str(c.kw) + " kernel, stride " + str(stride) + ", pad " + str(pad) +
+                       " on " + x.shape(); });
+  const int ho = (x.height() + 2 * pad - c.kh) / stride + 1, wo = (x.width() + 2 * pad - c.kw) / stride + 1;
+  require(x.channels() == c.in && y.channels() == c.out && y.height() == ho && y.width() == wo, "conv2d",
+          "x [in, h, w] and y [out, ho, wo]", [&] {
+            return "x " + x.shape() + ", y " + y.shape() + " for in " + str(c.in) + ", out " + str(c.out) + " (ho " +
+                   str(ho) + ", wo " + str(wo) + ")";
+          });
+  do_conv2d(x, c, stride, pad, y);
+}
+
+void NetworkOps::conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const {
+  require(c.kh == c.kw && x.channels() == c.in && y.channels() == c.out && y.height() == x.height() * c.kh &&
+              y.width() == x.width() * c.kw,
+          "conv_transpose2d", "x [in, h, w] and y [out, h·k, w·k]", [&] {
+            return "x " + x.shape() + ", y " + y.shape() + " for in " + str(c.in) + ", out " + str(c.out) + ", k " +
+                   str(c.kh) + "x" + str(c.kw);
+          });
+  do_conv_transpose2d(x, c, y);
+}
+
+void NetworkOps::upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const {
+  require(y.channels() == x.channels() && y.height() == 2 * x.height() && y.width() == 2 * x.width(), "upsample2x",
+          "y [c, 2h, 2w] for x [c, h, w]", [&] { return "x " + x.shape() + ", y " + y.shape(); });
+  do_upsample2x(x, y);
+}
+
+void NetworkOps::add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const {
+  require_memory("add", "x", x, n);
+  require_memory("add", "y", y, n);
+  do_add(x, y, n);
+}
+
+void NetworkOps::add_row(BackendMatrix<float> x, BackendPtr<const float> v) const {
+  require_memory("add_row", "v", v, static_cast<std::size_t>(x.cols()));
+  do_add_row(x, v);
+}
+
+void NetworkOps::column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const {
+  require(x.rows() > 0 || x.cols() == 0, "column_mean", "at least one row", [&] { return "x " + x.shape(); });
+  require_memory("column_mean", "mean", mean, static_cast<std::size_t>(x.cols()));
+  do_column_mean(x, mean);
+}
+
+void NetworkOps::silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
+  require_memory("silu", "x", x, n);
+  require_memory("silu", "y", y, n);
+  do_silu(x, y, n);
+}
+
+void NetworkOps::modulate(BackendMatrix<float> x, BackendPtr<const float> shift, BackendPtr<const float> scale) const {
+  require_memory("modulate", "shift", shift, static_cast<std::size_t>(x.cols()));
+  require_memory("modulate", "scale", scale, static_cast<std::size_t>(x.cols()));
+  do_modulate(x, shift, scale);
+}
+
+void NetworkOps::relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
+  require_memory("relu", "x", x, n);
+  require_memory("relu", "y", y, n);
+  do_relu(x, y, n);
+}
+
+void NetworkOps::transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const {
+  require(y.rows() == x.cols() && y.cols() == x.rows() && y.contiguous(), "transpose",
+          "a contiguous y [cols, rows] for x [rows, cols]",
+          [&] { return "x " + x.shape() + ", y " + y.shape(); });
+  do_transpose(x, y);
+}
+
+void NetworkOps::crop(BackendMaps<const float> x, BackendMaps<float> y) const {
+  require(y.channels() == x.channels() && y.height() <= x.height() && y.width() <= x.width(), "crop",
+          "y [c, ho, wo] inside x [c, h, w]", [&] { return "x " + x.shape() + ", y " + y.shape(); });
+  do_crop(x, y);
+}
+
+void NetworkOps::unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const {
+  require(patch > 0 && x.contiguous() && y.height() % patch == 0 && y.width() % patch == 0 &&
+              x.rows() == (y.height() / patch) * (y.width() / patch) && x.cols() == y.channels() * patch * patch,
+          "unpatchify", "a contiguous x [gh·gw, c·p²] for y [c, gh·p, gw·p]",
+          [&] { return "x " + x.shape() + ", y " + y.shape() + " for patch " + str(patch); });
+  do_unpatchify(x, patch, y);
+}
+
+void GateOps::attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim,
+                             BackendPtr<double> x, bool accumulate) const {
+  require(k.cols() == q.cols() && k.rows() > 0 && head_dim > 0 && q.cols() % head_dim == 0, "attention_mean",
+          "q [n, C] and k [m >= 1, C], C a multiple of head_dim",
+          [&] { return "q " + q.shape() + ", k " + k.shape() + " for head_dim " + str(head_dim); });
+  require_memory("attention_mean", "x", x, static_cast<std::size_t>(q.rows()));
+  do_attention_mean(q, k, head_dim, x, accumulate);
+}
+
+bool GateOps::all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const {
+  require(a.rows() == b.rows() && a.cols() == b.cols(), "all_finite", "a and b of one shape",
+          [&] { return "a " + a.shape() + ", b " + b.shape(); });
+  return do_all_finite(a, b);
+}
+
+afg::UpdateNorms GateOps::gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat, const float* G) const {
+  require(S_hat.rows() == S.rows() && S_hat.cols() == S.cols(), "gated_update", "S and S_hat of one shape",
+          [&] { return "S " + S.shape() + ", S_hat " + S_hat.shape(); });
+  require(G != nullptr || S.rows() == 0, "gated_update", "the row factors G [rows]", [] { return std::string("none"); });
+  return do_gated_update(S, S_hat, G);
 }
 
 // "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend (model/cuda_backend.hpp).

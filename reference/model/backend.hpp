@@ -1,5 +1,7 @@
 // The small set of operations the network is written against; the CPU backend (Eigen + OpenMP) and the CUDA backend
-// (model/cuda_backend.hpp) implement it. All tensors are float32, row-major; "tokens" matrices are [n, C] with a row stride ld.
+// (model/cuda_backend.hpp) implement it. All tensors are float32, row-major, with their shapes in their types
+// (model/backend_tensor.hpp): token matrices [n, C] with a row stride ld (BackendMatrix), channel maps [c, h, w]
+// (BackendMaps); every op checks that what it was given fits before the backend runs it (NetworkOps below).
 //
 // Memory: every tensor an op takes is BACKEND memory, typed BackendPtr (model/backend_ptr.hpp; from allocate /
 // BackendBuffer): host memory on the CPU backend (host_memory() == true), device memory on the CUDA one. Host data
@@ -36,8 +38,8 @@
 //                   one layer's β contribution, all heads fused (afg/gate/attention_mean.hpp); x is n doubles of
 //                   backend memory (backend_doubles); accumulate = false writes x. CPU: the library's layer form
 //                   (layer_contribution_nothrow, bitwise the host rule's); CUDA: afg::attention_mean_layer (double).
-//   all_finite      no NaN/Inf in a and b, both [rows, cols] contiguous (the answer reaches the host: a device synchronises)
-//   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] contiguous backend memory, G [rows] HOST memory (what the
+//   all_finite      no NaN/Inf in a and b, both [rows, cols] (the answer reaches the host: a device synchronises)
+//   gated_update    S ← S + G ⊙ (Ŝ − S), S, Ŝ [rows, cols] backend memory, G [rows] HOST memory (what the
 //                   rule formed: update_elsewhere's apply); returns the applied update's norms (afg::UpdateNorms, S
 //                   before the update). The library's executors, one call shape: CPU afg::CpuExecutor (bitwise the host
 //                   rule's), CUDA afg::CudaExecutor.
@@ -52,6 +54,7 @@
 
 #include "afg/update/element.hpp"
 #include "model/backend_ptr.hpp"
+#include "model/backend_tensor.hpp"
 #include "model/cpu_conv.hpp"
 #include "model/weights.hpp"
 
@@ -76,49 +79,89 @@ class BackendMemory {
   virtual void synchronize() const {}
 };
 
-// The network's ops: tensor ops, then the element ops.
+// The network's ops: tensor ops, then the element ops. Each public op checks that its tensors fit one another (ModelError
+// naming the op, what it expected and what came) and then runs the backend's do_<op> on them, so the shapes are
+// checked once for every backend and a backend implements the arithmetic only (NVI). Token matrices [n, C] are
+// BackendMatrix, channel maps [c, h, w] BackendMaps (model/backend_tensor.hpp); n floats are a BackendPtr and n.
 class NetworkOps {
  public:
   virtual ~NetworkOps() = default;
-  virtual void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
-                      bool accumulate = false) const = 0;
-  virtual void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
-                         int ldy) const = 0;
-  virtual void gelu(BackendPtr<float> x, std::size_t count) const = 0;
-  virtual void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
-                      bool fp16) const = 0;
-  virtual void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
-                         BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
-                         BackendPtr<float> out, int ldo) const = 0;
-  // x [in, h, w] -> y [out, ho, wo], ho = (h + 2 pad − k) / stride + 1
-  virtual void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
-                      BackendPtr<float> y) const = 0;
-  // x [in, h, w] -> y [out, h·k, w·k]
-  virtual void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const = 0;
-  // x [c, h, w] -> y [c, 2h, 2w]
-  virtual void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const = 0;
+  /// x [n, w.in] -> y [n, w.out]
+  void linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate = false) const;
+  /// x, y [n, w.dim]
+  void layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const;
+  void gelu(BackendPtr<float> x, std::size_t count) const;
+  /// x [n, heads·hd] in place, hd a multiple of 4; pos [n, 2] host (y, x)
+  void rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const;
+  /// q [nq, C], k, v [nk, C] -> out [nq, C], C = heads·hd
+  void attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
+                 BackendMatrix<float> out) const;
+  /// x [c.in, h, w] -> y [c.out, ho, wo], ho = (h + 2 pad − k) / stride + 1
+  void conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const;
+  /// x [c.in, h, w] -> y [c.out, h·k, w·k]
+  void conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const;
+  /// x [c, h, w] -> y [c, 2h, 2w]
+  void upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const;
 
-  virtual void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const = 0;
-  virtual void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const = 0;
-  virtual void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const = 0;
-  virtual void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
-  virtual void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
-                        BackendPtr<const float> scale) const = 0;
-  virtual void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
-  virtual void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const = 0;
-  virtual void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const = 0;
-  virtual void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const = 0;
+  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const;
+  /// x [rows, n] += v [n] on every row
+  void add_row(BackendMatrix<float> x, BackendPtr<const float> v) const;
+  /// x [rows, cols] -> mean [cols]
+  void column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const;
+  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const;
+  /// x [rows, cols] in place; shift, scale [cols]
+  void modulate(BackendMatrix<float> x, BackendPtr<const float> shift, BackendPtr<const float> scale) const;
+  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const;
+  /// x [rows, cols] -> y [cols, rows]
+  void transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const;
+  /// x [c, h, w] -> y [c, ho, wo], its top-left ho <= h, wo <= w
+  void crop(BackendMaps<const float> x, BackendMaps<float> y) const;
+  /// x [gh·gw, c·p²] -> y [c, gh·p, gw·p]
+  void unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const;
+
+ protected:
+  virtual void do_linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y,
+                         bool accumulate) const = 0;
+  virtual void do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const = 0;
+  virtual void do_gelu(BackendPtr<float> x, std::size_t count) const = 0;
+  virtual void do_rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const = 0;
+  virtual void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v,
+                            int heads, BackendMatrix<float> out) const = 0;
+  virtual void do_conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad,
+                         BackendMaps<float> y) const = 0;
+  virtual void do_conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const = 0;
+  virtual void do_upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const = 0;
+  virtual void do_add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const = 0;
+  virtual void do_add_row(BackendMatrix<float> x, BackendPtr<const float> v) const = 0;
+  virtual void do_column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const = 0;
+  virtual void do_silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
+  virtual void do_modulate(BackendMatrix<float> x, BackendPtr<const float> shift,
+                           BackendPtr<const float> scale) const = 0;
+  virtual void do_relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const = 0;
+  virtual void do_transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const = 0;
+  virtual void do_crop(BackendMaps<const float> x, BackendMaps<float> y) const = 0;
+  virtual void do_unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const = 0;
 };
 
-// The gate's device side: its reduction, the finite check and the update, through the library's public API.
+// The gate's device side: its reduction, the finite check and the update, through the library's public API (checked
+// as NetworkOps' ops are).
 class GateOps {
  public:
   virtual ~GateOps() = default;
-  virtual void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m,
-                              int cols, int head_dim, BackendPtr<double> x, bool accumulate) const = 0;
-  virtual bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const = 0;
-  virtual afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
-                                        int cols) const = 0;
+  /// q [n, C], k [m, C], C a multiple of head_dim -> x [n] doubles (= or +=)
+  void attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim, BackendPtr<double> x,
+                      bool accumulate) const;
+  /// a, b of one shape
+  bool all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const;
+  /// S, S_hat [rows, cols]; G [rows] host
+  afg::UpdateNorms gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat, const float* G) const;
+
+ protected:
+  virtual void do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim,
+                                 BackendPtr<double> x, bool accumulate) const = 0;
+  virtual bool do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const = 0;
+  virtual afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                           const float* G) const = 0;
 };
 
 class Backend : public BackendMemory, public NetworkOps, public GateOps {};
@@ -136,6 +179,9 @@ class BackendBuffer {
   BackendBuffer& operator=(BackendBuffer&& o) noexcept;
 
   BackendPtr<float> ensure(const BackendMemory& be, std::size_t n);
+  /// ensure()d as a contiguous [rows, cols] matrix, or as [c, h, w] maps.
+  BackendMatrix<float> matrix(const BackendMemory& be, int rows, int cols);
+  BackendMaps<float> maps(const BackendMemory& be, int channels, int height, int width);
   BackendPtr<float> data() const { return p_; }
   std::size_t size() const { return n_; }
   void reset() noexcept;

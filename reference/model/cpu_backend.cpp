@@ -103,10 +103,12 @@ class CpuBackend final : public Backend {
   explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
   const char* name() const override { return "cpu"; }
 
-  void linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem, int ldy,
-              bool accumulate) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+ protected:
+  void do_linear(BackendMatrix<const float> x_mat, const LinearW& w, BackendMatrix<float> y_mat,
+                 bool accumulate) const override {
+    const float* x = x_mat.data().get();
+    float* y = y_mat.data().get();
+    const int n = x_mat.rows(), ldx = x_mat.ld(), ldy = y_mat.ld();
     if (n == 0) return;
     gemm({n, w.out, w.in}, x, ldx, false, w.w, w.in, true, y, ldy, accumulate);  // Y = X · Wᵀ
     if (w.b == nullptr) return;
@@ -116,11 +118,11 @@ class CpuBackend final : public Backend {
     for (int i = 0; i < n; ++i) Y.row(i) += b;
   }
 
-  void layernorm(BackendPtr<const float> x_mem, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y_mem,
-                 int ldy) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
-    const int d = w.dim;
+  void do_layernorm(BackendMatrix<const float> x_mat, const NormW& w, float eps,
+                    BackendMatrix<float> y_mat) const override {
+    const float* x = x_mat.data().get();
+    float* y = y_mat.data().get();
+    const int n = x_mat.rows(), ldx = x_mat.ld(), ldy = y_mat.ld(), d = w.dim;
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * d > kParallelElems)
     for (int i = 0; i < n; ++i) {
       const float* xi = x + static_cast<std::size_t>(i) * ldx;
@@ -141,7 +143,7 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void gelu(BackendPtr<float> x_mem, std::size_t count) const override {
+  void do_gelu(BackendPtr<float> x_mem, std::size_t count) const override {
     float* x = x_mem.get();
     // x * 0.5 * (1 + erf(x / sqrt 2)); Eigen's vectorised float erf (rational approximation, a few ulp)
     constexpr std::size_t kChunk = 1 << 14;
@@ -154,10 +156,9 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
-              bool fp16) const override {
-    float* x = x_mem.get();
-    const int q = hd / 4;
+  void do_rope2d(BackendMatrix<float> x_mat, int heads, const std::int64_t* pos, float base, bool fp16) const override {
+    float* x = x_mat.data().get();
+    const int n = x_mat.rows(), ld = x_mat.ld(), hd = x_mat.cols() / heads, q = hd / 4;
     float inv_freq[256];
     std::vector<float> big;
     float* inv = inv_freq;
@@ -194,13 +195,14 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk,
-                 BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out_mem,
-                 int ldo) const override {
-    const float* q = q_mem.get();
-    const float* k = k_mem.get();
-    const float* v = v_mem.get();
-    float* out = out_mem.get();
+  void do_attention(BackendMatrix<const float> q_mat, BackendMatrix<const float> k_mat,
+                    BackendMatrix<const float> v_mat, int heads, BackendMatrix<float> out_mat) const override {
+    const float* q = q_mat.data().get();
+    const float* k = k_mat.data().get();
+    const float* v = v_mat.data().get();
+    float* out = out_mat.data().get();
+    const int ldq = q_mat.ld(), ldk = k_mat.ld(), ldv = v_mat.ld(), ldo = out_mat.ld();
+    const int nq = q_mat.rows(), nk = k_mat.rows(), hd = q_mat.cols() / heads;
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
     const int tasks = heads * blocks;
@@ -226,10 +228,11 @@ class CpuBackend final : public Backend {
   // Tiles of at most kConvTile output pixels, the tiles spread over the OpenMP threads; each thread gathers its
   // tile's im2col columns (k = 1: none) and runs a one-thread GEMM on them. Narrow, cache-sized GEMMs ran 1.5x
   // faster here than one wide GEMM split by columns, and the tiling does not depend on the thread count.
-  void conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad,
-              BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+  void do_conv2d(BackendMaps<const float> x_maps, const ConvW& c, int stride, int pad,
+                 BackendMaps<float> y_maps) const override {
+    const float* x = x_maps.data().get();
+    float* y = y_maps.data().get();
+    const int h = x_maps.height(), w = x_maps.width();
     const int k = c.kh;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
     if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad)) {  // model/cpu_conv.hpp
@@ -256,10 +259,10 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c,
-                        BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+  void do_conv_transpose2d(BackendMaps<const float> x_maps, const ConvW& c, BackendMaps<float> y_maps) const override {
+    const float* x = x_maps.data().get();
+    float* y = y_maps.data().get();
+    const int h = x_maps.height(), w = x_maps.width();
     const int k = c.kh, kk = k * k;
     const Eigen::Index hw = static_cast<Eigen::Index>(h) * w;
     float* t = scratch_floats(1, static_cast<std::size_t>(c.out) * kk * hw);
@@ -279,9 +282,10 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void upsample2x(BackendPtr<const float> x_mem, int c, int h, int w, BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+  void do_upsample2x(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const override {
+    const float* x = x_maps.data().get();
+    float* y = y_maps.data().get();
+    const int c = x_maps.channels(), h = x_maps.height(), w = x_maps.width();
     const int ho = 2 * h, wo = 2 * w;
     const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
     const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
@@ -305,6 +309,8 @@ class CpuBackend final : public Backend {
       }
     }
   }
+
+ public:
   bool host_memory() const override { return true; }
   // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
   // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
@@ -327,7 +333,9 @@ class CpuBackend final : public Backend {
     copy_floats(dst.get(), src.get(), n);
   }
 
-  void add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const override {
+
+ protected:
+  void do_add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const override {
     float* x = x_mem.get();
     const float* y = y_mem.get();
     const auto m = static_cast<std::ptrdiff_t>(n);
@@ -335,19 +343,20 @@ class CpuBackend final : public Backend {
     for (std::ptrdiff_t i = 0; i < m; ++i) x[i] += y[i];
   }
 
-  void add_row(BackendPtr<float> x_mem, int rows, int ld, BackendPtr<const float> v_mem, int n) const override {
-    float* x = x_mem.get();
+  void do_add_row(BackendMatrix<float> x_mat, BackendPtr<const float> v_mem) const override {
+    float* x = x_mat.data().get();
     const float* v = v_mem.get();
+    const int rows = x_mat.rows(), ld = x_mat.ld(), n = x_mat.cols();
     for (int r = 0; r < rows; ++r) {
       float* xr = x + static_cast<std::size_t>(r) * ld;
       for (int j = 0; j < n; ++j) xr[j] += v[j];
     }
   }
 
-  void column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld,
-                   BackendPtr<float> mean_mem) const override {
-    const float* x = x_mem.get();
+  void do_column_mean(BackendMatrix<const float> x_mat, BackendPtr<float> mean_mem) const override {
+    const float* x = x_mat.data().get();
     float* mean = mean_mem.get();
+    const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld();
     // row by row (contiguous reads); each column still sums r = 0..rows-1 in order, so the result is unchanged
     std::vector<double> s(static_cast<std::size_t>(cols), 0.0);
     for (int r = 0; r < rows; ++r) {
@@ -357,15 +366,16 @@ class CpuBackend final : public Backend {
     for (int j = 0; j < cols; ++j) mean[j] = static_cast<float>(s[static_cast<std::size_t>(j)] / rows);
   }
 
-  void silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
+  void do_silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     for (std::size_t i = 0; i < n; ++i) y[i] = x[i] * (1.0f / (1.0f + std::exp(-x[i])));
   }
 
-  void modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem,
-                BackendPtr<const float> scale_mem) const override {
-    float* x = x_mem.get();
+  void do_modulate(BackendMatrix<float> x_mat, BackendPtr<const float> shift_mem,
+                   BackendPtr<const float> scale_mem) const override {
+    float* x = x_mat.data().get();
+    const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld();
     const float* shift = shift_mem.get();
     const float* scale = scale_mem.get();
     for (int r = 0; r < rows; ++r)
@@ -375,7 +385,7 @@ class CpuBackend final : public Backend {
       }
   }
 
-  void relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
+  void do_relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const override {
     const float* x = x_mem.get();
     float* y = y_mem.get();
     const auto m = static_cast<std::ptrdiff_t>(n);
@@ -383,30 +393,32 @@ class CpuBackend final : public Backend {
     for (std::ptrdiff_t i = 0; i < m; ++i) y[i] = x[i] > 0.0f ? x[i] : 0.0f;
   }
 
-  void transpose(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+  void do_transpose(BackendMatrix<const float> x_mat, BackendMatrix<float> y_mat) const override {
+    const float* x = x_mat.data().get();
+    float* y = y_mat.data().get();
+    const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld(), ldy = y_mat.ld();
     for (int r = 0; r < rows; ++r)
-      for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * rows + r] = x[static_cast<std::size_t>(r) * ld + c];
+      for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * ldy + r] = x[static_cast<std::size_t>(r) * ld + c];
   }
 
-  void crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo,
-            BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
+  void do_crop(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const override {
+    const float* x = x_maps.data().get();
+    float* y = y_maps.data().get();
+    const int c = x_maps.channels(), h = x_maps.height(), w = x_maps.width(), ho = y_maps.height(), wo = y_maps.width();
     for (int ch = 0; ch < c; ++ch)
       for (int i = 0; i < ho; ++i)
         std::memcpy(y + (static_cast<std::size_t>(ch) * ho + i) * wo, x + (static_cast<std::size_t>(ch) * h + i) * w,
                     sizeof(float) * wo);
   }
 
-  void unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p, BackendPtr<float> y_mem) const override {
-    const float* x = x_mem.get();
-    float* y = y_mem.get();
-    const int pp = p * p, height = gh * p, width = gw * p;
+  void do_unpatchify(BackendMatrix<const float> x_mat, int p, BackendMaps<float> y_maps) const override {
+    const float* x = x_mat.data().get();
+    float* y = y_maps.data().get();
+    const int c = y_maps.channels(), height = y_maps.height(), width = y_maps.width(), gh = height / p, gw = width / p;
+    const int pp = p * p, ldx = x_mat.ld();
     for (int gy = 0; gy < gh; ++gy)
       for (int gx = 0; gx < gw; ++gx) {
-        const float* src = x + static_cast<std::size_t>(gy * gw + gx) * c * pp;
+        const float* src = x + static_cast<std::size_t>(gy * gw + gx) * ldx;
         for (int cc = 0; cc < c; ++cc)
           for (int dy = 0; dy < p; ++dy)
             for (int dx = 0; dx < p; ++dx)
@@ -415,11 +427,10 @@ class CpuBackend final : public Backend {
   }
 
   // the library's layer form, as the host rule runs it (the result does not depend on the thread count)
-  void attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk, int m,
-                      int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const override {
-    const float* q = q_mem.get();
-    const float* k = k_mem.get();
+  void do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim,
+                         BackendPtr<double> x_mem, bool accumulate) const override {
     double* x = x_mem.get();
+    const int n = q.rows(), cols = q.cols();
     thread_local std::vector<double> kbar, contrib;
     thread_local std::vector<float> kbar_t;
     kbar.resize(static_cast<std::size_t>(cols));
@@ -428,22 +439,16 @@ class CpuBackend final : public Backend {
     const int threads = static_cast<afg::Index>(n) * cols >= afg::CpuExecutor::kDefaultParallelThreshold
                             ? omp_get_max_threads() : 1;
     // a non-finite value stays in x: the rule's observe_attention_sums rejects it
-    (void)afg::detail::layer_contribution_nothrow(afg::MatrixView<const float>(q, n, cols, ldq),
-                                                  afg::MatrixView<const float>(k, m, cols, ldk), head_dim, kbar.data(),
-                                                  kbar_t.data(), contrib.data(), threads);
+    (void)afg::detail::layer_contribution_nothrow(library_view<afg::Host>(q), library_view<afg::Host>(k), head_dim,
+                                                  kbar.data(), kbar_t.data(), contrib.data(), threads);
     for (int j = 0; j < n; ++j) x[j] = accumulate ? x[j] + contrib[static_cast<std::size_t>(j)] : contrib[static_cast<std::size_t>(j)];
   }
-  bool all_finite(BackendPtr<const float> a_mem, BackendPtr<const float> b_mem, int rows, int cols) const override {
-    const float* a = a_mem.get();
-    const float* b = b_mem.get();
-    return afg::CpuExecutor{}.all_finite(afg::MatrixView<const float>(a, rows, cols),
-                                         afg::MatrixView<const float>(b, rows, cols));
+  bool do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const override {
+    return afg::CpuExecutor{}.all_finite(library_view<afg::Host>(a), library_view<afg::Host>(b));
   }
-  afg::UpdateNorms gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G, int rows,
-                                int cols) const override {
-    float* S = S_mem.get();
-    const float* S_hat = S_hat_mem.get();
-    return afg::CpuExecutor{}(afg::MatrixView<float>(S, rows, cols), afg::MatrixView<const float>(S_hat, rows, cols), G);
+  afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                   const float* G) const override {
+    return afg::CpuExecutor{}(library_view<afg::Host>(S), library_view<afg::Host>(S_hat), G);
   }
 
  private:

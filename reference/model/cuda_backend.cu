@@ -426,10 +426,11 @@ void CudaBackend::copy(BackendPtr<float> dst_mem, BackendPtr<const float> src_me
 }
 
 // ---- the network's ops (device pointers in and out; nothing waits) -------------------------------------------------
-void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const LinearW& w, BackendPtr<float> y_mem,
-                         int ldy, bool accumulate) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_linear(BackendMatrix<const float> x_mat, const LinearW& w, BackendMatrix<float> y_mat,
+                            bool accumulate) const {
+  const float* x = x_mat.data().get();
+  float* y = y_mat.data().get();
+  const int n = x_mat.rows(), ldx = x_mat.ld(), ldy = y_mat.ld();
   if (n == 0) return;
   Impl& d = *impl_;
   const auto held = d.enter();
@@ -449,18 +450,19 @@ void CudaBackend::linear(BackendPtr<const float> x_mem, int n, int ldx, const Li
   }
 }
 
-void CudaBackend::layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
-                            int ldy) const {
+void CudaBackend::do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const {
+  const int n = x.rows();
   if (n == 0) return;
   Impl& d = *impl_;
   const auto held = d.enter();
   const float* W = d.weight(w.w, std::size_t(w.dim));
   const float* B = d.weight(w.b, std::size_t(w.dim));
-  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(x.get(), ldx, w.dim, W, B, eps, y.get(), ldy);
+  layernorm_kernel<<<unsigned(n), kNormThreads, 0, d.stream>>>(x.data().get(), x.ld(), w.dim, W, B, eps,
+                                                                y.data().get(), y.ld());
   check_launch("layernorm");
 }
 
-void CudaBackend::gelu(BackendPtr<float> x_mem, std::size_t count) const {
+void CudaBackend::do_gelu(BackendPtr<float> x_mem, std::size_t count) const {
   float* x = x_mem.get();
   if (count == 0) return;
   Impl& d = *impl_;
@@ -469,9 +471,9 @@ void CudaBackend::gelu(BackendPtr<float> x_mem, std::size_t count) const {
   check_launch("gelu");
 }
 
-void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
-                         bool fp16) const {
-  float* x = x_mem.get();
+void CudaBackend::do_rope2d(BackendMatrix<float> x_mat, int heads, const std::int64_t* pos, float base, bool fp16) const {
+  float* x = x_mat.data().get();
+  const int n = x_mat.rows(), ld = x_mat.ld(), hd = x_mat.cols() / heads;
   if (n == 0) return;
   Impl& d = *impl_;
   const auto held = d.enter();
@@ -482,13 +484,14 @@ void CudaBackend::rope2d(BackendPtr<float> x_mem, int n, int ld, int heads, int 
   check_launch("rope2d");
 }
 
-void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<const float> k_mem, int ldk,
-                            BackendPtr<const float> v_mem, int ldv, int nq, int nk, int heads, int hd,
-                            BackendPtr<float> out_mem, int ldo) const {
-  const float* q = q_mem.get();
-  const float* k = k_mem.get();
-  const float* v = v_mem.get();
-  float* out = out_mem.get();
+void CudaBackend::do_attention(BackendMatrix<const float> q_mat, BackendMatrix<const float> k_mat,
+                               BackendMatrix<const float> v_mat, int heads, BackendMatrix<float> out_mat) const {
+  const float* q = q_mat.data().get();
+  const float* k = k_mat.data().get();
+  const float* v = v_mat.data().get();
+  float* out = out_mat.data().get();
+  const int ldq = q_mat.ld(), ldk = k_mat.ld(), ldv = v_mat.ld(), ldo = out_mat.ld();
+  const int nq = q_mat.rows(), nk = k_mat.rows(), hd = q_mat.cols() / heads;
   if (nq == 0) return;
   Impl& d = *impl_;
   const auto held = d.enter();
@@ -518,10 +521,11 @@ void CudaBackend::attention(BackendPtr<const float> q_mem, int ldq, BackendPtr<c
   }
 }
 
-void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c, int stride, int pad,
-                         BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_conv2d(BackendMaps<const float> x_maps, const ConvW& c, int stride, int pad,
+                            BackendMaps<float> y_maps) const {
+  const float* x = x_maps.data().get();
+  float* y = y_maps.data().get();
+  const int h = x_maps.height(), w = x_maps.width();
   Impl& d = *impl_;
   const auto held = d.enter();
   const int k = c.kh;
@@ -556,10 +560,10 @@ void CudaBackend::conv2d(BackendPtr<const float> x_mem, int h, int w, const Conv
   }
 }
 
-void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, const ConvW& c,
-                                   BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_conv_transpose2d(BackendMaps<const float> x_maps, const ConvW& c, BackendMaps<float> y_maps) const {
+  const float* x = x_maps.data().get();
+  float* y = y_maps.data().get();
+  const int h = x_maps.height(), w = x_maps.width();
   Impl& d = *impl_;
   const auto held = d.enter();
   const int k = c.kh, kk = k * k;
@@ -578,9 +582,10 @@ void CudaBackend::conv_transpose2d(BackendPtr<const float> x_mem, int h, int w, 
   check_launch("conv_transpose2d scatter");
 }
 
-void CudaBackend::upsample2x(BackendPtr<const float> x_mem, int c, int h, int w, BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_upsample2x(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const {
+  const float* x = x_maps.data().get();
+  float* y = y_maps.data().get();
+  const int c = x_maps.channels(), h = x_maps.height(), w = x_maps.width();
   Impl& d = *impl_;
   const auto held = d.enter();
   const int ho = 2 * h, wo = 2 * w;
@@ -592,89 +597,87 @@ void CudaBackend::upsample2x(BackendPtr<const float> x_mem, int c, int h, int w,
 }
 
 // ---- element ops ------------------------------------------------------------------------------------------------
-void CudaBackend::add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const {
+void CudaBackend::do_add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const {
   float* x = x_mem.get();
   const float* y = y_mem.get();
   impl_->launch("add", n, add_kernel, x, y, n);
 }
-void CudaBackend::add_row(BackendPtr<float> x_mem, int rows, int ld, BackendPtr<const float> v_mem, int n) const {
-  float* x = x_mem.get();
+void CudaBackend::do_add_row(BackendMatrix<float> x_mat, BackendPtr<const float> v_mem) const {
+  float* x = x_mat.data().get();
   const float* v = v_mem.get();
+  const int rows = x_mat.rows(), ld = x_mat.ld(), n = x_mat.cols();
   impl_->launch("add_row", std::size_t(rows) * n, add_row_kernel, x, rows, (long long)ld, v, n);
 }
-void CudaBackend::column_mean(BackendPtr<const float> x_mem, int rows, int cols, int ld,
-                              BackendPtr<float> mean_mem) const {
-  const float* x = x_mem.get();
+void CudaBackend::do_column_mean(BackendMatrix<const float> x_mat, BackendPtr<float> mean_mem) const {
+  const float* x = x_mat.data().get();
   float* mean = mean_mem.get();
+  const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld();
   impl_->launch("column_mean", std::size_t(cols), column_mean_kernel, x, rows, cols, (long long)ld, mean);
 }
-void CudaBackend::silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
+void CudaBackend::do_silu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   impl_->launch("silu", n, silu_kernel, x, y, n);
 }
-void CudaBackend::modulate(BackendPtr<float> x_mem, int rows, int cols, int ld, BackendPtr<const float> shift_mem,
-                           BackendPtr<const float> scale_mem) const {
-  float* x = x_mem.get();
+void CudaBackend::do_modulate(BackendMatrix<float> x_mat, BackendPtr<const float> shift_mem,
+                              BackendPtr<const float> scale_mem) const {
+  float* x = x_mat.data().get();
+  const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld();
   const float* shift = shift_mem.get();
   const float* scale = scale_mem.get();
   impl_->launch("modulate", std::size_t(rows) * cols, modulate_kernel, x, rows, cols, (long long)ld, shift,
                   scale);
 }
-void CudaBackend::relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
+void CudaBackend::do_relu(BackendPtr<const float> x_mem, BackendPtr<float> y_mem, std::size_t n) const {
   const float* x = x_mem.get();
   float* y = y_mem.get();
   impl_->launch("relu", n, relu_kernel, x, y, n);
 }
-void CudaBackend::transpose(BackendPtr<const float> x_mem, int rows, int cols, int ld, BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_transpose(BackendMatrix<const float> x_mat, BackendMatrix<float> y_mat) const {
+  const float* x = x_mat.data().get();
+  float* y = y_mat.data().get();  // contiguous [cols, rows] (checked)
+  const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld();
   impl_->launch("transpose", std::size_t(rows) * cols, transpose_kernel, x, rows, cols, (long long)ld, y);
 }
-void CudaBackend::crop(BackendPtr<const float> x_mem, int c, int h, int w, int ho, int wo,
-                       BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_crop(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const {
+  const float* x = x_maps.data().get();
+  float* y = y_maps.data().get();
+  const int c = x_maps.channels(), h = x_maps.height(), w = x_maps.width(), ho = y_maps.height(), wo = y_maps.width();
   impl_->launch("crop", std::size_t(c) * ho * wo, crop_kernel, x, c, h, w, ho, wo, y);
 }
-void CudaBackend::unpatchify(BackendPtr<const float> x_mem, int gh, int gw, int c, int p,
-                             BackendPtr<float> y_mem) const {
-  const float* x = x_mem.get();
-  float* y = y_mem.get();
+void CudaBackend::do_unpatchify(BackendMatrix<const float> x_mat, int p, BackendMaps<float> y_maps) const {
+  const float* x = x_mat.data().get();  // contiguous [gh·gw, c·p²] (checked)
+  float* y = y_maps.data().get();
+  const int c = y_maps.channels(), gh = y_maps.height() / p, gw = y_maps.width() / p;
   impl_->launch("unpatchify", std::size_t(c) * gh * p * gw * p, unpatchify_kernel, x, gh, gw, c, p, y);
 }
 
-void CudaBackend::attention_mean(BackendPtr<const float> q_mem, int ldq, int n, BackendPtr<const float> k_mem, int ldk,
-                                 int m, int cols, int head_dim, BackendPtr<double> x_mem, bool accumulate) const {
-  const float* q = q_mem.get();
-  const float* k = k_mem.get();
+void CudaBackend::do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim,
+                                    BackendPtr<double> x_mem, bool accumulate) const {
   double* x = x_mem.get();
+  const int cols = q.cols();
   Impl& d = *impl_;
   const auto held = d.enter();
   double* kbar = reinterpret_cast<double*>(d.buffer(Impl::kMeanKeys, 2 * std::size_t(cols)));  // cols doubles
   // no flag: a non-finite value stays in x, and the rule's observe_attention_sums rejects it on the host
-  const afg::Status s = afg::attention_mean_layer(afg::device_matrix(q, n, cols, ldq), afg::device_matrix(k, m, cols, ldk),
-                                                  head_dim, kbar, x, accumulate, nullptr, d.stream);
+  const afg::Status s = afg::attention_mean_layer(library_view<afg::Device>(q), library_view<afg::Device>(k), head_dim,
+                                                  kbar, x, accumulate, nullptr, d.stream);
   if (s != afg::Status::ok)
-    throw ModelError(std::string("CUDA attention_mean: ") + afg::to_string(s) + " (n " + std::to_string(n) + ", m " +
-                     std::to_string(m) + ", cols " + std::to_string(cols) + ", head_dim " + std::to_string(head_dim) + ")");
+    throw ModelError(std::string("CUDA attention_mean: ") + afg::to_string(s) + " (q " + q.shape() + ", k " + k.shape() +
+                     ", head_dim " + std::to_string(head_dim) + ")");
 }
 
-bool CudaBackend::all_finite(BackendPtr<const float> a_mem, BackendPtr<const float> b_mem, int rows, int cols) const {
-  const float* a = a_mem.get();
-  const float* b = b_mem.get();
+bool CudaBackend::do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const {
   Impl& d = *impl_;
   const auto held = d.enter();
-  return d.executor->all_finite(afg::device_matrix(a, rows, cols), afg::device_matrix(b, rows, cols));
+  return d.executor->all_finite(library_view<afg::Device>(a), library_view<afg::Device>(b));
 }
 
-afg::UpdateNorms CudaBackend::gated_update(BackendPtr<float> S_mem, BackendPtr<const float> S_hat_mem, const float* G,
-                                           int rows, int cols) const {
-  float* S = S_mem.get();
-  const float* S_hat = S_hat_mem.get();
+afg::UpdateNorms CudaBackend::do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                              const float* G) const {
   Impl& d = *impl_;
   const auto held = d.enter();
-  return (*d.executor)(afg::device_matrix(S, rows, cols), afg::device_matrix(S_hat, rows, cols), G);
+  return (*d.executor)(library_view<afg::Device>(S), library_view<afg::Device>(S_hat), G);
 }
 
 void CudaBackend::synchronize() const {

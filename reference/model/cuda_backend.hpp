@@ -61,21 +61,6 @@ class CudaBackend final : public Backend {
 
   const char* name() const override { return "cuda"; }
 
-  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
-              bool accumulate = false) const override;
-  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
-                 int ldy) const override;
-  void gelu(BackendPtr<float> x, std::size_t count) const override;
-  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
-              bool fp16) const override;
-  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk,
-                 BackendPtr<const float> v, int ldv, int nq, int nk, int heads, int head_dim,
-                 BackendPtr<float> out, int ldo) const override;
-  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
-              BackendPtr<float> y) const override;
-  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override;
-  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override;
-
   // memory
   bool host_memory() const override { return false; }
   BackendPtr<float> allocate(std::size_t count) const override;
@@ -83,25 +68,6 @@ class CudaBackend final : public Backend {
   void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override;
   void download(float* host, BackendPtr<const float> src, std::size_t n) const override;
   void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override;
-
-  // element ops
-  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override;
-  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override;
-  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override;
-  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
-  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
-                BackendPtr<const float> scale) const override;
-  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
-  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override;
-  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override;
-  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override;
-
-  // the gate's reduction
-  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m,
-                      int cols, int head_dim, BackendPtr<double> x, bool accumulate) const override;
-  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override;
-  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
-                                int cols) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const override;
@@ -113,6 +79,33 @@ class CudaBackend final : public Backend {
   /// "cublas" or "builtin": the GEMM this instance runs.
   const char* gemm_name() const;
   CudaPrecision precision() const;
+
+ protected:
+  void do_linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const override;
+  void do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const override;
+  void do_gelu(BackendPtr<float> x, std::size_t count) const override;
+  void do_rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const override;
+  void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
+                    BackendMatrix<float> out) const override;
+  void do_conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const override;
+  void do_conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const override;
+  void do_upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const override;
+  // element ops
+  void do_add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override;
+  void do_add_row(BackendMatrix<float> x, BackendPtr<const float> v) const override;
+  void do_column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const override;
+  void do_silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
+  void do_modulate(BackendMatrix<float> x, BackendPtr<const float> shift, BackendPtr<const float> scale) const override;
+  void do_relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override;
+  void do_transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const override;
+  void do_crop(BackendMaps<const float> x, BackendMaps<float> y) const override;
+  void do_unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const override;
+  // the gate's device side
+  void do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim, BackendPtr<double> x,
+                         bool accumulate) const override;
+  bool do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const override;
+  afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                   const float* G) const override;
 
  private:
   struct Impl;

@@ -21,6 +21,7 @@
 #include <cstdint>
 #include <initializer_list>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "model/backend.hpp"
@@ -40,10 +41,9 @@ class Probe {
 class AttentionObserver {
  public:
   virtual ~AttentionObserver() = default;
-  /// All heads of one decoder layer: q [nq x heads*hd] (row stride ldq), k [nk x heads*hd] (row stride ldk, pose
-  /// key first); head h is columns h*hd .. (h+1)*hd. Backend memory.
-  virtual void observe_layer(int layer, BackendPtr<const float> q, int ldq, int nq, BackendPtr<const float> k, int ldk,
-                             int nk, int heads, int hd) = 0;
+  /// All heads of one decoder layer: q [nq, heads·hd], k [nk, heads·hd] (the pose key first); head h is columns
+  /// h·hd .. (h+1)·hd.
+  virtual void observe_layer(int layer, BackendMatrix<const float> q, BackendMatrix<const float> k, int heads) = 0;
 };
 
 // Per-pixel outputs, channel-last as the golden traces store them.
@@ -121,19 +121,23 @@ class Network {
              RunBuffers& rb, HeadOutputs& out, Probe* probe) const;
 
   // Shared pieces (also unit-tested on their own); x, y: backend memory, positions host.
-  void decoder_block(const DecBlockW& b, BackendPtr<float> x, int n, BackendPtr<const float> y, int m,
+  // x [n, C] in place, attending to y [m, C]; xpos [n, 2], ypos [m, 2] host (null: no RoPE).
+  void decoder_block(const DecBlockW& b, BackendMatrix<float> x, BackendMatrix<const float> y,
                      const std::int64_t* xpos, const std::int64_t* ypos, RunBuffers& rb, int layer,
                      AttentionObserver* observer, Probe* probe, const std::string& prefix) const;
-  void mlp(const MlpW& m, BackendPtr<const float> x, int n, int ld, RunBuffers& rb,
-           BackendPtr<float> y) const;  // y [n, out]
+  // x [n, in] -> y [n, out]
+  void mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const;
 
  private:
   void dpt_head(const DptW& d, const BackendPtr<const float> layers[4], int gh, int gw, RunBuffers& rb,
                 BackendPtr<float> out, Probe* probe, const std::string& prefix) const;
-  // Probe taps of backend memory (downloaded for the probe on a device backend).
-  void rec(Probe* p, const std::string& name, BackendPtr<const float> d, std::initializer_list<std::int64_t> shape) const;
-  void rec_heads(Probe* p, const std::string& name, BackendPtr<const float> d, int n, int ld, int heads, int hd) const;
-  void rec(Probe* p, const char* name, BackendPtr<const float> d, std::initializer_list<std::int64_t> shape) const;
+  // Probe taps of backend memory (downloaded for the probe on a device backend): a matrix as [rows, cols], maps as
+  // [c, h, w], a head-interleaved matrix [n, heads·hd] as [heads, n, hd].
+  // Names are views: no string is made unless a probe is attached.
+  void rec(Probe* p, std::string_view name, BackendPtr<const float> d, std::initializer_list<std::int64_t> shape) const;
+  void rec(Probe* p, std::string_view name, BackendMatrix<const float> m) const;
+  void rec(Probe* p, std::string_view name, BackendMaps<const float> m) const;
+  void rec_heads(Probe* p, std::string_view name, BackendMatrix<const float> m, int heads) const;
   const Weights& w_;
   const Backend& be_;
 };

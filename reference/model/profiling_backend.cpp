@@ -115,37 +115,6 @@ class Profiler final : public ProfilingBackend {
     for (auto& s : stats_) s = OpProfile{};
   }
 
-  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
-              bool accumulate) const override {
-    timed(kLinear, 2 * d(n) * w.in * w.out, [&] { inner_.linear(x, n, ldx, w, y, ldy, accumulate); });
-  }
-  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
-                 int ldy) const override {
-    timed(kLayernorm, 0, [&] { inner_.layernorm(x, n, ldx, w, eps, y, ldy); });
-  }
-  void gelu(BackendPtr<float> x, std::size_t count) const override {
-    timed(kGelu, 0, [&] { inner_.gelu(x, count); });
-  }
-  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int head_dim, const std::int64_t* pos, float base,
-              bool fp16) const override {
-    timed(kRope2d, 0, [&] { inner_.rope2d(x, n, ld, heads, head_dim, pos, base, fp16); });
-  }
-  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v,
-                 int ldv, int nq, int nk, int heads, int head_dim, BackendPtr<float> out, int ldo) const override {
-    timed(kAttention, 4 * d(nq) * nk * head_dim * heads,
-          [&] { inner_.attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim, out, ldo); });
-  }
-  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
-              BackendPtr<float> y) const override {
-    const double ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kw) / stride + 1;
-    timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * ho * wo, [&] { inner_.conv2d(x, h, w, c, stride, pad, y); });
-  }
-  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override {
-    timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * h * w, [&] { inner_.conv_transpose2d(x, h, w, c, y); });
-  }
-  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override {
-    timed(kUpsample2x, 0, [&] { inner_.upsample2x(x, c, h, w, y); });
-  }
   BackendPtr<float> allocate(std::size_t count) const override {
     return timed(kAllocate, 0, [&] { return inner_.allocate(count); });
   }
@@ -161,45 +130,73 @@ class Profiler final : public ProfilingBackend {
   void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
     timed(kCopy, 0, [&] { inner_.copy(dst, src, n); });
   }
-  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
+
+ protected:
+  void do_linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const override {
+    timed(kLinear, 2 * d(x.rows()) * w.in * w.out, [&] { inner_.linear(x, w, y, accumulate); });
+  }
+  void do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const override {
+    timed(kLayernorm, 0, [&] { inner_.layernorm(x, w, eps, y); });
+  }
+  void do_gelu(BackendPtr<float> x, std::size_t count) const override {
+    timed(kGelu, 0, [&] { inner_.gelu(x, count); });
+  }
+  void do_rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const override {
+    timed(kRope2d, 0, [&] { inner_.rope2d(x, heads, pos, base, fp16); });
+  }
+  void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
+                    BackendMatrix<float> out) const override {
+    timed(kAttention, 4 * d(q.rows()) * k.rows() * q.cols(), [&] { inner_.attention(q, k, v, heads, out); });
+  }
+  void do_conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const override {
+    timed(kConv2d, 2 * d(c.out) * c.in * c.kh * c.kw * y.height() * y.width(),
+          [&] { inner_.conv2d(x, c, stride, pad, y); });
+  }
+  void do_conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const override {
+    timed(kConvTranspose2d, 2 * d(c.in) * c.out * c.kh * c.kw * x.height() * x.width(),
+          [&] { inner_.conv_transpose2d(x, c, y); });
+  }
+  void do_upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const override {
+    timed(kUpsample2x, 0, [&] { inner_.upsample2x(x, y); });
+  }
+  void do_add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
     timed(kAdd, 0, [&] { inner_.add(x, y, n); });
   }
-  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override {
-    timed(kAddRow, 0, [&] { inner_.add_row(x, rows, ld, v, n); });
+  void do_add_row(BackendMatrix<float> x, BackendPtr<const float> v) const override {
+    timed(kAddRow, 0, [&] { inner_.add_row(x, v); });
   }
-  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override {
-    timed(kColumnMean, 0, [&] { inner_.column_mean(x, rows, cols, ld, mean); });
+  void do_column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const override {
+    timed(kColumnMean, 0, [&] { inner_.column_mean(x, mean); });
   }
-  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+  void do_silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
     timed(kSilu, 0, [&] { inner_.silu(x, y, n); });
   }
-  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
-                BackendPtr<const float> scale) const override {
-    timed(kModulate, 0, [&] { inner_.modulate(x, rows, cols, ld, shift, scale); });
+  void do_modulate(BackendMatrix<float> x, BackendPtr<const float> shift, BackendPtr<const float> scale) const override {
+    timed(kModulate, 0, [&] { inner_.modulate(x, shift, scale); });
   }
-  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+  void do_relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
     timed(kRelu, 0, [&] { inner_.relu(x, y, n); });
   }
-  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override {
-    timed(kTranspose, 0, [&] { inner_.transpose(x, rows, cols, ld, y); });
+  void do_transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const override {
+    timed(kTranspose, 0, [&] { inner_.transpose(x, y); });
   }
-  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override {
-    timed(kCrop, 0, [&] { inner_.crop(x, c, h, w, ho, wo, y); });
+  void do_crop(BackendMaps<const float> x, BackendMaps<float> y) const override {
+    timed(kCrop, 0, [&] { inner_.crop(x, y); });
   }
-  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override {
-    timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, gh, gw, c, p, y); });
+  void do_unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const override {
+    timed(kUnpatchify, 0, [&] { inner_.unpatchify(x, patch, y); });
   }
-  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols,
-                      int head_dim, BackendPtr<double> x, bool accumulate) const override {
-    timed(kAttentionMean, (2 * d(n) + d(m)) * cols,
-          [&] { inner_.attention_mean(q, ldq, n, k, ldk, m, cols, head_dim, x, accumulate); });
+  void do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim, BackendPtr<double> x,
+                         bool accumulate) const override {
+    timed(kAttentionMean, (2 * d(q.rows()) + d(k.rows())) * q.cols(),
+          [&] { inner_.attention_mean(q, k, head_dim, x, accumulate); });
   }
-  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override {
-    return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b, rows, cols); });
+  bool do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const override {
+    return timed(kAllFinite, 0, [&] { return inner_.all_finite(a, b); });
   }
-  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
-                                int cols) const override {
-    return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G, rows, cols); });
+  afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                   const float* G) const override {
+    return timed(kGatedUpdate, 0, [&] { return inner_.gated_update(S, S_hat, G); });
   }
 
  private:

@@ -77,23 +77,20 @@ class Session::Observer : public AttentionObserver {
   Observer(const Backend& be, const afg::AnyRule<float>& rule, afg::GateState<float>& st)
       : be_(be), rule_(rule), st_(st), on_backend_(!be.host_memory() && !rule.needs().attention_logits) {}
   void begin_frame() { layers_ = 0; }
-  void observe_layer(int layer, BackendPtr<const float> q, int ldq, int nq, BackendPtr<const float> k, int ldk, int nk,
-                     int heads, int hd) override {
-    const int C = heads * hd;
+  void observe_layer(int layer, BackendMatrix<const float> q, BackendMatrix<const float> k, int heads) override {
     if (!on_backend_) {
-      const float* hq = host_view(be_, q, span(nq, ldq, C), host_q_);
-      const float* hk = host_view(be_, k, span(nk, ldk, C), host_k_);
-      rule_.observe_attention_layer(st_, layer, afg::MatrixView<const float>(hq, nq, C, ldq),
-                                    afg::MatrixView<const float>(hk, nk, C, ldk));
+      const float* hq = host_view(be_, q.data(), q.span(), host_q_);
+      const float* hk = host_view(be_, k.data(), k.span(), host_k_);
+      rule_.observe_attention_layer(st_, layer, afg::MatrixView<const float>(hq, q.rows(), q.cols(), q.ld()),
+                                    afg::MatrixView<const float>(hk, k.rows(), k.cols(), k.ld()));
       return;
     }
     if (layer != layers_)
       throw ModelError("Session: expected decoder layer " + std::to_string(layers_) + " next, got layer " +
                        std::to_string(layer));
-    be_.attention_mean(q, ldq, nq, k, ldk, nk, C, hd, backend_doubles(x_, be_, static_cast<std::size_t>(nq)),
-                       layers_ > 0);
-    tokens_ = nq;
-    keys_ = nk;
+    be_.attention_mean(q, k, q.cols() / heads, backend_doubles(x_, be_, static_cast<std::size_t>(q.rows())), layers_ > 0);
+    tokens_ = q.rows();
+    keys_ = k.rows();
     ++layers_;
   }
   /// After the decoder: the backend's sums to the rule (nothing to do on the host path).
@@ -105,9 +102,6 @@ class Session::Observer : public AttentionObserver {
   }
 
  private:
-  static std::size_t span(int n, int ld, int cols) {
-    return n > 0 ? static_cast<std::size_t>(n - 1) * ld + static_cast<std::size_t>(cols) : 0;
-  }
   const Backend& be_;
   const afg::AnyRule<float>& rule_;
   afg::GateState<float>& st_;
@@ -255,7 +249,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   BackendPtr<float> mem = mem_.on_backend();
   // encoder and global feature
   net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
-  be.column_mean(feat, K, E, E, g);
+  be.column_mean(BackendMatrix<const float>(feat, K, E), g);
   if (!lean || needs_.patch_features) to_host(r.feat, feat, KE);
   to_host(r.g, g, E);
   const auto t1 = Clock::now();
@@ -303,10 +297,11 @@ void Session::run(const FrameInput& frame, bool overlap) {
   if (routing != nullptr) sig.routing_query = afg::VectorView<const float>(routing, D);
   sig.update = frame.update;
   if (update_on_backend_) {
-    if (!be.all_finite(state, state_new, N, D))
+    const BackendMatrix<float> S(state, N, D), S_hat(state_new, N, D);
+    if (!be.all_finite(S, S_hat))
       throw afg::NumericError(std::string("afg: state S or candidate state Ŝ (") + be.name() +
                               " memory): expected finite values, got NaN or Inf");
-    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* G) { return be.gated_update(state, state_new, G, N, D); });
+    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* G) { return be.gated_update(S, S_hat, G); });
     state_.wrote_backend();
   } else {
     r.report = rule_.update(gate_, afg::MatrixView<float>(state_.on_host().data(), N, D),

@@ -28,10 +28,6 @@ using namespace afg::ref;
 
 namespace {
 
-std::size_t span(int n, int ld, int cols) {
-  return n > 0 ? static_cast<std::size_t>(n - 1) * ld + static_cast<std::size_t>(cols) : 0;
-}
-
 class FenceBackend final : public Backend {
  public:
   const char* name() const override { return "fence"; }
@@ -70,124 +66,6 @@ class FenceBackend final : public Backend {
     cpu().copy(dst, src, n);
   }
 
-  void linear(BackendPtr<const float> x, int n, int ldx, const LinearW& w, BackendPtr<float> y, int ldy,
-              bool acc) const override {
-    Op op(*this, "linear");
-    dev(x, span(n, ldx, w.in), op), dev(y, span(n, ldy, w.out), op);
-    cpu().linear(x, n, ldx, w, y, ldy, acc);
-  }
-  void layernorm(BackendPtr<const float> x, int n, int ldx, const NormW& w, float eps, BackendPtr<float> y,
-                 int ldy) const override {
-    Op op(*this, "layernorm");
-    dev(x, span(n, ldx, w.dim), op), dev(y, span(n, ldy, w.dim), op);
-    cpu().layernorm(x, n, ldx, w, eps, y, ldy);
-  }
-  void gelu(BackendPtr<float> x, std::size_t count) const override {
-    Op op(*this, "gelu");
-    dev(x, count, op);
-    cpu().gelu(x, count);
-  }
-  void rope2d(BackendPtr<float> x, int n, int ld, int heads, int hd, const std::int64_t* pos, float base,
-              bool fp16) const override {
-    Op op(*this, "rope2d");
-    dev(x, span(n, ld, heads * hd), op);
-    cpu().rope2d(x, n, ld, heads, hd, pos, base, fp16);
-  }
-  void attention(BackendPtr<const float> q, int ldq, BackendPtr<const float> k, int ldk, BackendPtr<const float> v,
-                 int ldv, int nq, int nk, int heads, int hd, BackendPtr<float> out, int ldo) const override {
-    Op op(*this, "attention");
-    const int c = heads * hd;
-    dev(q, span(nq, ldq, c), op), dev(k, span(nk, ldk, c), op), dev(v, span(nk, ldv, c), op);
-    dev(out, span(nq, ldo, c), op);
-    cpu().attention(q, ldq, k, ldk, v, ldv, nq, nk, heads, hd, out, ldo);
-  }
-  void conv2d(BackendPtr<const float> x, int h, int w, const ConvW& c, int stride, int pad,
-              BackendPtr<float> y) const override {
-    Op op(*this, "conv2d");
-    const std::size_t ho = (h + 2 * pad - c.kh) / stride + 1, wo = (w + 2 * pad - c.kh) / stride + 1;
-    dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * ho * wo, op);
-    cpu().conv2d(x, h, w, c, stride, pad, y);
-  }
-  void conv_transpose2d(BackendPtr<const float> x, int h, int w, const ConvW& c, BackendPtr<float> y) const override {
-    Op op(*this, "conv_transpose2d");
-    dev(x, std::size_t(c.in) * h * w, op), dev(y, std::size_t(c.out) * h * w * c.kh * c.kh, op);
-    cpu().conv_transpose2d(x, h, w, c, y);
-  }
-  void upsample2x(BackendPtr<const float> x, int c, int h, int w, BackendPtr<float> y) const override {
-    Op op(*this, "upsample2x");
-    dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * 4 * h * w, op);
-    cpu().upsample2x(x, c, h, w, y);
-  }
-  void add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
-    Op op(*this, "add");
-    dev(x, n, op), dev(y, n, op);
-    cpu().add(x, y, n);
-  }
-  void add_row(BackendPtr<float> x, int rows, int ld, BackendPtr<const float> v, int n) const override {
-    Op op(*this, "add_row");
-    dev(x, span(rows, ld, n), op), dev(v, std::size_t(n), op);
-    cpu().add_row(x, rows, ld, v, n);
-  }
-  void column_mean(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> mean) const override {
-    Op op(*this, "column_mean");
-    dev(x, span(rows, ld, cols), op), dev(mean, std::size_t(cols), op);
-    cpu().column_mean(x, rows, cols, ld, mean);
-  }
-  void silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
-    Op op(*this, "silu");
-    dev(x, n, op), dev(y, n, op);
-    cpu().silu(x, y, n);
-  }
-  void modulate(BackendPtr<float> x, int rows, int cols, int ld, BackendPtr<const float> shift,
-                BackendPtr<const float> scale) const override {
-    Op op(*this, "modulate");
-    dev(x, span(rows, ld, cols), op), dev(shift, std::size_t(cols), op), dev(scale, std::size_t(cols), op);
-    cpu().modulate(x, rows, cols, ld, shift, scale);
-  }
-  void relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
-    Op op(*this, "relu");
-    dev(x, n, op), dev(y, n, op);
-    cpu().relu(x, y, n);
-  }
-  void transpose(BackendPtr<const float> x, int rows, int cols, int ld, BackendPtr<float> y) const override {
-    Op op(*this, "transpose");
-    dev(x, span(rows, ld, cols), op), dev(y, std::size_t(rows) * cols, op);
-    cpu().transpose(x, rows, cols, ld, y);
-  }
-  void crop(BackendPtr<const float> x, int c, int h, int w, int ho, int wo, BackendPtr<float> y) const override {
-    Op op(*this, "crop");
-    dev(x, std::size_t(c) * h * w, op), dev(y, std::size_t(c) * ho * wo, op);
-    cpu().crop(x, c, h, w, ho, wo, y);
-  }
-  void unpatchify(BackendPtr<const float> x, int gh, int gw, int c, int p, BackendPtr<float> y) const override {
-    Op op(*this, "unpatchify");
-    const std::size_t n = std::size_t(gh) * gw * c * p * p;
-    dev(x, n, op), dev(y, n, op);
-    cpu().unpatchify(x, gh, gw, c, p, y);
-  }
-
-  void attention_mean(BackendPtr<const float> q, int ldq, int n, BackendPtr<const float> k, int ldk, int m, int cols,
-                      int hd, BackendPtr<double> x, bool accumulate) const override {
-    Op op(*this, "attention_mean");
-    dev(q, span(n, ldq, cols), op), dev(k, span(m, ldk, cols), op);
-    dev(BackendPtr<const float>::adopt(reinterpret_cast<const float*>(x.get())), 2 * static_cast<std::size_t>(n), op);
-    cpu().attention_mean(q, ldq, n, k, ldk, m, cols, hd, x, accumulate);
-  }
-
-  bool all_finite(BackendPtr<const float> a, BackendPtr<const float> b, int rows, int cols) const override {
-    Op op(*this, "all_finite");
-    const std::size_t n = static_cast<std::size_t>(rows) * cols;
-    dev(a, n, op), dev(b, n, op);
-    return cpu().all_finite(a, b, rows, cols);
-  }
-  afg::UpdateNorms gated_update(BackendPtr<float> S, BackendPtr<const float> S_hat, const float* G, int rows,
-                                int cols) const override {
-    Op op(*this, "gated_update");
-    const std::size_t n = static_cast<std::size_t>(rows) * cols;
-    dev(S, n, op), dev(S_hat, n, op), hst(G, static_cast<std::size_t>(rows), op);  // G: the rule's host values
-    return cpu().gated_update(S, S_hat, G, rows, cols);
-  }
-
   /// True when [p, p + n) lies in memory this backend handed out.
   bool owns(const float* p, std::size_t n) const {
     std::lock_guard<std::mutex> lock(m_);
@@ -195,6 +73,121 @@ class FenceBackend final : public Backend {
   }
   std::size_t ops() const { return ops_; }
   std::size_t downloaded() const { return downloaded_; }  ///< floats downloaded so far
+
+ protected:
+  // Each op: its tensors' memory checked (the extents the public op has checked against one another), then the CPU
+  // backend's public op on it.
+  void do_linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool acc) const override {
+    Op op(*this, "linear");
+    dev(x.data(), x.span(), op), dev(y.data(), y.span(), op);
+    cpu().linear(x, w, y, acc);
+  }
+  void do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const override {
+    Op op(*this, "layernorm");
+    dev(x.data(), x.span(), op), dev(y.data(), y.span(), op);
+    cpu().layernorm(x, w, eps, y);
+  }
+  void do_gelu(BackendPtr<float> x, std::size_t count) const override {
+    Op op(*this, "gelu");
+    dev(x, count, op);
+    cpu().gelu(x, count);
+  }
+  void do_rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const override {
+    Op op(*this, "rope2d");
+    dev(x.data(), x.span(), op);
+    cpu().rope2d(x, heads, pos, base, fp16);
+  }
+  void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
+                    BackendMatrix<float> out) const override {
+    Op op(*this, "attention");
+    dev(q.data(), q.span(), op), dev(k.data(), k.span(), op), dev(v.data(), v.span(), op);
+    dev(out.data(), out.span(), op);
+    cpu().attention(q, k, v, heads, out);
+  }
+  void do_conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const override {
+    Op op(*this, "conv2d");
+    dev(x.data(), x.size(), op), dev(y.data(), y.size(), op);  // y [c.out, ho, wo]: checked by conv2d
+    cpu().conv2d(x, c, stride, pad, y);
+  }
+  void do_conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const override {
+    Op op(*this, "conv_transpose2d");
+    dev(x.data(), x.size(), op), dev(y.data(), y.size(), op);
+    cpu().conv_transpose2d(x, c, y);
+  }
+  void do_upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const override {
+    Op op(*this, "upsample2x");
+    dev(x.data(), x.size(), op), dev(y.data(), y.size(), op);
+    cpu().upsample2x(x, y);
+  }
+  void do_add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const override {
+    Op op(*this, "add");
+    dev(x, n, op), dev(y, n, op);
+    cpu().add(x, y, n);
+  }
+  void do_add_row(BackendMatrix<float> x, BackendPtr<const float> v) const override {
+    Op op(*this, "add_row");
+    dev(x.data(), x.span(), op), dev(v, static_cast<std::size_t>(x.cols()), op);
+    cpu().add_row(x, v);
+  }
+  void do_column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const override {
+    Op op(*this, "column_mean");
+    dev(x.data(), x.span(), op), dev(mean, static_cast<std::size_t>(x.cols()), op);
+    cpu().column_mean(x, mean);
+  }
+  void do_silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+    Op op(*this, "silu");
+    dev(x, n, op), dev(y, n, op);
+    cpu().silu(x, y, n);
+  }
+  void do_modulate(BackendMatrix<float> x, BackendPtr<const float> shift,
+                   BackendPtr<const float> scale) const override {
+    Op op(*this, "modulate");
+    const auto cols = static_cast<std::size_t>(x.cols());
+    dev(x.data(), x.span(), op), dev(shift, cols, op), dev(scale, cols, op);
+    cpu().modulate(x, shift, scale);
+  }
+  void do_relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const override {
+    Op op(*this, "relu");
+    dev(x, n, op), dev(y, n, op);
+    cpu().relu(x, y, n);
+  }
+  void do_transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const override {
+    Op op(*this, "transpose");
+    dev(x.data(), x.span(), op), dev(y.data(), y.size(), op);  // y contiguous [cols, rows]: checked by transpose
+    cpu().transpose(x, y);
+  }
+  void do_crop(BackendMaps<const float> x, BackendMaps<float> y) const override {
+    Op op(*this, "crop");
+    dev(x.data(), x.size(), op), dev(y.data(), y.size(), op);
+    cpu().crop(x, y);
+  }
+  void do_unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const override {
+    Op op(*this, "unpatchify");
+    dev(x.data(), x.size(), op), dev(y.data(), y.size(), op);  // x contiguous, both gh·gw·c·p²: checked by unpatchify
+    cpu().unpatchify(x, patch, y);
+  }
+
+  void do_attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int hd, BackendPtr<double> x,
+                         bool accumulate) const override {
+    Op op(*this, "attention_mean");
+    dev(q.data(), q.span(), op), dev(k.data(), k.span(), op);
+    dev(BackendPtr<const float>::adopt(reinterpret_cast<const float*>(x.get())), 2 * static_cast<std::size_t>(q.rows()),
+        op);
+    cpu().attention_mean(q, k, hd, x, accumulate);
+  }
+
+  bool do_all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const override {
+    Op op(*this, "all_finite");
+    dev(a.data(), a.span(), op), dev(b.data(), b.span(), op);
+    return cpu().all_finite(a, b);
+  }
+  afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
+                                   const float* G) const override {
+    Op op(*this, "gated_update");
+    dev(S.data(), S.span(), op), dev(S_hat.data(), S_hat.span(), op);
+    hst(G, static_cast<std::size_t>(S.rows()), op);  // G: the rule's host values
+    return cpu().gated_update(S, S_hat, G);
+  }
 
  private:
   struct Region {

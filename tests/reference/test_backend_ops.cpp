@@ -31,6 +31,8 @@ namespace {
 
 using Floats = std::vector<float>;
 using Doubles = std::vector<double>;
+using M = BackendMatrix<float>;    // the ops' token matrices and channel maps (model/backend_tensor.hpp)
+using Maps = BackendMaps<float>;
 
 /// Seeded values in [-scale, scale); kept alive for the whole test, so that a backend caching weights by host
 /// address (CUDA) never meets a reused address.
@@ -141,7 +143,7 @@ std::vector<OpRow> ops() {
                    const Floats& x = seeded(std::size_t(lc.n) * lc.ldx, s + 2);
                    const Floats& y0 = seeded(std::size_t(lc.n) * lc.ldy, s + 3);
                    BackendPtr<float> Y = b.put(y0);
-                   b.be().linear(b.put(x), lc.n, lc.ldx, w, Y, lc.ldy, lc.accumulate);
+                   b.be().linear(M(b.put(x), lc.n, lc.in, lc.ldx), w, M(Y, lc.n, lc.out, lc.ldy), lc.accumulate);
                    return outcome(b.get(Y, y0.size()), linear_ref(x, lc.n, lc.ldx, w, y0, lc.ldy, lc.accumulate));
                  }});
   }
@@ -153,7 +155,7 @@ std::vector<OpRow> ops() {
                  for (float& v : x) v += 2.0f;  // a mean to subtract
                  const Floats& y0 = seeded(std::size_t(n) * ldy, 12);
                  BackendPtr<float> Y = b.put(y0);
-                 b.be().layernorm(b.put(x), n, ldx, w, eps, Y, ldy);
+                 b.be().layernorm(M(b.put(x), n, d, ldx), w, eps, M(Y, n, d, ldy));
                  Doubles want = widen(y0);
                  for (int i = 0; i < n; ++i) {
                    double m = 0, v = 0;
@@ -180,7 +182,7 @@ std::vector<OpRow> ops() {
                  const Floats& x = seeded(std::size_t(n) * ld, 14);
                  const auto pos = positions(n, 15);
                  BackendPtr<float> X = b.put(x);
-                 b.be().rope2d(X, n, ld, heads, hd, pos.data(), base, false);
+                 b.be().rope2d(M(X, n, heads * hd, ld), heads, pos.data(), base, false);
                  Doubles want = widen(x);
                  const int q = hd / 4;
                  for (int i = 0; i < n; ++i)
@@ -204,7 +206,8 @@ std::vector<OpRow> ops() {
                  const Floats& v = seeded(std::size_t(nk) * ldv, 18);
                  const Floats& o0 = seeded(std::size_t(nq) * ldo, 19);
                  BackendPtr<float> O = b.put(o0);
-                 b.be().attention(b.put(q), ldq, b.put(k), ldk, b.put(v), ldv, nq, nk, heads, hd, O, ldo);
+                 b.be().attention(M(b.put(q), nq, C, ldq), M(b.put(k), nk, C, ldk), M(b.put(v), nk, C, ldv), heads,
+                                  M(O, nq, C, ldo));
                  Doubles want = widen(o0);
                  for (int h = 0; h < heads; ++h)
                    for (int i = 0; i < nq; ++i) {
@@ -223,7 +226,6 @@ std::vector<OpRow> ops() {
                        want[std::size_t(i) * ldo + h * hd + c] = acc;
                      }
                    }
-                 (void)C;
                  return outcome(b.get(O, o0.size()), want);
                }});
   struct ConvCase {
@@ -244,7 +246,8 @@ std::vector<OpRow> ops() {
                    const Floats& x = seeded(std::size_t(cc.in) * cc.h * cc.w, s + 2);
                    const Doubles want = conv2d_ref(x, cc.h, cc.w, c, cc.stride, cc.pad);
                    BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
-                   b.be().conv2d(b.put(x), cc.h, cc.w, c, cc.stride, cc.pad, Y);
+                   const int ho = (cc.h + 2 * cc.pad - cc.k) / cc.stride + 1, wo = (cc.w + 2 * cc.pad - cc.k) / cc.stride + 1;
+                   b.be().conv2d(Maps(b.put(x), cc.in, cc.h, cc.w), c, cc.stride, cc.pad, Maps(Y, cc.out, ho, wo));
                    return outcome(b.get(Y, want.size()), want);
                  }});
   }
@@ -266,7 +269,7 @@ std::vector<OpRow> ops() {
                        want[(std::size_t(o) * h * k + i) * w * k + j] = s;
                      }
                  BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
-                 b.be().conv_transpose2d(b.put(x), h, w, c, Y);
+                 b.be().conv_transpose2d(Maps(b.put(x), in, h, w), c, Maps(Y, out, h * k, w * k));
                  return outcome(b.get(Y, want.size()), want);
                }});
   t.push_back({"upsample2x (bilinear, align_corners)", 1e-6, [](OnBackend& b) {
@@ -285,7 +288,7 @@ std::vector<OpRow> ops() {
                            (1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x1)) + fy * ((1 - fx) * at(y1, x0) + fx * at(y1, x1));
                      }
                  BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
-                 b.be().upsample2x(b.put(x), c, h, w, Y);
+                 b.be().upsample2x(Maps(b.put(x), c, h, w), Maps(Y, c, 2 * h, 2 * w));
                  return outcome(b.get(Y, want.size()), want);
                }});
   t.push_back({"add (first n only)", 0, [](OnBackend& b) {
@@ -300,7 +303,7 @@ std::vector<OpRow> ops() {
                  const int rows = 4, n = 6, ld = 8;
                  const Floats &x = seeded(std::size_t(rows) * ld, 36), &v = seeded(n, 37);
                  BackendPtr<float> X = b.put(x);
-                 b.be().add_row(X, rows, ld, b.put(v), n);
+                 b.be().add_row(M(X, rows, n, ld), b.put(v));
                  Doubles want = widen(x);
                  for (int r = 0; r < rows; ++r)
                    for (int j = 0; j < n; ++j) want[std::size_t(r) * ld + j] = double(x[std::size_t(r) * ld + j] + v[j]);
@@ -310,14 +313,14 @@ std::vector<OpRow> ops() {
                  const int rows = 33, cols = 7, ld = 9;
                  Floats x = seeded(std::size_t(rows) * ld, 38);
                  x[0] = 16777216.0f;  // a float sum would lose the small values beside it
-                 BackendPtr<float> M = b.put(Floats(cols, 0.0f));
-                 b.be().column_mean(b.put(x), rows, cols, ld, M);
+                 BackendPtr<float> Mean = b.put(Floats(cols, 0.0f));
+                 b.be().column_mean(M(b.put(x), rows, cols, ld), Mean);
                  Doubles want(cols, 0.0);
                  for (int j = 0; j < cols; ++j) {
                    for (int r = 0; r < rows; ++r) want[j] += x[std::size_t(r) * ld + j];
                    want[j] = double(float(want[j] / rows));
                  }
-                 return outcome(b.get(M, cols), want);
+                 return outcome(b.get(Mean, cols), want);
                }});
   t.push_back({"silu", 1e-6, [](OnBackend& b) {
                  const Floats& x = seeded(300, 39, 8.0);
@@ -331,7 +334,7 @@ std::vector<OpRow> ops() {
                  const int rows = 5, cols = 6, ld = 7;
                  const Floats &x = seeded(std::size_t(rows) * ld, 40), &shift = seeded(cols, 41), &scale = seeded(cols, 42);
                  BackendPtr<float> X = b.put(x);
-                 b.be().modulate(X, rows, cols, ld, b.put(shift), b.put(scale));
+                 b.be().modulate(M(X, rows, cols, ld), b.put(shift), b.put(scale));
                  Doubles want = widen(x);
                  for (int r = 0; r < rows; ++r)
                    for (int j = 0; j < cols; ++j)
@@ -350,7 +353,7 @@ std::vector<OpRow> ops() {
                  const int rows = 5, cols = 3, ld = 4;
                  const Floats& x = seeded(std::size_t(rows) * ld, 44);
                  BackendPtr<float> Y = b.put(Floats(std::size_t(rows) * cols, 0.0f));
-                 b.be().transpose(b.put(x), rows, cols, ld, Y);
+                 b.be().transpose(M(b.put(x), rows, cols, ld), M(Y, cols, rows));
                  Doubles want(std::size_t(rows) * cols);
                  for (int r = 0; r < rows; ++r)
                    for (int c = 0; c < cols; ++c) want[std::size_t(c) * rows + r] = x[std::size_t(r) * ld + c];
@@ -360,7 +363,7 @@ std::vector<OpRow> ops() {
                  const int c = 2, h = 5, w = 6, ho = 3, wo = 4;
                  const Floats& x = seeded(std::size_t(c) * h * w, 45);
                  BackendPtr<float> Y = b.put(Floats(std::size_t(c) * ho * wo, 0.0f));
-                 b.be().crop(b.put(x), c, h, w, ho, wo, Y);
+                 b.be().crop(Maps(b.put(x), c, h, w), Maps(Y, c, ho, wo));
                  Doubles want(std::size_t(c) * ho * wo);
                  for (int ch = 0; ch < c; ++ch)
                    for (int i = 0; i < ho; ++i)
@@ -379,7 +382,7 @@ std::vector<OpRow> ops() {
                            want[(std::size_t(ch) * gh * p + gy * p + dy) * gw * p + gx * p + dx] =
                                x[std::size_t(gy * gw + gx) * c * p * p + std::size_t(ch) * p * p + dy * p + dx];
                  BackendPtr<float> Y = b.put(Floats(want.size(), 0.0f));
-                 b.be().unpatchify(b.put(x), gh, gw, c, p, Y);
+                 b.be().unpatchify(M(b.put(x), gh * gw, c * p * p), p, Maps(Y, c, gh * p, gw * p));
                  return outcome(b.get(Y, want.size()), want);
                }});
   // k̄ rounded to float and the row products in float lanes (afg/gate/attention_mean.hpp): float rounding
@@ -387,9 +390,9 @@ std::vector<OpRow> ops() {
                  const int n = 13, m = 6, heads = 2, hd = 4, cols = heads * hd, ldq = 10, ldk = 9;
                  const Floats &q = seeded(std::size_t(n) * ldq, 47), &k = seeded(std::size_t(m) * ldk, 48);
                  BackendPtr<double> X = b.doubles(std::size_t(n));
-                 const BackendPtr<const float> Q = b.put(q), K = b.put(k);
-                 b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, false);
-                 b.be().attention_mean(Q, ldq, n, K, ldk, m, cols, hd, X, true);  // twice the one layer
+                 const BackendMatrix<const float> Q(b.put(q), n, cols, ldq), K(b.put(k), m, cols, ldk);
+                 b.be().attention_mean(Q, K, hd, X, false);
+                 b.be().attention_mean(Q, K, hd, X, true);  // twice the one layer
                  Doubles kbar(cols, 0.0), want(n, 0.0);
                  for (int c = 0; c < cols; ++c) {
                    for (int r = 0; r < m; ++r) kbar[c] += k[std::size_t(r) * ldk + c];
@@ -404,12 +407,12 @@ std::vector<OpRow> ops() {
   t.push_back({"all_finite (clean, NaN last, Inf first)", 0, [](OnBackend& b) {
                  const int rows = 7, cols = 9;
                  Floats a = seeded(std::size_t(rows) * cols, 49), c = seeded(std::size_t(rows) * cols, 50);
-                 const bool clean = b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 const bool clean = b.be().all_finite(M(b.put(a), rows, cols), M(b.put(c), rows, cols));
                  c.back() = std::numeric_limits<float>::quiet_NaN();
-                 const bool nan_found = !b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 const bool nan_found = !b.be().all_finite(M(b.put(a), rows, cols), M(b.put(c), rows, cols));
                  c.back() = 0;
                  a.front() = std::numeric_limits<float>::infinity();
-                 const bool inf_found = !b.be().all_finite(b.put(a), b.put(c), rows, cols);
+                 const bool inf_found = !b.be().all_finite(M(b.put(a), rows, cols), M(b.put(c), rows, cols));
                  return Outcome{{double(clean), double(nan_found), double(inf_found)}, {1, 1, 1}};
                }});
   t.push_back({"gated_update (G on the host; g = 0 rows, g = 1 rows, norms)", 1e-6, [](OnBackend& b) {
@@ -418,7 +421,7 @@ std::vector<OpRow> ops() {
                  Floats G(rows);
                  for (int j = 0; j < rows; ++j) G[j] = j % 4 == 0 ? 0.0f : j % 4 == 1 ? 1.0f : float(j) / rows;
                  BackendPtr<float> dS = b.put(S);
-                 const afg::UpdateNorms n = b.be().gated_update(dS, b.put(S_hat), G.data(), rows, cols);
+                 const afg::UpdateNorms n = b.be().gated_update(M(dS, rows, cols), M(b.put(S_hat), rows, cols), G.data());
                  Doubles want = widen(S);
                  double squared = 0, per_token = 0;
                  for (int j = 0; j < rows; ++j) {
@@ -481,4 +484,101 @@ TEST_CASE("every backend op on every backend equals its plain double-precision l
       CHECK_MESSAGE(max_err <= op.tol * std::max(1.0, max_want), "max |got - want| " << max_err << " over "
                                                                                    << r.got.size() << " values");
     }
+}
+
+// ---- the shape contracts: every op refuses tensors that do not fit, before the backend runs it --------------------
+
+namespace {
+
+struct MisfitRow {
+  const char* op;                           // the op the message must name
+  std::function<void(OnBackend&)> call;     // one call whose tensors do not fit
+};
+
+BackendPtr<float> mem(OnBackend& o) { return o.put(Floats(4096, 0.0f)); }  // room for any tensor below
+
+std::vector<MisfitRow> misfits() {
+  static const Floats w(64 * 64, 0.1f), b(64, 0.0f);
+  const LinearW lw{w.data(), b.data(), 6, 8};  // in 8, out 6
+  const NormW nw{w.data(), b.data(), 8};
+  ConvW cw;  // 3x3, in 2, out 4
+  cw.w = w.data(), cw.b = b.data(), cw.in = 2, cw.out = 4, cw.kh = cw.kw = 3;
+  ConvW ct = cw;  // conv_transpose2d k 2
+  ct.kh = ct.kw = 2;
+  const std::vector<std::int64_t> pos(64, 0);
+  return {
+      {"linear", [=](OnBackend& o) { o.be().linear(M(mem(o), 3, 7), lw, M(mem(o), 3, 6)); }},  // x has 7 columns, not 8
+      {"linear", [=](OnBackend& o) { o.be().linear(M(mem(o), 3, 8), lw, M(mem(o), 4, 6)); }},  // y has 4 rows, not 3
+      {"layernorm", [=](OnBackend& o) { o.be().layernorm(M(mem(o), 3, 8), nw, 1e-6f, M(mem(o), 3, 9)); }},
+      {"rope2d", [=](OnBackend& o) { o.be().rope2d(M(mem(o), 3, 12), 2, pos.data(), 100.0f, false); }},  // hd 6
+      {"attention",
+       [=](OnBackend& o) { o.be().attention(M(mem(o), 3, 8), M(mem(o), 5, 8), M(mem(o), 4, 8), 2, M(mem(o), 3, 8)); }},
+      {"conv2d", [=](OnBackend& o) { o.be().conv2d(Maps(mem(o), 2, 5, 5), cw, 1, 1, Maps(mem(o), 4, 4, 5)); }},
+      {"conv2d", [=](OnBackend& o) { o.be().conv2d(Maps(mem(o), 3, 5, 5), cw, 1, 1, Maps(mem(o), 4, 5, 5)); }},
+      {"conv_transpose2d",
+       [=](OnBackend& o) { o.be().conv_transpose2d(Maps(mem(o), 2, 3, 3), ct, Maps(mem(o), 4, 6, 7)); }},
+      {"upsample2x", [](OnBackend& o) { o.be().upsample2x(Maps(mem(o), 2, 3, 3), Maps(mem(o), 2, 6, 5)); }},
+      {"add_row", [](OnBackend& o) { o.be().add_row(M(mem(o), 3, 8), nullptr); }},
+      {"column_mean", [](OnBackend& o) { o.be().column_mean(M(mem(o), 0, 8), mem(o)); }},
+      {"modulate", [](OnBackend& o) { o.be().modulate(M(mem(o), 3, 8), mem(o), nullptr); }},
+      {"transpose", [](OnBackend& o) { o.be().transpose(M(mem(o), 3, 8), M(mem(o), 3, 8)); }},
+      {"transpose", [](OnBackend& o) { o.be().transpose(M(mem(o), 3, 8), M(mem(o), 8, 3, 4)); }},  // y strided
+      {"crop", [](OnBackend& o) { o.be().crop(Maps(mem(o), 2, 4, 4), Maps(mem(o), 2, 5, 4)); }},
+      {"unpatchify", [](OnBackend& o) { o.be().unpatchify(M(mem(o), 5, 8), 2, Maps(mem(o), 2, 4, 6)); }},  // 6 patches
+      {"attention_mean",
+       [](OnBackend& o) { o.be().attention_mean(M(mem(o), 3, 8), M(mem(o), 4, 8), 3, o.doubles(3), false); }},
+      {"attention_mean",
+       [](OnBackend& o) { o.be().attention_mean(M(mem(o), 3, 8), M(mem(o), 0, 8), 4, o.doubles(3), false); }},
+      {"all_finite", [](OnBackend& o) { (void)o.be().all_finite(M(mem(o), 3, 8), M(mem(o), 3, 7)); }},
+      {"gated_update",
+       [](OnBackend& o) {
+         const Floats G(3, 1.0f);
+         (void)o.be().gated_update(M(mem(o), 3, 8), M(mem(o), 4, 8), G.data());
+       }},
+      {"gated_update", [](OnBackend& o) { (void)o.be().gated_update(M(mem(o), 3, 8), M(mem(o), 3, 8), nullptr); }},
+  };
+}
+
+}  // namespace
+
+TEST_CASE("every backend op refuses tensors that do not fit, naming the op, what it expected and what came") {
+  for (const Named& be : backends())
+    for (const MisfitRow& row : misfits()) {
+      CAPTURE(be.name);
+      CAPTURE(row.op);
+      OnBackend on(*be.backend);
+      std::string message;
+      try {
+        row.call(on);
+      } catch (const ModelError& e) {
+        message = e.what();
+      }
+      CHECK_MESSAGE(message.rfind(std::string(row.op) + ": expected ", 0) == 0, "message: '" << message << "'");
+      CHECK(message.find(", got ") != std::string::npos);
+    }
+}
+
+TEST_CASE("a backend tensor refuses an impossible shape and a range outside it") {
+  static Floats host(64, 0.0f);
+  const BackendPtr<float> p = host_as_backend(cpu_backend(), host.data());
+  CHECK_THROWS_WITH_AS(M(p, 4, 8, 6), "backend tensor: expected ld >= cols, got [4, 8] with ld 6", ModelError);
+  CHECK_THROWS_AS(M(p, 4, 8, 7), ModelError);  // one short
+  CHECK_NOTHROW(M(p, 4, 8, 8));
+  CHECK_THROWS_AS(M(p, -1, 8), ModelError);
+  CHECK_THROWS_WITH_AS(M(nullptr, 2, 3), "backend tensor: expected memory for a non-empty matrix, got a null pointer for [2, 3]",
+                       ModelError);
+  CHECK_NOTHROW(M(nullptr, 0, 3));
+  CHECK_THROWS_AS(Maps(nullptr, 1, 2, 2), ModelError);
+  CHECK_THROWS_AS(Maps(p, 1, -2, 2), ModelError);
+  const M m(p, 4, 8, 10);
+  CHECK_THROWS_WITH_AS(m.middle_cols(6, 3), "backend tensor: expected a column range inside the matrix, got [6, 9) of 8",
+                       ModelError);
+  CHECK_THROWS_AS(m.middle_rows(2, 3), ModelError);
+  const M k = m.middle_cols(2, 4).middle_rows(1, 2);
+  CHECK(k.data() == p + 12);
+  CHECK(k.rows() == 2);
+  CHECK(k.cols() == 4);
+  CHECK(k.ld() == 10);
+  CHECK_FALSE(k.contiguous());
+  CHECK(k.span() == 14u);
 }

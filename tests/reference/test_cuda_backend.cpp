@@ -35,6 +35,11 @@ namespace {
 bool g_skipped = false;
 
 const Backend& cpu() { return cpu_backend(); }
+// The ops' tensors (model/backend_tensor.hpp): token matrices [rows, cols] with a row stride, channel maps [c, h, w].
+using Mat = BackendMatrix<float>;
+using CMat = BackendMatrix<const float>;
+using Maps = BackendMaps<float>;
+using CMaps = BackendMaps<const float>;
 /// The op tests run on each GEMM this build has: cuBLAS (AFG_CUDA_CUBLAS) and the built-in kernel.
 std::vector<const CudaBackend*> engines() {
   static const CudaBackend automatic(0, CudaGemm::automatic), builtin(0, CudaGemm::builtin);
@@ -123,8 +128,8 @@ TEST_CASE("linear: strided rows, bias, accumulate") {
     for (bool acc : {false, true}) {
       auto y0 = seeded(std::size_t(n) * ldy, 4);
       BackendPtr<float> Y = on_device(g, dy, y0);
-      cpu().linear(cpu_mem(x.data()), n, ldx, lw, cpu_mem(y0.data()), ldy, acc);
-      g->linear(X, n, ldx, lw, Y, ldy, acc);
+      cpu().linear(CMat(cpu_mem(x.data()), n, in, ldx), lw, Mat(cpu_mem(y0.data()), n, out, ldy), acc);
+      g->linear(CMat(X, n, in, ldx), lw, Mat(Y, n, out, ldy), acc);
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, acc ? "linear accumulate" : "linear"));  // padding included
     }
   }
@@ -142,8 +147,8 @@ TEST_CASE("layernorm, gelu") {
     BackendBuffer dx, dy, dg;
     BackendPtr<const float> X = on_device(g, dx, x);
     BackendPtr<float> Y = on_device(g, dy, y0);
-    cpu().layernorm(cpu_mem(x.data()), n, ld, nw, 1e-6f, cpu_mem(y0.data()), ld);
-    g->layernorm(X, n, ld, nw, 1e-6f, Y, ld);
+    cpu().layernorm(CMat(cpu_mem(x.data()), n, d, ld), nw, 1e-6f, Mat(cpu_mem(y0.data()), n, d, ld));
+    g->layernorm(CMat(X, n, d, ld), nw, 1e-6f, Mat(Y, n, d, ld));
     expect_close(on_host(g, Y, y0.size()), y0, tag(g, "layernorm"));
     auto g0 = seeded(10007, 8, 4.0f);
     BackendPtr<float> G = on_device(g, dg, g0);
@@ -163,8 +168,8 @@ TEST_CASE("rope2d fp32 and fp16") {
       auto x0 = seeded(std::size_t(n) * ld, 9);
       BackendBuffer dx;
       BackendPtr<float> X = on_device(g, dx, x0);
-      cpu().rope2d(cpu_mem(x0.data()), n, ld, heads, hd, pos.data(), 100.0f, fp16);
-      g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, fp16);  // positions: a host array
+      cpu().rope2d(Mat(cpu_mem(x0.data()), n, heads * hd, ld), heads, pos.data(), 100.0f, fp16);
+      g->rope2d(Mat(X, n, heads * hd, ld), heads, pos.data(), 100.0f, fp16);  // positions: a host array
       expect_close(on_host(g, X, x0.size()), x0, tag(g, fp16 ? "rope2d fp16" : "rope2d"));
     }
     // the device keeps RoPE tables by content: the same positions again (a cached table), then new values in the same
@@ -175,8 +180,8 @@ TEST_CASE("rope2d fp32 and fp16") {
       BackendBuffer dx;
       BackendPtr<float> X = on_device(g, dx, x0);
       for (int again = 0; again < 2; ++again) {  // the second call reuses the table the first uploaded
-        cpu().rope2d(cpu_mem(x0.data()), n, ld, heads, hd, pos.data(), 100.0f, false);
-        g->rope2d(X, n, ld, heads, hd, pos.data(), 100.0f, false);
+        cpu().rope2d(Mat(cpu_mem(x0.data()), n, heads * hd, ld), heads, pos.data(), 100.0f, false);
+        g->rope2d(Mat(X, n, heads * hd, ld), heads, pos.data(), 100.0f, false);
         expect_close(on_host(g, X, x0.size()), x0, tag(g, "rope2d, tables by content"));
       }
     }
@@ -193,9 +198,10 @@ TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block")
     BackendPtr<const float> Q = on_device(g, dq, qkv);
     BackendPtr<const float> KV = on_device(g, dkv, kv);
     BackendPtr<float> O = on_device(g, dout, o0);
-    cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk, heads,
-                    hd, cpu_mem(o0.data()), C + 3);
-    g->attention(Q, ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C + 3);
+    const CMat cq(cpu_mem(qkv.data()), nq, C, ld), ckv(cpu_mem(kv.data()), nk, 3 * C, ld);
+    cpu().attention(cq, ckv.middle_cols(C, C), ckv.middle_cols(2 * C, C), heads, Mat(cpu_mem(o0.data()), nq, C, C + 3));
+    const CMat dkv_m(KV, nk, 3 * C, ld);
+    g->attention(CMat(Q, nq, C, ld), dkv_m.middle_cols(C, C), dkv_m.middle_cols(2 * C, C), heads, Mat(O, nq, C, C + 3));
     expect_close(on_host(g, O, o0.size()), o0, tag(g, "attention"));
   }
 }
@@ -219,8 +225,8 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
       const int ho = (h + 2 * c.pad - c.k) / c.stride + 1, wo = (w + 2 * c.pad - c.k) / c.stride + 1;
       std::vector<float> y0(std::size_t(out) * ho * wo);
       BackendPtr<float> Y = dy.ensure(*g, y0.size());
-      cpu().conv2d(cpu_mem(x.data()), h, w, cw, c.stride, c.pad, cpu_mem(y0.data()));
-      g->conv2d(X, h, w, cw, c.stride, c.pad, Y);
+      cpu().conv2d(CMaps(cpu_mem(x.data()), in, h, w), cw, c.stride, c.pad, Maps(cpu_mem(y0.data()), out, ho, wo));
+      g->conv2d(CMaps(X, in, h, w), cw, c.stride, c.pad, Maps(Y, out, ho, wo));
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, c.name));
     }
     for (int k : {2, 4}) {
@@ -228,14 +234,14 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
       ConvW cw{wt.data(), b.data(), out, in, k, k};
       std::vector<float> y0(std::size_t(out) * h * k * w * k);
       BackendPtr<float> Y = dy.ensure(*g, y0.size());
-      cpu().conv_transpose2d(cpu_mem(x.data()), h, w, cw, cpu_mem(y0.data()));
-      g->conv_transpose2d(X, h, w, cw, Y);
+      cpu().conv_transpose2d(CMaps(cpu_mem(x.data()), in, h, w), cw, Maps(cpu_mem(y0.data()), out, h * k, w * k));
+      g->conv_transpose2d(CMaps(X, in, h, w), cw, Maps(Y, out, h * k, w * k));
       expect_close(on_host(g, Y, y0.size()), y0, tag(g, k == 2 ? "conv_transpose2d k=2" : "conv_transpose2d k=4"));
     }
     std::vector<float> u0(std::size_t(in) * 4 * h * w);
     BackendPtr<float> U = dy.ensure(*g, u0.size());
-    cpu().upsample2x(cpu_mem(x.data()), in, h, w, cpu_mem(u0.data()));
-    g->upsample2x(X, in, h, w, U);
+    cpu().upsample2x(CMaps(cpu_mem(x.data()), in, h, w), Maps(cpu_mem(u0.data()), in, 2 * h, 2 * w));
+    g->upsample2x(CMaps(X, in, h, w), Maps(U, in, 2 * h, 2 * w));
     expect_close(on_host(g, U, u0.size()), u0, tag(g, "upsample2x"));
   }
 }
@@ -275,8 +281,8 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       for (bool acc : {false, true}) {
         auto y0 = seeded(std::size_t(n) * ldy, 4);
         BackendPtr<float> Y = on_device(&g, dy, y0);
-        cpu().linear(cpu_mem(x.data()), n, ldx, lw, cpu_mem(y0.data()), ldy, acc);
-        g.linear(on_device(&g, dx, x), n, ldx, lw, Y, ldy, acc);
+        cpu().linear(CMat(cpu_mem(x.data()), n, in, ldx), lw, Mat(cpu_mem(y0.data()), n, out, ldy), acc);
+        g.linear(CMat(on_device(&g, dx, x), n, in, ldx), lw, Mat(Y, n, out, ldy), acc);
         expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "linear " + p + (acc ? " accumulate" : ""));
       }
     }
@@ -287,9 +293,11 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       BackendBuffer dq, dkv, dout;
       BackendPtr<const float> KV = on_device(&g, dkv, kv);
       BackendPtr<float> O = dout.ensure(g, o0.size());
-      cpu().attention(cpu_mem(qkv.data()), ld, cpu_mem(kv.data() + C), ld, cpu_mem(kv.data() + 2 * C), ld, nq, nk,
-                      heads, hd, cpu_mem(o0.data()), C);
-      g.attention(on_device(&g, dq, qkv), ld, KV + C, ld, KV + 2 * C, ld, nq, nk, heads, hd, O, C);
+      const CMat ckv(cpu_mem(kv.data()), nk, 3 * C, ld), dkv_m(KV, nk, 3 * C, ld);
+      cpu().attention(CMat(cpu_mem(qkv.data()), nq, C, ld), ckv.middle_cols(C, C), ckv.middle_cols(2 * C, C), heads,
+                      Mat(cpu_mem(o0.data()), nq, C));
+      g.attention(CMat(on_device(&g, dq, qkv), nq, C, ld), dkv_m.middle_cols(C, C), dkv_m.middle_cols(2 * C, C), heads,
+                  Mat(O, nq, C));
       expect_nmse(on_host(&g, O, o0.size()), o0, c.bound, "attention " + p);
     }
     {  // conv2d 3x3 (im2col) and conv_transpose2d: the weight as the A operand (transposed for the latter)
@@ -301,15 +309,15 @@ TEST_CASE("reduced precisions (tf32, fp16, bf16): linear, attention, conv2d, con
       BackendBuffer dx, dy;
       BackendPtr<const float> X = on_device(&g, dx, x);
       BackendPtr<float> Y = dy.ensure(g, y0.size());
-      cpu().conv2d(cpu_mem(x.data()), h, w, cw, 1, 1, cpu_mem(y0.data()));
-      g.conv2d(X, h, w, cw, 1, 1, Y);
+      cpu().conv2d(CMaps(cpu_mem(x.data()), in, h, w), cw, 1, 1, Maps(cpu_mem(y0.data()), out, h, w));
+      g.conv2d(CMaps(X, in, h, w), cw, 1, 1, Maps(Y, out, h, w));
       expect_nmse(on_host(&g, Y, y0.size()), y0, c.bound, "conv2d 3x3 " + p);
       const auto wtt = seeded(std::size_t(in) * out * 16, 15, 0.3f);
       const ConvW ct{wtt.data(), b.data(), out, in, 4, 4};
       std::vector<float> t0(std::size_t(out) * h * 4 * w * 4);
       BackendPtr<float> T = dy.ensure(g, t0.size());
-      cpu().conv_transpose2d(cpu_mem(x.data()), h, w, ct, cpu_mem(t0.data()));
-      g.conv_transpose2d(X, h, w, ct, T);
+      cpu().conv_transpose2d(CMaps(cpu_mem(x.data()), in, h, w), ct, Maps(cpu_mem(t0.data()), out, h * 4, w * 4));
+      g.conv_transpose2d(CMaps(X, in, h, w), ct, Maps(T, out, h * 4, w * 4));
       expect_nmse(on_host(&g, T, t0.size()), t0, c.bound, "conv_transpose2d 4x4 " + p);
     }
   }
@@ -324,16 +332,18 @@ TEST_CASE("all_finite and gated_update (S in device memory) against the CPU back
   BackendBuffer bs, bh;
   BackendPtr<float> dS = on_device(g, bs, S);
   BackendPtr<const float> dH = on_device(g, bh, S_hat);
-  CHECK(g->all_finite(dS, dH, rows, cols));
+  CHECK(g->all_finite(Mat(dS, rows, cols), CMat(dH, rows, cols)));
   auto bad = S_hat;
   bad[1234] = std::numeric_limits<float>::quiet_NaN();
   BackendBuffer bb;
-  CHECK_FALSE(g->all_finite(dS, on_device(g, bb, bad), rows, cols));
+  CHECK_FALSE(g->all_finite(Mat(dS, rows, cols), Mat(on_device(g, bb, bad), rows, cols)));
   bad[1234] = -std::numeric_limits<float>::infinity();
-  CHECK_FALSE(g->all_finite(on_device(g, bb, bad), dH, rows, cols));
+  CHECK_FALSE(g->all_finite(Mat(on_device(g, bb, bad), rows, cols), CMat(dH, rows, cols)));
   auto want = S;
-  const afg::UpdateNorms cn = cpu().gated_update(cpu_mem(want.data()), cpu_mem(S_hat.data()), G.data(), rows, cols);
-  const afg::UpdateNorms dn = g->gated_update(dS, dH, G.data(), rows, cols);  // G: host memory, as the rule forms it
+  const afg::UpdateNorms cn =
+      cpu().gated_update(Mat(cpu_mem(want.data()), rows, cols), CMat(cpu_mem(S_hat.data()), rows, cols), G.data());
+  const afg::UpdateNorms dn =
+      g->gated_update(Mat(dS, rows, cols), CMat(dH, rows, cols), G.data());  // G: host memory, as the rule forms it
   expect_close(on_host(g, dS, want.size()), want, "gated_update");
   CHECK(dn.squared == doctest::Approx(cn.squared).epsilon(1e-6));
   CHECK(dn.per_token_sum == doctest::Approx(cn.per_token_sum).epsilon(1e-6));
@@ -350,9 +360,10 @@ TEST_CASE("attention_mean: the mean-key β sums of two layers, strided q / k, ag
   BackendPtr<double> X = backend_doubles(bx, *g, n);
   for (int layer = 0; layer < 2; ++layer) {
     const auto q = seeded(std::size_t(n) * ldq, 40 + layer), k = seeded(std::size_t(m) * ldk, 50 + layer);
-    cpu().attention_mean(cpu_mem(q.data()), ldq, n, cpu_mem(k.data()), ldk, m, cols, hd, cpu_mem(want.data()),
-                         layer > 0);
-    g->attention_mean(on_device(g, bq, q), ldq, n, on_device(g, bk, k), ldk, m, cols, hd, X, layer > 0);
+    cpu().attention_mean(CMat(cpu_mem(q.data()), n, cols, ldq), CMat(cpu_mem(k.data()), m, cols, ldk), hd,
+                         cpu_mem(want.data()), layer > 0);
+    g->attention_mean(CMat(on_device(g, bq, q), n, cols, ldq), CMat(on_device(g, bk, k), m, cols, ldk), hd, X,
+                      layer > 0);
   }
   download_doubles(*g, got.data(), X, std::size_t(n));
   // the device sums in double, the CPU multiplies in float lanes: equal to float rounding
@@ -380,15 +391,15 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
   {
     auto want = x;
     BackendPtr<float> X = on_device(g, bx, x);
-    cpu().add_row(cpu_mem(want.data()), rows, ld, cpu_mem(v.data()), cols);
-    g->add_row(X, rows, ld, on_device(g, bv, v), cols);
+    cpu().add_row(Mat(cpu_mem(want.data()), rows, cols, ld), cpu_mem(v.data()));
+    g->add_row(Mat(X, rows, cols, ld), on_device(g, bv, v));
     CHECK(on_host(g, X, want.size()) == want);
   }
   {
     std::vector<float> want(cols);
-    cpu().column_mean(cpu_mem(x.data()), rows, cols, ld, cpu_mem(want.data()));
+    cpu().column_mean(CMat(cpu_mem(x.data()), rows, cols, ld), cpu_mem(want.data()));
     BackendPtr<float> M = bo.ensure(*g, cols);
-    g->column_mean(on_device(g, bx, x), rows, cols, ld, M);
+    g->column_mean(CMat(on_device(g, bx, x), rows, cols, ld), M);
     CHECK(on_host(g, M, cols) == want);  // the same double sum in the same order
   }
   {
@@ -401,8 +412,8 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
   {
     auto want = x;
     BackendPtr<float> X = on_device(g, bx, x);
-    cpu().modulate(cpu_mem(want.data()), rows, cols, ld, cpu_mem(v.data()), cpu_mem(v2.data()));
-    g->modulate(X, rows, cols, ld, on_device(g, bv, v), on_device(g, bv2, v2));
+    cpu().modulate(Mat(cpu_mem(want.data()), rows, cols, ld), cpu_mem(v.data()), cpu_mem(v2.data()));
+    g->modulate(Mat(X, rows, cols, ld), on_device(g, bv, v), on_device(g, bv2, v2));
     CHECK(on_host(g, X, want.size()) == want);  // unfused multiply and add, as the CPU
   }
   {
@@ -414,27 +425,27 @@ TEST_CASE("element ops: add, add_row, column_mean (bitwise), silu, modulate, rel
   }
   {
     std::vector<float> want(std::size_t(rows) * cols);
-    cpu().transpose(cpu_mem(x.data()), rows, cols, ld, cpu_mem(want.data()));
+    cpu().transpose(CMat(cpu_mem(x.data()), rows, cols, ld), Mat(cpu_mem(want.data()), cols, rows));
     BackendPtr<float> T = bo.ensure(*g, want.size());
-    g->transpose(on_device(g, bx, x), rows, cols, ld, T);
+    g->transpose(CMat(on_device(g, bx, x), rows, cols, ld), Mat(T, cols, rows));
     CHECK(on_host(g, T, want.size()) == want);
   }
   {
     const int c = 3, h = 11, w = 13, ho = 7, wo = 12;
     const auto m = seeded(std::size_t(c) * h * w, 24);
     std::vector<float> want(std::size_t(c) * ho * wo);
-    cpu().crop(cpu_mem(m.data()), c, h, w, ho, wo, cpu_mem(want.data()));
+    cpu().crop(CMaps(cpu_mem(m.data()), c, h, w), Maps(cpu_mem(want.data()), c, ho, wo));
     BackendPtr<float> C = bo.ensure(*g, want.size());
-    g->crop(on_device(g, bx, m), c, h, w, ho, wo, C);
+    g->crop(CMaps(on_device(g, bx, m), c, h, w), Maps(C, c, ho, wo));
     CHECK(on_host(g, C, want.size()) == want);
   }
   {
     const int gh = 3, gw = 5, c = 4, p = 4;
     const auto t = seeded(std::size_t(gh) * gw * c * p * p, 25);
     std::vector<float> want(t.size());
-    cpu().unpatchify(cpu_mem(t.data()), gh, gw, c, p, cpu_mem(want.data()));
+    cpu().unpatchify(CMat(cpu_mem(t.data()), gh * gw, c * p * p), p, Maps(cpu_mem(want.data()), c, gh * p, gw * p));
     BackendPtr<float> U = bo.ensure(*g, want.size());
-    g->unpatchify(on_device(g, bx, t), gh, gw, c, p, U);
+    g->unpatchify(CMat(on_device(g, bx, t), gh * gw, c * p * p), p, Maps(U, c, gh * p, gw * p));
     CHECK(on_host(g, U, want.size()) == want);
   }
 }

@@ -23,7 +23,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
   // hd = 8: Q = 2, inv_freq = {1, 1/10}; y rotates dims (0,2), (1,3); x rotates (4,6), (5,7)
   std::vector<float> x = {1, 2, 3, 4, 5, 6, 7, 8};
   const std::int64_t pos[2] = {-1, 2};
-  be().rope2d(cpu_mem(x.data()), 1, 8, 1, 8, pos, 100.0f, false);
+  be().rope2d(cpu_matrix(x.data(), 1, 8), 1, pos, 100.0f, false);
   auto rot = [](double u, double v, double a, bool first) {
     return first ? u * std::cos(a) - v * std::sin(a) : v * std::cos(a) + u * std::sin(a);
   };
@@ -38,7 +38,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
   // position (0, 0) is the identity; two heads rotate alike; rows use their own positions
   std::vector<float> y = {1, 2, 3, 4, 1, 2, 3, 4, 9, 9, 9, 9, 9, 9, 9, 9};
   const std::int64_t p2[4] = {0, 0, -1, -1};
-  be().rope2d(cpu_mem(y.data()), 2, 8, 2, 4, p2, 100.0f, false);
+  be().rope2d(cpu_matrix(y.data(), 2, 8), 2, p2, 100.0f, false);
   CHECK(y[0] == 1.0f);
   CHECK(y[3] == 4.0f);
   CHECK(y[8] == doctest::Approx(9 * std::cos(-1.0) - 9 * std::sin(-1.0)).epsilon(1e-6));
@@ -48,7 +48,7 @@ TEST_CASE("rope2d: pairs (j, j+hd/4), y half then x half, negative positions") {
 TEST_CASE("rope2d fp16: inputs and outputs are binary16 values") {
   std::vector<float> x = {0.1f, 0.2f, 0.3f, 0.4f};
   const std::int64_t pos[2] = {3, -5};
-  be().rope2d(cpu_mem(x.data()), 1, 4, 1, 4, pos, 100.0f, true);
+  be().rope2d(cpu_matrix(x.data(), 1, 4), 1, pos, 100.0f, true);
   for (float v : x) {
     const float r = std::ldexp(std::round(std::ldexp(v, 13)), -13);  // |v| in [0.0625, 1): fp16 step <= 2^-11
     CHECK(std::fabs(v - r) <= std::ldexp(1.0f, -11));
@@ -62,7 +62,7 @@ TEST_CASE("layernorm, gelu, linear") {
   const float x[4] = {1, 2, 3, 4};
   const float w[4] = {1, 2, 1, 1}, b[4] = {0, 0, 1, 0};
   float y[4];
-  be().layernorm(cpu_mem(x), 1, 4, NormW{w, b, 4}, 1e-6f, cpu_mem(y), 4);
+  be().layernorm(cpu_matrix(x, 1, 4), NormW{w, b, 4}, 1e-6f, cpu_matrix(y, 1, 4));
   const double s = std::sqrt(1.25 + 1e-6);
   CHECK(y[0] == doctest::Approx(-1.5 / s).epsilon(1e-6));
   CHECK(y[1] == doctest::Approx(2 * -0.5 / s).epsilon(1e-6));
@@ -75,7 +75,7 @@ TEST_CASE("layernorm, gelu, linear") {
   const float W[6] = {1, 2, 3, 4, 5, 6}, B[2] = {0.5f, -1};  // [2, 3]
   const float X[6] = {1, 0, -1, 2, 1, 0};                     // [2, 3]
   float Y[4];
-  be().linear(cpu_mem(X), 2, 3, LinearW{W, B, 2, 3}, cpu_mem(Y), 2);
+  be().linear(cpu_matrix(X, 2, 3), LinearW{W, B, 2, 3}, cpu_matrix(Y, 2, 2));
   CHECK(Y[0] == -1.5f);  // 1 - 3 + 0.5
   CHECK(Y[1] == -3.0f);  // 4 - 6 - 1
   CHECK(Y[2] == 4.5f);   // 2 + 2 + 0.5
@@ -87,12 +87,12 @@ TEST_CASE("attention: softmax(q k^T / sqrt(hd)) v per head; one key gives v exac
   const float k[4] = {1, 0, 0, 1};
   const float v[4] = {10, 20, 30, 40};
   float o[2];
-  be().attention(cpu_mem(q), 2, cpu_mem(k), 2, cpu_mem(v), 2, 1, 2, 1, 2, cpu_mem(o), 2);
+  be().attention(cpu_matrix(q, 1, 2), cpu_matrix(k, 2, 2), cpu_matrix(v, 2, 2), 1, cpu_matrix(o, 1, 2));
   const double s = 1 / std::sqrt(2.0), w0 = std::exp(s) / (std::exp(s) + 1), w1 = 1 - w0;
   CHECK(o[0] == doctest::Approx(10 * w0 + 30 * w1).epsilon(1e-6));
   CHECK(o[1] == doctest::Approx(20 * w0 + 40 * w1).epsilon(1e-6));
   float o1[2];
-  be().attention(cpu_mem(q), 2, cpu_mem(k), 2, cpu_mem(v), 2, 1, 1, 1, 2, cpu_mem(o1), 2);
+  be().attention(cpu_matrix(q, 1, 2), cpu_matrix(k, 1, 2), cpu_matrix(v, 1, 2), 1, cpu_matrix(o1, 1, 2));
   CHECK(o1[0] == 10.0f);
   CHECK(o1[1] == 20.0f);
   // many queries (more than one query block), two heads: each row sums its value rows with weights summing to one
@@ -100,7 +100,8 @@ TEST_CASE("attention: softmax(q k^T / sqrt(hd)) v per head; one key gives v exac
   std::vector<float> Q(nq * H * hd), K(nk * H * hd), V(nk * H * hd, 1.0f), O(nq * H * hd);
   for (std::size_t i = 0; i < Q.size(); ++i) Q[i] = std::sin(0.37f * i);
   for (std::size_t i = 0; i < K.size(); ++i) K[i] = std::cos(0.91f * i);
-  be().attention(cpu_mem(Q.data()), H * hd, cpu_mem(K.data()), H * hd, cpu_mem(V.data()), H * hd, nq, nk, H, hd, cpu_mem(O.data()), H * hd);
+  be().attention(cpu_matrix(Q.data(), nq, H * hd), cpu_matrix(K.data(), nk, H * hd), cpu_matrix(V.data(), nk, H * hd), H,
+                 cpu_matrix(O.data(), nq, H * hd));
   for (float e : O) CHECK(e == doctest::Approx(1.0f).epsilon(1e-6));
 }
 
@@ -109,25 +110,25 @@ TEST_CASE("conv2d, conv_transpose2d (stride = kernel), bilinear x2 with align_co
   const float k9[9] = {1, 1, 1, 1, 1, 1, 1, 1, 1};
   const float bias = 0.5f;
   float y[4];
-  be().conv2d(cpu_mem(ones), 2, 2, ConvW{k9, &bias, 1, 1, 3, 3}, 1, 1, cpu_mem(y));
+  be().conv2d(cpu_maps(ones, 1, 2, 2), ConvW{k9, &bias, 1, 1, 3, 3}, 1, 1, cpu_maps(y, 1, 2, 2));
   for (float e : y) CHECK(e == 4.5f);
   const float img[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
   float y4[4];  // stride 2, pad 1: 2x2 output, the first window centred on the top-left pixel
-  be().conv2d(cpu_mem(img), 3, 3, ConvW{k9, nullptr, 1, 1, 3, 3}, 2, 1, cpu_mem(y4));
+  be().conv2d(cpu_maps(img, 1, 3, 3), ConvW{k9, nullptr, 1, 1, 3, 3}, 2, 1, cpu_maps(y4, 1, 2, 2));
   CHECK(y4[0] == 1 + 2 + 4 + 5);
   CHECK(y4[3] == 5 + 6 + 8 + 9);
   const float x = 2;
   const float kt[4] = {1, 2, 3, 4};
   const float b1 = 1;
   float t[4];
-  be().conv_transpose2d(cpu_mem(&x), 1, 1, ConvW{kt, &b1, 1, 1, 2, 2}, cpu_mem(t));
+  be().conv_transpose2d(cpu_maps(&x, 1, 1, 1), ConvW{kt, &b1, 1, 1, 2, 2}, cpu_maps(t, 1, 2, 2));
   CHECK(t[0] == 3);
   CHECK(t[1] == 5);
   CHECK(t[2] == 7);
   CHECK(t[3] == 9);
   const float m[4] = {0, 1, 2, 3};
   float u[16];
-  be().upsample2x(cpu_mem(m), 1, 2, 2, cpu_mem(u));
+  be().upsample2x(cpu_maps(m, 1, 2, 2), cpu_maps(u, 1, 4, 4));
   CHECK(u[0] == 0.0f);
   CHECK(u[1] == doctest::Approx(1.0 / 3));
   CHECK(u[2] == doctest::Approx(2.0 / 3));
@@ -142,7 +143,7 @@ TEST_CASE("DPT residual conv unit: x + conv2(relu(conv1(relu(x))))") {
   const float zero = 0;
   const ConvW id{center, &zero, 1, 1, 3, 3};
   float tmp[8], y[4];
-  dpt_residual_conv_unit(be(), id, id, cpu_mem(x), 1, 2, 2, cpu_mem(tmp), cpu_mem(y));
+  dpt_residual_conv_unit(be(), id, id, cpu_maps(x, 1, 2, 2), cpu_mem(tmp), cpu_maps(y, 1, 2, 2));
   CHECK(y[0] == -1);
   CHECK(y[1] == 4);
   CHECK(y[2] == -3);
@@ -260,7 +261,7 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   CHECK(x[5] == 6.0f);  // past n: untouched
   float m[6] = {1, 2, 0, 3, 4, 0};  // [2 x 2], ld 3 (a pad column)
   const float v[2] = {10, -1};
-  be().add_row(cpu_mem(m), 2, 3, cpu_mem(v), 2);
+  be().add_row(cpu_matrix(m, 2, 2, 3), cpu_mem(v));
   CHECK(m[0] == 11.0f);
   CHECK(m[1] == 1.0f);
   CHECK(m[2] == 0.0f);
@@ -268,12 +269,12 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   CHECK(m[4] == 3.0f);
   const float c[6] = {1, 2, 100, 4, 7, 100};  // [2 x 2], ld 3
   float mean[2];
-  be().column_mean(cpu_mem(c), 2, 2, 3, cpu_mem(mean));
+  be().column_mean(cpu_matrix(c, 2, 2, 3), cpu_mem(mean));
   CHECK(mean[0] == 2.5f);
   CHECK(mean[1] == 4.5f);
   const float big[3] = {16777216.0f, 1.0f, 1.0f};  // float sums would lose the ones: the sum is in double
   float bm;
-  be().column_mean(cpu_mem(big), 3, 1, 1, cpu_mem(&bm));
+  be().column_mean(cpu_matrix(big, 3, 1), cpu_mem(&bm));
   CHECK(bm == static_cast<float>((16777216.0 + 2.0) / 3.0));
   const float s[3] = {0, 1, -2};
   float so[3];
@@ -283,7 +284,7 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
   CHECK(so[2] == doctest::Approx(-2.0 / (1.0 + std::exp(2.0))).epsilon(1e-6));
   float t[6] = {1, 2, 9, 3, 4, 9};  // [2 x 2], ld 3
   const float shift[2] = {0.5f, -1}, scale[2] = {1, -0.5f};
-  be().modulate(cpu_mem(t), 2, 2, 3, cpu_mem(shift), cpu_mem(scale));
+  be().modulate(cpu_matrix(t, 2, 2, 3), cpu_mem(shift), cpu_mem(scale));
   CHECK(t[0] == 2.5f);   // 1 * 2 + 0.5
   CHECK(t[1] == 0.0f);   // 2 * 0.5 - 1
   CHECK(t[2] == 9.0f);   // pad column untouched
@@ -303,18 +304,18 @@ TEST_CASE("element ops: add, add_row, column_mean, silu, modulate, relu") {
 TEST_CASE("layout ops: transpose, crop, unpatchify") {
   const float x[8] = {1, 2, 3, 0, 4, 5, 6, 0};  // [2 x 3], ld 4
   float y[6];
-  be().transpose(cpu_mem(x), 2, 3, 4, cpu_mem(y));  // [3 x 2]
+  be().transpose(cpu_matrix(x, 2, 3, 4), cpu_matrix(y, 3, 2));
   const float want[6] = {1, 4, 2, 5, 3, 6};
   for (int i = 0; i < 6; ++i) CHECK(y[i] == want[i]);
   const float m[18] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14, 15, 16, 17, 18, 19};  // [2, 3, 3]
   float c[8];
-  be().crop(cpu_mem(m), 2, 3, 3, 2, 2, cpu_mem(c));  // [2, 2, 2]
+  be().crop(cpu_maps(m, 2, 3, 3), cpu_maps(c, 2, 2, 2));
   const float wc[8] = {1, 2, 4, 5, 11, 12, 14, 15};
   for (int i = 0; i < 8; ++i) CHECK(c[i] == wc[i]);
   // 1 x 2 grid of 2x2 patches, 2 channels: token k holds (ch, dy, dx) row-major
   const float tok[16] = {1, 2, 3, 4, 5, 6, 7, 8, 11, 12, 13, 14, 15, 16, 17, 18};
   float map[16];
-  be().unpatchify(cpu_mem(tok), 1, 2, 2, 2, cpu_mem(map));  // [2, 2, 4]
+  be().unpatchify(cpu_matrix(tok, 2, 8), 2, cpu_maps(map, 2, 2, 4));  // 1 x 2 patches -> [2, 2, 4]
   const float wm[16] = {1, 2, 11, 12, 3, 4, 13, 14, 5, 6, 15, 16, 7, 8, 17, 18};
   for (int i = 0; i < 16; ++i) CHECK(map[i] == wm[i]);
 }
@@ -346,9 +347,9 @@ TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides
       c.b = s.bias ? b.data() : nullptr;
       c.out = s.out, c.in = s.in, c.kh = c.kw = s.k;
       std::vector<float> y(std::size_t(s.out) * ho * wo, std::nanf(""));
-      backend.conv2d(cpu_mem(x.data()), s.h, s.w, c, s.stride, s.pad, cpu_mem(y.data()));
+      backend.conv2d(cpu_maps(x.data(), s.in, s.h, s.w), c, s.stride, s.pad, cpu_maps(y.data(), s.out, ho, wo));
       std::vector<float> again(y.size(), std::nanf(""));  // the second call reuses the primitive and w's layout
-      backend.conv2d(cpu_mem(x.data()), s.h, s.w, c, s.stride, s.pad, cpu_mem(again.data()));
+      backend.conv2d(cpu_maps(x.data(), s.in, s.h, s.w), c, s.stride, s.pad, cpu_maps(again.data(), s.out, ho, wo));
       for (int o = 0; o < s.out; ++o)
         for (int oy = 0; oy < ho; ++oy)
           for (int ox = 0; ox < wo; ++ox) {

@@ -36,17 +36,20 @@ TEST_CASE("profiling backend: one linear and one conv2d, counted and charged, re
   for (std::size_t i = 0; i < W.size(); ++i) W[i] = 0.1f * float(i) - 1;
   for (std::size_t i = 0; i < x.size(); ++i) x[i] = 0.25f * float(i);
   LinearW w{W.data(), b.data(), 5, 4};
-  prof.linear(cpu_mem(x.data()), 3, 4, w, cpu_mem(y1.data()), 5);
-  cpu_backend().linear(cpu_mem(x.data()), 3, 4, w, cpu_mem(y2.data()), 5);
+  const BackendMatrix<const float> X(cpu_mem(x.data()), 3, 4);
+  prof.linear(X, w, BackendMatrix<float>(cpu_mem(y1.data()), 3, 5));
+  cpu_backend().linear(X, w, BackendMatrix<float>(cpu_mem(y2.data()), 3, 5));
   CHECK(y1 == y2);
   // conv2d: x [2, 5, 6], 3x3, 4 outputs, stride 1, pad 1 -> [4, 5, 6]
   std::vector<float> cw(4 * 2 * 9), cx(2 * 30), cy1(4 * 30), cy2(4 * 30);
   for (std::size_t i = 0; i < cw.size(); ++i) cw[i] = 0.01f * float(i % 13) - 0.05f;
   for (std::size_t i = 0; i < cx.size(); ++i) cx[i] = float(i % 7) - 3;
   ConvW c{cw.data(), nullptr, 4, 2, 3, 3};
-  prof.conv2d(cpu_mem(cx.data()), 5, 6, c, 1, 1, cpu_mem(cy1.data()));
-  prof.conv2d(cpu_mem(cx.data()), 5, 6, c, 1, 1, cpu_mem(cy1.data()));
-  cpu_backend().conv2d(cpu_mem(cx.data()), 5, 6, c, 1, 1, cpu_mem(cy2.data()));
+  const BackendMaps<const float> CX(cpu_mem(cx.data()), 2, 5, 6);
+  const BackendMaps<float> CY1(cpu_mem(cy1.data()), 4, 5, 6), CY2(cpu_mem(cy2.data()), 4, 5, 6);
+  prof.conv2d(CX, c, 1, 1, CY1);
+  prof.conv2d(CX, c, 1, 1, CY1);
+  cpu_backend().conv2d(CX, c, 1, 1, CY2);
   CHECK(cy1 == cy2);
 
   const auto p = prof.profile();
