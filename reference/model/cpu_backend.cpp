@@ -195,14 +195,9 @@ class CpuBackend final : public Backend {
     }
   }
 
-  void do_attention(BackendMatrix<const float> q_mat, BackendMatrix<const float> k_mat,
-                    BackendMatrix<const float> v_mat, int heads, BackendMatrix<float> out_mat) const override {
-    const float* q = q_mat.data().get();
-    const float* k = k_mat.data().get();
-    const float* v = v_mat.data().get();
-    float* out = out_mat.data().get();
-    const int ldq = q_mat.ld(), ldk = k_mat.ld(), ldv = v_mat.ld(), ldo = out_mat.ld();
-    const int nq = q_mat.rows(), nk = k_mat.rows(), hd = q_mat.cols() / heads;
+  void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
+                    BackendMatrix<float> out) const override {
+    const int nq = q.rows(), nk = k.rows(), hd = q.cols() / heads;
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
     const int tasks = heads * blocks;
@@ -211,17 +206,19 @@ class CpuBackend final : public Backend {
     for (int t = 0; t < tasks; ++t) {
       const int h = t / blocks, b = t % blocks;
       const int q0 = b * kQueryBlock, bn = std::min(kQueryBlock, nq - q0);
-      const float* Q = q + static_cast<std::size_t>(q0) * ldq + h * hd;
+      // head h of query rows [q0, q0 + bn): columns h·hd .. h·hd + hd of each matrix
+      const BackendMatrix<const float> Q = q.middle_rows(q0, bn).middle_cols(h * hd, hd);
+      const BackendMatrix<const float> K = k.middle_cols(h * hd, hd), V = v.middle_cols(h * hd, hd);
+      const BackendMatrix<float> O = out.middle_rows(q0, bn).middle_cols(h * hd, hd);
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
-      sgemm({bn, nk, hd}, Q, ldq, false, k + h * hd, ldk, true, sbuf, nk, false);  // S = Q_h · K_hᵀ
+      sgemm({bn, nk, hd}, Q.data().get(), Q.ld(), false, K.data().get(), K.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
       // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
         for (int j = 0; j < nk; ++j) r[j] *= scale;
         softmax_row(r, nk);
       }
-      sgemm({bn, hd, nk}, sbuf, nk, false, v + h * hd, ldv, false, out + static_cast<std::size_t>(q0) * ldo + h * hd, ldo,
-            false);  // O_h = P · V_h
+      sgemm({bn, hd, nk}, sbuf, nk, false, V.data().get(), V.ld(), false, O.data().get(), O.ld(), false);  // O_h = P · V_h
     }
   }
 

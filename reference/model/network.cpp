@@ -74,6 +74,24 @@ void Network::grid(int height, int width, int& gh, int& gw) const {
   gw = width / p;
 }
 
+void Network::self_attention(const AttnW& w, BackendMatrix<const float> t, const std::int64_t* pos, bool fp16,
+                             RunBuffers& rb, BackendMatrix<float> o, Probe* probe, const SelfAttentionTaps& taps) const {
+  const BackendMatrix<float> qkv = rb.qkv.matrix(be_, t.rows(), 3 * t.cols());
+  const auto [q, k, v] = split_qkv(qkv);
+  const BackendMatrix<float> a = rb.a.matrix(be_, t.rows(), t.cols());
+  be_.linear(t, w.qkv, qkv);
+  if (!taps.qkv.empty()) rec(probe, taps.qkv, qkv);
+  if (pos != nullptr) {
+    be_.rope2d(q, w.heads, pos, config().rope_base, fp16);
+    be_.rope2d(k, w.heads, pos, config().rope_base, fp16);
+  }
+  if (!taps.q_rope.empty()) rec_heads(probe, taps.q_rope, q, w.heads);
+  if (!taps.k_rope.empty()) rec_heads(probe, taps.k_rope, k, w.heads);
+  be_.attention(q, k, v, w.heads, a);
+  be_.linear(a, w.proj, o);
+  if (!taps.out.empty()) rec(probe, taps.out, o);
+}
+
 void Network::mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const {
   BackendMatrix<float> h = rb.h.matrix(be_, x.rows(), m.fc1.out);
   be_.linear(x, m.fc1, h);
@@ -86,7 +104,7 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
   const ModelConfig& c = config();
   int gh, gw;
   grid(height, width, gh, gw);
-  const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, H = c.enc_num_heads;
+  const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p;
   // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host: in place on a host-memory
   // backend, else into a host buffer, then uploaded
   const BackendMatrix<float> patches = rb.h.matrix(be_, K, 3 * pp);
@@ -110,24 +128,14 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
   be_.linear(patches, pe, x);
   rec(probe, "patch_embed.out", x);
   const BackendMatrix<float> t = rb.t.matrix(be_, K, E);
-  const BackendMatrix<float> qkv = rb.qkv.matrix(be_, K, 3 * E);
-  const auto [q, k, v] = split_qkv(qkv);
-  const BackendMatrix<float> a = rb.a.matrix(be_, K, E);
   const BackendMatrix<float> o = rb.o.matrix(be_, K, E);
   for (std::size_t i = 0; i < w_.enc_blocks.size(); ++i) {
     const EncBlockW& b = w_.enc_blocks[i];
     const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
     be_.layernorm(x, b.norm1, c.layernorm_eps, t);
     rec(probe, pre + ".norm1", t);
-    be_.linear(t, b.attn.qkv, qkv);
-    rec(probe, pre + ".qkv", qkv);
-    be_.rope2d(q, H, pos, c.rope_base, c.encoder_qk_fp16);
-    be_.rope2d(k, H, pos, c.rope_base, c.encoder_qk_fp16);
-    rec_heads(probe, pre + ".q_rope", q, H);
-    rec_heads(probe, pre + ".k_rope", k, H);
-    be_.attention(q, k, v, H, a);
-    be_.linear(a, b.attn.proj, o);
-    rec(probe, pre + ".attn_out", o);
+    self_attention(b.attn, t, pos, c.encoder_qk_fp16, rb, o, probe,
+                   {pre + ".qkv", pre + ".q_rope", pre + ".k_rope", pre + ".attn_out"});
     be_.add(x.data(), o.data(), x.size());
     be_.layernorm(x, b.norm2, c.layernorm_eps, t);
     mlp(b.mlp, t, rb, o);
@@ -166,25 +174,14 @@ void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) c
 void Network::decoder_block(const DecBlockW& b, BackendMatrix<float> x, BackendMatrix<const float> y,
                             const std::int64_t* xpos, const std::int64_t* ypos, RunBuffers& rb, int layer,
                             AttentionObserver* observer, Probe* probe, const std::string& pre) const {
-  const int n = x.rows(), m = y.rows(), C = b.norm1.dim, H = b.attn.heads;
+  const int n = x.rows(), m = y.rows(), C = b.norm1.dim, H = b.cross.heads;
   const float eps = config().layernorm_eps, base = config().rope_base;
   const BackendMatrix<float> t = rb.t.matrix(be_, n, C);
-  const BackendMatrix<float> qkv = rb.qkv.matrix(be_, n, 3 * C);
-  const auto [sq, sk, sv] = split_qkv(qkv);
   const BackendMatrix<float> a = rb.a.matrix(be_, n, C);
   const BackendMatrix<float> o = rb.o.matrix(be_, n, C);
   // self-attention
   be_.layernorm(x, b.norm1, eps, t);
-  be_.linear(t, b.attn.qkv, qkv);
-  if (xpos != nullptr) {
-    be_.rope2d(sq, H, xpos, base, false);
-    be_.rope2d(sk, H, xpos, base, false);
-  }
-  rec_heads(probe, pre + ".self_q_rope", sq, H);
-  rec_heads(probe, pre + ".self_k_rope", sk, H);
-  be_.attention(sq, sk, sv, H, a);
-  be_.linear(a, b.attn.proj, o);
-  rec(probe, pre + ".self_out", o);
+  self_attention(b.attn, t, xpos, false, rb, o, probe, {{}, pre + ".self_q_rope", pre + ".self_k_rope", pre + ".self_out"});
   be_.add(x.data(), o.data(), x.size());
   // cross-attention to the other stream
   const BackendMatrix<float> yn = rb.y.matrix(be_, m, C);
@@ -259,7 +256,7 @@ void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float>
                             BackendPtr<const float> pose_out, RunBuffers& rb, BackendPtr<float> mem_new,
                             Probe* probe) const {
   const ModelConfig& c = config();
-  const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
+  const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size;
   const float eps = c.layernorm_eps;
   const std::size_t mp = static_cast<std::size_t>(M) * P;
   const BackendMatrix<float> feat = rb.img2.matrix(be_, 1, P);  // [proj_q(g), pose_out]
@@ -269,9 +266,6 @@ void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float>
   const BackendMatrix<float> x(mem_new, M, P);
   be_.copy(x.data(), mem, mp);
   const BackendMatrix<float> t = rb.t.matrix(be_, M, P);
-  const BackendMatrix<float> qkv = rb.qkv.matrix(be_, M, 3 * P);
-  const auto [sq, sk, sv] = split_qkv(qkv);
-  const BackendMatrix<float> a = rb.a.matrix(be_, M, P);
   const BackendMatrix<float> o = rb.o.matrix(be_, M, P);
   const BackendMatrix<float> yn = rb.y.matrix(be_, 1, P);
   const BackendMatrix<float> v = rb.v.matrix(be_, 1, P);
@@ -279,9 +273,7 @@ void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float>
   for (std::size_t i = 0; i < w_.write_blocks.size(); ++i) {
     const DecBlockW& b = w_.write_blocks[i];
     be_.layernorm(x, b.norm1, eps, t);
-    be_.linear(t, b.attn.qkv, qkv);
-    be_.attention(sq, sk, sv, Hm, a);
-    be_.linear(a, b.attn.proj, o);
+    self_attention(b.attn, t, nullptr, false, rb, o, probe, {});
     be_.add(x.data(), o.data(), mp);
     // cross-attention to one key: softmax = 1, every slot receives proj(v)
     be_.layernorm(feat, b.norm_y, eps, yn);
@@ -371,9 +363,6 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
   const BackendMatrix<float> mod = rb.mod.matrix(be_, 1, 2 * D);  // [shift, scale]
   be_.silu(pose_out.data(), silu.data(), D);
   const BackendMatrix<float> t = rb.t.matrix(be_, K, D);
-  const BackendMatrix<float> qkv = rb.qkv.matrix(be_, K, 3 * D);
-  const Qkv self = split_qkv(qkv);
-  const BackendMatrix<float> a = rb.a.matrix(be_, K, D);
   const BackendMatrix<float> o = rb.o.matrix(be_, K, D);
   auto modln = [&](const ModNormW& mn, const std::string& pre) {
     be_.linear(silu, mn.mod, mod);
@@ -386,13 +375,8 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
   for (std::size_t bi = 0; bi < w_.final_transform.size(); ++bi) {
     const ModBlockW& b = w_.final_transform[bi];
     const std::string pre = probe != nullptr ? "final_transform." + std::to_string(bi) : std::string();
-    const int H = b.attn.heads;
     modln(b.norm1, pre + ".norm1");
-    be_.linear(t, b.attn.qkv, qkv);
-    be_.rope2d(self.q, H, pos, c.rope_base, false);
-    be_.rope2d(self.k, H, pos, c.rope_base, false);
-    be_.attention(self.q, self.k, self.v, H, a);
-    be_.linear(a, b.attn.proj, o);
+    self_attention(b.attn, t, pos, false, rb, o, probe, {});
     be_.add(x.data(), o.data(), x.size());
     modln(b.norm2, pre + ".norm2");
     mlp(b.mlp, t, rb, o);

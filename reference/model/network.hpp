@@ -129,6 +129,13 @@ class Network {
   void mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const;
 
  private:
+  // The probe names of a self-attention's taps (empty: not recorded).
+  struct SelfAttentionTaps {
+    std::string_view qkv, q_rope, k_rope, out;
+  };
+  // o [n, C] = proj(softmax(q kᵀ / √hd) v) of t [n, C], q | k | v = t Wqkvᵀ, q and k rotated by pos (null: no RoPE).
+  void self_attention(const AttnW& w, BackendMatrix<const float> t, const std::int64_t* pos, bool fp16, RunBuffers& rb,
+                      BackendMatrix<float> o, Probe* probe, const SelfAttentionTaps& taps) const;
   void dpt_head(const DptW& d, const BackendPtr<const float> layers[4], int gh, int gw, RunBuffers& rb,
                 BackendPtr<float> out, Probe* probe, const std::string& prefix) const;
   // Probe taps of backend memory (downloaded for the probe on a device backend): a matrix as [rows, cols], maps as
