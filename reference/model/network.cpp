@@ -327,10 +327,12 @@ Decoded Network::decode(BackendPtr<const float> state, const std::int64_t* state
   const BackendMatrix<float> last = rb.dec_last.matrix(be_, n, D);
   be_.layernorm(img, w_.dec_norm, c.layernorm_eps, last);
   Decoded out;
-  out.tokens = last.data();
-  out.pose_out = last.data();
-  out.routing = rb.routing.data();
-  if (dpt) out.hooks[0] = rb.hooks[0].data(), out.hooks[1] = rb.hooks[1].data();
+  out.tokens = last;
+  out.pose_out = last.middle_rows(0, 1);
+  out.patches = last.middle_rows(1, K);
+  out.routing = BackendMatrix<const float>(rb.routing.data(), 1, D);
+  if (dpt)
+    for (int i = 0; i < 2; ++i) out.hooks[i] = BackendMatrix<const float>(rb.hooks[i].data(), K, D);
   return out;
 }
 
@@ -341,8 +343,11 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
   grid(height, width, gh, gw);
   const int K = gh * gw, D = c.dec_embed_dim, HW = height * width;
   const float eps = c.layernorm_eps;
-  const BackendMatrix<const float> pose_out(decoded.pose_out, 1, D);
-  const BackendMatrix<const float> tokens(decoded.tokens + D, K, D);
+  const BackendMatrix<const float> pose_out = decoded.pose_out, tokens = decoded.patches;
+  if (tokens.rows() != K || tokens.cols() != D)
+    throw ModelError("Network::heads: expected the decoded patches of a " + std::to_string(width) + "x" +
+                     std::to_string(height) + " image, [" + std::to_string(K) + ", " + std::to_string(D) + "], got " +
+                     tokens.shape());
   out.pose_raw.resize(7);
   out.camera_pose.resize(7);
   out.pts3d_self.resize(static_cast<std::size_t>(HW) * 3);
@@ -412,7 +417,7 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
     postprocess_pts_conf(on_host(raw_cross), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());
   } else {
-    const BackendPtr<const float> layers[4] = {feat, decoded.hooks[0], decoded.hooks[1], tokens.data()};
+    const BackendPtr<const float> layers[4] = {feat, decoded.hooks[0].data(), decoded.hooks[1].data(), tokens.data()};
     const BackendMaps<float> m = rb.map.maps(be_, std::max(4, c.dpt.channels_self), height, width);
     auto first = [&](int ch) { return BackendMaps<const float>(m.data(), ch, height, width); };
     dpt_head(w_.dpt_self, layers, gh, gw, rb, m.data(), probe, "dpt_self");
@@ -422,7 +427,8 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
       dpt_head(w_.dpt_rgb, layers, gh, gw, rb, m.data(), probe, "dpt_rgb");
       postprocess_rgb(on_host(first(3)), height, width, out.rgb.data());
     }
-    const BackendPtr<const float> layers_cross[4] = {feat, decoded.hooks[0], decoded.hooks[1], cross.data()};
+    const BackendPtr<const float> layers_cross[4] = {feat, decoded.hooks[0].data(), decoded.hooks[1].data(),
+                                                     cross.data()};
     dpt_head(w_.dpt_cross, layers_cross, gh, gw, rb, m.data(), probe, "dpt_cross");
     postprocess_pts_conf(on_host(first(4)), height, width, false, c.conf_vmin, c.conf_vmax, out.pts3d_other.data(),
                          out.conf.data());

@@ -84,10 +84,11 @@ struct RunBuffers {
 // What Network::decode computed besides Ŝ: backend memory inside the RunBuffers it was given, valid until the next
 // decode on them.
 struct Decoded {
-  BackendPtr<const float> tokens;    // dec_L [1 + K, D] after dec_norm; row 0 is the pose output
-  BackendPtr<const float> pose_out;  // [D]: row 0 of tokens
-  BackendPtr<const float> routing;   // [D] mean over patches of decoder_embed(feat): MeMix's routing query x̄
-  BackendPtr<const float> hooks[2];  // DPT: the image stream's patches after layers dpt.hooks[1], [2]: [K, D]
+  BackendMatrix<const float> tokens;    // dec_L [1 + K, D] after dec_norm; row 0 is the pose output
+  BackendMatrix<const float> pose_out;  // [1, D]: row 0 of tokens
+  BackendMatrix<const float> patches;   // [K, D]: rows 1.. of tokens
+  BackendMatrix<const float> routing;   // [1, D] mean over patches of decoder_embed(feat): MeMix's routing query x̄
+  BackendMatrix<const float> hooks[2];  // DPT: the image stream's patches after layers dpt.hooks[1], [2]: [K, D]
 };
 
 class Network {

@@ -267,13 +267,13 @@ void Session::run(const FrameInput& frame, bool overlap) {
       net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
   observer_->finish();
   if (!lean || !update_on_backend_) to_host(r.state_new, state_new, ND);
-  be.download(r.pose_out.data(), dec.pose_out, D);
+  be.download(r.pose_out.data(), dec.pose_out.data(), D);
   const auto t3 = Clock::now();
   // heads (before the state update)
   net.heads(feat, r.pos.data(), frame.height, frame.width, dec, rb_, r.out, probe);
   const auto t4 = Clock::now();
   // memory; the backend's copy is the current one
-  net.update_memory(mem, g, dec.pose_out, rb_, mem_after, probe);
+  net.update_memory(mem, g, dec.pose_out.data(), rb_, mem_after, probe);
   if (!lean) to_host(r.mem_after, mem_after, MD);
   const auto t5 = Clock::now();
   if (frame.update) {  // mem ← mem_after on the backend, and on the host where FrameResult has it
@@ -289,7 +289,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
   }
   // state update through the rule
   const float* routing =
-      device && !needs_.routing_query ? nullptr : host_view(be, dec.routing, static_cast<std::size_t>(D), routing_);
+      device && !needs_.routing_query ? nullptr : host_view(be, dec.routing.data(), dec.routing.size(), routing_);
   afg::FrameSignals<float> sig;
   sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
   sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);

@@ -96,7 +96,7 @@ void check_debug_layers(const std::string& set) {
         net.decode(cpu_mem(state.data()), spos.data(), cpu_mem(feat.data()), pos.data(), K, cpu_mem(pose.data()), rb,
                    cpu_mem(state_new.data()), nullptr, &rec);
     net.heads(cpu_mem(feat.data()), pos.data(), H, W, dec, rb, out, &rec);
-    net.update_memory(cpu_mem(mem.data()), cpu_mem(g.data()), dec.pose_out, rb, cpu_mem(mem_new.data()), &rec);
+    net.update_memory(cpu_mem(mem.data()), cpu_mem(g.data()), dec.pose_out.data(), rb, cpu_mem(mem_new.data()), &rec);
     state = state_new;  // cut3r: full write
     mem = mem_new;
     // positions
