@@ -3,7 +3,8 @@
 //
 //   BackendMatrix<T>  a token matrix [rows, cols], row-major, row stride ld: element (i, j) at data + i·ld + j
 //                     (a fused projection's part is a column range of it: qkv.middle_cols(C, C) is k)
-//   BackendMaps<T>    channel maps [channels, height, width], contiguous: element (c, y, x) at data + (c·h + y)·w + x
+//   BackendMaps<T>    channel maps [channels, height, width], contiguous: element (c, y, x) at data + (c·h + y)·w + x;
+//                     planes() is the same memory as the matrix [channels, h·w]
 //
 // Invariants, checked on construction (ModelError naming what was expected and what came): non-negative extents,
 // ld >= cols, a non-null pointer unless empty. T may be const (read-only); a tensor of T converts to one of const T,
@@ -94,28 +95,30 @@ template <class T>
 class BackendMaps {
  public:
   BackendMaps() = default;
-  BackendMaps(BackendPtr<T> data, int channels, int height, int width)
-      : data_(data), channels_(channels), height_(height), width_(width) {
-    if (channels < 0 || height < 0 || width < 0) detail::tensor_error("non-negative extents", shape());
-    if (!data && size() != 0) detail::tensor_error("memory for non-empty maps", "a null pointer for " + shape());
+  BackendMaps(BackendPtr<T> data, int channels, int height, int width) : height_(height), width_(width) {
+    const std::string got = detail::bracketed({channels, height, width});
+    if (channels < 0 || height < 0 || width < 0) detail::tensor_error("non-negative extents", got);
+    if (!data && channels != 0 && height != 0 && width != 0)
+      detail::tensor_error("memory for non-empty maps", "a null pointer for " + got);
+    planes_ = BackendMatrix<T>(data, channels, height * width);
   }
   template <class U, class = std::enable_if_t<std::is_same_v<const U, T> && !std::is_const_v<U>>>
   BackendMaps(const BackendMaps<U>& o)  // NOLINT(google-explicit-constructor)
-      : data_(o.data()), channels_(o.channels()), height_(o.height()), width_(o.width()) {}
+      : planes_(o.planes()), height_(o.height()), width_(o.width()) {}
 
-  BackendPtr<T> data() const { return data_; }
-  int channels() const { return channels_; }
+  /// The maps as the matrix of their planes, [c, h·w] contiguous (e.g. what a transpose of tokens [h·w, c] writes).
+  const BackendMatrix<T>& planes() const { return planes_; }
+  BackendPtr<T> data() const { return planes_.data(); }
+  int channels() const { return planes_.rows(); }
   int height() const { return height_; }
   int width() const { return width_; }
-  std::size_t size() const {
-    return static_cast<std::size_t>(channels_) * static_cast<std::size_t>(height_) * static_cast<std::size_t>(width_);
-  }
+  std::size_t size() const { return planes_.size(); }
   /// "[c, h, w]", for messages.
-  std::string shape() const { return detail::bracketed({channels_, height_, width_}); }
+  std::string shape() const { return detail::bracketed({channels(), height_, width_}); }
 
  private:
-  BackendPtr<T> data_;
-  int channels_ = 0, height_ = 0, width_ = 0;
+  BackendMatrix<T> planes_;
+  int height_ = 0, width_ = 0;
 };
 
 /// The library's view of a matrix (afg/tensor/view.hpp), in the space the backend's memory is: Host on the CPU

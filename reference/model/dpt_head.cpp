@@ -36,7 +36,7 @@ void Network::dpt_head(const DptW& d, const BackendPtr<const float> tokens[4], i
   for (int i = 0; i < 4; ++i) {
     const int C = dims[i];
     const BackendMaps<float> m = tmp.maps(be_, C, gh, gw);
-    be_.transpose(BackendMatrix<const float>(tokens[i], K, C), BackendMatrix<float>(m.data(), C, K));
+    be_.transpose(BackendMatrix<const float>(tokens[i], K, C), m.planes());  // tokens [K, C] -> maps [C, gh, gw]
     const int l = c.dpt.layer_dims[i];
     const BackendMaps<float> a = tmp2.maps(be_, l, gh, gw);
     be_.conv2d(m, d.act_1x1[i], 1, 0, a);
