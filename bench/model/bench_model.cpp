@@ -13,6 +13,8 @@
 //                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
 //   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM.
+//   BM_TinyFrame           the `tiny` preset on 64x48 frames (ttt3r): a frame of a few hundred small ops, where what
+//                          each op costs besides its arithmetic (checks, dispatch, OpenMP regions) shows.
 #include <benchmark/benchmark.h>
 #include <omp.h>
 
@@ -36,6 +38,13 @@ using namespace afg::ref;
 namespace {
 
 constexpr int kH = 384, kW = 512;
+
+// The model a frame benchmark runs and the frame size it takes.
+struct FrameModel {
+  const char* preset;
+  int height, width;
+};
+constexpr FrameModel kCut3r512{"cut3r-512", kH, kW}, kTiny{"tiny", 48, 64};
 
 double vm_hwm_gb() {
   std::ifstream f("/proc/self/status");
@@ -90,40 +99,41 @@ double device_bytes(Precision p) {
 #endif
 }
 
-/// The model on the backend of precision p (one per precision: each backend caches its own weights).
-const std::shared_ptr<const Model>& model512(Precision p) {
-  static std::shared_ptr<const Model> m[4];
-  auto& slot = m[static_cast<int>(p)];
-  if (!slot) slot = Model::random("cut3r-512", 2024, bench_backend(p));
+/// The preset's model on the backend of precision p (one per preset and precision: each backend caches its own
+/// weights).
+const std::shared_ptr<const Model>& model_of(const FrameModel& fm, Precision p) {
+  static std::shared_ptr<const Model> m[2][4];
+  auto& slot = m[&fm == &kTiny ? 1 : 0][static_cast<int>(p)];
+  if (!slot) slot = Model::random(fm.preset, 2024, bench_backend(p));
   return slot;
 }
 
-std::vector<float> image(int t) {
-  std::vector<float> img(3 * static_cast<std::size_t>(kH) * kW);
+std::vector<float> image(int t, int height, int width) {
+  std::vector<float> img(3 * static_cast<std::size_t>(height) * width);
   for (int c = 0; c < 3; ++c)
-    for (int y = 0; y < kH; ++y)
-      for (int x = 0; x < kW; ++x)
-        img[(static_cast<std::size_t>(c) * kH + y) * kW + x] =
+    for (int y = 0; y < height; ++y)
+      for (int x = 0; x < width; ++x)
+        img[(static_cast<std::size_t>(c) * height + y) * width + x] =
             std::sin(0.021f * x * (c + 1) + 0.013f * y + 0.4f * t) * std::cos(0.017f * y - 0.2f * t);
   return img;
 }
 
-void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
+void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Precision precision) {
   if (!backend_usable(state, precision)) return;
-  const auto& model = model512(precision);
+  const auto& model = model_of(fm, precision);
   SessionOptions opt;
   opt.full_result = false;  // as afg run: outputs, poses and gates reach the host, S stays on a device
   Session s(model, rule, opt);
   std::vector<std::vector<float>> frames;
-  for (int t = 0; t < 4; ++t) frames.push_back(image(t));
-  s.step({frames[0].data(), kH, kW, true});  // warm-up: sizes every buffer
+  for (int t = 0; t < 4; ++t) frames.push_back(image(t, fm.height, fm.width));
+  s.step({frames[0].data(), fm.height, fm.width, true});  // warm-up: sizes every buffer
   const double bytes_after_warmup = device_bytes(precision);
   StepTimings sum;
   double wall = 0;
   int n = 0;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
-    const FrameResult& r = s.step({frames[1 + n % 3].data(), kH, kW, true});
+    const FrameResult& r = s.step({frames[1 + n % 3].data(), fm.height, fm.width, true});
     wall += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     benchmark::DoNotOptimize(r.out.pts3d_self.data());
     sum.encoder += r.timings.encoder;
@@ -149,6 +159,9 @@ void BM_Frame(benchmark::State& state, const char* rule, Precision precision) {
   state.SetLabel(device_label(precision));
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
 }
+
+void BM_Frame(benchmark::State& state, const char* rule, Precision precision) { frame(state, kCut3r512, rule, precision); }
+void BM_TinyFrame(benchmark::State& state, const char* rule) { frame(state, kTiny, rule, Precision::fp32); }
 
 // Operands for op(A) [m, k] · op(B) [k, n] (B stored [n, k] when bt) and C [m, n], deterministic values in [-0.5, 0.5].
 struct GemmOperands {
@@ -343,5 +356,6 @@ BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp16, "afg-pose", Precision::fp16)->Iterati
 BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 #endif
+BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r")->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();

@@ -128,16 +128,21 @@ void require_host_memory(const BackendMemory& be) {
 
 namespace {
 
-// Throws ModelError "<op>: expected <what>, got <got>" unless ok (the message is formed only then).
+// Throws ModelError "<op>: expected <what>, got <got()>" unless ok. The message is formed only then, out of line, so
+// that an op that fits pays a compare and a branch (these run a few hundred times a frame).
 template <class Got>
-void require(bool ok, const char* op, const char* what, Got&& got) {
-  if (!ok) throw ModelError(std::string(op) + ": expected " + what + ", got " + got());
+[[noreturn, gnu::cold, gnu::noinline]] void misfit(const char* op, const char* what, const Got& got) {
+  throw ModelError(std::string(op) + ": expected " + what + ", got " + got());
+}
+template <class Got>
+inline void require(bool ok, const char* op, const char* what, const Got& got) {
+  if (__builtin_expect(!ok, 0)) misfit(op, what, got);
 }
 
 std::string str(int v) { return std::to_string(v); }
 
 template <class T>
-void require_memory(const char* op, const char* name, BackendPtr<T> p, std::size_t n) {
+inline void require_memory(const char* op, const char* name, BackendPtr<T> p, std::size_t n) {
   require(p || n == 0, op, "memory for every tensor", [&] { return std::string("a null ") + name; });
 }
 

@@ -37,6 +37,23 @@ inline std::string bracketed(std::initializer_list<int> extents) {
 [[noreturn]] inline void tensor_error(const char* what, const std::string& got) {
   throw ModelError(std::string("backend tensor: expected ") + what + ", got " + got);
 }
+// The checks' failure paths, out of line: a tensor that is made right costs its compares only.
+[[noreturn, gnu::cold, gnu::noinline]] inline void matrix_error(int rows, int cols, int ld) {
+  const std::string shape = bracketed({rows, cols});
+  if (rows < 0 || cols < 0) tensor_error("non-negative extents", shape);
+  if (ld < cols) tensor_error("ld >= cols", shape + " with ld " + std::to_string(ld));
+  tensor_error("memory for a non-empty matrix", "a null pointer for " + shape);
+}
+[[noreturn, gnu::cold, gnu::noinline]] inline void maps_error(int channels, int height, int width) {
+  const std::string shape = bracketed({channels, height, width});
+  if (channels < 0 || height < 0 || width < 0) tensor_error("non-negative extents", shape);
+  tensor_error("memory for non-empty maps", "a null pointer for " + shape);
+}
+[[noreturn, gnu::cold, gnu::noinline]] inline void range_error(const char* what, int first, int count, int extent) {
+  std::string got = bracketed({first, first + count});
+  got.back() = ')';
+  tensor_error(what, got + " of " + std::to_string(extent));
+}
 }  // namespace detail
 
 template <class T>
@@ -44,9 +61,8 @@ class BackendMatrix {
  public:
   BackendMatrix() = default;
   BackendMatrix(BackendPtr<T> data, int rows, int cols, int ld) : data_(data), rows_(rows), cols_(cols), ld_(ld) {
-    if (rows < 0 || cols < 0) detail::tensor_error("non-negative extents", shape());
-    if (ld < cols) detail::tensor_error("ld >= cols", shape() + " with ld " + std::to_string(ld));
-    if (!data && size() != 0) detail::tensor_error("memory for a non-empty matrix", "a null pointer for " + shape());
+    if (rows < 0 || cols < 0 || ld < cols || (!data && rows != 0 && cols != 0))
+      detail::matrix_error(rows, cols, ld);
   }
   BackendMatrix(BackendPtr<T> data, int rows, int cols) : BackendMatrix(data, rows, cols, cols) {}
 
@@ -72,21 +88,16 @@ class BackendMatrix {
   /// Rows [first, first + count) and columns [first, first + count), same row stride.
   BackendMatrix middle_rows(int first, int count) const {
     if (first < 0 || count < 0 || first + count > rows_)
-      detail::tensor_error("a row range inside the matrix", range(first, count, rows_));
+      detail::range_error("a row range inside the matrix", first, count, rows_);
     return BackendMatrix(row(first), count, cols_, ld_);
   }
   BackendMatrix middle_cols(int first, int count) const {
     if (first < 0 || count < 0 || first + count > cols_)
-      detail::tensor_error("a column range inside the matrix", range(first, count, cols_));
+      detail::range_error("a column range inside the matrix", first, count, cols_);
     return BackendMatrix(data_ + first, rows_, count, ld_);
   }
 
  private:
-  static std::string range(int first, int count, int extent) {
-    std::string out = detail::bracketed({first, first + count});
-    out.back() = ')';
-    return out + " of " + std::to_string(extent);
-  }
   BackendPtr<T> data_;
   int rows_ = 0, cols_ = 0, ld_ = 0;
 };
@@ -96,10 +107,8 @@ class BackendMaps {
  public:
   BackendMaps() = default;
   BackendMaps(BackendPtr<T> data, int channels, int height, int width) : height_(height), width_(width) {
-    const std::string got = detail::bracketed({channels, height, width});
-    if (channels < 0 || height < 0 || width < 0) detail::tensor_error("non-negative extents", got);
-    if (!data && channels != 0 && height != 0 && width != 0)
-      detail::tensor_error("memory for non-empty maps", "a null pointer for " + got);
+    if (channels < 0 || height < 0 || width < 0 || (!data && channels != 0 && height != 0 && width != 0))
+      detail::maps_error(channels, height, width);
     planes_ = BackendMatrix<T>(data, channels, height * width);
   }
   template <class U, class = std::enable_if_t<std::is_same_v<const U, T> && !std::is_const_v<U>>>

@@ -206,19 +206,20 @@ class CpuBackend final : public Backend {
     for (int t = 0; t < tasks; ++t) {
       const int h = t / blocks, b = t % blocks;
       const int q0 = b * kQueryBlock, bn = std::min(kQueryBlock, nq - q0);
-      // head h of query rows [q0, q0 + bn): columns h·hd .. h·hd + hd of each matrix
-      const BackendMatrix<const float> Q = q.middle_rows(q0, bn).middle_cols(h * hd, hd);
-      const BackendMatrix<const float> K = k.middle_cols(h * hd, hd), V = v.middle_cols(h * hd, hd);
-      const BackendMatrix<float> O = out.middle_rows(q0, bn).middle_cols(h * hd, hd);
+      // head h of query rows [q0, q0 + bn): columns h·hd .. h·hd + hd of each matrix (the op checked the shapes)
+      const float* Q = q.row(q0).get() + h * hd;
+      const float* K = k.data().get() + h * hd;
+      const float* V = v.data().get() + h * hd;
+      float* O = out.row(q0).get() + h * hd;
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
-      sgemm({bn, nk, hd}, Q.data().get(), Q.ld(), false, K.data().get(), K.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
+      sgemm({bn, nk, hd}, Q, q.ld(), false, K, k.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
       // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
         for (int j = 0; j < nk; ++j) r[j] *= scale;
         softmax_row(r, nk);
       }
-      sgemm({bn, hd, nk}, sbuf, nk, false, V.data().get(), V.ld(), false, O.data().get(), O.ld(), false);  // O_h = P · V_h
+      sgemm({bn, hd, nk}, sbuf, nk, false, V, v.ld(), false, O, out.ld(), false);  // O_h = P · V_h
     }
   }
 
