@@ -50,14 +50,15 @@ BackendPtr<float> BackendBuffer::ensure(const BackendMemory& be, std::size_t n) 
   return p_;
 }
 
+// The extents are checked before anything is allocated (a negative one would wrap the count); the tensors'
+// constructors check the rest.
 BackendMatrix<float> BackendBuffer::matrix(const BackendMemory& be, int rows, int cols) {
-  if (rows < 0 || cols < 0) detail::tensor_error("non-negative extents", detail::bracketed({rows, cols}));
+  if (rows < 0 || cols < 0) detail::matrix_error(rows, cols, cols);
   return BackendMatrix<float>(ensure(be, static_cast<std::size_t>(rows) * static_cast<std::size_t>(cols)), rows, cols);
 }
 
 BackendMaps<float> BackendBuffer::maps(const BackendMemory& be, int channels, int height, int width) {
-  if (channels < 0 || height < 0 || width < 0)
-    detail::tensor_error("non-negative extents", detail::bracketed({channels, height, width}));
+  if (channels < 0 || height < 0 || width < 0) detail::maps_error(channels, height, width);
   const std::size_t n = static_cast<std::size_t>(channels) * static_cast<std::size_t>(height) * static_cast<std::size_t>(width);
   return BackendMaps<float>(ensure(be, n), channels, height, width);
 }

@@ -102,6 +102,27 @@ class CpuBackend final : public Backend {
  public:
   explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
   const char* name() const override { return "cpu"; }
+  bool host_memory() const override { return true; }
+  // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
+  // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
+  BackendPtr<float> allocate(std::size_t count) const override {
+    auto* p = static_cast<float*>(::operator new[](std::max<std::size_t>(count, 1) * sizeof(float), std::align_val_t(64)));
+    std::fill(p, p + count, 0.0f);
+    return BackendPtr<float>::adopt(p);
+  }
+  void release(BackendPtr<float> p_mem) const override {
+    float* p = p_mem.get();
+    if (p != nullptr) ::operator delete[](p, std::align_val_t(64));
+  }
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
+    copy_floats(dst.get(), host, n);
+  }
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
+    copy_floats(host, src.get(), n);
+  }
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
+    copy_floats(dst.get(), src.get(), n);
+  }
 
  protected:
   void do_linear(BackendMatrix<const float> x_mat, const LinearW& w, BackendMatrix<float> y_mat,
@@ -308,31 +329,6 @@ class CpuBackend final : public Backend {
     }
   }
 
- public:
-  bool host_memory() const override { return true; }
-  // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
-  // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
-  BackendPtr<float> allocate(std::size_t count) const override {
-    auto* p = static_cast<float*>(::operator new[](std::max<std::size_t>(count, 1) * sizeof(float), std::align_val_t(64)));
-    std::fill(p, p + count, 0.0f);
-    return BackendPtr<float>::adopt(p);
-  }
-  void release(BackendPtr<float> p_mem) const override {
-    float* p = p_mem.get();
-    if (p != nullptr) ::operator delete[](p, std::align_val_t(64));
-  }
-  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
-    copy_floats(dst.get(), host, n);
-  }
-  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
-    copy_floats(host, src.get(), n);
-  }
-  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
-    copy_floats(dst.get(), src.get(), n);
-  }
-
-
- protected:
   void do_add(BackendPtr<float> x_mem, BackendPtr<const float> y_mem, std::size_t n) const override {
     float* x = x_mem.get();
     const float* y = y_mem.get();

@@ -54,9 +54,9 @@ void Network::dpt_head(const DptW& d, const BackendPtr<const float> tokens[4], i
     be_.conv2d(act, d.layer_rn[i], 1, 1, r[i]);
     rec(kRn[i], r[i]);
   }
-  // 2. fusion blocks, coarse to fine: [F, h, w] (and the finer level's x1 of that size) -> [F, 2h, 2w] in dst
-  auto fusion = [&](const FusionW& f, BackendMaps<const float> x0, const BackendMaps<const float>* x1,
-                    BackendBuffer& dst) {
+  // 2. fusion blocks, coarse to fine: [F, h, w] (and the finer level's x1 of that size) -> [F, 2h, 2w] in dst (not
+  // x0's buffer: the path alternates between two buffers)
+  auto fusion = [&](const FusionW& f, BackendMaps<const float> x0, const BackendMaps<float>* x1, BackendBuffer& dst) {
     const int h = x0.height(), w = x0.width();
     const std::size_t n = x0.size();
     BackendPtr<float> scratch = rb.dpt_layers[4].ensure(be_, 2 * n);
@@ -83,16 +83,11 @@ void Network::dpt_head(const DptW& d, const BackendPtr<const float> tokens[4], i
   const BackendMaps<float> path4 = pa.maps(be_, F, std::min(p4.height(), r[2].height()), std::min(p4.width(), r[2].width()));
   be_.crop(p4, path4);
   rec("path.4", path4);
-  const BackendMaps<const float> r2 = r[2], r1 = r[1], r0 = r[0];
-  const BackendMaps<float> p3 = fusion(d.refinenet[2], path4, &r2, pb);
+  const BackendMaps<float> p3 = fusion(d.refinenet[2], path4, &r[2], pb);  // path4 in pa
   rec("path.3", p3);
-  const BackendMaps<float> path3 = pa.maps(be_, F, p3.height(), p3.width());
-  be_.copy(path3.data(), p3.data(), p3.size());
-  const BackendMaps<float> p2 = fusion(d.refinenet[1], path3, &r1, pb);
+  const BackendMaps<float> p2 = fusion(d.refinenet[1], p3, &r[1], pa);
   rec("path.2", p2);
-  const BackendMaps<float> path2 = pa.maps(be_, F, p2.height(), p2.width());
-  be_.copy(path2.data(), p2.data(), p2.size());
-  const BackendMaps<float> p1 = fusion(d.refinenet[0], path2, &r0, pb);
+  const BackendMaps<float> p1 = fusion(d.refinenet[0], p2, &r[0], pb);
   rec("path.1", p1);
   // 3. head
   const int F2 = F / 2, L = c.dpt.last_dim, h1 = p1.height(), w1 = p1.width();

@@ -43,16 +43,19 @@ void Network::rec(Probe* p, std::string_view name, BackendPtr<const float> d,
 void Network::rec(Probe* p, std::string_view name, BackendMatrix<const float> m) const {
   if (p == nullptr) return;
   if (m.contiguous()) return rec(p, name, m.data(), {m.rows(), m.cols()});
-  rec_heads(p, name, m, 1);  // packed row by row; [1, n, C] read back as [n, C]
+  p->record(std::string(name), host_heads(m, 1).data(), {m.rows(), m.cols()});
 }
 
 void Network::rec(Probe* p, std::string_view name, BackendMaps<const float> m) const {
   rec(p, name, m.data(), {m.channels(), m.height(), m.width()});
 }
 
-// Records a [n, heads·hd] head-interleaved matrix as [heads, n, hd] (heads = 1: [n, C] packed).
 void Network::rec_heads(Probe* p, std::string_view name, BackendMatrix<const float> m, int heads) const {
-  if (p == nullptr) return;
+  if (p != nullptr) p->record(std::string(name), host_heads(m, heads).data(), {heads, m.rows(), m.cols() / heads});
+}
+
+// A [n, heads·hd] head-interleaved matrix of backend memory as a host [heads, n, hd] (heads = 1: its rows packed).
+std::vector<float> Network::host_heads(BackendMatrix<const float> m, int heads) const {
   std::vector<float> scratch;
   const float* hst = host_view(be_, m.data(), m.span(), scratch);
   const int n = m.rows(), hd = m.cols() / heads;
@@ -61,8 +64,7 @@ void Network::rec_heads(Probe* p, std::string_view name, BackendMatrix<const flo
     for (int i = 0; i < n; ++i)
       for (int j = 0; j < hd; ++j)
         t[(static_cast<std::size_t>(h) * n + i) * hd + j] = hst[static_cast<std::size_t>(i) * m.ld() + h * hd + j];
-  if (heads == 1) p->record(std::string(name), t.data(), {n, hd});
-  else p->record(std::string(name), t.data(), {heads, n, hd});
+  return t;
 }
 
 void Network::grid(int height, int width, int& gh, int& gw) const {
@@ -75,21 +77,23 @@ void Network::grid(int height, int width, int& gh, int& gw) const {
 }
 
 void Network::self_attention(const AttnW& w, BackendMatrix<const float> t, const std::int64_t* pos, bool fp16,
-                             RunBuffers& rb, BackendMatrix<float> o, Probe* probe, const SelfAttentionTaps& taps) const {
+                             RunBuffers& rb, BackendMatrix<float> o, Probe* probe, const std::string& prefix,
+                             const SelfAttentionTaps& taps) const {
+  auto tap = [&](const char* suffix) { return probe != nullptr && suffix != nullptr; };
   const BackendMatrix<float> qkv = rb.qkv.matrix(be_, t.rows(), 3 * t.cols());
   const auto [q, k, v] = split_qkv(qkv);
   const BackendMatrix<float> a = rb.a.matrix(be_, t.rows(), t.cols());
   be_.linear(t, w.qkv, qkv);
-  if (!taps.qkv.empty()) rec(probe, taps.qkv, qkv);
+  if (tap(taps.qkv)) rec(probe, prefix + taps.qkv, qkv);
   if (pos != nullptr) {
     be_.rope2d(q, w.heads, pos, config().rope_base, fp16);
     be_.rope2d(k, w.heads, pos, config().rope_base, fp16);
   }
-  if (!taps.q_rope.empty()) rec_heads(probe, taps.q_rope, q, w.heads);
-  if (!taps.k_rope.empty()) rec_heads(probe, taps.k_rope, k, w.heads);
+  if (tap(taps.q_rope)) rec_heads(probe, prefix + taps.q_rope, q, w.heads);
+  if (tap(taps.k_rope)) rec_heads(probe, prefix + taps.k_rope, k, w.heads);
   be_.attention(q, k, v, w.heads, a);
   be_.linear(a, w.proj, o);
-  if (!taps.out.empty()) rec(probe, taps.out, o);
+  if (tap(taps.out)) rec(probe, prefix + taps.out, o);
 }
 
 void Network::mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const {
@@ -134,8 +138,7 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
     const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
     be_.layernorm(x, b.norm1, c.layernorm_eps, t);
     rec(probe, pre + ".norm1", t);
-    self_attention(b.attn, t, pos, c.encoder_qk_fp16, rb, o, probe,
-                   {pre + ".qkv", pre + ".q_rope", pre + ".k_rope", pre + ".attn_out"});
+    self_attention(b.attn, t, pos, c.encoder_qk_fp16, rb, o, probe, pre, {".qkv", ".q_rope", ".k_rope", ".attn_out"});
     be_.add(x.data(), o.data(), x.size());
     be_.layernorm(x, b.norm2, c.layernorm_eps, t);
     mlp(b.mlp, t, rb, o);
@@ -181,7 +184,7 @@ void Network::decoder_block(const DecBlockW& b, BackendMatrix<float> x, BackendM
   const BackendMatrix<float> o = rb.o.matrix(be_, n, C);
   // self-attention
   be_.layernorm(x, b.norm1, eps, t);
-  self_attention(b.attn, t, xpos, false, rb, o, probe, {{}, pre + ".self_q_rope", pre + ".self_k_rope", pre + ".self_out"});
+  self_attention(b.attn, t, xpos, false, rb, o, probe, pre, {nullptr, ".self_q_rope", ".self_k_rope", ".self_out"});
   be_.add(x.data(), o.data(), x.size());
   // cross-attention to the other stream
   const BackendMatrix<float> yn = rb.y.matrix(be_, m, C);
@@ -273,7 +276,7 @@ void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float>
   for (std::size_t i = 0; i < w_.write_blocks.size(); ++i) {
     const DecBlockW& b = w_.write_blocks[i];
     be_.layernorm(x, b.norm1, eps, t);
-    self_attention(b.attn, t, nullptr, false, rb, o, probe, {});
+    self_attention(b.attn, t, nullptr, false, rb, o, probe, {}, {});
     be_.add(x.data(), o.data(), mp);
     // cross-attention to one key: softmax = 1, every slot receives proj(v)
     be_.layernorm(feat, b.norm_y, eps, yn);
@@ -381,7 +384,7 @@ void Network::heads(BackendPtr<const float> feat, const std::int64_t* pos, int h
     const ModBlockW& b = w_.final_transform[bi];
     const std::string pre = probe != nullptr ? "final_transform." + std::to_string(bi) : std::string();
     modln(b.norm1, pre + ".norm1");
-    self_attention(b.attn, t, pos, false, rb, o, probe, {});
+    self_attention(b.attn, t, pos, false, rb, o, probe, {}, {});
     be_.add(x.data(), o.data(), x.size());
     modln(b.norm2, pre + ".norm2");
     mlp(b.mlp, t, rb, o);

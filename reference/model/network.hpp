@@ -130,13 +130,15 @@ class Network {
   void mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const;
 
  private:
-  // The probe names of a self-attention's taps (empty: not recorded).
+  // The probe names of a self-attention's taps, appended to a prefix (null: not recorded; no name is made without a
+  // probe).
   struct SelfAttentionTaps {
-    std::string_view qkv, q_rope, k_rope, out;
+    const char *qkv = nullptr, *q_rope = nullptr, *k_rope = nullptr, *out = nullptr;
   };
   // o [n, C] = proj(softmax(q kᵀ / √hd) v) of t [n, C], q | k | v = t Wqkvᵀ, q and k rotated by pos (null: no RoPE).
   void self_attention(const AttnW& w, BackendMatrix<const float> t, const std::int64_t* pos, bool fp16, RunBuffers& rb,
-                      BackendMatrix<float> o, Probe* probe, const SelfAttentionTaps& taps) const;
+                      BackendMatrix<float> o, Probe* probe, const std::string& prefix,
+                      const SelfAttentionTaps& taps) const;
   void dpt_head(const DptW& d, const BackendPtr<const float> layers[4], int gh, int gw, RunBuffers& rb,
                 BackendPtr<float> out, Probe* probe, const std::string& prefix) const;
   // Probe taps of backend memory (downloaded for the probe on a device backend): a matrix as [rows, cols], maps as
@@ -146,6 +148,7 @@ class Network {
   void rec(Probe* p, std::string_view name, BackendMatrix<const float> m) const;
   void rec(Probe* p, std::string_view name, BackendMaps<const float> m) const;
   void rec_heads(Probe* p, std::string_view name, BackendMatrix<const float> m, int heads) const;
+  std::vector<float> host_heads(BackendMatrix<const float> m, int heads) const;  // [heads, n, hd] on the host
   const Weights& w_;
   const Backend& be_;
 };
