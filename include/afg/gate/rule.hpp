@@ -84,6 +84,7 @@ class GateRule {
 
   /// A state sized for this rule and `shape` (throws ShapeError if a size the rule needs is missing).
   GateState<T> make_state(const GateShape& shape) const {
+    detail::require_sizes_in_range(shape);
     detail::require_size(shape.tokens, "tokens");
     detail::require_size(shape.channels, "channels");
     GateState<T> st;
@@ -122,7 +123,7 @@ class GateRule {
     int nt = 1;
 #if AFG_HAS_OPENMP
     nt = exec.threads > 0 ? exec.threads : omp_get_max_threads();
-    if (s.tokens * H * dh < exec.parallel_threshold) nt = 1;
+    if (double(s.tokens) * double(H) * double(dh) < double(exec.parallel_threshold)) nt = 1;  // no Index overflow
 #endif
     (void)exec;
     beta_gate().observe_layer(st, m.beta, l, q, k, nt);

@@ -19,9 +19,24 @@ struct NoState {};
 
 namespace detail {
 
+/// The largest GateShape field: products of two fields (the policies' buffers: N·d, N·P, L·H, H·dh, P·E) then fit
+/// an Index: a state too large for memory fails to allocate instead of wrapping round to a small one.
+inline constexpr Index kMaxGateSize = (Index(1) << 31) - 1;
+
 /// Throws ShapeError unless a GateShape field is positive.
 inline void require_size(Index v, const char* field) {
   require_shape(v > 0, cat("GateShape::", field), "a positive size", cat(v));
+}
+
+/// Throws ShapeError unless every GateShape field lies in [0, kMaxGateSize] (0: a size the rule does not use).
+inline void require_sizes_in_range(const GateShape& s) {
+  const std::pair<Index, const char*> fields[] = {
+      {s.tokens, "tokens"},   {s.channels, "channels"}, {s.image_feature_dim, "image_feature_dim"},
+      {s.pose_feature_dim, "pose_feature_dim"}, {s.patches, "patches"}, {s.layers, "layers"},
+      {s.heads, "heads"},     {s.head_dim, "head_dim"}};
+  for (const auto& [v, field] : fields)
+    require_shape(v >= 0 && v <= kMaxGateSize, cat("GateShape::", field), cat("a size in [0, ", kMaxGateSize, "]"),
+                  cat(v));
 }
 
 /// Throws ShapeError unless the attention's sizes (layers L, heads H, head_dim dh) are positive.

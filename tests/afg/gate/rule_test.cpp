@@ -117,6 +117,26 @@ TEST_CASE("bad input throws an afg exception naming expected and got; S and the 
   afg::GateShape no_img = shape;
   no_img.image_feature_dim = 0;
   CHECK_THROWS_AS(rule.make_state(no_img), afg::ShapeError);
+  // every field, used or not, must be a size: negative or past 2^31 - 1 (where products of two fields could wrap)
+  afg::GateShape negative = shape;
+  negative.pose_feature_dim = -3;
+  try {
+    (void)rule.make_state(negative);
+    FAIL("no throw");
+  } catch (const afg::ShapeError& e) {
+    CHECK(std::string(e.what()) == "afg: GateShape::pose_feature_dim: expected a size in [0, 2147483647], got -3");
+  }
+  afg::GateShape huge = shape;
+  huge.layers = afg::Index(1) << 32;
+  huge.heads = afg::Index(1) << 32;  // layers x heads would wrap to 0 observations per frame
+  try {
+    (void)rule.make_state(huge);
+    FAIL("no throw");
+  } catch (const afg::ShapeError& e) {
+    CHECK(std::string(e.what()) == "afg: GateShape::layers: expected a size in [0, 2147483647], got 4294967296");
+  }
+  huge.layers = huge.heads = afg::detail::kMaxGateSize;  // in range: too large for memory, so allocation fails
+  CHECK_THROWS(rule.make_state(huge));
 }
 
 TEST_CASE("one rule drives many streams; each stream's state is its own") {
