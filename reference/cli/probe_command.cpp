@@ -51,7 +51,8 @@ void add_probe_command(CLI::App& app) {
       ->check(CLI::Range(std::size_t{1}, std::size_t{1000000}))
       ->capture_default_str();
   cmd->add_option("--size", opt->size,
-                  "model input long side (default: the size the model folder was built for, else 512; any multiple of 16)")
+                  "model input long side (default: the size the model folder was built for, else 512; the resized "
+                  "image is cropped to multiples of 16, as CUT3R does)")
       ->check(CLI::Range(16, 4096));
   cmd->add_option("--reset-interval", opt->reset_interval, "reset state and memory after every R frames (0: never)")
       ->check(CLI::NonNegativeNumber);

@@ -35,7 +35,7 @@ void add_run_command(CLI::App& app) {
   opt->run.size = 0;  // not given: the model's own (below)
   cmd->add_option("--size", opt->run.size,
                   "model input long side (default: the size the model folder was built for, else 512; 224 = short side "
-                  "+ square crop; any multiple of 16)")
+                  "+ square crop; the resized image is cropped to multiples of 16, as CUT3R does)")
       ->check(CLI::Range(16, 4096));
   cmd->add_option("--reset-interval", opt->run.reset_interval, "reset state and memory after every R frames (0: never)")
       ->check(CLI::NonNegativeNumber);

@@ -231,10 +231,16 @@ CropPlan plan_preprocess(int width, int height, const PreprocessOptions& opt) {
   CropPlan p;
   p.source_width = width;
   p.source_height = height;
-  const int long_edge = opt.size == 224
-                            ? py_round(224.0 * std::max(static_cast<double>(width) / height, static_cast<double>(height) / width))
-                            : opt.size;
+  const double aspect = std::max(static_cast<double>(width) / height, static_cast<double>(height) / width);
   const int s = std::max(width, height);
+  // the resized image must be one the loaders would accept (and its long side an int)
+  const double long_edge_d = opt.size == 224 ? 224.0 * aspect : opt.size;
+  const double resized_pixels = (long_edge_d / s) * width * ((long_edge_d / s) * height);
+  if (!(resized_pixels <= static_cast<double>(kMaxImagePixels)))
+    throw FormatError("preprocess: a " + std::to_string(width) + "x" + std::to_string(height) + " image at model size " +
+                      std::to_string(opt.size) + " resizes to " + std::to_string(static_cast<long long>(resized_pixels)) +
+                      " pixels: expected at most " + std::to_string(kMaxImagePixels) + " (the largest image the loaders accept)");
+  const int long_edge = opt.size == 224 ? py_round(224.0 * aspect) : opt.size;
   p.filter = s > long_edge ? ResampleFilter::kLanczos : ResampleFilter::kBicubic;
   p.resized_width = py_round(static_cast<double>(width) * long_edge / s);
   p.resized_height = py_round(static_cast<double>(height) * long_edge / s);

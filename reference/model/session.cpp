@@ -27,6 +27,21 @@ std::array<float, 16> matmul4(const std::array<float, 16>& a, const std::array<f
   return c;
 }
 
+// Throws unless the frame is one the network takes: an image, H and W positive multiples of the patch size (ConfigError
+// from the network), every value finite (afg::NumericError naming the first bad one). Nothing has changed yet then.
+void check_frame(const Network& net, const FrameInput& frame) {
+  if (frame.image == nullptr) throw ModelError("Session::step: expected an image, got null");
+  int gh, gw;
+  net.grid(frame.height, frame.width, gh, gw);
+  const auto image = afg::host_matrix<const float>(frame.image, 3 * Index(frame.height), frame.width);
+  const Index at = afg::detail::first_non_finite(image);
+  if (at >= 0) {
+    const Index c = at / (Index(frame.height) * frame.width), y = at / frame.width % frame.height, x = at % frame.width;
+    throw afg::NumericError("Session::step: image [3, H, W]", "finite values",
+                            afg::detail::cat(frame.image[at], " at channel ", c, ", row ", y, ", column ", x));
+  }
+}
+
 }  // namespace
 
 std::array<float, 16> pose_to_matrix(const float* p) {
@@ -154,7 +169,7 @@ void Session::reset() {
 }
 
 const FrameResult& Session::step(const FrameInput& frame) {
-  if (frame.image == nullptr) throw ModelError("Session::step: expected an image, got null");
+  check_frame(model_->network(), frame);
   if (pending_overlap_) {
     pending_overlap_ = false;
     FrameInput ov{overlap_image_.data(), overlap_h_, overlap_w_, true};
@@ -224,10 +239,7 @@ void Session::run(const FrameInput& frame, bool overlap) {
     shape.head_dim = c.state_head_dim();
     gate_ = rule_.make_state(shape);
     observer_ = std::make_unique<Observer>(model_->network().backend(), rule_, gate_);
-    gate_tokens_ = K;
-    if (chunk_frames_ > 0 && !first_of_chunk_) {
-      // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
-    }
+    gate_tokens_ = K;  // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
   }
   Probe* probe = overlap ? nullptr : probe_;
   using Clock = std::chrono::steady_clock;

@@ -154,6 +154,24 @@ TEST_CASE("CUT3R preprocessing sizes") {
   CHECK(plan_preprocess(640, 480).resample);
   CHECK_FALSE(plan_preprocess(512, 384).resample);
   CHECK_THROWS_AS(plan_preprocess(512, 10), FormatError);  // 512x10 -> a 0-row crop
+  // a resize past the loaders' largest image is refused before anything is allocated: a model size far above the
+  // image's (100000 on 64x48 would resize to 7.5e9 pixels) and 224's short-side rule on a 1-pixel-high strip
+  PreprocessOptions huge;
+  huge.size = 100000;
+  try {
+    (void)plan_preprocess(64, 48, huge);
+    FAIL("no throw");
+  } catch (const FormatError& e) {
+    CHECK(std::string(e.what()) == "preprocess: a 64x48 image at model size 100000 resizes to 7500000000 pixels: "
+                                   "expected at most 134217728 (the largest image the loaders accept)");
+  }
+  PreprocessOptions square;
+  square.size = 224;
+  CHECK_THROWS_AS(plan_preprocess(1 << 20, 1, square), FormatError);
+  huge.size = 16384;  // 16384x12288: 1.5 times the limit
+  CHECK_THROWS_AS(plan_preprocess(64, 48, huge), FormatError);
+  huge.size = 4096;  // the CLI's largest size on a small image stays accepted
+  CHECK(plan_preprocess(64, 48, huge).width == 4096);
 }
 
 TEST_CASE("preprocess produces a normalised CHW tensor") {

@@ -147,6 +147,17 @@ def test_model_errors(tmp_path):
         session.step(np.zeros((48, 64, 3), np.float32))
     with pytest.raises(afg.ShapeError):
         session.step(np.zeros((48, 64), np.uint8))
+    with pytest.raises(afg.ShapeError, match=r"H x W x 3 RGB array, got shape \(48, 64, 4\)"):
+        session.step(np.zeros((48, 64, 4), np.uint8))
+    with pytest.raises(afg.ShapeError, match="1 to 134217728 pixels"):
+        session.step(np.zeros((0, 64, 3), np.uint8))
+    # refused from its shape alone: the 1.2 GB a copy of this broadcast view would take is never allocated
+    with pytest.raises(afg.ShapeError, match=r"got shape \(20000, 20000, 3\)"):
+        session.step(np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (20000, 20000, 3)))
+    chw = np.zeros((3, 48, 64), np.float32)
+    chw[2, 7, 9] = np.inf
+    with pytest.raises(afg.NumericError, match="image .*finite values, got inf at channel 2, row 7, column 9"):
+        session.step_normalized(chw)
     with pytest.raises(afg.SpecError):
         afg.Session(model, "cut3rr")
     with pytest.raises(TypeError, match="float32 rule"):

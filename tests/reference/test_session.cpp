@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <string>
 #include <thread>
 
@@ -111,6 +112,38 @@ TEST_CASE("session: update=false reads the frame but writes neither state nor me
   const auto a_state = a.state_after;
   const FrameResult& b = ref.step(g.frame(3));
   CHECK(max_diff(a_state, b.state_after) == 0.0);
+}
+
+TEST_CASE("session: a frame holding NaN or Inf is refused before anything changes") {
+  Golden g("golden_linear");
+  Session s(g.model, "afg-img"), ref(g.model, "afg-img");
+  s.step(g.frame(0));
+  ref.step(g.frame(0));
+  const auto state = s.state();
+  const auto mem = s.memory();
+  const std::size_t plane = static_cast<std::size_t>(g.h) * g.w;
+  std::vector<float> bad(g.inputs.f32(g.frames[1]).data, g.inputs.f32(g.frames[1]).data + 3 * plane);
+  bad[plane + 2 * g.w + 5] = std::numeric_limits<float>::quiet_NaN();  // channel 1, row 2, column 5
+  try {
+    s.step({bad.data(), g.h, g.w, true});
+    FAIL("no throw");
+  } catch (const afg::NumericError& e) {
+    CHECK(std::string(e.what()) ==
+          "afg: Session::step: image [3, H, W]: expected finite values, got nan at channel 1, row 2, column 5");
+  }
+  bad[plane + 2 * g.w + 5] = 0.0f;
+  bad.back() = -std::numeric_limits<float>::infinity();
+  CHECK_THROWS_AS(s.step({bad.data(), g.h, g.w, true}), afg::NumericError);
+  CHECK(s.state() == state);
+  CHECK(s.memory() == mem);
+  CHECK(s.last().frame == 0);  // the last result is still frame 0's
+  // the next frame is frame 1 of a run that never saw the refused ones: the gate's history is kept too
+  const FrameResult& a = s.step(g.frame(1));
+  const auto a_state = a.state_after;
+  const float a_alpha = a.alpha;
+  const FrameResult& b = ref.step(g.frame(1));
+  CHECK(max_diff(a_state, b.state_after) == 0.0);
+  CHECK(a_alpha == b.alpha);
 }
 
 TEST_CASE("session: reset every R frames restarts the chunk (overlap frame) and chains the poses") {
