@@ -135,8 +135,9 @@ TEST_CASE("bad input throws an afg exception naming expected and got; S and the 
   } catch (const afg::ShapeError& e) {
     CHECK(std::string(e.what()) == "afg: GateShape::layers: expected a size in [0, 2147483647], got 4294967296");
   }
-  huge.layers = huge.heads = afg::detail::kMaxGateSize;  // in range: too large for memory, so allocation fails
-  CHECK_THROWS(rule.make_state(huge));
+  huge.layers = afg::detail::kMaxGateSize + 1;  // the first size out of range
+  huge.heads = 1;
+  CHECK_THROWS_AS(rule.make_state(huge), afg::ShapeError);
 }
 
 TEST_CASE("one rule drives many streams; each stream's state is its own") {
