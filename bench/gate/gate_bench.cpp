@@ -12,6 +12,9 @@
 //   BM_Stream, BM_Triad            the baselines alone (bytes: stream 3 per element, triad 3 arrays)
 //   BM_StreamPrefetched            the stream written as the update's row loop (vector types, prefetches), one thread,
 //                                  alternated with the plain stream: counter vs_stream = t(plain) / t(prefetching)
+//   BM_RowPrefetch/<rule>/N/d      the executor's row loop over S (one thread, the G pattern of each rule kind) with
+//                                  and without its prefetches, alternated: counter prefetch_speedup = t(without) /
+//                                  t(with), what CpuExecutor::kPrefetchBlendRows decides on for this build's target
 //   BM_RuleUpdate/<spec>           a whole rule.update() at 768 x 768 (checks included / check_finite off)
 //   BM_Beta/<streamed|cached>_<head|layer>_<n>T  β for L=12, H=16, N=768, K=577, dh=48: the mean-key form (timed;
 //                                  per head through observe_attention, or per layer through observe_attention_layer
@@ -264,6 +267,40 @@ void BM_Triad(benchmark::State& state) {
   state.SetBytesProcessed(std::int64_t(state.iterations()) * n * 3 * std::int64_t(sizeof(float)));
 }
 
+#if AFG_CPU_VECTOR_TYPES
+/// The row loop of CpuExecutor over every row of S, with (kPrefetch) or without its prefetches; returns Σ ‖ŝ − s‖².
+template <bool kPrefetch>
+double rows(float* S, const float* S_hat, const float* G, afg::Index N, afg::Index d) {
+  double r = 0;
+  for (afg::Index j = 0; j < N; ++j) {
+    float* s = S + j * d;
+    const float* sh = S_hat + j * d;
+    r += G[j] == 1.0f ? afg::CpuExecutor::row_vector<true, kPrefetch>(s, sh, d, G[j])
+                      : afg::CpuExecutor::row_vector<false, kPrefetch>(s, sh, d, G[j]);
+  }
+  return r;
+}
+
+/// The row loop with and without prefetches alternated on the same arrays: counter prefetch_speedup.
+void BM_RowPrefetch(benchmark::State& state, GatePattern pattern) {
+  const afg::Index N = state.range(0), d = state.range(1);
+  Floats S = filled(std::size_t(N * d), -1, 1, 1), S_hat = filled(std::size_t(N * d), -1, 1, 2);
+  const Floats G = gate_pattern(pattern, N);
+  double t_with = 0, t_without = 0;
+  for (auto _ : state) {
+    const auto t0 = Clock::now();
+    benchmark::DoNotOptimize(rows<true>(S.data(), S_hat.data(), G.data(), N, d));
+    const auto t1 = Clock::now();
+    benchmark::DoNotOptimize(rows<false>(S.data(), S_hat.data(), G.data(), N, d));
+    const auto t2 = Clock::now();
+    t_with += std::chrono::duration<double>(t1 - t0).count();
+    t_without += std::chrono::duration<double>(t2 - t1).count();
+    state.SetIterationTime(std::chrono::duration<double>(t1 - t0).count());
+  }
+  state.counters["prefetch_speedup"] = t_without / t_with;
+}
+#endif
+
 void update_args(benchmark::internal::Benchmark* b) {
   for (const auto& [N, d] : std::vector<std::pair<int, int>>{{16, 48}, {64, 128}, {256, 256}, {768, 768},
                                                              {1024, 1024}, {4096, 1024}})
@@ -408,6 +445,9 @@ BENCHMARK(BM_Stream)->Args({768, 768, 1})->Args({768, 768, 0})->ArgNames({"N", "
 BENCHMARK(BM_Triad)->Args({768, 768, 1})->Args({768, 768, 0})->ArgNames({"N", "d", "threads"});
 #if AFG_CPU_VECTOR_TYPES
 BENCHMARK(BM_StreamPrefetched)->Args({768, 768})->ArgNames({"N", "d"})->UseManualTime();
+BENCHMARK_CAPTURE(BM_RowPrefetch, cut3r, GatePattern::cut3r)->Args({768, 768})->ArgNames({"N", "d"})->UseManualTime();
+BENCHMARK_CAPTURE(BM_RowPrefetch, ttt3r, GatePattern::ttt3r)->Args({768, 768})->ArgNames({"N", "d"})->UseManualTime();
+BENCHMARK_CAPTURE(BM_RowPrefetch, afg, GatePattern::afg)->Args({768, 768})->ArgNames({"N", "d"})->UseManualTime();
 #endif
 BENCHMARK_CAPTURE(BM_RuleUpdate, ttt3r, "ttt3r", true);
 BENCHMARK_CAPTURE(BM_RuleUpdate, ttt3r_nocheck, "ttt3r", false);

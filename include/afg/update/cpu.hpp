@@ -10,9 +10,9 @@
 // While S and Ŝ fit in prefetch_max_bytes (the cache-resident case: a 768 x 768 state lives in L3, where the
 // hardware prefetcher alone leaves the loop waiting) the loop prefetches both rows kPrefetchBytes ahead; the
 // compilers' vectorisers treat a prefetch as a memory clobber, hence the vector types. Larger states stream from
-// DRAM, where the hardware prefetcher does better alone. On x86 without AVX (16-byte vectors, no FMA) the loop
-// never prefetches (kPrefetchHelps): there it is bound by its vector adds, and over 12 processes each the prefetches
-// made it 1-11% slower (g++ 12, clang++ 14, x86-64 and x86-64-v2 on a Zen 5; at v3 and native they gain 5-18%).
+// DRAM, where the hardware prefetcher does better alone. On x86 without AVX (16-byte vectors, no FMA) only the
+// copying rows (g = 1) prefetch (kPrefetchBlendRows): the blending loop is bound by its vector adds there, and the
+// prefetches slowed it (bench/gate BM_RowPrefetch and BM_Update, g++ 12 and clang++ 14 at x86-64-v2).
 // Elsewhere the row loop is the plain one. Every variant
 // computes the same lanes in the same order with the same expressions: the results are bitwise the same.
 // Threads: OpenMP over rows only when N·d >= parallel_threshold (an OpenMP region costs microseconds, so the
@@ -52,16 +52,16 @@ struct CpuExecutor {
   Index prefetch_max_bytes = Index(16) << 20;             ///< S and Ŝ together up to this: the row loop prefetches
 
 #if (defined(__x86_64__) || defined(__i386__)) && AFG_CPU_VECTOR_TYPES && AFG_CPU_VECTOR_BYTES == 16
-  static constexpr bool kPrefetchHelps = false;  ///< SSE: the loop is bound by its adds; prefetches slow it (above)
+  static constexpr bool kPrefetchBlendRows = false;  ///< SSE: the blending loop is bound by its adds (see the top)
 #else
-  static constexpr bool kPrefetchHelps = true;   ///< the cache-resident row loop prefetches (prefetch_max_bytes)
+  static constexpr bool kPrefetchBlendRows = true;   ///< rows with 0 < g < 1 prefetch as the copying rows do
 #endif
 
   /// Applies the update in place; returns the applied-update norms. Views must already be checked.
   template <class T>
   UpdateNorms operator()(MatrixView<T> S, MatrixView<const T> S_hat, const T* G) const {
     const Index N = S.rows(), d = S.cols();
-    const bool prefetch = kPrefetchHelps && 2 * N * d * Index(sizeof(T)) <= prefetch_max_bytes;
+    const bool prefetch = 2 * N * d * Index(sizeof(T)) <= prefetch_max_bytes;
     double sq = 0, pt = 0;
     auto row = [&](Index j, double& squared, double& per_token) {
       if (G[j] == T(0)) return;
@@ -106,7 +106,8 @@ struct CpuExecutor {
   template <class T>
   static double update_row(T* s, const T* sh, Index d, T g, bool prefetch = false) {
 #if AFG_CPU_VECTOR_TYPES
-    if (prefetch) return g == T(1) ? row_vector<true, true>(s, sh, d, g) : row_vector<false, true>(s, sh, d, g);
+    if (prefetch && g == T(1)) return row_vector<true, true>(s, sh, d, g);
+    if (prefetch && kPrefetchBlendRows) return row_vector<false, true>(s, sh, d, g);
     return g == T(1) ? row_vector<true, false>(s, sh, d, g) : row_vector<false, false>(s, sh, d, g);
 #else
     (void)prefetch;

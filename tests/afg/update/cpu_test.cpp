@@ -38,7 +38,7 @@ TEST_CASE_TEMPLATE("the executor matches the element formula on strided views, s
     std::vector<T> S = S0;
     afg::CpuExecutor exec;
     exec.parallel_threshold = threshold;
-    if (threshold == 0) exec.prefetch_max_bytes = 0;  // threaded without the prefetches, serial with them (kPrefetchHelps)
+    if (threshold == 0) exec.prefetch_max_bytes = 0;  // threaded without the prefetches, serial with them (kPrefetchBlendRows)
     exec.threads = 2;  // pinned: the threaded pass splits the rows whatever OMP_NUM_THREADS says
     const auto norms = exec(afg::host_matrix(S.data(), N, d, stride), cmat(S_hat, N, d), G.data());
     bool close = true, exact_where_required = true;
