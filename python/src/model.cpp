@@ -51,12 +51,12 @@ class PySession {
   py::dict step(py::handle obj, bool update) {
     const py::array image = py::array::ensure(obj);
     if (!image) throw py::type_error("afg: Session.step: image: expected an H x W x 3 uint8 array");
-    const std::string shape = "shape " + std::string(py::str(image.attr("shape")));
-    if (image.ndim() != 3 || image.shape(2) != 3) throw ShapeError("Session.step: image", "an H x W x 3 RGB array", shape);
+    auto shape = [&] { return "shape " + std::string(py::str(image.attr("shape"))); };  // only for a message
+    if (image.ndim() != 3 || image.shape(2) != 3) throw ShapeError("Session.step: image", "an H x W x 3 RGB array", shape());
     if (image.shape(0) < 1 || image.shape(1) < 1 ||
         static_cast<std::size_t>(image.shape(0)) * static_cast<std::size_t>(image.shape(1)) > eval::kMaxImagePixels)
       throw ShapeError("Session.step: image",
-                       "an image of 1 to " + std::to_string(eval::kMaxImagePixels) + " pixels (as the loaders accept)", shape);
+                       "an image of 1 to " + std::to_string(eval::kMaxImagePixels) + " pixels (as the loaders accept)", shape());
     if (image.dtype().kind() != 'u' || image.itemsize() != 1)
       throw py::type_error("afg: Session.step: image: expected uint8 RGB, got dtype " + std::string(py::str(image.dtype())) +
                            " (use step_normalized for a preprocessed float32 [3, H, W] frame)");

@@ -240,7 +240,7 @@ CropPlan plan_preprocess(int width, int height, const PreprocessOptions& opt) {
     throw FormatError("preprocess: a " + std::to_string(width) + "x" + std::to_string(height) + " image at model size " +
                       std::to_string(opt.size) + " resizes to " + std::to_string(static_cast<long long>(resized_pixels)) +
                       " pixels: expected at most " + std::to_string(kMaxImagePixels) + " (the largest image the loaders accept)");
-  const int long_edge = opt.size == 224 ? py_round(224.0 * aspect) : opt.size;
+  const int long_edge = opt.size == 224 ? py_round(long_edge_d) : opt.size;
   p.filter = s > long_edge ? ResampleFilter::kLanczos : ResampleFilter::kBicubic;
   p.resized_width = py_round(static_cast<double>(width) * long_edge / s);
   p.resized_height = py_round(static_cast<double>(height) * long_edge / s);
