@@ -44,6 +44,7 @@ class Config:
         self.N, self.M, self.patch = m["state_size"], m["local_mem_size"], m["patch_size"]
         self.state_pe = m.get("state_pe", "2d")
         self.ray_enc_depth = m.get("ray_enc_depth", 2)
+        self.ray_heads = int(m.get("ray_enc_num_heads", 16))  # upstream hardcodes 16
         self.rope_base = float(m.get("rope", {}).get("base", 100.0))
         self.enc_fp16 = bool(m.get("encoder_qk_fp16_around_rope", True))
         self.mlp_ratio = m.get("mlp_ratio", 4)
@@ -390,7 +391,7 @@ class CUT3R(nn.Module):
         self.masked_img_token = nn.Parameter(torch.zeros(1, E))
         self.masked_ray_map_token = nn.Parameter(torch.zeros(1, E))
         self.patch_embed = PatchEmbed(3, E, p)
-        self.patch_embed_ray_map = PatchEmbed(6, E, p)  # the ray-map encoder: loaded and saved, never run on images
+        self.patch_embed_ray_map = PatchEmbed(6, E, p)  # the ray-map encoder (query(): reads the state)
         self.enc_blocks = nn.ModuleList(Block(E, c.enc_heads, c.mlp_ratio, c.eps, c.rope_base, c.enc_fp16)
                                         for _ in range(c.enc_depth))
         self.enc_norm = layer_norm(E, c.eps)
@@ -398,7 +399,8 @@ class CUT3R(nn.Module):
         self.dec_blocks = nn.ModuleList(DecoderBlock(D, c.dec_heads, c.mlp_ratio, c.eps, c.rope_base)
                                         for _ in range(c.dec_depth))
         self.dec_norm = layer_norm(D, c.eps)
-        self.enc_blocks_ray_map = nn.ModuleList(Block(E, 1, 4, c.eps, c.rope_base, False) for _ in range(c.ray_enc_depth))
+        self.enc_blocks_ray_map = nn.ModuleList(Block(E, c.ray_heads, 4, c.eps, c.rope_base, c.enc_fp16)
+                                                for _ in range(c.ray_enc_depth))
         self.enc_norm_ray_map = layer_norm(E, c.eps)
         self.pose_retriever = PoseRetriever(c)
         self.register_tokens = nn.Embedding(c.N, E)
@@ -472,6 +474,33 @@ class CUT3R(nn.Module):
             x = b(x, pos)
         return self.enc_norm(x), pos, (gh, gw)
 
+    def encode_ray_map(self, raymap):
+        """CUT3R/CUT3R src/dust3r/model.py ARCroco3DStereo._encode_ray_map: raymap [B, 6, H, W] (ray origin, unit
+        direction, in the first frame's camera coordinates) -> enc_norm_ray_map(ViT_ray(patch_embed_ray_map(raymap)))."""
+        c = self.c
+        B, ch, H, W = raymap.shape
+        if ch != 6 or H % c.patch or W % c.patch:
+            raise ValueError(f"ray map {list(raymap.shape)}: expected [B, 6, H, W] with H, W multiples of {c.patch}")
+        if c.E % c.ray_heads or (c.E // c.ray_heads) % 4:
+            raise ValueError(f"ray_enc_num_heads {c.ray_heads} at enc_embed_dim {c.E}: the ray encoder's head dim must "
+                             f"be a multiple of 4 (RoPE2D rotates pairs of quarters)")
+        gh, gw = H // c.patch, W // c.patch
+        yy, xx = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
+        pos = torch.stack([yy.reshape(-1), xx.reshape(-1)], 1)
+        x = self.patch_embed_ray_map(raymap)
+        for b in self.enc_blocks_ray_map:
+            x = b(x, pos)
+        return self.enc_norm_ray_map(x), pos, (gh, gw)
+
+    def query(self, raymap, state, mem):
+        """The state read out by a query camera (CUT3R/CUT3R src/dust3r/model.py ARCroco3DStereo.inference_step):
+        ray-map features, pose_in = inquire(mean feature, mem), the decoder against `state`, the heads. Writes
+        nothing: the state and the pose memory are returned unchanged by the caller."""
+        feat, pos, grid = self.encode_ray_map(raymap)
+        pose_in = self.pose_retriever.inquire(feat.mean(1), mem)
+        _, dec, hooks, _ = self.decode(state, feat, pos, pose_in, False)
+        return self.heads(feat, dec, hooks, pos, grid)
+
     def decode(self, state, feat, pos, pose_in, want_logits):
         img = torch.cat([pose_in[:, None], self.decoder_embed(feat)], 1)
         ipos = torch.cat([torch.full((1, 2), -1, dtype=torch.int64), pos], 0)
@@ -542,6 +571,24 @@ class CUT3R(nn.Module):
             out["beta"] = beta
             out["logits"] = logits  # per state-decoder layer [B, H, N, 1 + P], pose key first (for an external gate)
         return out, state_after, mem_next
+
+
+def ray_map(c2w_rel, intrinsics, H, W):
+    """CUT3R/CUT3R src/dust3r/datasets/base/base_multiview_dataset.py get_ray_map, batched: c2w_rel [B, 4, 4] (the
+    query camera in the first frame's coordinates), intrinsics [B, 4] (fx, fy, cx, cy) -> [B, 6, H, W]: per pixel at
+    integer coordinates (u, v), ro = c2w_rel[:3, 3], rd = unit(c2w_rel · [K⁻¹ (u, v, 1), 1])[:3] (the homogeneous
+    product, as upstream computes it)."""
+    c2w_rel = torch.as_tensor(c2w_rel, dtype=torch.float64)
+    k = torch.as_tensor(intrinsics, dtype=torch.float64)
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    fx, fy, cx, cy = (k[:, i, None, None] for i in range(4))
+    x, y = (u - cx) / fx, (v - cy) / fy  # [B, H, W]
+    one = torch.ones_like(x)
+    d = torch.stack([x, y, one, one], -1)
+    rd = torch.einsum("bij,bhwj->bhwi", c2w_rel, d)[..., :3]
+    rd = rd / rd.norm(dim=-1, keepdim=True)
+    ro = c2w_rel[:, None, None, :3, 3].expand_as(rd)
+    return torch.cat([ro, rd], -1).permute(0, 3, 1, 2).float().contiguous()
 
 
 OUT_NAMES = ("pts3d_in_self_view", "conf_self", "rgb", "camera_pose", "pts3d_in_other_view", "conf")

@@ -113,20 +113,25 @@ class Sequences:
         idx = start + stride * np.arange(frames)
         return s["frames"][idx], s["depth"][idx], s["camera_to_world"][idx], s["intrinsics"]
 
-    def batch(self, rng, batch, frames):
+    def batch(self, rng, batch, frames, max_stride=2):
+        return collate(self.windows(rng, batch, frames, max_stride))
+
+    def windows(self, rng, batch, frames, max_stride=2):
         out = []
         for _ in range(batch):
-            stride = int(rng.integers(1, 3)) if self.T >= 2 * frames else 1
+            fits = max(1, min(max_stride, (self.T - 1) // max(1, frames - 1)))
+            stride = int(rng.integers(1, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
             span = stride * (frames - 1) + 1
             if span > self.T:
                 raise SystemExit(f"train.py: --frames {frames} needs sequences of >= {span} frames, have {self.T}")
             out.append(self.window(int(rng.integers(len(self.seqs))), int(rng.integers(self.T - span + 1)), frames, stride))
-        return collate(out)
+        return out
 
 
-def collate(windows):
-    """-> img [B,T,3,H,W] in [-1,1], pts_self / pts_cross [B,T,H,W,3], valid [B,T,H,W], pose_gt [B,T,7]."""
-    imgs, selfs, crosses, valids, poses = [], [], [], [], []
+def collate(windows, with_rays=False):
+    """-> img [B,T,3,H,W] in [-1,1], pts_self / pts_cross [B,T,H,W,3], valid [B,T,H,W], pose_gt [B,T,7]
+    (+ with_rays: the ray maps of every frame's camera in frame 0's coordinates [B,T,6,H,W], cut3r_torch.ray_map)."""
+    imgs, selfs, crosses, valids, poses, raymaps = [], [], [], [], [], []
     for frames, depth, c2w, k in windows:
         T, H, W = depth.shape
         fx, fy, cx, cy = (float(v) for v in k)
@@ -140,9 +145,12 @@ def collate(windows):
         crosses.append(Q)
         valids.append(depth > 0)
         poses.append(np.stack([pose_encoding(r) for r in rel]))
+        if with_rays:
+            raymaps.append(cut3r_torch.ray_map(rel, np.tile(np.asarray(k, np.float64), (T, 1)), H, W))
     img = torch.from_numpy(np.stack(imgs)).permute(0, 1, 4, 2, 3).contiguous()
     f = lambda a: torch.from_numpy(np.stack(a).astype(np.float32))  # noqa: E731
-    return img, f(selfs), f(crosses), torch.from_numpy(np.stack(valids)), f(poses)
+    out = img, f(selfs), f(crosses), torch.from_numpy(np.stack(valids)), f(poses)
+    return out + (torch.stack(raymaps),) if with_rays else out
 
 
 def pose_encoding(T):
@@ -165,20 +173,37 @@ def avg_dis(pts_list, valid):
     return (total / (len(pts_list) * m.sum(dim=(1, 2, 3)) + 1e-8)).clamp(min=1e-3)
 
 
-def run_sequence(model, img):
-    """The recurrent forward over img [B,T,3,H,W] (cut3r rule); stacked outputs [B, T, ...]."""
+OUT_KEYS = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
+
+
+def run_sequence(model, img, rays=None, queries=(), mem_frozen=None):
+    """The recurrent forward over img [B,T,3,H,W] (cut3r rule); stacked outputs [B, T, ...].
+    queries: (t, j) pairs: after frame t's update, the state is read out (model.query) by frame j's camera (its ray
+    map rays[:, j]); their outputs come back stacked [B, Q, ...] in the same order. mem_frozen [B] bool: those
+    sequences' pose memory is never written (every pose read from its initial value)."""
     S, mem = model.initial_state(img.shape[0])
-    outs = []
+    mem0 = mem
+    outs, qouts = [], {}
     for t in range(img.shape[1]):
+        if mem_frozen is not None:
+            mem = torch.where(mem_frozen[:, None, None], mem0, mem)
         o, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
         outs.append(o)
-    keys = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
-    return {k: torch.stack([o[k] for o in outs], 1) for k in keys}
+        for q, (tq, j) in enumerate(queries):
+            if tq == t:
+                m = torch.where(mem_frozen[:, None, None], mem0, mem) if mem_frozen is not None else mem
+                qouts[q] = model.query(rays[:, j], S, m)
+    pred = {k: torch.stack([o[k] for o in outs], 1) for k in OUT_KEYS}
+    if not queries:
+        return pred
+    return pred, {k: torch.stack([qouts[q][k] for q in range(len(queries))], 1) for k in OUT_KEYS}
 
 
-def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2):
+def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2, metric=False):
+    """metric: the prediction is divided by the ground truth's scale (CUT3R's '?avg_dis' on metric data: the model
+    learns metric scale, so a query camera's ray map, in metres, and the predictions share one unit)."""
     s_gt = avg_dis([gt_self, gt_cross], valid)
-    s_pr = avg_dis([pred["pts3d_in_self_view"], pred["pts3d_in_other_view"]], valid)
+    s_pr = s_gt if metric else avg_dis([pred["pts3d_in_self_view"], pred["pts3d_in_other_view"]], valid)
     g = lambda s: s[:, None, None, None, None]  # noqa: E731
     m = valid.float()
     n = m.sum(dim=(0, 2, 3)).clamp(min=1)  # [T]: valid pixels of view t over the batch
@@ -201,7 +226,7 @@ def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2):
 
 
 @torch.no_grad()
-def validate(model, data, frames):
+def validate(model, data, frames, metric=False):
     """Mean losses over fixed windows (frame 0 of each validation sequence) and the depth abs-rel of the self view
     after per-frame median scaling."""
     model.eval()
@@ -209,7 +234,7 @@ def validate(model, data, frames):
     for i in range(len(data.seqs)):
         img, gs, gc, valid, pg = collate([data.window(i, 0, frames, 1)])
         pred = run_sequence(model, img)
-        rows.append(criterion(pred, img, gs, gc, valid, pg)[1])
+        rows.append(criterion(pred, img, gs, gc, valid, pg, metric=metric)[1])
         z, zg = pred["pts3d_in_self_view"][..., 2], gs[..., 2]
         for t in range(frames):
             v = valid[0, t] & (z[0, t] > 0)
@@ -302,6 +327,15 @@ def export(model, out, img_hw, step):
     model.save_checkpoint(ckpt, img_hw, {"epoch": step})
     subprocess.run([sys.executable, os.path.join(os.path.dirname(HERE), "tools", "convert_checkpoint.py"), ckpt,
                     "--out", os.path.join(out, "model"), "--force", "--quiet"], check=True)
+    if model.c.ray_heads != 16:
+        # The released constructor has no ray-encoder head count (upstream hardcodes 16): record the model's own.
+        path = os.path.join(out, "model", "config.json")
+        with open(path) as f:
+            cfg = json.load(f)
+        cfg["model"]["ray_enc_num_heads"] = model.c.ray_heads
+        with open(path + ".tmp", "w") as f:
+            json.dump(cfg, f, indent=1)
+        os.replace(path + ".tmp", path)
     print(f"wrote {ckpt} and {os.path.join(out, 'model')}/ (step {step})", flush=True)
 
 
@@ -314,6 +348,19 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=2500, help="optimiser steps (the shipped model: 2500)")
     ap.add_argument("--batch", type=int, default=2)
     ap.add_argument("--frames", type=int, default=8, help="frames per training window")
+    ap.add_argument("--frames-schedule", help="a curriculum of window lengths, STEP:FRAMES,... (e.g. 0:12,250:24,600:32;"
+                    " overrides --frames from each STEP on)")
+    ap.add_argument("--max-stride", type=int, default=2, help="windows take every s-th frame, s drawn in [1, this]")
+    ap.add_argument("--queries", type=int, default=0, help="ray-map queries per window: after a random frame t >= 1, "
+                    "the state is read out by the camera of a random frame j <= t and supervised with frame j's "
+                    "points, pose and colours (CUT3R's ray-map views); needs --metric")
+    ap.add_argument("--mem-dropout", type=float, default=0.0, help="probability that a window's pose memory is never "
+                    "written, so that the pose must come from the state")
+    ap.add_argument("--metric", action="store_true", help="treat the data as metric: predictions share the ground "
+                    "truth's scale normalisation (CUT3R on metric datasets)")
+    ap.add_argument("--init", help="model folder to start from (fine-tuning; ignored when OUT/last.pth exists)")
+    ap.add_argument("--ray-heads", type=int, default=0, help="heads of the ray-map encoder (0: the config's; the "
+                    "upstream 16 need enc_embed_dim a multiple of 64)")
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--min-lr", type=float, default=1e-5)
     ap.add_argument("--warmup", type=int, default=200)
@@ -329,6 +376,11 @@ def main(argv=None):
     ap.add_argument("--export-only", action="store_true",
                     help="export OUT/last.pth as it stands (a run in progress, or stopped) and exit; trains nothing")
     args = ap.parse_args(argv)
+    if args.queries and not args.metric:
+        ap.error("--queries needs --metric (a query camera's ray map is in the data's units)")
+    schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
+                                           for item in (args.frames_schedule.split(",") if args.frames_schedule else []))
+    frames_at = lambda k: [f for s0, f in schedule if s0 <= k][-1]  # noqa: E731
     torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
     data = Sequences(args.data)
@@ -350,14 +402,24 @@ def main(argv=None):
         step, history = ck["step"], ck["history"]
         print(f"resumed {last} at step {step}", flush=True)
     else:
-        cfg = model_config(args.preset)
+        if args.init:
+            with open(os.path.join(args.init, "config.json")) as f:
+                cfg = json.load(f)["model"]
+        else:
+            cfg = model_config(args.preset)
+        if args.ray_heads:
+            cfg["ray_enc_num_heads"] = args.ray_heads
         model = cut3r_torch.CUT3R(cfg)
         init_weights(model, args.seed)
+        if args.init:
+            model.load_arrays(safetensors_np.read(os.path.join(args.init, "weights.safetensors")))
+            print(f"initialised from {args.init}", flush=True)
         step, history = 0, {"train": [], "val": []}
         ck = None
     model.train()
-    params = [p for n, p in model.named_parameters() if not n.startswith(("patch_embed_ray_map", "enc_blocks_ray_map",
-                                                                             "enc_norm_ray_map", "masked_"))]
+    unused = ("masked_",) if args.queries else ("patch_embed_ray_map", "enc_blocks_ray_map", "enc_norm_ray_map",
+                                                 "masked_")
+    params = [p for n, p in model.named_parameters() if not n.startswith(unused)]
     decay = [p for p in params if p.ndim >= 2]
     no_decay = [p for p in params if p.ndim < 2]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
@@ -366,18 +428,36 @@ def main(argv=None):
         opt.load_state_dict(ck["optimizer"])
     n_params = sum(p.numel() for p in params)
     print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
-          f"at {data.W}x{data.H}; batch {args.batch} x {args.frames} frames; {args.threads} threads", flush=True)
+          f"at {data.W}x{data.H}; batch {args.batch} x {schedule} (step: frames) frames, {args.queries} queries, "
+          f"memory dropout {args.mem_dropout}; {args.threads} threads", flush=True)
 
     t_log, c_log, s_log = time.time(), time.process_time(), step
     acc = []
     stop = min(args.steps, args.stop_after) if args.stop_after else args.steps
     while step < stop:
         rng = np.random.default_rng([args.seed, step])
-        img, gs, gc, valid, pg = data.batch(rng, args.batch, args.frames)
+        F_t = frames_at(step)
+        windows = data.windows(rng, args.batch, F_t, args.max_stride)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        pred = run_sequence(model, img)
-        loss, parts = criterion(pred, img, gs, gc, valid, pg)
+        if args.queries or args.mem_dropout:
+            img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
+            qs = [(int(t), int(rng.integers(0, t + 1))) for t in sorted(rng.integers(1, F_t, size=args.queries))]
+            frozen = torch.from_numpy(rng.random(args.batch) < args.mem_dropout)
+            out = run_sequence(model, img, rays, qs, frozen)
+            pred, qpred = out if qs else (out, None)
+            loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
+            if qs:
+                j = torch.tensor([q[1] for q in qs])
+                qloss, qparts = criterion(qpred, img[:, j], gs[:, j], gc[:, j], valid[:, j], pg[:, j], metric=True)
+                loss = loss + qloss
+                parts["loss"] = loss.item()
+                parts["query"] = qparts["loss"]
+                parts["query_cross"] = qparts["cross"]
+        else:
+            img, gs, gc, valid, pg = collate(windows)
+            pred = run_sequence(model, img)
+            loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
         if not math.isfinite(parts["loss"]):
             raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")
         opt.zero_grad(set_to_none=True)
@@ -391,19 +471,22 @@ def main(argv=None):
             history["train"].append([step, mean])
             rate = (step - s_log) / (time.time() - t_log)
             cpu = (time.process_time() - c_log) / (step - s_log)
+            q = f"query {mean['query']:.4f} (cross {mean['query_cross']:.4f})  " if "query" in mean else ""
             print(f"step {step:6d}/{args.steps}  loss {mean['loss']:.4f}  conf {mean['conf']:.4f}  self {mean['self']:.4f}  "
-                  f"cross {mean['cross']:.4f}  pose {mean['pose']:.4f}  rgb {mean['rgb']:.4f}  lr {lr_at(step - 1, args):.2e}  "
+                  f"cross {mean['cross']:.4f}  pose {mean['pose']:.4f}  rgb {mean['rgb']:.4f}  {q}lr {lr_at(step - 1, args):.2e}  "
                   f"{rate:.3f} steps/s  {cpu:.2f} cpu-s/step", flush=True)
             t_log, c_log, s_log, acc = time.time(), time.process_time(), step, []
         if val is not None and (step % args.val_every == 0 or step == args.steps):
-            v = validate(model, val, args.frames)
+            v = validate(model, val, F_t, metric=args.metric)
             history["val"].append([step, v])
             print(f"val  {step:6d}  loss {v['loss']:.4f}  self {v['self']:.4f}  cross {v['cross']:.4f}  "
                   f"pose {v['pose']:.4f}  abs_rel {v['abs_rel']:.4f}", flush=True)
         if step % args.save_every == 0 or step == stop:
             save_state(last, model, opt, step, history, args)
             tr = history["train"]
-            series = {k: smooth([(s, m[k]) for s, m in tr]) for k in ("loss", "self", "cross", "pose", "rgb")}
+            series = {k: smooth([(s, m[k]) for s, m in tr if k in m])
+                      for k in ("loss", "self", "cross", "pose", "rgb", "query")}
+            series = {k: v for k, v in series.items() if v}
             for k in ("loss", "abs_rel"):
                 series[f"val {k}"] = [(s, m[k]) for s, m in history["val"]]
             write_svg(os.path.join(args.out, "loss.svg"), series, f"CUT3R {args.preset}: training loss (running mean)")
