@@ -466,13 +466,7 @@ class CUT3R(nn.Module):
         B, _, H, W = img.shape
         if H % c.patch or W % c.patch:
             raise ValueError(f"image {W}x{H} (WxH): expected multiples of the patch size {c.patch}")
-        gh, gw = H // c.patch, W // c.patch
-        yy, xx = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
-        pos = torch.stack([yy.reshape(-1), xx.reshape(-1)], 1)
-        x = self.patch_embed(img)
-        for b in self.enc_blocks:
-            x = b(x, pos)
-        return self.enc_norm(x), pos, (gh, gw)
+        return self._vit(img, self.patch_embed, self.enc_blocks, self.enc_norm)
 
     def encode_ray_map(self, raymap):
         """CUT3R/CUT3R src/dust3r/model.py ARCroco3DStereo._encode_ray_map: raymap [B, 6, H, W] (ray origin, unit
@@ -484,13 +478,17 @@ class CUT3R(nn.Module):
         if c.E % c.ray_heads or (c.E // c.ray_heads) % 4:
             raise ValueError(f"ray_enc_num_heads {c.ray_heads} at enc_embed_dim {c.E}: the ray encoder's head dim must "
                              f"be a multiple of 4 (RoPE2D rotates pairs of quarters)")
-        gh, gw = H // c.patch, W // c.patch
+        return self._vit(raymap, self.patch_embed_ray_map, self.enc_blocks_ray_map, self.enc_norm_ray_map)
+
+    def _vit(self, x, embed, blocks, norm):
+        """norm(blocks(embed(x))) at the patch grid's positions (row, column) -> (tokens, pos [K, 2], (gh, gw))."""
+        gh, gw = x.shape[2] // self.c.patch, x.shape[3] // self.c.patch
         yy, xx = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
         pos = torch.stack([yy.reshape(-1), xx.reshape(-1)], 1)
-        x = self.patch_embed_ray_map(raymap)
-        for b in self.enc_blocks_ray_map:
+        x = embed(x)
+        for b in blocks:
             x = b(x, pos)
-        return self.enc_norm_ray_map(x), pos, (gh, gw)
+        return norm(x), pos, (gh, gw)
 
     def query(self, raymap, state, mem):
         """The state read out by a query camera (CUT3R/CUT3R src/dust3r/model.py ARCroco3DStereo.inference_step):
