@@ -2,6 +2,9 @@
 
 One frame t, batch-first ([B, n, C] tokens), float32 (README of the golden sets, reference/model/network.hpp):
     encoder     feat = enc_norm(ViT(patch_embed(img)));  g = mean_k feat;  q, k rounded to fp16 around the encoder RoPE
+    query       a camera's ray map [6, H, W] (ray_map) instead of the image: feat = enc_norm_ray_map(ViT_ray(
+                patch_embed_ray_map(rays))) (float32 RoPE), pose_in = inquire(g, mem), the decoder against S and the heads;
+                S and mem are not written (upstream ARCroco3DStereo.inference_step)
     pose token  pose_in = pose_token (first frame of a chunk) | inquire(g, mem)
     decoder     img_0 = [pose_in; decoder_embed(feat)] at positions [(-1,-1); pos], state_0 = S; for l = 1..L
                 state_l = Blk_s(state_{l-1}, img_{l-1}), img_l = Blk_i(img_{l-1}, state_{l-1});
@@ -44,6 +47,9 @@ class Config:
         self.N, self.M, self.patch = m["state_size"], m["local_mem_size"], m["patch_size"]
         self.state_pe = m.get("state_pe", "2d")
         self.ray_enc_depth = m.get("ray_enc_depth", 2)
+        # upstream hard-codes 16 heads (src/dust3r/model.py ARCroco3DStereo.__init__, enc_blocks_ray_map); cuRoPE2D needs
+        # a head dim divisible by 4, so a narrow model records its own count (checked when a ray map is encoded)
+        self.ray_heads = int(m.get("ray_enc_num_heads", 16))
         self.rope_base = float(m.get("rope", {}).get("base", 100.0))
         self.enc_fp16 = bool(m.get("encoder_qk_fp16_around_rope", True))
         self.mlp_ratio = m.get("mlp_ratio", 4)
@@ -390,7 +396,7 @@ class CUT3R(nn.Module):
         self.masked_img_token = nn.Parameter(torch.zeros(1, E))
         self.masked_ray_map_token = nn.Parameter(torch.zeros(1, E))
         self.patch_embed = PatchEmbed(3, E, p)
-        self.patch_embed_ray_map = PatchEmbed(6, E, p)  # the ray-map encoder: loaded and saved, never run on images
+        self.patch_embed_ray_map = PatchEmbed(6, E, p)  # the ray-map encoder (query), never run on images
         self.enc_blocks = nn.ModuleList(Block(E, c.enc_heads, c.mlp_ratio, c.eps, c.rope_base, c.enc_fp16)
                                         for _ in range(c.enc_depth))
         self.enc_norm = layer_norm(E, c.eps)
@@ -398,7 +404,11 @@ class CUT3R(nn.Module):
         self.dec_blocks = nn.ModuleList(DecoderBlock(D, c.dec_heads, c.mlp_ratio, c.eps, c.rope_base)
                                         for _ in range(c.dec_depth))
         self.dec_norm = layer_norm(D, c.eps)
-        self.enc_blocks_ray_map = nn.ModuleList(Block(E, 1, 4, c.eps, c.rope_base, False) for _ in range(c.ray_enc_depth))
+        # upstream: Block(enc_embed_dim, 16, 4, qkv_bias=True, rope=self.rope) of src/dust3r/blocks.py, whose Attention
+        # rotates q and k in float32 (q.float()); the image encoder's blocks are croco's (src/croco/models/blocks.py),
+        # which round q and k to fp16 around RoPE. So the ray encoder has no fp16 rounding.
+        self.enc_blocks_ray_map = nn.ModuleList(Block(E, max(c.ray_heads, 1), 4, c.eps, c.rope_base, False)
+                                                for _ in range(c.ray_enc_depth))
         self.enc_norm_ray_map = layer_norm(E, c.eps)
         self.pose_retriever = PoseRetriever(c)
         self.register_tokens = nn.Embedding(c.N, E)
@@ -460,17 +470,48 @@ class CUT3R(nn.Module):
 
     # -- one frame --
     def encode(self, img):
+        return self._encode(img, self.patch_embed, self.enc_blocks, self.enc_norm, "image")
+
+    def encode_ray_map(self, raymap):
+        """raymap [B, 6, H, W] (ray_map()) -> feat [B, K, E], pos, grid: upstream src/dust3r/model.py
+        ARCroco3DStereo._encode_ray_map (patch_embed_ray_map, enc_blocks_ray_map, enc_norm_ray_map)."""
+        self.check_ray_heads()
+        if raymap.dim() != 4 or raymap.shape[1] != 6:
+            raise ValueError(f"ray map: expected [B, 6, H, W], got {list(raymap.shape)}")
+        return self._encode(raymap, self.patch_embed_ray_map, self.enc_blocks_ray_map, self.enc_norm_ray_map, "ray map")
+
+    def check_ray_heads(self):
+        E, h = self.c.E, self.c.ray_heads
+        if h <= 0 or E % h or (E // h) % 4:
+            raise ValueError(f"ray_enc_num_heads {h} with enc_embed_dim {E}: expected a head count that divides it "
+                             f"into head dims divisible by 4 (cuRoPE2D), got head dim {E / max(h, 1):g}; set "
+                             f"model.ray_enc_num_heads in config.json")
+
+    def _encode(self, x, embed, blocks, norm, what):
         c = self.c
-        B, _, H, W = img.shape
+        B, _, H, W = x.shape
         if H % c.patch or W % c.patch:
-            raise ValueError(f"image {W}x{H} (WxH): expected multiples of the patch size {c.patch}")
+            raise ValueError(f"{what} {W}x{H} (WxH): expected multiples of the patch size {c.patch}")
         gh, gw = H // c.patch, W // c.patch
         yy, xx = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")
         pos = torch.stack([yy.reshape(-1), xx.reshape(-1)], 1)
-        x = self.patch_embed(img)
-        for b in self.enc_blocks:
+        x = embed(x)
+        for b in blocks:
             x = b(x, pos)
-        return self.enc_norm(x), pos, (gh, gw)
+        return norm(x), pos, (gh, gw)
+
+    def query(self, raymap, state, mem):
+        """The state's view of a camera: upstream src/dust3r/model.py ARCroco3DStereo.inference_step. raymap
+        [B, 6, H, W] (ray_map()), state [B, N, D], mem [B, M, 2D]; pose_in = inquire(mean of the ray tokens, mem), the
+        decoder against S, the heads (DPT layer 0 = the ray tokens). Writes nothing: returns the outputs with feat, g,
+        pose_in, pose_out and the candidate Ŝ (state_new), which inference_step discards."""
+        feat, pos, grid = self.encode_ray_map(raymap)
+        g = feat.mean(1)
+        pose_in = self.pose_retriever.inquire(g, mem)
+        state_new, dec, hooks, _ = self.decode(state, feat, pos, pose_in, False)
+        out = self.heads(feat, dec, hooks, pos, grid)
+        out.update(feat=feat, pos=pos, g=g, pose_in=pose_in, pose_out=dec[:, 0], state_new=state_new)
+        return out
 
     def decode(self, state, feat, pos, pose_in, want_logits):
         img = torch.cat([pose_in[:, None], self.decoder_embed(feat)], 1)
@@ -542,6 +583,22 @@ class CUT3R(nn.Module):
             out["beta"] = beta
             out["logits"] = logits  # per state-decoder layer [B, H, N, 1 + P], pose key first (for an external gate)
         return out, state_after, mem_next
+
+
+def ray_map(c2w_rel, intrinsics, height, width):
+    """[6, H, W] float32 ray map of a camera: upstream src/dust3r/datasets/base/base_multiview_dataset.py get_ray_map,
+    in float64 as there. c2w_rel: camera-to-first-frame 4x4 (inv(c2w_first) @ c2w_view), intrinsics 3x3. Pixel (i, j)
+    at integer coordinates; ro = t; rd = normalize((c2w_rel @ [K⁻¹ [i, j, 1]; 1])[:3]) = normalize(R K⁻¹ [i, j, 1] + t)
+    (the homogeneous 1 carries the translation into the direction, as upstream does)."""
+    c2w = np.asarray(c2w_rel, np.float64)
+    K = np.asarray(intrinsics, np.float64)
+    i, j = np.meshgrid(np.arange(width), np.arange(height), indexing="xy")
+    grid = np.stack([i, j, np.ones_like(i)], -1).reshape(-1, 3).T
+    rd = np.linalg.inv(K) @ grid
+    rd = (c2w @ np.vstack([rd, np.ones_like(rd[0])])).T[:, :3].reshape(height, width, 3)
+    rd = rd / np.linalg.norm(rd, axis=-1, keepdims=True)
+    ro = np.broadcast_to(c2w[:3, 3], (height, width, 3))
+    return np.concatenate([ro, rd], -1).astype(np.float32).transpose(2, 0, 1).copy()
 
 
 OUT_NAMES = ("pts3d_in_self_view", "conf_self", "rgb", "camera_pose", "pts3d_in_other_view", "conf")

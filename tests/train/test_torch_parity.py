@@ -37,14 +37,11 @@ def run(golden, rule):
     return cut3r_torch.trace(model, frames, rule), safetensors_np.read(os.path.join(folder, f"trace_{rule}.safetensors"))
 
 
-@pytest.mark.parametrize("rule", RULES)
-@pytest.mark.parametrize("golden", SETS)
-def test_parity(golden, rule):
-    torch.set_num_threads(1)
-    mine, gold = run(golden, rule)
+def compare(mine, gold, keep):
+    """Every golden tensor `keep` accepts against the port's: (failures, worst relative error per kind, count)."""
     worst, failures, compared = {}, [], 0
     for name, ref in gold.items():
-        if not is_core(name):
+        if not keep(name):
             continue
         assert name in mine, f"the port's trace lacks {name}"
         got = mine[name]
@@ -57,9 +54,18 @@ def test_parity(golden, rule):
         scale = max(1.0, float(np.abs(ref).max()))
         if not err <= BOUND * scale:
             failures.append(f"{name}: max|diff| {err:.3g} > {BOUND * scale:.3g}")
-        kind = name.split(".", 1)[1] if name.startswith("frame") else name
+        kind = name.split(".", 1)[1] if "." in name and not name.startswith("init.") else name
         worst[kind] = max(worst.get(kind, 0.0), err / scale)
         compared += 1
+    return failures, worst, compared
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("golden", SETS)
+def test_parity(golden, rule):
+    torch.set_num_threads(1)
+    mine, gold = run(golden, rule)
+    failures, worst, compared = compare(mine, gold, is_core)
     print(f"\n{golden} {rule}: {compared} tensors; worst max|a-b|/max(1,max|b|): " +
           " ".join(f"{k}={v:.2e}" for k, v in sorted(worst.items())))
     assert compared >= 100, f"only {compared} tensors compared"
