@@ -110,26 +110,30 @@ def nearest_distances(a, b, chunk=512):
     return out
 
 
-def evaluate(afg, render, model, family_suffix, seed, tmp):
-    """Runs `afg run --model model` on one sequence (ground truth rendered into tmp once) -> the metrics."""
-    spec = f"synthetic:room,frames={T},size={W}x{H}{family_suffix}"
+def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=None):
+    """Runs `afg run --model model --rule rule` on one sequence of `frames` frames (ground truth rendered into tmp
+    once) -> the metrics. The run's folder: tmp/<model folder name>_<seed>[_<frames>][_<rule>]."""
+    n = T if frames is None else frames
+    spec = f"synthetic:room,frames={n},size={W}x{H}{family_suffix}"
     tmp = Path(tmp)
-    gt_dir = tmp / f"gt_{seed}"
+    tag = "" if n == T else f"_{n}"
+    gt_dir = tmp / f"gt_{seed}{tag}"
     if not (gt_dir / f"seed_{seed:06d}.safetensors").exists():
         run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_dir)])
     gt = safetensors_np.read(str(gt_dir / f"seed_{seed:06d}.safetensors"))
-    out = tmp / f"{os.path.basename(model)}_{seed}"
-    run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", "cut3r", "--threads", "1",
+    safe_rule = "".join(ch if ch.isalnum() else "-" for ch in rule)
+    out = tmp / f"{os.path.basename(model)}_{seed}{tag}{'' if rule == 'cut3r' else '_' + safe_rule}"
+    run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", rule, "--threads", "1",
          "--quiet", "--out", str(out)])
 
     # trajectory
     est = np.loadtxt(out / "trajectory.txt")
-    assert est.shape == (T, 8)
+    assert est.shape == (n, 8)
     c2w = gt["camera_to_world"].astype(np.float64)
     ate_over_path, rotation_deg, _ = trajectory_errors(tum_to_c2w(est), c2w)
 
     # depth: one median scale over the sequence, on pixels with ground truth
-    pred = np.stack([np.load(out / "depth" / f"{i:06d}.npy") for i in range(T)])
+    pred = np.stack([np.load(out / "depth" / f"{i:06d}.npy") for i in range(n)])
     g = gt["depth"]
     assert pred.shape == g.shape
     v = (g > 0) & np.isfinite(pred) & (pred > 0)
@@ -147,7 +151,7 @@ def evaluate(afg, render, model, family_suffix, seed, tmp):
     fx, fy, cx, cy = (float(x) for x in gt["intrinsics"])
     u, w = np.meshgrid(np.arange(0, W, 2) + 0.5, np.arange(0, H, 2) + 0.5)
     surface = []
-    for i in range(T):
+    for i in range(n):
         d = g[i, ::2, ::2]
         m = d > 0
         X = np.stack([(u[m] - cx) / fx * d[m], (w[m] - cy) / fy * d[m], d[m]], 1)
@@ -157,8 +161,11 @@ def evaluate(afg, render, model, family_suffix, seed, tmp):
     a = pts[rng.choice(len(pts), min(len(pts), 3000), replace=False)]
     b = surface[rng.choice(len(surface), min(len(surface), 3000), replace=False)]
     room = families.room_height(family_suffix.lstrip(","))
-    accuracy = float(np.median(nearest_distances(a, surface[::3]))) / room
-    completeness = float(np.median(nearest_distances(b, pts[::2]))) / room
+    # long runs: a fixed-size sample of the surface (the brute-force search is O(|a| |surface|))
+    ref = surface[::3] if len(surface) <= 60000 else surface[rng.choice(len(surface), 20000, replace=False)]
+    accuracy = float(np.median(nearest_distances(a, ref))) / room
+    cloud = pts[::2] if len(pts) <= 120000 else pts[rng.choice(len(pts), 40000, replace=False)]
+    completeness = float(np.median(nearest_distances(b, cloud))) / room
     return {"ate_over_path": ate_over_path, "rotation_deg": rotation_deg,
             "first_rotation_deg": first_rotation_deg(tum_to_c2w(est)), "abs_rel": abs_rel, "delta_1_25": delta,
             "accuracy": accuracy, "completeness": completeness, "points": len(pts)}

@@ -146,7 +146,8 @@ def collate(windows, with_rays=False):
         valids.append(depth > 0)
         poses.append(np.stack([pose_encoding(r) for r in rel]))
         if with_rays:
-            raymaps.append(cut3r_torch.ray_map(rel, np.tile(np.asarray(k, np.float64), (T, 1)), H, W))
+            K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+            raymaps.append(torch.from_numpy(np.stack([cut3r_torch.ray_map(r, K, H, W) for r in rel])))
     img = torch.from_numpy(np.stack(imgs)).permute(0, 1, 4, 2, 3).contiguous()
     f = lambda a: torch.from_numpy(np.stack(a).astype(np.float32))  # noqa: E731
     out = img, f(selfs), f(crosses), torch.from_numpy(np.stack(valids)), f(poses)
