@@ -94,6 +94,14 @@ if(AFG_INSTALL)
     ARCH_INDEPENDENT)
   install(FILES ${CMAKE_CURRENT_BINARY_DIR}/afgConfig.cmake ${CMAKE_CURRENT_BINARY_DIR}/afgConfigVersion.cmake
     DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/afg)
+  # pkg-config for builds without CMake (header-only, so in share/pkgconfig; relocatable through ${pcfiledir})
+  if(IS_ABSOLUTE "${CMAKE_INSTALL_INCLUDEDIR}")
+    set(AFG_PC_INCLUDEDIR "${CMAKE_INSTALL_INCLUDEDIR}")
+  else()
+    set(AFG_PC_INCLUDEDIR "\${prefix}/${CMAKE_INSTALL_INCLUDEDIR}")
+  endif()
+  configure_file(cmake/afg.pc.in ${CMAKE_CURRENT_BINARY_DIR}/afg.pc @ONLY)
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/afg.pc DESTINATION ${CMAKE_INSTALL_DATADIR}/pkgconfig)
 endif()
 
 # ---- the rest of the project: each part owns its CMakeLists.txt ------------------------------------------------
