@@ -45,6 +45,7 @@ set_target_properties(afg_reference afg_eval PROPERTIES POSITION_INDEPENDENT_COD
 pybind11_add_module(afg_python MODULE NO_EXTRAS src/module.cpp src/array.cpp src/gates.cpp src/model.cpp)
 set_target_properties(afg_python PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_python PRIVATE afg::afg afg::reference afg::eval afg_project_flags)
+target_compile_definitions(afg_python PRIVATE AFG_VERSION="${PROJECT_VERSION}")
 # CUDA tensors (S and Ŝ of Rule.update on a device) through the library's CUDA executor, where the build has CUDA.
 if(AFG_ENABLE_CUDA)
   target_sources(afg_python PRIVATE src/cuda_update.cu)
@@ -81,6 +82,13 @@ if(AFG_BUILD_TORCH_BRIDGE)
   add_dependencies(afg_python afg_torch_bridge)
 endif()
 
+# The module files, one a line, for the build backend of `pip install .` (setup.py).
+set(_afg_python_files "$<TARGET_FILE:afg_python>\n")
+if(AFG_BUILD_TORCH_BRIDGE)
+  string(APPEND _afg_python_files "$<TARGET_FILE:afg_torch_bridge>\n")
+endif()
+file(GENERATE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/afg_python_files.txt CONTENT "${_afg_python_files}")
+
 set(AFG_PYTHON_INSTALL_DIR "lib/python${Python3_VERSION_MAJOR}.${Python3_VERSION_MINOR}/site-packages"
     CACHE STRING "Where `cmake --install --component python` puts the extension, relative to the prefix")
 install(TARGETS afg_python LIBRARY DESTINATION ${AFG_PYTHON_INSTALL_DIR} COMPONENT python EXCLUDE_FROM_ALL)
@@ -114,4 +122,15 @@ if(AFG_BUILD_TESTS)
               ${PROJECT_SOURCE_DIR}/tests/python/test_${t}.py)
     set_tests_properties(python.${t} PROPERTIES ENVIRONMENT "${_afg_pytest_env}" SKIP_RETURN_CODE 77)
   endforeach()
+  # `pip install --no-build-isolation .` into a fresh venv (tests/python/pip_install.py). Its CMake build folder sits
+  # beside this one, at the same depth, so that ccache (CCACHE_BASEDIR) serves the objects this build compiled.
+  set(_afg_pip_env "CMAKE_GENERATOR=${CMAKE_GENERATOR}" "CMAKE_ARGS=-DAFG_ENABLE_CUDA=OFF -DCMAKE_CXX_COMPILER=${CMAKE_CXX_COMPILER}")
+  if(CMAKE_CXX_COMPILER_LAUNCHER)
+    list(APPEND _afg_pip_env "CMAKE_CXX_COMPILER_LAUNCHER=${CMAKE_CXX_COMPILER_LAUNCHER}")
+  endif()
+  add_test(NAME python.pip_install
+    COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/python/pip_install.py ${PROJECT_SOURCE_DIR}
+            ${CMAKE_CURRENT_BINARY_DIR}/pip ${CMAKE_BINARY_DIR}-pip ${PROJECT_VERSION})
+  set_tests_properties(python.pip_install PROPERTIES ENVIRONMENT "${_afg_pip_env}" SKIP_RETURN_CODE 77 TIMEOUT 1800
+                       LABELS pip)
 endif()

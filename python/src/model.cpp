@@ -122,8 +122,9 @@ class PySession {
     py::dict d;
     d["points"] = to_array(r->out.pts3d_self, {H, W, 3});
     d["confidence"] = to_array(r->out.conf_self, {H, W});
-    d["points_world"] = to_array(r->out.pts3d_other, {H, W, 3});
-    d["confidence_world"] = to_array(r->out.conf, {H, W});
+    // In the frame of the chunk's first camera (the world until the first reset; camera_to_world chains on).
+    d["points_chunk"] = to_array(r->out.pts3d_other, {H, W, 3});
+    d["confidence_chunk"] = to_array(r->out.conf, {H, W});
     py::array_t<float> depth({H, W});
     if (r->out.pts3d_self.size() == static_cast<std::size_t>(H * W * 3))
       for (py::ssize_t i = 0; i < H * W; ++i) depth.mutable_data()[i] = r->out.pts3d_self[static_cast<std::size_t>(3 * i + 2)];

@@ -48,6 +48,7 @@ void bind_errors(py::module_& m) {
 PYBIND11_MODULE(afg, m) {
   m.doc() = "Adaptive Frame Gating: S_t = S_{t-1} + alpha_t * beta_t (.) (S_hat_t - S_{t-1}) on numpy arrays and torch "
             "tensors in place, and the reference CUT3R port (docs/python.md).";
+  m.attr("__version__") = AFG_VERSION;  // the CMake project's version (python/CMakeLists.txt)
 #if defined(__clang__)
   m.attr("_compiler") = "clang " __clang_version__;
 #elif defined(__GNUC__)

@@ -13,8 +13,8 @@ import support
 GOLDEN = os.path.join(support.DATA, "golden_linear")
 RULES = {"cut3r": "cut3r", "ttt3r": "ttt3r", "afg-pose": "afg-pose", "fixed-0.3": "fixed:0.3"}
 # the trace's tensor per session output
-OUTPUTS = {"points": "out.pts3d_in_self_view", "confidence": "out.conf_self", "points_world": "out.pts3d_in_other_view",
-           "confidence_world": "out.conf", "camera_pose": "out.camera_pose", "rgb": "out.rgb", "gate": "gate",
+OUTPUTS = {"points": "out.pts3d_in_self_view", "confidence": "out.conf_self", "points_chunk": "out.pts3d_in_other_view",
+           "confidence_chunk": "out.conf", "camera_pose": "out.camera_pose", "rgb": "out.rgb", "gate": "gate",
            "beta": "beta"}
 
 
@@ -91,6 +91,26 @@ def test_reset_starts_a_new_chunk(model, inputs):
     assert again["bypass"] and again["chunk"] == 1
     np.testing.assert_array_equal(again["points"], first["points"])
     np.testing.assert_array_equal(session.state, stream(model, "ttt3r", inputs[:1])[0]["state"])
+
+
+def test_chunk_outputs_after_a_reset_are_in_the_chunk_frame(model, inputs):
+    # After a reset, points_chunk / confidence_chunk are those of a fresh session on the chunk's frames (the frame of
+    # the chunk's first camera), while camera_to_world chains onto the previous chunk.
+    assert len(inputs) >= 4
+    chained = afg.Session(model, "ttt3r", reset_interval=2, reset_overlap=False)
+    out = [chained.step_normalized(img) for img in inputs[:4]]
+    fresh = afg.Session(model, "ttt3r")
+    alone = [fresh.step_normalized(img) for img in inputs[2:4]]
+    for r, a in zip(out[2:], alone):
+        assert r["chunk"] == 1 and a["chunk"] == 0
+        assert "points_world" not in r and "confidence_world" not in r
+        np.testing.assert_array_equal(r["points_chunk"], a["points_chunk"])
+        np.testing.assert_array_equal(r["confidence_chunk"], a["confidence_chunk"])
+        np.testing.assert_array_equal(r["camera_pose"], a["camera_pose"])  # the pose within the chunk
+        # the world pose is the previous chunk's last pose times the pose within the chunk: not the fresh one's
+        np.testing.assert_allclose(r["camera_to_world"], out[1]["camera_to_world"] @ a["camera_to_world"],
+                                   rtol=1e-5, atol=1e-6)
+        assert np.max(np.abs(r["camera_to_world"] - a["camera_to_world"])) > 1e-3
 
 
 def test_sessions_in_threads_over_one_model(model, inputs):
