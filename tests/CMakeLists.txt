@@ -10,7 +10,7 @@ set(AFG_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
 
 # The reference and eval tests need those libraries (AFG_BUILD_REFERENCE=ON builds them).
 set(_afg_test_needs_reference reference eval runner cli)
-foreach(part afg reference eval runner cli tools train consumer hardening bench)
+foreach(part afg reference eval runner cli tools train consumer hardening bench docs)
   if(part IN_LIST _afg_test_needs_reference AND NOT TARGET afg_reference)
     continue()
   endif()
