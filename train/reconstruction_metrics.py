@@ -97,7 +97,8 @@ def read_ply(path):
     header = data[:end].decode()
     n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
     assert "format binary_little_endian" in header
-    rec = np.frombuffer(data[end:end + 15 * n], dtype=np.dtype([("xyz", "<f4", 3), ("rgb", "u1", 3)]))
+    fields = [("xyz", "<f4", 3), ("rgb", "u1", 3)] + ([("confidence", "<f4")] if "property float confidence" in header else [])
+    rec = np.frombuffer(data[end:], dtype=np.dtype(fields), count=n)
     return rec["xyz"].astype(np.float64)
 
 

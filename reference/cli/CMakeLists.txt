@@ -12,7 +12,8 @@ add_executable(afg_cli
 set_target_properties(afg_cli PROPERTIES OUTPUT_NAME afg)
 target_link_libraries(afg_cli PRIVATE afg_cli_commands afg_project_flags)
 if(TARGET afg::runner)
-  target_sources(afg_cli_commands PRIVATE run_command.cpp eval_command.cpp)  # afg run, afg eval
+  target_sources(afg_cli_commands PRIVATE run_command.cpp eval_command.cpp  # afg run, afg eval
+                                          run_view.cpp view_page.cpp view_command.cpp)  # afg view
   target_link_libraries(afg_cli_commands PUBLIC afg::runner)
   target_compile_definitions(afg_cli PRIVATE AFG_CLI_HAS_EVAL=1)
   target_sources(afg_cli PRIVATE probe_command.cpp)  # afg probe

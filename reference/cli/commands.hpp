@@ -21,6 +21,7 @@ namespace afg::cli {
 
 void add_trace_command(CLI::App& app);
 void add_info_command(CLI::App& app);  // afg info --model DIR (info_command.cpp)
+void add_view_command(CLI::App& app);  // afg view RUN_DIR [--max-points N] (view_command.cpp, run_view.hpp)
 
 // The model options shared by the commands that run the network: --model DIR or --random PRESET --seed S.
 struct ModelOptions {

@@ -7,6 +7,7 @@
 
 #include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
+#include "cli/run_view.hpp"
 #include "cli/stream_commands.hpp"
 #include "runner/stream_runner.hpp"
 #include "eval/frame_source.hpp"
@@ -22,7 +23,7 @@ void add_run_command(CLI::App& app) {
     runner::RunConfig run;
     std::string input;
     std::size_t stride = 1, max_frames = 0;
-    bool no_depth = false, no_ply = false, quiet = false, profile = false;
+    bool no_depth = false, no_ply = false, no_view = false, quiet = false, profile = false;
   };
   auto opt = std::make_shared<Options>();
   CLI::App* cmd = app.add_subcommand("run", "stream a sequence through the reference model with one gate rule");
@@ -52,12 +53,14 @@ void add_run_command(CLI::App& app) {
   cmd->add_option("--voxel", opt->run.voxel, "points.ply voxel size for downsampling (0: off)")->check(CLI::NonNegativeNumber);
   cmd->add_flag("--no-depth", opt->no_depth, "do not write depth/*.png and depth/*.npy");
   cmd->add_flag("--no-ply", opt->no_ply, "do not write points.ply");
+  cmd->add_flag("--no-view", opt->no_view, "do not write view.html (afg view writes it later)");
   cmd->add_flag("--quiet", opt->quiet, "no progress line (it is shown only on a terminal anyway)");
   cmd->add_flag("--profile", opt->profile,
                 "time every backend op over the frames (model loading excluded): a table on stdout and profile.csv");
   cmd->footer(
       "Outputs: trajectory.txt (TUM), poses_kitti.txt, focal.txt, gates.csv, gates.svg, depth/ (16-bit mm PNG + .npy),\n"
-      "points.ply, groundtruth.txt (when the input has it), summary.json; with --profile, profile.csv.\n"
+      "points.ply, groundtruth.txt (when the input has it), summary.json, view.html (afg view); with --profile,\n"
+      "profile.csv.\n"
       "Random weights show the gate mechanics, not the geometry; a converted checkpoint gives real reconstructions.\n"
       "Examples:\n"
       "  afg run --random tiny --input synthetic:room,frames=60,size=64x48 --size 64 --rule afg-img --out out/\n"
@@ -98,6 +101,13 @@ void add_run_command(CLI::App& app) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);
     }
     std::cout << "afg run: " << r.frames_done << " frames in " << r.seconds << " s -> " << cfg.out << "\n";
+    if (!opt->no_view && r.error.empty()) {  // the run's own outputs are complete whether or not the page is written
+      try {
+        write_run_view(cfg.out);
+      } catch (const std::exception& e) {
+        std::cerr << "afg run: view.html not written: " << e.what() << "\n";
+      }
+    }
     if (profiler) {
       const auto frames = static_cast<long long>(r.frames_done);
       std::cout << afg::ref::profile_table(profiler->profile(), frames);

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "eval/error.hpp"
@@ -24,23 +25,28 @@ PointCloudBuilder::PointCloudBuilder(double voxel_size, std::size_t max_points) 
 
 void PointCloudBuilder::add(const float* xyz, const std::uint8_t* rgb, const float* conf, std::size_t n, float min_conf) {
   offered_ += n;
+  has_confidence_ = has_confidence_ || conf != nullptr;
   for (std::size_t i = 0; i < n; ++i) {
     if (conf && !(conf[i] >= min_conf)) continue;
     const float* p = xyz + 3 * i;
     if (!std::isfinite(p[0]) || !std::isfinite(p[1]) || !std::isfinite(p[2])) continue;
     const std::uint8_t* c = rgb + 3 * i;
+    const float q = conf ? conf[i] : std::numeric_limits<float>::quiet_NaN();
     if (voxel_ <= 0) {
       if (accepted_++ % keep_every_ != 0) continue;
       points_.xyz.push_back({p[0], p[1], p[2]});
       points_.rgb.push_back({c[0], c[1], c[2]});
+      points_.confidence.push_back(q);
       if (max_points_ > 0 && points_.size() > max_points_) {
         std::size_t k = 0;
         for (std::size_t j = 0; j < points_.size(); j += 2, ++k) {
           points_.xyz[k] = points_.xyz[j];
           points_.rgb[k] = points_.rgb[j];
+          points_.confidence[k] = points_.confidence[j];
         }
         points_.xyz.resize(k);
         points_.rgb.resize(k);
+        points_.confidence.resize(k);
         keep_every_ *= 2;
       }
       continue;
@@ -58,6 +64,7 @@ void PointCloudBuilder::add(const float* xyz, const std::uint8_t* rgb, const flo
     Accumulator& a = voxels_[it->second];
     a.sx += p[0], a.sy += p[1], a.sz += p[2];
     a.r += c[0], a.g += c[1], a.b += c[2];
+    a.conf += q;
     ++a.count;
   }
 }
@@ -65,7 +72,11 @@ void PointCloudBuilder::add(const float* xyz, const std::uint8_t* rgb, const flo
 std::size_t PointCloudBuilder::size() const { return voxel_ > 0 ? voxels_.size() : points_.size(); }
 
 PointCloud PointCloudBuilder::cloud() const {
-  if (voxel_ <= 0) return points_;
+  if (voxel_ <= 0) {
+    PointCloud out = points_;
+    if (!has_confidence_) out.confidence.clear();
+    return out;
+  }
   PointCloud out;
   out.xyz.reserve(voxels_.size());
   out.rgb.reserve(voxels_.size());
@@ -74,6 +85,7 @@ PointCloud PointCloudBuilder::cloud() const {
     out.xyz.push_back({static_cast<float>(a.sx / n), static_cast<float>(a.sy / n), static_cast<float>(a.sz / n)});
     auto avg = [&](std::uint64_t s) { return static_cast<std::uint8_t>((s + a.count / 2) / a.count); };
     out.rgb.push_back({avg(a.r), avg(a.g), avg(a.b)});
+    if (has_confidence_) out.confidence.push_back(static_cast<float>(a.conf / n));
   }
   return out;
 }
@@ -82,21 +94,28 @@ void write_ply(const std::string& path, const PointCloud& cloud) {
   if (cloud.rgb.size() != cloud.xyz.size())
     throw FormatError("write_ply '" + path + "': " + std::to_string(cloud.xyz.size()) + " positions but " +
                       std::to_string(cloud.rgb.size()) + " colours");
+  const bool conf = !cloud.confidence.empty();
+  if (conf && cloud.confidence.size() != cloud.xyz.size())
+    throw FormatError("write_ply '" + path + "': " + std::to_string(cloud.xyz.size()) + " positions but " +
+                      std::to_string(cloud.confidence.size()) + " confidences");
   std::ofstream out(path, std::ios::binary | std::ios::trunc);
   if (!out) throw IoError("cannot open '" + path + "' for writing");
   out << "ply\nformat binary_little_endian 1.0\ncomment written by afg\nelement vertex " << cloud.size()
       << "\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\n"
-         "property uchar blue\nend_header\n";
+         "property uchar blue\n"
+      << (conf ? "property float confidence\n" : "") << "end_header\n";
   std::vector<char> buf;
   constexpr std::size_t kBatch = 1 << 16;
-  buf.reserve(kBatch * 15);
+  buf.reserve(kBatch * 19);
+  auto f32 = [&](float v) {
+    std::uint32_t u;
+    std::memcpy(&u, &v, 4);
+    for (int b = 0; b < 4; ++b) buf.push_back(static_cast<char>(u >> (8 * b)));
+  };
   for (std::size_t i = 0; i < cloud.size(); ++i) {
-    for (int k = 0; k < 3; ++k) {
-      std::uint32_t u;
-      std::memcpy(&u, &cloud.xyz[i][k], 4);
-      for (int b = 0; b < 4; ++b) buf.push_back(static_cast<char>(u >> (8 * b)));
-    }
+    for (int k = 0; k < 3; ++k) f32(cloud.xyz[i][k]);
     for (int k = 0; k < 3; ++k) buf.push_back(static_cast<char>(cloud.rgb[i][k]));
+    if (conf) f32(cloud.confidence[i]);
     if (buf.size() >= kBatch * 15) out.write(buf.data(), static_cast<std::streamsize>(buf.size())), buf.clear();
   }
   out.write(buf.data(), static_cast<std::streamsize>(buf.size()));
@@ -155,6 +174,7 @@ PointCloud read_ply(const std::string& path) {
       const std::string& n = f[2];
       if ((n == "x" || n == "y" || n == "z") && size != 4) throw bad(line_no, "property " + n + " must be float");
       if ((n == "red" || n == "green" || n == "blue") && size != 1) throw bad(line_no, "property " + n + " must be uchar");
+      if (n == "confidence" && t != "float" && t != "float32") throw bad(line_no, "property confidence must be float");
       props.push_back({n, size});
     } else {
       throw bad(line_no, "unexpected header line " + detail::quote_line(line));
@@ -167,10 +187,11 @@ PointCloud read_ply(const std::string& path) {
   if (vertices < 0) throw bad(line_no, "no vertex element");
   int off[6] = {-1, -1, -1, -1, -1, -1};
   const char* names[6] = {"x", "y", "z", "red", "green", "blue"};
-  int record = 0;
+  int record = 0, conf_off = -1;
   for (const Prop& p : props) {
     for (int k = 0; k < 6; ++k)
       if (p.name == names[k]) off[k] = record;
+    if (p.name == "confidence") conf_off = record;
     record += p.size;
   }
   for (int k = 0; k < 6; ++k)
@@ -181,13 +202,15 @@ PointCloud read_ply(const std::string& path) {
   for (std::size_t i = 0; i < n; ++i) {
     if (!in.read(rec.data(), record))
       throw FormatError("truncated PLY '" + path + "': vertex " + std::to_string(i) + " of " + std::to_string(n) + " is missing");
-    std::array<float, 3> p;
-    for (int k = 0; k < 3; ++k) {
+    auto f32 = [&](int at) {
       std::uint32_t u = 0;
-      for (int b = 0; b < 4; ++b) u |= std::uint32_t(static_cast<unsigned char>(rec[off[k] + b])) << (8 * b);
-      std::memcpy(&p[k], &u, 4);
-    }
-    cloud.xyz.push_back(p);
+      for (int b = 0; b < 4; ++b) u |= std::uint32_t(static_cast<unsigned char>(rec[at + b])) << (8 * b);
+      float v;
+      std::memcpy(&v, &u, 4);
+      return v;
+    };
+    cloud.xyz.push_back({f32(off[0]), f32(off[1]), f32(off[2])});
+    if (conf_off >= 0) cloud.confidence.push_back(f32(conf_off));
     cloud.rgb.push_back({static_cast<std::uint8_t>(rec[off[3]]), static_cast<std::uint8_t>(rec[off[4]]),
                          static_cast<std::uint8_t>(rec[off[5]])});
   }

@@ -32,12 +32,39 @@ TEST_CASE("confidence filter, write and re-read") {
   CHECK(text.rfind("ply\nformat binary_little_endian 1.0\n", 0) == 0);
   CHECK(text.find("element vertex 3\n") != std::string::npos);
   const auto header_end = text.find("end_header\n") + 11;
-  CHECK(bytes.size() - header_end == 3 * 15);
+  CHECK(text.find("property uchar blue\nproperty float confidence\nend_header\n") != std::string::npos);
+  CHECK(bytes.size() - header_end == 3 * 19);  // 3 float + 3 uchar + the confidence
   const PointCloud r = read_ply(f);
   REQUIRE(r.size() == 3);
   CHECK(r.xyz[1] == std::array<float, 3>{1, 2, 3});
   CHECK(r.xyz[2] == std::array<float, 3>{-1.5f, 0.25f, 8});
   CHECK(r.rgb[2] == std::array<std::uint8_t, 3>{70, 80, 90});
+  CHECK(r.confidence == std::vector<float>{1.0f, 3.0f, 2.0f});
+}
+
+TEST_CASE("a cloud without confidence keeps the 15-byte records; voxels average the confidence") {
+  const float xyz[] = {0, 0, 0, 5, 5, 5};
+  const std::uint8_t rgb[] = {1, 2, 3, 4, 5, 6};
+  PointCloudBuilder plain;
+  plain.add(xyz, rgb, nullptr, 2, 0.0f);
+  CHECK(plain.cloud().confidence.empty());
+  TempDir dir;
+  const std::string f = dir.file("plain.ply");
+  write_ply(f, plain.cloud());
+  const auto bytes = read_bytes(f);
+  const std::string text(bytes.begin(), bytes.end());
+  CHECK(text.find("confidence") == std::string::npos);
+  CHECK(bytes.size() - (text.find("end_header\n") + 11) == 2 * 15);
+  CHECK(read_ply(f).confidence.empty());
+  const float near[] = {0.01f, 0, 0, 0.02f, 0, 0, 0.5f, 0, 0};
+  const std::uint8_t grey[] = {9, 9, 9, 9, 9, 9, 9, 9, 9};
+  const float conf[] = {2.0f, 4.0f, 7.0f};
+  PointCloudBuilder v(0.1);
+  v.add(near, grey, conf, 3, 0.0f);
+  CHECK(v.cloud().confidence == std::vector<float>{3.0f, 7.0f});
+  PointCloud bad = v.cloud();
+  bad.confidence.pop_back();
+  CHECK(error_of([&] { write_ply(dir.file("bad.ply"), bad); }).find("2 positions but 1 confidences") != std::string::npos);
 }
 
 TEST_CASE("voxel downsampling averages positions and colours per voxel") {

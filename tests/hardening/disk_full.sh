@@ -43,7 +43,8 @@ if os.path.exists(p):
     ply = open(p, "rb").read()
     m = re.search(rb"element vertex (\d+)", ply[:512])
     end = ply.find(b"end_header\n")
-    if not m or end < 0 or len(ply) != end + 11 + 15 * int(m.group(1)):
+    record = 19 if b"property float confidence" in ply[:max(end, 0)] else 15
+    if not m or end < 0 or len(ply) != end + 11 + record * int(m.group(1)):
         problems.append("points.ply is cut (%d bytes; header %s)" % (len(ply), m.group(1).decode() if m else "missing"))
 tag = "disk full at %s KiB" % limit
 if problems:
