@@ -9,7 +9,8 @@
 //   depth/NNNNNN.png 16-bit, millimetres (Z of the self-view points);  depth/NNNNNN.npy float32 metres
 //   points.ply       world points (camera_to_world · self-view points) with conf_self ≥ conf_threshold, every
 //                    ply_pixel_stride-th pixel in x and y, optional voxel downsampling, at most ply_max_points
-//                    (uniformly decimated beyond: memory stays flat on long runs); colours from the model input
+//                    (uniformly decimated beyond: memory stays flat on long runs); colours from the model input,
+//                    and each point's confidence
 //   groundtruth.txt  TUM ground truth of the frames that have one (synthetic, TUM, KITTI inputs)
 //   gates.svg        α_t, β̄_t (± std) and ‖ΔS_t‖ over the sequence
 //   summary.json     rule, model, input, frames, seconds, frames/s, peak RSS, gate statistics, horizons, ATE
