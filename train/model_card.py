@@ -47,6 +47,135 @@ def progress(log):
     return last, wall, cpu
 
 
+# The first stage of the shipped model, as its own card recorded it (commit d401c7c, models/cut3r-small/README.md);
+# its run folder is not kept. Later stages are train.py runs whose folders and logs the card reads (--stage).
+FIRST_STAGE = dict(
+    commit="d401c7c", sha256="656a73dc07c007ee4da4dd1b0b3061a06c9b8b57d2e3fe6959cc3d8c633625a5", steps=2500, batch=2,
+    frames=8, wall_h=1.73, cpu_h=1.72, data_frames=64, fps=30,
+    command="/usr/bin/python3 train/train.py --data data/train64 --val data/val64 --out runs/stage1 --preset small "
+            "--steps 2500 --threads 1 --log-every 20 --save-every 100 --val-every 500")
+
+
+def sha256(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def schedule(args):
+    items = [(0, args["frames"])]
+    if args.get("frames_schedule"):
+        items += sorted(tuple(int(v) for v in it.split(":")) for it in args["frames_schedule"].split(","))
+    return items
+
+
+def frames_at_step(args, step):
+    return [f for s0, f in schedule(args) if s0 <= step][-1]
+
+
+def windows_text(args):
+    items = schedule(args)
+    if len(items) == 1:
+        return f"{items[0][1]}-frame windows"
+    return "windows of " + ", then ".join(f"{f} frames (from step {s0})" for s0, f in items)
+
+
+def objective_text(args):
+    out = []
+    if args.get("metric"):
+        out.append("- metric scale: the predictions are divided by the ground truth's scale (CUT3R on metric data), "
+                   "so a query camera's ray map in metres and the outputs share one unit")
+    if args.get("queries"):
+        out.append(f"- {args['queries']} ray-map queries per window (CUT3R's ray-map views): after a random frame t, "
+                   "the state is read out (`query`: ray-map encoder, decoder against S, heads; nothing written) by the "
+                   "camera of a random frame j <= t and supervised with frame j's points, pose and colours")
+    if args.get("mem_dropout"):
+        out.append(f"- pose-memory dropout {args['mem_dropout']:g}: that share of the windows never writes the pose "
+                   "memory, so the pose must come from the state")
+    return out
+
+
+def train_command(args, out, init, data_frames):
+    """The train.py command line of a run's recorded arguments (last.pth's "args")."""
+    flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
+             f"--frames {args['frames']}"]
+    for key in ("frames_schedule", "burn_in", "max_stride", "queries", "current_queries", "mem_dropout", "ray_heads",
+                "lr", "warmup", "min_lr", "stop_after"):
+        if args.get(key) not in (None, 0, 0.0, False, ""):
+            flags.append(f"--{key.replace('_', '-')} {args[key]}")
+    if args.get("metric"):
+        flags.append("--metric")
+    if init:
+        flags.append(f"--init {init}")
+    flags += [f"--threads {args['threads']}", f"--log-every {args['log_every']}", f"--save-every {args['save_every']}",
+              f"--val-every {args['val_every']}", f"--seed {args['seed']}"]
+    return (f"/usr/bin/python3 train/train.py --data data/train{data_frames} --val data/val{data_frames} --out {out} "
+            + " ".join(flags))
+
+
+def stages_text(stages):
+    """One line per training stage: what it ran and what it cost."""
+    f = FIRST_STAGE
+    out = [f"- stage 1 (the model of commit {f['commit']}): {f['steps']} steps of batch {f['batch']} x {f['frames']}-frame "
+           f"windows (stride 1 or 2) on {f['data_frames']}-frame sequences at {f['fps']} fps, {f['wall_h']:.2f} h wall, "
+           f"{f['cpu_h']:.2f} CPU-hours"]
+    for i, st in enumerate(stages):
+        args = st["args"]
+        out.append(f"- stage {i + 2}: {st['steps']} steps" + (f" (of a {args['steps']}-step schedule, stopped and "
+                   "exported)" if st["steps"] < args["steps"] else "") + f", from stage {i + 1}'s weights: batch "
+                   f"{args['batch']} x {windows_text(args)} (every s-th frame, s in [1, {args.get('max_stride', 2)}])"
+                   + (f" after {args['burn_in']} frames without gradients (truncated back-propagation; the window's "
+                      "points and poses are supervised in the first of those frames' coordinates)"
+                      if args.get("burn_in") else "")
+                   + f"; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g}); "
+                   f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours")
+        out += ["  " + line for line in objective_text(args)]
+    total_wall = f["wall_h"] + sum(st["wall"] for st in stages) / 3600
+    total_cpu = f["cpu_h"] + sum(st["cpu"] for st in stages) / 3600
+    out.append(f"- in all: {total_wall:.2f} h wall, {total_cpu:.2f} CPU-hours ({stages[-1]['args']['threads'] if stages else 1} "
+               f"torch thread) on {cpu_model()}, torch {torch.__version__}")
+    return out
+
+
+def retrain_commands(stages, data_frames, fps):
+    render = "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes"
+    out = [f"{render} --split train --out data/train64 --frames 64",
+           f"{render} --split val   --out data/val64 --frames 64", FIRST_STAGE["command"]]
+    if stages:
+        out += [f"{render} --split train --out data/train{data_frames} --frames {data_frames} --fps {fps:g}",
+                f"{render} --split val   --out data/val{data_frames} --frames {data_frames} --fps {fps:g}"]
+    for i, st in enumerate(stages):
+        args = dict(st["args"])
+        if st["steps"] < args["steps"]:
+            args["stop_after"] = st["steps"]
+        out.append(train_command(args, f"runs/stage{i + 2}", f"runs/stage{i + 1}/model", data_frames))
+        if st["steps"] < args["steps"]:
+            out.append(f"/usr/bin/python3 train/train.py --data data/val{data_frames} --out runs/stage{i + 2} "
+                       "--export-only")
+    return out
+
+
+def data_shape(args):
+    """(frames, fps) of the training sequences (read from the data folder's first file when it is there)."""
+    import safetensors_np
+    files = sorted(f for f in os.listdir(args["data"]) if f.endswith(".safetensors")) if os.path.isdir(
+        args["data"]) else []
+    frames = safetensors_np.read(os.path.join(args["data"], files[0]))["frames"].shape[0] if files else 64
+    return frames, float(args.get("data_fps", 30))
+
+
+def state_section(a):
+    """The diagnosis tables (train/diagnose.py) written beside the card, this model's and the base's."""
+    L = []
+    for name, title in (("DIAGNOSIS.md", "this model"), ("DIAGNOSIS-BASE.md", "the stage-1 model (commit d401c7c)")):
+        path = os.path.join(a.model, name)
+        if os.path.exists(path):
+            with open(path) as f:
+                L += [f"### What the state carries: {title} ([{name}]({name}))", "", f.read().strip(), ""]
+    if L:
+        L = ["## What the state carries (train/diagnose.py)", ""] + L
+    return L
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--run", required=True, help="train.py's --out folder (last.pth, loss.svg)")
@@ -55,14 +184,27 @@ def main():
     ap.add_argument("--afg", required=True)
     ap.add_argument("--render", required=True)
     ap.add_argument("--random-seed", type=int, default=0)
+    ap.add_argument("--data-fps", type=float, default=30.0, help="the frame rate the training data was rendered at "
+                    "(render_data.py --fps)")
+    ap.add_argument("--stage", action="append", default=[], metavar="RUN_DIR:LOG",
+                    help="an earlier train.py stage (its --out folder and standard output), in order; --run is the "
+                    "last stage")
     a = ap.parse_args()
     torch.set_num_threads(1)
+    stages = []
+    for item in a.stage + [f"{a.run}:{a.log}"]:
+        run_dir, log = item.split(":", 1)
+        sck = torch.load(os.path.join(run_dir, "last.pth"), map_location="cpu")
+        n, w, c = progress(log)
+        stages.append({"args": dict(sck["args"]), "steps": sck["step"], "wall": w, "cpu": c})
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
-    args, hist = ck["args"], ck["history"]
+    args, hist = dict(ck["args"]), ck["history"]
+    args["data_fps"] = a.data_fps
     steps, wall, cpu = progress(a.log)
     weights = os.path.join(a.model, "weights.safetensors")
-    with open(weights, "rb") as f:
-        sha = hashlib.sha256(f.read()).hexdigest()
+    sha = sha256(weights)
+    data_frames, fps = data_shape(args)
+    data_fps = f" ({fps:g} fps)"
     with open(os.path.join(a.model, "config.json")) as f:
         cfg = json.load(f)["model"]
     H, W = cfg["img_size_ctor"]
@@ -86,37 +228,32 @@ def main():
          f"`train/train.py` with CUT3R's losses on `afg_render_scenes` sequences, input {W}x{H} (config.json's "
          f"`img_size_ctor`: `afg run --model` and `afg probe --model` run at that size without `--size`). It "
          "reconstructs synthetic rooms; it has never seen a real image.", "",
-         "## Retrain", "", "```",
-         "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes --split train "
-         "--out data/train",
-         "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes --split val   "
-         "--out data/val",
-         f"/usr/bin/python3 train/train.py --data data/train --val data/val --out runs/{args['preset']} "
-         f"--preset {args['preset']} --steps {args['steps']} --threads {args['threads']} --log-every {args['log_every']} "
-         f"--save-every {args['save_every']} --val-every {args['val_every']}",
-         "```", "",
-         f"Seeded (`--seed {args['seed']}`): the batch of step k depends only on the seed and k; the same command resumes "
-         "an interrupted run from `runs/.../last.pth`. Then `cp runs/" + args["preset"] + "/model/* " + a.model.rstrip("/")
-         + "/` and `train/model_card.py` writes this file.", "",
+         "## Retrain", "", "```", *retrain_commands(stages, data_frames, fps), "```", "",
+         "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
+         f"an interrupted run from `runs/.../last.pth`. Then `cp runs/stage{len(stages) + 1}/model/* "
+         + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
-         f"- data: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences of 64 frames at {W}x{H}, "
+         *stages_text(stages),
+         f"- data of stages 2-{len(stages) + 1}: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences "
+         f"of {data_frames} frames at "
+         f"{W}x{H}{data_fps}, "
          f"{families.TRAIN_PER_FAMILY} seeds of each of {len(families.TRAIN_FAMILIES)} renderer families "
          f"(train/families.py; validation: {families.VAL_PER_FAMILY} other seeds of each):",
          *[f"  - {name}: `{keys or '(the defaults: room=7x3x8, boxes=3, spheres=2, path=orbit)'}`, seeds "
            f"{families.seeds('train', i)[0]}-{families.seeds('train', i)[1] - 1}"
            for i, (name, keys) in enumerate(families.TRAIN_FAMILIES)],
-         f"- {steps} steps of batch {args['batch']} x {args['frames']}-frame windows (stride 1 or 2), CUT3R's update "
-         f"rule inside each window; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g})",
-         f"- wall time {wall / 3600:.2f} h, {cpu / 3600:.2f} CPU-hours ({args['threads']} torch thread) on "
-         f"{cpu_model()}, torch {torch.__version__}",
+         "- CUT3R's update rule inside each window (S_t = Ŝ_t), as CUT3R trains",
          f"- losses at the end (mean of the last {args['log_every']} steps): total {train_last['loss']:.4f}, "
          f"confidence-weighted points {train_last['conf']:.4f}, self-view L2 {train_last['self']:.4f}, cross-view L2 "
          f"{train_last['cross']:.4f}, pose {train_last['pose']:.4f}, rgb {train_last['rgb']:.4f}"]
     if val_last:
         v = val_last[1]
         L.append(f"- validation at step {val_last[0]}: loss {v['loss']:.4f}, self {v['self']:.4f}, cross "
-                 f"{v['cross']:.4f}, pose {v['pose']:.4f}, depth abs-rel {v['abs_rel']:.4f} (8-frame windows)")
-    L += ["- curves: [loss.svg](loss.svg)", "",
+                 f"{v['cross']:.4f}, pose {v['pose']:.4f}, depth abs-rel {v['abs_rel']:.4f} (the first "
+                 f"{frames_at_step(args, val_last[0] - 1)} frames of each validation sequence)")
+    L += ["- curves: [loss.svg](loss.svg)", ""]
+    L += state_section(a)
+    L += ["",
           "## Reconstruction (measured by train/model_card.py; bounds in tests/train/test_trained_model.py)", "",
           f"`afg run --rule cut3r` on {rm.T}-frame sequences at {W}x{H}: one unseen seed of each training family, "
           f"three of a layout family never seen in training (`{families.HELD_OUT[0][1]}`), against the renderer's "

@@ -177,17 +177,23 @@ def avg_dis(pts_list, valid):
 OUT_KEYS = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
 
 
-def run_sequence(model, img, rays=None, queries=(), mem_frozen=None):
+def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0):
     """The recurrent forward over img [B,T,3,H,W] (cut3r rule); stacked outputs [B, T, ...].
     queries: (t, j) pairs: after frame t's update, the state is read out (model.query) by frame j's camera (its ray
     map rays[:, j]); their outputs come back stacked [B, Q, ...] in the same order. mem_frozen [B] bool: those
-    sequences' pose memory is never written (every pose read from its initial value)."""
+    sequences' pose memory is never written (every pose read from its initial value). burn_in: the first frames run
+    without gradients (truncated back-propagation) and return no outputs: the model learns to read a state and a
+    memory that have taken many frames, at the cost of a forward pass for each."""
     S, mem = model.initial_state(img.shape[0])
     mem0 = mem
     outs, qouts = [], {}
     for t in range(img.shape[1]):
         if mem_frozen is not None:
             mem = torch.where(mem_frozen[:, None, None], mem0, mem)
+        if t < burn_in:
+            with torch.no_grad():
+                _, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
+            continue
         o, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
         outs.append(o)
         for q, (tq, j) in enumerate(queries):
@@ -359,6 +365,11 @@ def main(argv=None):
                     "written, so that the pose must come from the state")
     ap.add_argument("--metric", action="store_true", help="treat the data as metric: predictions share the ground "
                     "truth's scale normalisation (CUT3R on metric datasets)")
+    ap.add_argument("--burn-in", type=int, default=0, help="frames run before each window without gradients "
+                    "(their poses still anchor the window: points and poses are supervised in the first burn-in "
+                    "frame's coordinates)")
+    ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
+                    "the camera of the frame just written (the rest: a random earlier frame)")
     ap.add_argument("--init", help="model folder to start from (fine-tuning; ignored when OUT/last.pth exists)")
     ap.add_argument("--ray-heads", type=int, default=0, help="heads of the ray-map encoder (0: the config's; the "
                     "upstream 16 need enc_embed_dim a multiple of 64)")
@@ -438,16 +449,19 @@ def main(argv=None):
     while step < stop:
         rng = np.random.default_rng([args.seed, step])
         F_t = frames_at(step)
-        windows = data.windows(rng, args.batch, F_t, args.max_stride)
+        B0 = args.burn_in
+        windows = data.windows(rng, args.batch, B0 + F_t, args.max_stride)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        if args.queries or args.mem_dropout:
+        if args.queries or args.mem_dropout or B0:
             img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
-            qs = [(int(t), int(rng.integers(0, t + 1))) for t in sorted(rng.integers(1, F_t, size=args.queries))]
+            qs = [(int(t), int(t) if rng.random() < args.current_queries else int(rng.integers(0, t + 1)))
+                  for t in sorted(rng.integers(max(1, B0), B0 + F_t, size=args.queries))]
             frozen = torch.from_numpy(rng.random(args.batch) < args.mem_dropout)
-            out = run_sequence(model, img, rays, qs, frozen)
+            out = run_sequence(model, img, rays, qs, frozen, burn_in=B0)
             pred, qpred = out if qs else (out, None)
-            loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
+            w = slice(B0, None)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
             if qs:
                 j = torch.tensor([q[1] for q in qs])
                 qloss, qparts = criterion(qpred, img[:, j], gs[:, j], gc[:, j], valid[:, j], pg[:, j], metric=True)
