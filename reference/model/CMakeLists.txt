@@ -16,6 +16,7 @@ add_library(afg_reference STATIC
   network.cpp
   dpt_head.cpp
   session.cpp
+  camera.cpp
   trace.cpp
 )
 add_library(afg::reference ALIAS afg_reference)

@@ -87,6 +87,8 @@ void ModelConfig::validate() const {
   pos(state_dec_num_heads, "state_dec_num_heads");
   pos(state_size, "state_size");
   pos(local_mem_size, "local_mem_size");
+  pos(ray_enc_num_heads, "ray_enc_num_heads");
+  if (ray_enc_depth < 0) fail("ray_enc_depth must be >= 0, got " + std::to_string(ray_enc_depth));
   pos(patch_size, "patch_size");
   pos(pose_retriever.dim, "pose_retriever.dim");
   pos(pose_retriever.num_heads, "pose_retriever.num_heads");
@@ -139,6 +141,15 @@ ModelConfig ModelConfig::from_json_file(const std::string& path) {
   return from_json_text(ss.str(), path);
 }
 
+std::string ModelConfig::ray_encoder_problem() const {
+  const int h = ray_enc_num_heads, E = enc_embed_dim;
+  if (h > 0 && E % h == 0 && (E / h) % 4 == 0) return {};
+  return "ray_enc_num_heads " + std::to_string(h) + " with enc_embed_dim " + std::to_string(E) +
+         ": expected a head count that divides it into head dims divisible by 4 (RoPE2D), got head dim " +
+         (h > 0 && E % h == 0 ? std::to_string(E / h) : "E / " + std::to_string(h)) +
+         "; set model.ray_enc_num_heads in config.json";
+}
+
 namespace {
 
 // The body of from_json_text; a JSON value of the wrong type surfaces as a nlohmann exception, mapped by the caller.
@@ -167,6 +178,8 @@ ModelConfig config_from_json(const Json& root, const std::string& label) {
   if (m.contains("rope") && m.at("rope").contains("base")) c.rope_base = as_float(m.at("rope").at("base"), w + ".rope.base");
   c.encoder_qk_fp16 = m.value("encoder_qk_fp16_around_rope", true);
   c.mlp_ratio = opt_int(m, "mlp_ratio", 4, w);
+  c.ray_enc_depth = opt_int(m, "ray_enc_depth", 2, w);
+  c.ray_enc_num_heads = opt_int(m, "ray_enc_num_heads", 16, w);
   c.layernorm_eps = m.contains("layernorm_eps") ? as_float(m.at("layernorm_eps"), w + ".layernorm_eps") : 1e-6f;
   const Json& pr = need(m, "pose_retriever", w);
   c.pose_retriever.dim = need_int(pr, "dim", w + ".pose_retriever");

@@ -53,6 +53,10 @@ struct ModelConfig {
   bool encoder_qk_fp16 = true;
   int mlp_ratio = 4;
   float layernorm_eps = 1e-6f;
+  // The ray-map encoder (queries): upstream hard-codes 16 heads; a model whose E / 16 RoPE2D cannot rotate records its
+  // own count. Checked when a ray map is encoded (ray_encoder_problem), not at load: frames never run it.
+  int ray_enc_depth = 2;
+  int ray_enc_num_heads = 16;
   PoseRetrieverConfig pose_retriever;
   HeadType head_type = HeadType::Linear;
   std::string depth_mode = "exp";
@@ -77,6 +81,8 @@ struct ModelConfig {
   int dec_head_dim() const { return dec_embed_dim / dec_num_heads; }
   int state_head_dim() const { return dec_embed_dim / state_dec_num_heads; }
   int state_pos_width() const;  // width of the 2D state grid
+  // Empty when the ray-map encoder's head count gives a head dim RoPE2D rotates, else what is wrong.
+  std::string ray_encoder_problem() const;
 
   void validate() const;  // throws ConfigError
 

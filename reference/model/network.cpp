@@ -105,13 +105,32 @@ void Network::mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, B
 
 void Network::encode(const float* img, int height, int width, RunBuffers& rb, BackendPtr<float> feat_mem,
                      std::int64_t* pos, Probe* probe) const {
+  encode_patches(img, 3, height, width, w_.patch_embed, w_.enc_blocks, w_.enc_norm, config().encoder_qk_fp16,
+                 {"patch_embed.out", "enc", "enc_norm.out"}, rb, feat_mem, pos, probe);
+}
+
+void Network::encode_ray_map(const float* rays, int height, int width, RunBuffers& rb, BackendPtr<float> feat_mem,
+                             std::int64_t* pos, Probe* probe) const {
+  if (!w_.has_ray_encoder())
+    throw ModelError("ray map: the weights hold no ray-map encoder (patch_embed_ray_map, enc_blocks_ray_map, "
+                     "enc_norm_ray_map)");
+  if (const std::string why = config().ray_encoder_problem(); !why.empty()) throw ConfigError("ray map: " + why);
+  // upstream's ray encoder blocks (src/dust3r/blocks.py Block) rotate q and k in float32: no fp16 rounding
+  encode_patches(rays, 6, height, width, w_.patch_embed_ray_map, w_.enc_blocks_ray_map, w_.enc_norm_ray_map, false,
+                 {"ray_patch_embed", "ray_enc", "ray_feat"}, rb, feat_mem, pos, probe);
+}
+
+void Network::encode_patches(const float* input, int channels, int height, int width, const ConvW& embed,
+                             const std::vector<EncBlockW>& blocks, const NormW& norm, bool fp16,
+                             const EncoderTaps& taps, RunBuffers& rb, BackendPtr<float> feat_mem, std::int64_t* pos,
+                             Probe* probe) const {
   const ModelConfig& c = config();
   int gh, gw;
   grid(height, width, gh, gw);
-  const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p;
+  const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, C = channels;
   // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host: in place on a host-memory
   // backend, else into a host buffer, then uploaded
-  const BackendMatrix<float> patches = rb.h.matrix(be_, K, 3 * pp);
+  const BackendMatrix<float> patches = rb.h.matrix(be_, K, C * pp);
   const std::size_t patch_floats = patches.size();
   if (!be_.host_memory() && rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
   float* gather = be_.host_memory() ? backend_as_host(be_, patches.data()) : rb.host_patches.data();
@@ -120,25 +139,25 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
       const int k = gy * gw + gx;
       pos[2 * k] = gy;
       pos[2 * k + 1] = gx;
-      float* dst = gather + static_cast<std::size_t>(k) * 3 * pp;
-      for (int ch = 0; ch < 3; ++ch)
+      float* dst = gather + static_cast<std::size_t>(k) * C * pp;
+      for (int ch = 0; ch < C; ++ch)
         for (int dy = 0; dy < p; ++dy)
-          std::memcpy(dst + ch * pp + dy * p, img + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p,
-                      sizeof(float) * p);
+          std::memcpy(dst + ch * pp + dy * p,
+                      input + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p, sizeof(float) * p);
     }
   if (!be_.host_memory()) be_.upload(patches.data(), gather, patch_floats);
-  const LinearW pe{w_.patch_embed.w, w_.patch_embed.b, E, 3 * pp};
+  const LinearW pe{embed.w, embed.b, E, C * pp};
   const BackendMatrix<float> x = rb.x.matrix(be_, K, E);
   be_.linear(patches, pe, x);
-  rec(probe, "patch_embed.out", x);
+  rec(probe, taps.embed, x);
   const BackendMatrix<float> t = rb.t.matrix(be_, K, E);
   const BackendMatrix<float> o = rb.o.matrix(be_, K, E);
-  for (std::size_t i = 0; i < w_.enc_blocks.size(); ++i) {
-    const EncBlockW& b = w_.enc_blocks[i];
-    const std::string pre = probe != nullptr ? "enc." + std::to_string(i) : std::string();
+  for (std::size_t i = 0; i < blocks.size(); ++i) {
+    const EncBlockW& b = blocks[i];
+    const std::string pre = probe != nullptr ? std::string(taps.blocks) + "." + std::to_string(i) : std::string();
     be_.layernorm(x, b.norm1, c.layernorm_eps, t);
     rec(probe, pre + ".norm1", t);
-    self_attention(b.attn, t, pos, c.encoder_qk_fp16, rb, o, probe, pre, {".qkv", ".q_rope", ".k_rope", ".attn_out"});
+    self_attention(b.attn, t, pos, fp16, rb, o, probe, pre, {".qkv", ".q_rope", ".k_rope", ".attn_out"});
     be_.add(x.data(), o.data(), x.size());
     be_.layernorm(x, b.norm2, c.layernorm_eps, t);
     mlp(b.mlp, t, rb, o);
@@ -147,8 +166,8 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
     rec(probe, pre + ".out", x);
   }
   const BackendMatrix<float> feat(feat_mem, K, E);
-  be_.layernorm(x, w_.enc_norm, c.layernorm_eps, feat);
-  rec(probe, "enc_norm.out", feat);
+  be_.layernorm(x, norm, c.layernorm_eps, feat);
+  rec(probe, taps.norm, feat);
 }
 
 void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) const {

@@ -1,5 +1,7 @@
 // The CUT3R network, written once against the Backend interface. One frame t (README of the golden sets):
 //   encoder        feat = enc_norm(ViT(patch_embed(img)))            [K, E], pos (y, x) row-major over the patch grid
+//   (a query)      feat = enc_norm_ray_map(ViT_ray(patch_embed_ray_map(rays [6, H, W])))   (float32 RoPE), then as a
+//                  frame from the pose token on: inquire(g, mem), decode against S, heads; nothing is written
 //                  g = mean_k feat                                     [E]
 //   pose token     pose_in = pose_token (first frame of a chunk) | inquire(g, mem)                              [D]
 //   decoder        img_0 = [pose_in; decoder_embed(feat)] at [(-1,-1); pos], state_0 = S;  for l = 1..L (parallel):
@@ -103,6 +105,11 @@ class Network {
   // img [3, H, W] (host) -> feat [K, E] (backend), pos [K, 2] (host)
   void encode(const float* img, int height, int width, RunBuffers& rb, BackendPtr<float> feat, std::int64_t* pos,
               Probe* probe) const;
+  // rays [6, H, W] (host; model/camera.hpp ray_map) -> feat [K, E] (backend), pos [K, 2] (host): the ray-map encoder
+  // (upstream ARCroco3DStereo._encode_ray_map). Throws ModelError without its weights, ConfigError for a head count
+  // RoPE2D cannot rotate (ModelConfig::ray_encoder_problem) or a size that is not a multiple of the patch.
+  void encode_ray_map(const float* rays, int height, int width, RunBuffers& rb, BackendPtr<float> feat,
+                      std::int64_t* pos, Probe* probe) const;
   // S_0 = decoder_embed_state(register_tokens) [N, D], positions [N, 2], mem_0 [M, 2D]; all three host arrays
   void initial_state(float* state, std::int64_t* state_pos, float* mem) const;
   // pose [D] = inquire(g [E], mem [M, 2D]); backend memory
@@ -139,6 +146,14 @@ class Network {
   void self_attention(const AttnW& w, BackendMatrix<const float> t, const std::int64_t* pos, bool fp16, RunBuffers& rb,
                       BackendMatrix<float> o, Probe* probe, const std::string& prefix,
                       const SelfAttentionTaps& taps) const;
+  // The probe names of an encoder: its patch embedding, the prefix of its blocks, its final norm.
+  struct EncoderTaps {
+    const char *embed, *blocks, *norm;
+  };
+  // input [C, H, W] -> feat [K, E]: patch embedding (a Linear over (c, dy, dx) patches), ViT blocks, norm.
+  void encode_patches(const float* input, int channels, int height, int width, const ConvW& embed,
+                      const std::vector<EncBlockW>& blocks, const NormW& norm, bool fp16, const EncoderTaps& taps,
+                      RunBuffers& rb, BackendPtr<float> feat, std::int64_t* pos, Probe* probe) const;
   void dpt_head(const DptW& d, const BackendPtr<const float> layers[4], int gh, int gw, RunBuffers& rb,
                 BackendPtr<float> out, Probe* probe, const std::string& prefix) const;
   // Probe taps of backend memory (downloaded for the probe on a device backend): a matrix as [rows, cols], maps as

@@ -349,4 +349,62 @@ void Session::run(const FrameInput& frame, bool overlap) {
   r.chunk = chunk_;
 }
 
+QueryResult Session::query(const QueryCamera& camera) {
+  check_camera(camera);
+  int gh, gw;
+  model_->network().grid(camera.height, camera.width, gh, gw);
+  // the camera in the current chunk's coordinates: inv(B) · camera_to_world, B = [R | t] rigid
+  QueryCamera local = camera;
+  for (int r = 0; r < 3; ++r)
+    for (int col = 0; col < 4; ++col) {
+      float v = 0.0f;
+      for (int k = 0; k < 3; ++k)  // (Rᵀ)[r][k] = R[k][r]
+        v += base_[k * 4 + r] * (camera.camera_to_world[k * 4 + col] - (col == 3 ? base_[k * 4 + 3] : 0.0f));
+      local.camera_to_world[r * 4 + col] = v;
+    }
+  query_rays_.resize(static_cast<std::size_t>(6) * camera.height * camera.width);
+  ray_map(local, query_rays_.data());
+  return query_ray_map(query_rays_.data(), camera.height, camera.width);
+}
+
+QueryResult Session::query_ray_map(const float* rays, int height, int width) {
+  const Network& net = model_->network();
+  const Backend& be = net.backend();
+  const ModelConfig& c = model_->config();
+  if (rays == nullptr) throw ModelError("Session::query: expected a ray map, got null");
+  int gh, gw;
+  net.grid(height, width, gh, gw);
+  const Index at =
+      afg::detail::first_non_finite(afg::host_matrix<const float>(rays, 6 * Index(height), width));
+  if (at >= 0)
+    throw afg::NumericError("Session::query: ray map [6, H, W]", "finite values",
+                            afg::detail::cat(rays[at], " at channel ", at / (Index(height) * width)));
+  const int K = gh * gw, E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size;
+  const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
+  QueryResult q;
+  q.height = height;
+  q.width = width;
+  q.tokens = K;
+  q.pos.resize(2 * static_cast<std::size_t>(K));
+  q.pose_out.resize(D);
+  BackendPtr<float> feat = output(query_dev_.feat, q.feat, KE);
+  BackendPtr<float> g = output(query_dev_.g, q.g, E);
+  BackendPtr<float> pose_in = output(query_dev_.pose_in, q.pose_in, D);
+  BackendPtr<float> state_new = output(query_dev_.state_new, q.state_new, ND);
+  net.encode_ray_map(rays, height, width, rb_, feat, q.pos.data(), nullptr);
+  be.column_mean(BackendMatrix<const float>(feat, K, E), g);
+  net.inquire(g, mem_.on_backend(), rb_, pose_in, nullptr);
+  // no observer: the rule sees nothing of a query
+  const Decoded dec = net.decode(state_.on_backend(), model_->state_pos().data(), feat, q.pos.data(), K, pose_in, rb_,
+                                 state_new, nullptr, nullptr);
+  be.download(q.pose_out.data(), dec.pose_out.data(), D);
+  net.heads(feat, q.pos.data(), height, width, dec, rb_, q.out, nullptr);
+  to_host(q.feat, feat, KE);
+  to_host(q.g, g, E);
+  to_host(q.pose_in, pose_in, D);
+  to_host(q.state_new, state_new, ND);
+  q.camera_to_world = matmul4(base_, pose_to_matrix(q.out.camera_pose.data()));
+  return q;
+}
+
 }  // namespace afg::ref

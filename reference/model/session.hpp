@@ -16,6 +16,13 @@
 // the device: the rule forms G on the host (update_elsewhere) and the backend applies the update in place; state() and
 // memory() download the device's copy when it is the newer one. Otherwise the rule updates the host S, uploaded before
 // the next decode.
+// Session::query(camera): the state's view of a camera (upstream ARCroco3DStereo.inference_step):
+//   rays      = ray_map(inv(B) · camera_to_world, K)   -- B: the current chunk's pose in the session's world (identity
+//                                                         without resets); model/camera.hpp
+//   feat      = ray-map encoder(rays);  g = mean_k feat;  pose_in = inquire(g, mem)
+//   Ŝ, dec    = decode(S, feat, pose_in);  outputs = heads(dec)
+// and nothing is written: S, the pose memory, the rule's gate state, last() and the frame counters stay bitwise as
+// they were (the next step is the same with or without queries between).
 // Thread safety: a Model is immutable; each Session is used by one thread at a time; sessions share one Model.
 #pragma once
 
@@ -26,6 +33,7 @@
 #include <string>
 #include <vector>
 
+#include "model/camera.hpp"
 #include "model/network.hpp"
 #include "model/weights.hpp"
 
@@ -103,6 +111,20 @@ struct FrameResult {
   int height = 0, width = 0, tokens = 0;
 };
 
+// What a query produced (its own object: the session's last() is not touched).
+struct QueryResult {
+  std::vector<float> feat;        // [K, E] ray tokens
+  std::vector<std::int64_t> pos;  // [K, 2]
+  std::vector<float> g;           // [E]
+  std::vector<float> pose_in;     // [D] inquire(g, mem)
+  std::vector<float> pose_out;    // [D]
+  std::vector<float> state_new;   // [N, D] the decoder's candidate Ŝ (discarded: S is not written)
+  HeadOutputs out;                // pts3d_self: the view's depth map in its own camera; pts3d_other: in the chunk's
+                                  // first frame's camera coordinates; camera_pose: the pose head's estimate (chunk)
+  std::array<float, 16> camera_to_world{};  // the pose head's estimate, chained over resets
+  int height = 0, width = 0, tokens = 0;
+};
+
 class Session {
  public:
   Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options = {});
@@ -114,6 +136,11 @@ class Session {
   const FrameResult& step(const FrameInput& frame);
   // The next frame starts a new chunk (state, memory and rule back to their initial values; poses chain on).
   void reset();
+  // Reads the state through a camera (above); writes nothing. Throws ModelError for a bad camera (check_camera),
+  // ConfigError for a size that is not a positive multiple of the patch or a model whose ray encoder cannot run.
+  QueryResult query(const QueryCamera& camera);
+  // The same from a given ray map [6, H, W] (host; every value finite), in the current chunk's coordinates.
+  QueryResult query_ray_map(const float* rays, int height, int width);
 
   const Model& model() const { return *model_; }
   const afg::AnyRule<float>& rule() const { return rule_; }
@@ -146,6 +173,8 @@ class Session {
   std::vector<float> routing_;
   RunBuffers rb_;
   BackendOutputs dev_;
+  BackendOutputs query_dev_;  // a query's backend memory (device backends)
+  std::vector<float> query_rays_;
   bool update_on_backend_ = false;  // device backend and a rule that does not read Ŝ on the host: S stays there
   FrameResult result_;
   std::vector<float> overlap_image_;

@@ -70,6 +70,10 @@ struct Binder {
   AttnW attn(const std::string& p, int dim, int heads) {
     return AttnW{linear(p + ".qkv", 3 * dim, dim), linear(p + ".proj", dim, dim), heads};
   }
+  EncBlockW enc_block(const std::string& p, int dim, int heads, int mlp_ratio) {
+    return EncBlockW{norm(p + ".norm1", dim), attn(p + ".attn", dim, heads), norm(p + ".norm2", dim),
+                     mlp(p + ".mlp", dim, dim * mlp_ratio, dim)};
+  }
   DecBlockW dec_block(const std::string& p, int dim, int heads, int mlp_ratio) {
     DecBlockW b;
     b.norm1 = norm(p + ".norm1", dim);
@@ -118,6 +122,7 @@ struct Binder {
 class FileSource : public WeightSource {
  public:
   explicit FileSource(const SafeTensors& f) : file_(f) {}
+  bool has(const std::string& name) const override { return file_.contains(name); }
   const float* get(const std::string& name, const Shape& shape, Kind) override {
     if (!file_.contains(name))
       throw FormatError(file_.path() + ": tensor '" + name + "' " + shape_str(shape) + " required by the model config is missing");
@@ -150,15 +155,8 @@ Weights Weights::bind(const ModelConfig& c, WeightSource& src, std::shared_ptr<c
   const int E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size, M = c.local_mem_size, p = c.patch_size;
   w.pose_token = b.get("pose_token", {D}, Kind::Parameter);
   w.patch_embed = b.conv("patch_embed.proj", E, 3, p);
-  for (int i = 0; i < c.enc_depth; ++i) {
-    const std::string q = "enc_blocks." + std::to_string(i);
-    EncBlockW e;
-    e.norm1 = b.norm(q + ".norm1", E);
-    e.attn = b.attn(q + ".attn", E, c.enc_num_heads);
-    e.norm2 = b.norm(q + ".norm2", E);
-    e.mlp = b.mlp(q + ".mlp", E, E * c.mlp_ratio, E);
-    w.enc_blocks.push_back(e);
-  }
+  for (int i = 0; i < c.enc_depth; ++i)
+    w.enc_blocks.push_back(b.enc_block("enc_blocks." + std::to_string(i), E, c.enc_num_heads, c.mlp_ratio));
   w.enc_norm = b.norm("enc_norm", E);
   w.decoder_embed = b.linear("decoder_embed", D, E);
   for (int i = 0; i < c.dec_depth; ++i)
@@ -198,6 +196,12 @@ Weights Weights::bind(const ModelConfig& c, WeightSource& src, std::shared_ptr<c
     w.dpt_self = b.dpt("downstream_head.dpt_self", c, c.dpt.channels_self);
     w.dpt_cross = b.dpt("downstream_head.dpt_cross", c, c.dpt.channels_cross);
     if (c.rgb_head) w.dpt_rgb = b.dpt("downstream_head.dpt_rgb", c, c.dpt.channels_rgb);
+  }
+  if (src.has("patch_embed_ray_map.proj.weight")) {  // upstream's ray encoder: mlp ratio 4 hard-coded
+    w.patch_embed_ray_map = b.conv("patch_embed_ray_map.proj", E, 6, p);
+    for (int i = 0; i < c.ray_enc_depth; ++i)
+      w.enc_blocks_ray_map.push_back(b.enc_block("enc_blocks_ray_map." + std::to_string(i), E, c.ray_enc_num_heads, 4));
+    w.enc_norm_ray_map = b.norm("enc_norm_ray_map", E);
   }
   w.parameters = b.count;
   return w;

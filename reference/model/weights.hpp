@@ -125,6 +125,8 @@ class WeightSource {
   enum class Kind { LinearWeight, Bias, NormWeight, NormBias, ConvWeight, Parameter };
   virtual ~WeightSource() = default;
   virtual const float* get(const std::string& name, const std::vector<std::int64_t>& shape, Kind kind) = 0;
+  // Whether the source holds a tensor of that name (the optional ray-map encoder is bound only where it does).
+  virtual bool has(const std::string& /*name*/) const { return true; }
 };
 
 struct Weights {
@@ -151,6 +153,11 @@ struct Weights {
   std::vector<ModBlockW> final_transform;  // D wide
   MlpW lin_proj, lin_rgb, lin_cross;       // linear head: D -> h -> 4p² / 3p² / 4p²
   DptW dpt_self, dpt_cross, dpt_rgb;       // dpt head
+  // The ray-map encoder (Session::query), bound where the source has it (every CUT3R checkpoint does)
+  ConvW patch_embed_ray_map;                // [E, 6, p, p]; w null: the weights hold no ray-map encoder
+  std::vector<EncBlockW> enc_blocks_ray_map;  // ray_enc_depth, heads ray_enc_num_heads
+  NormW enc_norm_ray_map;                   // [E]
+  bool has_ray_encoder() const { return patch_embed_ray_map.w != nullptr; }
 
   // Binds every tensor the config needs from `src` (which checks or generates it).
   static Weights bind(const ModelConfig& config, WeightSource& src, std::shared_ptr<const void> keepalive);
