@@ -34,3 +34,9 @@ probe:
   frames: 100
   copies: 200
   rules: [ttt3r, afg-img, afg-pose, "and(img,pose)"]
+recall:                       # the recall probe (recall_probe.py): state read through the first frames' cameras
+  frames: 300                 # streamed prefix of each sequence (static segments at 60-100, 160-200, 260-300)
+  every: 10                   # query after every k-th frame
+  first: 3                    # the cameras of frames 0 .. n-1
+  seeds: [3000, 5300]         # one sequence of each family (runtime)
+  rules: [cut3r, ttt3r, afg-img, afg-pose, and]

@@ -108,7 +108,7 @@ if(AFG_BUILD_TESTS)
     list(APPEND _afg_pytest_env AFG_EXPECT_TORCH_BRIDGE=1)
   endif()
   # One ctest entry per test file; run_pytest.py turns "all skipped" into exit 77 and "none collected" into a failure.
-  foreach(t gates errors torch_tensors session examples)
+  foreach(t gates errors torch_tensors session query examples)
     add_test(NAME python.${t}
       COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/python/run_pytest.py
               ${PROJECT_SOURCE_DIR}/tests/python/test_${t}.py)

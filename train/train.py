@@ -251,8 +251,9 @@ def validate(model, data, frames, metric=False):
 
 # ---- curves --------------------------------------------------------------------------------------------------------
 
-def write_svg(path, series, title, xlabel="step", log_y=True):
-    """Line plot of {name: [(x, value)]}, y log-scaled (values <= 0 dropped) or linear, hand-written SVG."""
+def write_svg(path, series, title, xlabel="step", log_y=True, bands=(), ylabel=""):
+    """Line plot of {name: [(x, value)]}, y log-scaled (values <= 0 dropped) or linear, hand-written SVG; bands: shaded
+    x ranges [(x0, x1, label)] (e.g. static segments)."""
     W, H, L, R, T, B = 720, 420, 70, 150, 40, 50
     ok = (lambda v: v > 0 and math.isfinite(v)) if log_y else math.isfinite  # noqa: E731
     fy = math.log10 if log_y else float
@@ -280,6 +281,14 @@ def write_svg(path, series, title, xlabel="step", log_y=True):
         s = x0 + (x1 - x0) * i / 5
         out.append(f'<text x="{X(s):.1f}" y="{H - B + 18}" text-anchor="middle">{s:.0f}</text>')
     out.append(f'<text x="{(L + W - R) / 2}" y="{H - 12}" text-anchor="middle">{xlabel}</text>')
+    if ylabel:
+        out.append(f'<text x="14" y="{(T + H - B) / 2}" text-anchor="middle" '
+                   f'transform="rotate(-90 14 {(T + H - B) / 2})">{ylabel}</text>')
+    for b0, b1, label in bands:
+        a, b = X(max(b0, x0)), X(min(b1, x1))
+        if b > a:
+            out.append(f'<rect x="{a:.1f}" y="{T}" width="{b - a:.1f}" height="{H - T - B}" fill="#999" opacity="0.18"/>')
+            out.append(f'<text x="{(a + b) / 2:.1f}" y="{T + 14}" text-anchor="middle" fill="#555">{label}</text>')
     for i, (name, vals) in enumerate(series.items()):
         c = colors[i % len(colors)]
         good = [(s, v) for s, v in vals if ok(v)]

@@ -99,6 +99,33 @@ class PySession {
   }
   std::string rule() const { return session_->rule().spec(); }
 
+  /// The state's view of a camera (ref::Session::query): camera_to_world 4x4 (the first frame's camera coordinates),
+  /// intrinsics 3x3 in pixels of height x width (default: the last frame's size). Writes nothing.
+  py::dict query(py::handle pose, py::handle intrinsics, int height, int width) {
+    ref::QueryCamera cam;
+    auto read = [](py::handle obj, const char* what, py::ssize_t rows, py::ssize_t cols, float* dst) {
+      const auto a = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(obj);
+      if (!a || a.ndim() != 2 || a.shape(0) != rows || a.shape(1) != cols)
+        throw ShapeError(std::string("Session.query: ") + what,
+                         "a " + std::to_string(rows) + " x " + std::to_string(cols) + " array of numbers",
+                         a ? "shape " + std::string(py::str(py::array(a).attr("shape"))) : std::string("not an array"));
+      std::memcpy(dst, a.data(), sizeof(float) * rows * cols);
+    };
+    read(pose, "camera_to_world", 4, 4, cam.camera_to_world.data());
+    read(intrinsics, "intrinsics", 3, 3, cam.intrinsics.data());
+    std::unique_lock<std::mutex> lock = locked();
+    cam.height = height > 0 ? height : session_->last().height;
+    cam.width = width > 0 ? width : session_->last().width;
+    if (cam.height <= 0 || cam.width <= 0)
+      throw py::value_error("afg: Session.query: expected height and width (no frame has set a size yet)");
+    ref::QueryResult q;
+    {
+      py::gil_scoped_release nogil;
+      q = session_->query(cam);
+    }
+    return outputs(q.out, q.height, q.width, q.camera_to_world);
+  }
+
  private:
   std::unique_lock<std::mutex> locked() {
     py::gil_scoped_release nogil;
@@ -118,19 +145,8 @@ class PySession {
       lock = std::unique_lock<std::mutex>(mu_);
       r = &session_->step(in);
     }
-    const py::ssize_t H = r->height, W = r->width, N = model_->config().state_size;
-    py::dict d;
-    d["points"] = to_array(r->out.pts3d_self, {H, W, 3});
-    d["confidence"] = to_array(r->out.conf_self, {H, W});
-    d["points_world"] = to_array(r->out.pts3d_other, {H, W, 3});
-    d["confidence_world"] = to_array(r->out.conf, {H, W});
-    py::array_t<float> depth({H, W});
-    if (r->out.pts3d_self.size() == static_cast<std::size_t>(H * W * 3))
-      for (py::ssize_t i = 0; i < H * W; ++i) depth.mutable_data()[i] = r->out.pts3d_self[static_cast<std::size_t>(3 * i + 2)];
-    d["depth"] = depth;
-    d["rgb"] = to_array(r->out.rgb, {H, W, 3});
-    d["camera_pose"] = to_array(r->out.camera_pose, {7});
-    d["camera_to_world"] = to_array(r->camera_to_world.data(), {4, 4});
+    const py::ssize_t N = model_->config().state_size;
+    py::dict d = outputs(r->out, r->height, r->width, r->camera_to_world);
     d["beta"] = to_array(r->beta, {N});
     d["gate"] = to_array(r->gate, {N});
     d["alpha"] = double(r->alpha);
@@ -138,6 +154,23 @@ class PySession {
     d["frame"] = r->frame;
     d["chunk"] = r->chunk;
     d["bypass"] = r->bypass;
+    return d;
+  }
+
+  // The per-pixel outputs and the pose of a frame or a query.
+  static py::dict outputs(const ref::HeadOutputs& o, py::ssize_t H, py::ssize_t W, const std::array<float, 16>& c2w) {
+    py::dict d;
+    d["points"] = to_array(o.pts3d_self, {H, W, 3});
+    d["confidence"] = to_array(o.conf_self, {H, W});
+    d["points_world"] = to_array(o.pts3d_other, {H, W, 3});
+    d["confidence_world"] = to_array(o.conf, {H, W});
+    py::array_t<float> depth({H, W});
+    if (o.pts3d_self.size() == static_cast<std::size_t>(H * W * 3))
+      for (py::ssize_t i = 0; i < H * W; ++i) depth.mutable_data()[i] = o.pts3d_self[static_cast<std::size_t>(3 * i + 2)];
+    d["depth"] = depth;
+    d["rgb"] = to_array(o.rgb, {H, W, 3});
+    d["camera_pose"] = to_array(o.camera_pose, {7});
+    d["camera_to_world"] = to_array(c2w.data(), {4, 4});
     return d;
   }
 
@@ -198,6 +231,12 @@ void bind_model(py::module_& m) {
            "One H x W x 3 uint8 frame (preprocessed as `afg run`); a dict of numpy arrays and the FrameReport.")
       .def("step_normalized", &PySession::step_normalized, py::arg("image"), py::kw_only(), py::arg("update") = true,
            "One preprocessed float32 [3, H, W] frame with values (x/255 - 0.5)/0.5.")
+      .def("query", &PySession::query, py::arg("camera_to_world"), py::arg("intrinsics"), py::kw_only(),
+           py::arg("height") = 0, py::arg("width") = 0,
+           "The state's view of a camera (CUT3R's ray-map query): camera_to_world 4x4 in the first frame's camera "
+           "coordinates, intrinsics 3x3 in pixels of height x width (0: the last frame's size). The same dict as step's "
+           "outputs (points, depth, points_world, confidence, rgb, camera_pose, camera_to_world); S, the memory and "
+           "the rule are not written.")
       .def("reset", &PySession::reset, "The next frame starts a new chunk (state, memory and rule back to their initial values).")
       .def_property_readonly("state", &PySession::state, "S [N, D] (a copy)")
       .def_property_readonly("rule", &PySession::rule);

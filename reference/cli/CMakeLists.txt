@@ -15,5 +15,5 @@ if(TARGET afg::runner)
   target_sources(afg_cli_commands PRIVATE run_command.cpp eval_command.cpp)  # afg run, afg eval
   target_link_libraries(afg_cli_commands PUBLIC afg::runner)
   target_compile_definitions(afg_cli PRIVATE AFG_CLI_HAS_EVAL=1)
-  target_sources(afg_cli PRIVATE probe_command.cpp)  # afg probe
+  target_sources(afg_cli PRIVATE probe_command.cpp query_command.cpp)  # afg probe, afg query
 endif()

@@ -17,6 +17,7 @@ int main(int argc, char** argv) {
   afg::cli::add_eval_command(app);
   afg::cli::add_run_command(app);
   afg::cli::add_probe_command(app);
+  afg::cli::add_query_command(app);
 #endif
   try {
     app.parse(argc, argv);
