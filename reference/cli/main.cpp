@@ -18,6 +18,7 @@ int main(int argc, char** argv) {
   afg::cli::add_run_command(app);
   afg::cli::add_probe_command(app);
   afg::cli::add_view_command(app);
+  afg::cli::add_query_command(app);
 #endif
   try {
     app.parse(argc, argv);
