@@ -16,6 +16,7 @@ import shutil
 import sys
 import tempfile
 
+import numpy as np
 import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -163,33 +164,71 @@ def data_shape(args):
     return frames, float(args.get("data_fps", 30))
 
 
-def state_section(a):
-    """The diagnosis tables (train/diagnose.py) written beside the card, this model's and the base's."""
-    L = []
-    for name, title in (("DIAGNOSIS.md", "this model"), ("DIAGNOSIS-BASE.md", "the stage-1 model (commit d401c7c)")):
-        path = os.path.join(a.model, name)
-        if os.path.exists(path):
-            with open(path) as f:
-                L += [f"### What the state carries: {title} ([{name}]({name}))", "", f.read().strip(), ""]
-    if L:
-        L = ["## What the state carries (train/diagnose.py)", ""] + L
-    return L
+STATE_HEADING = "## What the state carries (train/diagnose.py)"
+
+
+def state_section(model_dir):
+    """The diagnosis table (train/diagnose.py's DIAGNOSIS.md beside the card) and what it shows: which path carries
+    what the model knows of earlier frames, read off the table's medians."""
+    path = os.path.join(model_dir, "DIAGNOSIS.md")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        table = f.read().strip()
+    with open(os.path.splitext(path)[0] + ".json") as f:
+        res = json.load(f)["results"]
+
+    def med(T, ab, key="ate"):
+        return float(np.median([r[key] for r in res[T][ab]]))
+    L = [STATE_HEADING, "", table, ""]
+    for T in res:
+        n = med(T, "normal")
+        L.append(f"- {T} frames: ATE with S never written {med(T, 'S frozen') / n:.2f}x, with S reset every frame "
+                 f"{med(T, 'S reset') / n:.2f}x, with the pose memory never written {med(T, 'mem frozen') / n:.2f}x, "
+                 f"both {med(T, 'S reset + mem frozen') / n:.2f}x the normal run's"
+                 + (f"; a random-weight model {med(T, 'random weights') / n:.2f}x" if "random weights" in res[T] else ""))
+    return L + [""]
+
+
+def update_state_section(model_dir):
+    """Replaces (or appends) the state section of an existing card from DIAGNOSIS.md; the rest stays as it is."""
+    card = os.path.join(model_dir, "README.md")
+    with open(card) as f:
+        text = f.read()
+    section = "\n".join(state_section(model_dir))
+    if STATE_HEADING in text:
+        head, rest = text.split(STATE_HEADING, 1)
+        tail = rest[rest.find("\n## "):] if "\n## " in rest else ""
+        text = head + section + tail.lstrip("\n") if tail else head + section
+    else:
+        files = text.find("\n## Files")
+        text = (text[:files + 1] + section + "\n" + text[files + 1:]) if files >= 0 else text + "\n" + section
+    with open(card + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(card + ".tmp", card)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", required=True, help="train.py's --out folder (last.pth, loss.svg)")
-    ap.add_argument("--log", required=True, help="train.py's standard output")
+    ap.add_argument("--run", help="train.py's --out folder (last.pth, loss.svg)")
+    ap.add_argument("--log", help="train.py's standard output")
     ap.add_argument("--model", required=True, help="the model folder the README goes into")
-    ap.add_argument("--afg", required=True)
-    ap.add_argument("--render", required=True)
+    ap.add_argument("--afg")
+    ap.add_argument("--render")
     ap.add_argument("--random-seed", type=int, default=0)
     ap.add_argument("--data-fps", type=float, default=30.0, help="the frame rate the training data was rendered at "
                     "(render_data.py --fps)")
     ap.add_argument("--stage", action="append", default=[], metavar="RUN_DIR:LOG",
                     help="an earlier train.py stage (its --out folder and standard output), in order; --run is the "
                     "last stage")
+    ap.add_argument("--state-section-only", action="store_true",
+                    help="only rewrite the card's state section from MODEL/DIAGNOSIS.md (train/diagnose.py)")
     a = ap.parse_args()
+    if a.state_section_only:
+        update_state_section(a.model)
+        return
+    if not (a.run and a.log and a.afg and a.render):
+        ap.error("--run, --log, --afg and --render are needed to write the whole card")
     torch.set_num_threads(1)
     stages = []
     for item in a.stage + [f"{a.run}:{a.log}"]:
@@ -252,7 +291,7 @@ def main():
                  f"{v['cross']:.4f}, pose {v['pose']:.4f}, depth abs-rel {v['abs_rel']:.4f} (the first "
                  f"{frames_at_step(args, val_last[0] - 1)} frames of each validation sequence)")
     L += ["- curves: [loss.svg](loss.svg)", ""]
-    L += state_section(a)
+    L += state_section(a.model)
     L += ["",
           "## Reconstruction (measured by train/model_card.py; bounds in tests/train/test_trained_model.py)", "",
           f"`afg run --rule cut3r` on {rm.T}-frame sequences at {W}x{H}: one unseen seed of each training family, "
