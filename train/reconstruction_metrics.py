@@ -110,17 +110,18 @@ def nearest_distances(a, b, chunk=512):
     return out
 
 
-def evaluate(afg, render, model, family_suffix, seed, tmp):
-    """Runs `afg run --model model` on one sequence (ground truth rendered into tmp once) -> the metrics."""
+def evaluate(afg, render, model, family_suffix, seed, tmp, device="cpu"):
+    """Runs `afg run --model model --device device` on one sequence (ground truth rendered into tmp once) -> the
+    metrics."""
     spec = f"synthetic:room,frames={T},size={W}x{H}{family_suffix}"
     tmp = Path(tmp)
     gt_dir = tmp / f"gt_{seed}"
     if not (gt_dir / f"seed_{seed:06d}.safetensors").exists():
         run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_dir)])
     gt = safetensors_np.read(str(gt_dir / f"seed_{seed:06d}.safetensors"))
-    out = tmp / f"{os.path.basename(model)}_{seed}"
+    out = tmp / f"{os.path.basename(model)}_{device}_{seed}"
     run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", "cut3r", "--threads", "1",
-         "--quiet", "--out", str(out)])
+         "--device", device, "--quiet", "--out", str(out)])
 
     # trajectory
     est = np.loadtxt(out / "trajectory.txt")

@@ -7,3 +7,6 @@ if(AFG_ENABLE_CUDA)
   target_link_libraries(afg_bench_model_cuda PRIVATE afg::reference benchmark::benchmark afg_project_flags)
   target_compile_definitions(afg_bench_model_cuda PRIVATE AFG_BENCH_CUDA=1)
 endif()
+# The bf16 CPU mode's per-tensor error against fp32 (bench/model/run-bf16-accuracy writes bench/results/<cpu>/bf16_accuracy.md).
+add_executable(afg_bf16_accuracy bf16_accuracy.cpp)
+target_link_libraries(afg_bf16_accuracy PRIVATE afg::reference afg_project_flags)

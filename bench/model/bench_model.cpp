@@ -13,6 +13,8 @@
 //                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
 //   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM.
+//   BM_FrameBf16, BM_TinyFrameBf16 (CPU binary)  BM_Frame/cut3r and BM_TinyFrame at bf16 (--device cpu-bf16; skipped
+//                          with the reason on a CPU without AVX512_BF16); counter bf16 = 1 marks a bf16 run.
 //   BM_TinyFrame           the `tiny` preset on 64x48 frames (ttt3r): a frame of a few hundred small ops, where what
 //                          each op costs besides its arithmetic (checks, dispatch, OpenMP regions) shows.
 #include <benchmark/benchmark.h>
@@ -28,7 +30,9 @@
 
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
+#include "model/fp16.hpp"
 #include "model/session.hpp"
+#include "synthetic_frame.hpp"
 #if AFG_BENCH_CUDA
 #include "model/cuda_backend.hpp"
 #endif
@@ -58,34 +62,35 @@ double vm_hwm_gb() {
 using Precision = CudaPrecision;
 const Backend& bench_backend(Precision p) { return cuda_backend(p); }
 #else
-enum class Precision { fp32 };
-const Backend& bench_backend(Precision) { return cpu_backend(); }
+// The CPU backend's precision: fp32, or bf16 (--device cpu-bf16: weights bound as bf16, GEMMs and convolutions bf16 x
+// bf16 with fp32 sums; skipped with the reason on a CPU without AVX512_BF16).
+enum class Precision { fp32, bf16 };
+const Backend& bench_backend(Precision p) { return p == Precision::bf16 ? backend_named("cpu-bf16") : cpu_backend(); }
+const char* to_string(Precision p) { return p == Precision::bf16 ? "bf16" : "fp32"; }
 #endif
 std::string device_label(Precision p) {
 #if AFG_BENCH_CUDA
   return std::string("cuda ") + to_string(p);
 #else
-  (void)p;
-  return "cpu fp32";
+  return std::string("cpu ") + to_string(p);
 #endif
 }
 
 /// Skips the benchmark (with the reason) where the backend of precision p cannot run here (no device; a reduced
-/// precision without cuBLAS); true when it can.
+/// precision without cuBLAS or without AVX512_BF16); true when it can.
 bool backend_usable(benchmark::State& state, Precision p) {
 #if AFG_BENCH_CUDA
   if (!cuda_device_available()) {
     state.SkipWithError("no usable CUDA device on this machine (afg_bench_model_cuda needs one)");
     return false;
   }
+#endif
   try {
     (void)bench_backend(p);
   } catch (const ModelError& e) {
     state.SkipWithError(e.what());
     return false;
   }
-#endif
-  (void)state, (void)p;
   return true;
 }
 
@@ -108,15 +113,6 @@ const std::shared_ptr<const Model>& model_of(const FrameModel& fm, Precision p) 
   return slot;
 }
 
-std::vector<float> image(int t, int height, int width) {
-  std::vector<float> img(3 * static_cast<std::size_t>(height) * width);
-  for (int c = 0; c < 3; ++c)
-    for (int y = 0; y < height; ++y)
-      for (int x = 0; x < width; ++x)
-        img[(static_cast<std::size_t>(c) * height + y) * width + x] =
-            std::sin(0.021f * x * (c + 1) + 0.013f * y + 0.4f * t) * std::cos(0.017f * y - 0.2f * t);
-  return img;
-}
 
 void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Precision precision) {
   if (!backend_usable(state, precision)) return;
@@ -125,7 +121,7 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
   opt.full_result = false;  // as afg run: outputs, poses and gates reach the host, S stays on a device
   Session s(model, rule, opt);
   std::vector<std::vector<float>> frames;
-  for (int t = 0; t < 4; ++t) frames.push_back(image(t, fm.height, fm.width));
+  for (int t = 0; t < 4; ++t) frames.push_back(afg::bench::synthetic_frame(t, fm.height, fm.width));
   s.step({frames[0].data(), fm.height, fm.width, true});  // warm-up: sizes every buffer
   const double bytes_after_warmup = device_bytes(precision);
   StepTimings sum;
@@ -158,10 +154,15 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
 #endif
   state.SetLabel(device_label(precision));
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
+  state.counters["bf16"] = model->weights().format == WeightFormat::bf16 ? 1 : 0;  // the precision column's source
 }
 
 void BM_Frame(benchmark::State& state, const char* rule, Precision precision) { frame(state, kCut3r512, rule, precision); }
-void BM_TinyFrame(benchmark::State& state, const char* rule) { frame(state, kTiny, rule, Precision::fp32); }
+void BM_TinyFrame(benchmark::State& state, const char* rule, Precision precision) { frame(state, kTiny, rule, precision); }
+#if !AFG_BENCH_CUDA
+void BM_FrameBf16(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
+void BM_TinyFrameBf16(benchmark::State& state, const char* rule, Precision p) { frame(state, kTiny, rule, p); }
+#endif
 
 // Operands for op(A) [m, k] · op(B) [k, n] (B stored [n, k] when bt) and C [m, n], deterministic values in [-0.5, 0.5].
 struct GemmOperands {
@@ -200,7 +201,14 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
   const BackendMatrix<float> X = bx.matrix(be, n, in);
   const BackendMatrix<float> Y = by.matrix(be, n, out);
   be.upload(X.data(), x.data(), x.size());
-  const LinearW lw{w.data(), b.data(), out, in};
+  LinearW lw{w.data(), b.data(), out, in};
+  std::vector<std::uint16_t> w16;  // a bf16 backend's weights are bf16, rounded once as a model binds them
+  if (be.weight_format() == WeightFormat::bf16) {
+    w16.resize(w.size());
+    floats_to_bf16(w.data(), w.size(), w16.data());
+    lw.w = nullptr;
+    lw.w_bf16 = w16.data();
+  }
   std::vector<float> one(1);
   double t_linear = 0, t_library = 0;
   for (auto _ : state) {
@@ -353,9 +361,16 @@ BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp32, "afg-pose", Precision::fp32)->Iterati
 BENCHMARK_CAPTURE(BM_Frame, ttt3r_fp16, "ttt3r", Precision::fp16)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp16, "afg-pose", Precision::fp16)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 #else
+BENCHMARK_CAPTURE(BM_Gemm, bf16, Precision::bf16)->Apply(gemm_shapes);
 BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
+// the bf16 twins (--device cpu-bf16), families of their own so that a filter picks one precision
+BENCHMARK_CAPTURE(BM_FrameBf16, cut3r, "cut3r", Precision::bf16)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_TinyFrameBf16, ttt3r, "ttt3r", Precision::bf16)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
-BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r")->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
+#if AFG_BENCH_CUDA
+BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
+#endif
 
 BENCHMARK_MAIN();

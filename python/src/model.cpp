@@ -173,14 +173,17 @@ void bind_model(py::module_& m) {
         "The .png/.jpg/.jpeg/.bmp files of a folder in natural order, as `afg run` reads a folder.");
 
   py::class_<PyModel>(m, "Model", "A reference CUT3R model, immutable and shared by any number of Sessions.")
-      .def_static("load", [](const std::string& folder) {
+      .def_static("load", [](const std::string& folder, const std::string& device) {
              py::gil_scoped_release nogil;
-             return PyModel{ref::Model::load(folder)};
-           }, py::arg("folder"), "A model folder: config.json + weights.safetensors.")
-      .def_static("random", [](const std::string& preset, std::uint64_t seed) {
+             return PyModel{ref::Model::load(folder, ref::backend_named(device))};
+           }, py::arg("folder"), py::kw_only(), py::arg("device") = "cpu",
+           "A model folder: config.json + weights.safetensors; device as `afg run --device` (cpu, cpu-bf16, cuda, ...).")
+      .def_static("random", [](const std::string& preset, std::uint64_t seed, const std::string& device) {
              py::gil_scoped_release nogil;
-             return PyModel{ref::Model::random(preset, seed)};
-           }, py::arg("preset"), py::arg("seed") = 0, "A preset (tiny, tiny-dpt, cut3r-224, cut3r-512), seeded random weights.")
+             return PyModel{ref::Model::random(preset, seed, ref::backend_named(device))};
+           }, py::arg("preset"), py::arg("seed") = 0, py::kw_only(), py::arg("device") = "cpu",
+           "A preset (tiny, tiny-dpt, cut3r-224, cut3r-512), seeded random weights; device as in load.")
+      .def_property_readonly("device", [](const PyModel& p) { return std::string(p.model->network().backend().name()); })
       .def_property_readonly("name", [](const PyModel& p) { return p.model->config().name; })
       .def_property_readonly("state_tokens", [](const PyModel& p) { return p.model->config().state_size; })
       .def_property_readonly("state_dim", [](const PyModel& p) { return p.model->config().dec_embed_dim; })

@@ -12,6 +12,7 @@ add_library(afg_reference STATIC
   cpu_backend.cpp
   cpu_gemm.cpp
   cpu_conv.cpp
+  cpu_bf16.cpp
   profiling_backend.cpp
   network.cpp
   dpt_head.cpp
@@ -39,6 +40,8 @@ if(AFG_CPU_GEMM_LIBRARIES)
     list(APPEND _afg_gemm_found onednn)
     # and its convolution primitive (model/cpu_conv.hpp)
     set_property(SOURCE cpu_conv.cpp APPEND PROPERTY COMPILE_DEFINITIONS AFG_CONV_HAS_ONEDNN=1)
+    # and its bf16 matmul (model/cpu_bf16.hpp: --device cpu-bf16)
+    set_property(SOURCE cpu_bf16.cpp APPEND PROPERTY COMPILE_DEFINITIONS AFG_BF16_HAS_ONEDNN=1)
   endif()
   # OpenBLAS: pkg-config's openblas (the exact variant's library and cblas.h, not the generic libblas alternative)
   find_package(PkgConfig QUIET)

@@ -2,6 +2,7 @@
 
 #include <cstring>
 
+#include "model/cpu_bf16.hpp"
 #include "model/error.hpp"
 
 #if AFG_REFERENCE_HAS_CUDA
@@ -292,9 +293,15 @@ afg::UpdateNorms GateOps::gated_update(BackendMatrix<float> S, BackendMatrix<con
   return do_gated_update(S, S_hat, G);
 }
 
-// "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend (model/cuda_backend.hpp).
+// "cpu", "cpu-bf16", "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend
+// (model/cuda_backend.hpp).
 const Backend& backend_named(const std::string& name) {
   if (name == "cpu") return cpu_backend();
+  if (name == "cpu-bf16") {
+    const std::string missing = cpu_bf16_missing();
+    if (!missing.empty()) throw ModelError("--device cpu-bf16: " + missing);
+    return cpu_bf16_backend();
+  }
   static const char* const kCuda[] = {"cuda", "cuda-tf32", "cuda-fp16", "cuda-bf16"};
   for (int p = 0; p < 4; ++p)
     if (name == kCuda[p]) {
@@ -306,7 +313,7 @@ const Backend& backend_named(const std::string& name) {
                        ": this build has no CUDA backend (configure with -DAFG_ENABLE_CUDA=ON where nvcc is)");
 #endif
     }
-  throw ModelError("unknown device '" + name + "' (expected cpu, cuda, cuda-tf32, cuda-fp16 or cuda-bf16)");
+  throw ModelError("unknown device '" + name + "' (expected cpu, cpu-bf16, cuda, cuda-tf32, cuda-fp16 or cuda-bf16)");
 }
 
 }  // namespace afg::ref

@@ -86,6 +86,8 @@ class BackendMemory {
 class NetworkOps {
  public:
   virtual ~NetworkOps() = default;
+  /// The weights this backend computes with: a Model binds its weights in this format (model/weights.hpp).
+  virtual WeightFormat weight_format() const { return WeightFormat::fp32; }
   /// x [n, w.in] -> y [n, w.out]
   void linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate = false) const;
   /// x, y [n, w.dim]
@@ -251,9 +253,19 @@ T* backend_as_host(const BackendMemory& be, BackendPtr<T> p) {
 const Backend& cpu_backend();
 // The CPU backend with convolutions by the given method (ModelError where the build lacks it).
 const Backend& cpu_backend(ConvMethod conv);
+// The CPU backend's precision (model/cpu_backend.cpp): fp32; bf16 (weights bound as bf16, every Linear, Conv and
+// ConvTranspose bf16 x bf16 with fp32 sums, everything else fp32); bf16_attention (bf16, and attention's Q·Kᵀ and P·V
+// too: a measured alternative, docs/performance.md). ModelError with cpu_bf16_missing()'s line (model/cpu_bf16.hpp)
+// where a bf16 precision cannot run here.
+enum class CpuPrecision { fp32, bf16, bf16_attention };
+const char* to_string(CpuPrecision p);
+const Backend& cpu_backend(ConvMethod conv, CpuPrecision precision);
+// --device cpu-bf16: cpu_backend(default_conv_method(), CpuPrecision::bf16).
+const Backend& cpu_bf16_backend();
 
-// The backend a user names: "cpu", or "cuda" (model/cuda_backend.hpp, builds with AFG_ENABLE_CUDA only). Throws
-// ModelError for an unknown name, a build without CUDA, or a machine without a usable CUDA device.
+// The backend a user names: "cpu", "cpu-bf16" (cpu_bf16_backend), or "cuda" / "cuda-tf32" / "cuda-fp16" / "cuda-bf16"
+// (model/cuda_backend.hpp, builds with AFG_ENABLE_CUDA only). Throws ModelError for an unknown name, a CPU without
+// bf16 arithmetic, a build without CUDA, or a machine without a usable CUDA device.
 const Backend& backend_named(const std::string& name);
 
 }  // namespace afg::ref

@@ -1,5 +1,9 @@
 // The CPU backend: GEMMs through model/cpu_gemm.hpp (a GEMM library, or Eigen) and OpenMP loops; its memory is host
 // memory (allocate: 64-byte aligned, zero-filled). The element ops are the network's former host loops, arithmetic unchanged.
+// bf16 (CpuPrecision, model/backend.hpp): a Linear, Conv or ConvTranspose with bf16 weights (or any weights on the bf16
+// backend) rounds its input to bfloat16 and runs model/cpu_bf16.hpp's GEMM (or oneDNN's bf16 convolution), the sums
+// and the output fp32; bias, every element op, layernorm, softmax and RoPE are the fp32 code. Attention's two
+// activation products (Q·Kᵀ, P·V) stay fp32 unless the precision is bf16_attention.
 #include <omp.h>
 
 #include <Eigen/Dense>
@@ -13,6 +17,7 @@
 #include "afg/gate/attention_mean.hpp"
 #include "afg/update/cpu.hpp"
 #include "model/backend.hpp"
+#include "model/cpu_bf16.hpp"
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"
@@ -94,14 +99,40 @@ void im2col_tile(const float* x, int h, int w, int in, int k, int stride, int pa
   }
 }
 
+// bf16 operands (thread scratch): 0 a Linear's input, attention's Q and P; 1 conv columns, attention's K and V; 2 weights
+std::uint16_t* scratch_bf16(int slot, std::size_t n) {
+  thread_local std::vector<std::uint16_t> buffers[3];
+  auto& v = buffers[slot];
+  if (v.size() < n) v.resize(n);
+  return v.data();
+}
+
+// y [rows, cols] (contiguous) = bf16(x [rows, cols], row stride ld); rows over the threads when large
+void matrix_to_bf16(const float* x, int rows, int cols, std::ptrdiff_t ld, std::uint16_t* y) {
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(rows) * cols > kParallelElementOps)
+  for (int r = 0; r < rows; ++r)
+    floats_to_bf16(x + r * ld, static_cast<std::size_t>(cols), y + static_cast<std::ptrdiff_t>(r) * cols);
+}
+
+// A weight's bf16 bits: its bf16 copy, or its floats rounded into scratch slot 2 (fp32 weights on the bf16 backend)
+const std::uint16_t* weight_bf16(const std::uint16_t* w16, const float* w, std::size_t n) {
+  if (w16 != nullptr) return w16;
+  std::uint16_t* r = scratch_bf16(2, n);
+  floats_to_bf16(w, n, r);
+  return r;
+}
+
 void copy_floats(float* dst, const float* src, std::size_t n) {
   if (n != 0 && dst != src) std::memcpy(dst, src, sizeof(float) * n);
 }
 
 class CpuBackend final : public Backend {
  public:
-  explicit CpuBackend(ConvMethod conv) : conv_(conv) {}
-  const char* name() const override { return "cpu"; }
+  CpuBackend(ConvMethod conv, CpuPrecision precision) : conv_(conv), precision_(precision) {}
+  const char* name() const override { return precision_ == CpuPrecision::fp32 ? "cpu" : "cpu-bf16"; }
+  WeightFormat weight_format() const override {
+    return precision_ == CpuPrecision::fp32 ? WeightFormat::fp32 : WeightFormat::bf16;
+  }
   bool host_memory() const override { return true; }
   // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
   // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
@@ -131,6 +162,13 @@ class CpuBackend final : public Backend {
     float* y = y_mat.data().get();
     const int n = x_mat.rows(), ldx = x_mat.ld(), ldy = y_mat.ld();
     if (n == 0) return;
+    if (bf16(w.w_bf16)) {  // Y (+)= bf16(X) · bf16(W)ᵀ + b
+      const std::uint16_t* W = weight_bf16(w.w_bf16, w.w, static_cast<std::size_t>(w.out) * w.in);
+      std::uint16_t* X = scratch_bf16(0, static_cast<std::size_t>(n) * w.in);
+      matrix_to_bf16(x, n, w.in, ldx, X);
+      gemm_bf16({n, w.out, w.in}, X, w.in, false, W, w.in, true, w.b, y, ldy, accumulate);
+      return;
+    }
     gemm({n, w.out, w.in}, x, ldx, false, w.w, w.in, true, y, ldy, accumulate);  // Y = X · Wᵀ
     if (w.b == nullptr) return;
     MMap Y(y, n, w.out, Eigen::OuterStride<>(ldy));
@@ -233,14 +271,29 @@ class CpuBackend final : public Backend {
       const float* V = v.data().get() + h * hd;
       float* O = out.row(q0).get() + h * hd;
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
-      sgemm({bn, nk, hd}, Q, q.ld(), false, K, k.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
+      const bool b16 = precision_ == CpuPrecision::bf16_attention;
+      if (b16) {
+        std::uint16_t *Qb = scratch_bf16(0, static_cast<std::size_t>(bn) * hd), *Kb = scratch_bf16(1, std::size_t(nk) * hd);
+        matrix_to_bf16(Q, bn, hd, q.ld(), Qb);
+        matrix_to_bf16(K, nk, hd, k.ld(), Kb);
+        gemm_bf16({bn, nk, hd}, Qb, hd, false, Kb, hd, true, nullptr, sbuf, nk, false);
+      } else {
+        sgemm({bn, nk, hd}, Q, q.ld(), false, K, k.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
+      }
       // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
         for (int j = 0; j < nk; ++j) r[j] *= scale;
         softmax_row(r, nk);
       }
-      sgemm({bn, hd, nk}, sbuf, nk, false, V, v.ld(), false, O, out.ld(), false);  // O_h = P · V_h
+      if (b16) {
+        std::uint16_t *Pb = scratch_bf16(0, static_cast<std::size_t>(bn) * nk), *Vb = scratch_bf16(1, std::size_t(nk) * hd);
+        floats_to_bf16(sbuf, static_cast<std::size_t>(bn) * nk, Pb);
+        matrix_to_bf16(V, nk, hd, v.ld(), Vb);
+        gemm_bf16({bn, hd, nk}, Pb, nk, false, Vb, hd, false, nullptr, O, out.ld(), false);
+      } else {
+        sgemm({bn, hd, nk}, sbuf, nk, false, V, v.ld(), false, O, out.ld(), false);  // O_h = P · V_h
+      }
     }
   }
 
@@ -254,20 +307,39 @@ class CpuBackend final : public Backend {
     const int h = x_maps.height(), w = x_maps.width();
     const int k = c.kh;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
-    if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad)) {  // model/cpu_conv.hpp
+    // oneDNN's convolution in the weights' precision (model/cpu_conv.hpp); fp32 weights on the bf16 backend: im2col
+    if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad) &&
+        (c.w_bf16 != nullptr || precision_ == CpuPrecision::fp32)) {
       conv2d_onednn(x, h, w, c, stride, pad, y);
       return;
     }
     const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
     const int kk = c.in * k * k;
     const Eigen::Index P = static_cast<Eigen::Index>(ho) * wo, HW = static_cast<Eigen::Index>(h) * w;
+    const bool b16 = bf16(c.w_bf16);
+    std::vector<std::uint16_t> rounded;  // fp32 weights on the bf16 backend
+    if (b16 && c.w_bf16 == nullptr) {
+      rounded.resize(static_cast<std::size_t>(c.out) * kk);
+      floats_to_bf16(c.w, rounded.size(), rounded.data());
+    }
+    const std::uint16_t* W16 = c.w_bf16 != nullptr ? c.w_bf16 : rounded.data();
     const Eigen::Index tiles = (P + kConvTile - 1) / kConvTile, tile = (P + tiles - 1) / tiles;
     const bool par = static_cast<double>(c.out) * kk * P > kParallelMacs && tiles > 1;
 #pragma omp parallel for schedule(static) if (par)
     for (Eigen::Index t = 0; t < tiles; ++t) {
       const Eigen::Index p0 = t * tile, n = std::min(tile, P - p0);
       MMap Y(y + p0, c.out, n, Eigen::OuterStride<>(P));
-      if (direct) {
+      if (b16) {  // Y = bf16(W) · bf16(col)
+        std::uint16_t* col16 = scratch_bf16(1, static_cast<std::size_t>(kk) * n);
+        if (direct) {
+          matrix_to_bf16(x + p0, kk, int(n), HW, col16);
+        } else {
+          float* col = scratch_floats(1, static_cast<std::size_t>(kk) * n);
+          im2col_tile(x, h, w, c.in, k, stride, pad, wo, p0, n, col);
+          floats_to_bf16(col, static_cast<std::size_t>(kk) * n, col16);
+        }
+        gemm_bf16({c.out, int(n), kk}, W16, kk, false, col16, n, false, nullptr, y + p0, P, false);
+      } else if (direct) {
         sgemm({c.out, int(n), kk}, c.w, kk, false, x + p0, HW, false, y + p0, P, false);  // Y = W · X
       } else {
         float* col = scratch_floats(1, static_cast<std::size_t>(kk) * n);
@@ -286,7 +358,14 @@ class CpuBackend final : public Backend {
     const Eigen::Index hw = static_cast<Eigen::Index>(h) * w;
     float* t = scratch_floats(1, static_cast<std::size_t>(c.out) * kk * hw);
     const int rows = c.out * kk;  // T [out·k·k, hw] = Wᵀ · X, W [in, out·k·k], X [in, hw]
-    gemm({rows, static_cast<int>(hw), c.in}, c.w, rows, true, x, hw, false, t, hw, false);
+    if (bf16(c.w_bf16)) {
+      const std::uint16_t* W = weight_bf16(c.w_bf16, c.w, static_cast<std::size_t>(c.in) * rows);
+      std::uint16_t* X = scratch_bf16(0, static_cast<std::size_t>(c.in) * hw);
+      matrix_to_bf16(x, c.in, static_cast<int>(hw), hw, X);
+      gemm_bf16({rows, static_cast<int>(hw), c.in}, W, rows, true, X, hw, false, nullptr, t, hw, false);
+    } else {
+      gemm({rows, static_cast<int>(hw), c.in}, c.w, rows, true, x, hw, false, t, hw, false);
+    }
     const int wo = w * k;
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c.out) * kk * hw > kParallelElems)
     for (int o = 0; o < c.out; ++o) {
@@ -446,20 +525,44 @@ class CpuBackend final : public Backend {
   }
 
  private:
+  // a GEMM weight runs in bf16 where it is bf16 (w16 set) or this backend is
+  bool bf16(const std::uint16_t* w16) const { return w16 != nullptr || precision_ != CpuPrecision::fp32; }
   ConvMethod conv_;  // conv2d: oneDNN's primitive or im2col + GEMM (model/cpu_conv.hpp)
+  CpuPrecision precision_;
 };
 
 }  // namespace
 
-const Backend& cpu_backend(ConvMethod conv) {
-  static const CpuBackend onednn(ConvMethod::onednn), gemm(ConvMethod::gemm);
-  if (!conv_method_available(conv)) throw ModelError(std::string("cpu backend: this build has no ") + to_string(conv) + " convolution");
-  return conv == ConvMethod::onednn ? onednn : gemm;
+const char* to_string(CpuPrecision p) {
+  switch (p) {
+    case CpuPrecision::fp32: return "fp32";
+    case CpuPrecision::bf16: return "bf16";
+    case CpuPrecision::bf16_attention: return "bf16_attention";
+  }
+  return "?";
 }
+
+const Backend& cpu_backend(ConvMethod conv, CpuPrecision precision) {
+  static const CpuBackend backends[2][3] = {
+      {{ConvMethod::onednn, CpuPrecision::fp32}, {ConvMethod::onednn, CpuPrecision::bf16},
+       {ConvMethod::onednn, CpuPrecision::bf16_attention}},
+      {{ConvMethod::gemm, CpuPrecision::fp32}, {ConvMethod::gemm, CpuPrecision::bf16},
+       {ConvMethod::gemm, CpuPrecision::bf16_attention}}};
+  if (!conv_method_available(conv)) throw ModelError(std::string("cpu backend: this build has no ") + to_string(conv) + " convolution");
+  if (precision != CpuPrecision::fp32) {
+    const std::string missing = cpu_bf16_missing();
+    if (!missing.empty()) throw ModelError(std::string("cpu backend ") + to_string(precision) + ": " + missing);
+  }
+  return backends[conv == ConvMethod::onednn ? 0 : 1][static_cast<int>(precision)];
+}
+
+const Backend& cpu_backend(ConvMethod conv) { return cpu_backend(conv, CpuPrecision::fp32); }
 
 const Backend& cpu_backend() {
   static const Backend& backend = cpu_backend(default_conv_method());
   return backend;
 }
+
+const Backend& cpu_bf16_backend() { return cpu_backend(default_conv_method(), CpuPrecision::bf16); }
 
 }  // namespace afg::ref

@@ -11,6 +11,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "model/plan_cache.hpp"
 #include "model/weights.hpp"
 
 #ifndef AFG_CONV_HAS_ONEDNN
@@ -77,18 +78,20 @@ struct ConvPlan {
   std::size_t scratchpad_bytes = 0;                     // the largest of the three
 };
 
-using PlanKey = std::array<int, 8>;  // in, out, k, h, w, stride, pad, bias
+using PlanKey = std::array<int, 9>;  // in, out, k, h, w, stride, pad, bias, bf16
 
+// bf16 (bf16 weights): x and w in bfloat16 (x rounded by the reorder into the kernel's layout), y and the sums fp32.
 std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
-  const auto [in, out, k, h, w, stride, pad, bias] = key;
+  const auto [in, out, k, h, w, stride, pad, bias, bf16] = key;
+  const memory::data_type operand = bf16 ? memory::data_type::bf16 : kF32;
   const memory::dim ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   auto p = std::make_shared<ConvPlan>();
   p->src_nchw = memory::desc({1, in, h, w}, kF32, Tag::nchw);
   p->dst_nchw = memory::desc({1, out, ho, wo}, kF32, Tag::nchw);
-  p->w_oihw = memory::desc({out, in, k, k}, kF32, Tag::oihw);
+  p->w_oihw = memory::desc({out, in, k, k}, operand, Tag::oihw);
   p->bias = bias ? memory::desc({out}, kF32, Tag::x) : memory::desc();
-  const memory::desc src_any({1, in, h, w}, kF32, Tag::any), dst_any({1, out, ho, wo}, kF32, Tag::any),
-      w_any({out, in, k, k}, kF32, Tag::any);
+  const memory::desc src_any({1, in, h, w}, operand, Tag::any), dst_any({1, out, ho, wo}, kF32, Tag::any),
+      w_any({out, in, k, k}, operand, Tag::any);
   const dnnl::convolution_forward::desc d(dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct,
                                           src_any, w_any, p->bias, dst_any, {stride, stride}, {pad, pad}, {pad, pad});
   p->pd = dnnl::convolution_forward::primitive_desc(d, user_scratchpad(), cpu_engine());
@@ -113,17 +116,10 @@ std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
   return p;
 }
 
-// The plans by shape, made once (a model at one input size has a few dozen); bounded: beyond kMaxPlans shapes the
-// table starts over (plans in use stay alive through their shared_ptr).
+// The plans by shape, made once (a model at one input size has a few dozen).
 std::shared_ptr<const ConvPlan> plan_for(const PlanKey& key) {
-  constexpr std::size_t kMaxPlans = 512;
-  static std::mutex mutex;
-  static std::map<PlanKey, std::shared_ptr<const ConvPlan>> plans;
-  std::lock_guard<std::mutex> lock(mutex);
-  auto it = plans.find(key);
-  if (it != plans.end()) return it->second;
-  if (plans.size() >= kMaxPlans) plans.clear();
-  return plans.emplace(key, make_plan(key)).first->second;
+  static PlanCache<PlanKey, ConvPlan> plans(512);
+  return plans.get(key, [&] { return make_plan(key); });
 }
 
 // A grow-only buffer of this thread: the blocked copies of x (slot 0) and y (1), the primitives' scratchpad (2).
@@ -137,7 +133,10 @@ float* thread_buffer(int slot, std::size_t bytes) {
 }  // namespace
 
 void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) {
-  const std::shared_ptr<const ConvPlan> plan = plan_for({c.in, c.out, c.kh, h, w, stride, pad, c.b != nullptr ? 1 : 0});
+  const bool bf16 = c.w_bf16 != nullptr;
+  void* const user_w = bf16 ? static_cast<void*>(const_cast<std::uint16_t*>(c.w_bf16)) : const_cast<float*>(c.w);
+  const std::shared_ptr<const ConvPlan> plan =
+      plan_for({c.in, c.out, c.kh, h, w, stride, pad, c.b != nullptr ? 1 : 0, bf16 ? 1 : 0});
   const ConvPlan& p = *plan;
   const dnnl::engine& engine = cpu_engine();
   thread_local dnnl::stream stream(cpu_engine());
@@ -147,7 +146,7 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   if (p.reorder_w) {
     w_form = c.prepared->get(p.weights_key, [&] {
       auto m = std::make_shared<memory>(w_desc, engine);
-      memory user(p.w_oihw, engine, const_cast<float*>(c.w));
+      memory user(p.w_oihw, engine, user_w);
       dnnl::stream s(engine);
       dnnl::reorder(user, *m).execute(s, user, *m);  // a reorder without attributes: its own scratchpad, if any
       s.wait();
@@ -155,7 +154,7 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
     });
   }
   const memory weights = p.reorder_w ? *static_cast<const memory*>(w_form.get())
-                                     : memory(p.w_oihw, engine, const_cast<float*>(c.w));
+                                     : memory(p.w_oihw, engine, user_w);
   memory src_user(p.src_nchw, engine, const_cast<float*>(x)), dst_user(p.dst_nchw, engine, y);
   memory src = p.reorder_src ? memory(p.pd.src_desc(), engine, thread_buffer(0, p.pd.src_desc().get_size())) : src_user;
   memory dst = p.reorder_dst ? memory(p.pd.dst_desc(), engine, thread_buffer(1, p.pd.dst_desc().get_size())) : dst_user;
@@ -174,8 +173,8 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   stream.wait();
 }
 
-std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias) {
-  return plan_for({in, out, k, h, w, stride, pad, bias ? 1 : 0})->pd.impl_info_str();
+std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias, bool bf16) {
+  return plan_for({in, out, k, h, w, stride, pad, bias ? 1 : 0, bf16 ? 1 : 0})->pd.impl_info_str();
 }
 
 #else
@@ -184,7 +183,7 @@ void conv2d_onednn(const float*, int, int, const ConvW&, int, int, float*) {
   throw std::logic_error("conv2d_onednn: this build has no oneDNN (AFG_CPU_CONV=gemm)");
 }
 
-std::string conv2d_onednn_kernel(int, int, int, int, int, int, int, bool) { return ""; }
+std::string conv2d_onednn_kernel(int, int, int, int, int, int, int, bool, bool) { return ""; }
 
 #endif
 

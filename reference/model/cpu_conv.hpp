@@ -33,11 +33,12 @@ ConvMethod default_conv_method();
 inline constexpr double kMaxBlockedBytes = 128.0 * 1024 * 1024;
 bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad);
 
-/// oneDNN's convolution on OpenMP's threads. Throws std::logic_error where the build has no oneDNN.
+/// oneDNN's convolution on OpenMP's threads: fp32, or with bf16 weights (c.w_bf16) x and w in bfloat16, y and the
+/// sums fp32. Throws std::logic_error where the build has no oneDNN.
 void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y);
 
 /// oneDNN's description of the kernel it runs for this shape on this CPU, e.g. "brgconv:avx512_core" ("" without
 /// oneDNN).
-std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias);
+std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias, bool bf16 = false);
 
 }  // namespace afg::ref

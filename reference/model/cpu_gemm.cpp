@@ -63,17 +63,6 @@ void sgemm_eigen(GemmShape s, const float* A, std::ptrdiff_t lda, bool at, const
   else eigen_product(a, b, c, accumulate);
 }
 
-/// Sets the calling thread's OpenMP thread count (the nthreads ICV a library's parallel region reads) for a scope.
-class ScopedOmpThreads {
- public:
-  explicit ScopedOmpThreads(int n) : saved_(omp_get_max_threads()) { omp_set_num_threads(n); }
-  ~ScopedOmpThreads() { omp_set_num_threads(saved_); }
-  ScopedOmpThreads(const ScopedOmpThreads&) = delete;
-  ScopedOmpThreads& operator=(const ScopedOmpThreads&) = delete;
-
- private:
-  int saved_;
-};
 
 #if AFG_GEMM_HAS_ONEDNN
 // dnnl_sgemm: row-major, threads from the OpenMP runtime (one inside a parallel region).
@@ -199,6 +188,9 @@ std::string describe(GemmLibrary lib) {
 }
 
 }  // namespace
+
+ScopedOmpThreads::ScopedOmpThreads(int n) : saved_(omp_get_max_threads()) { omp_set_num_threads(n); }
+ScopedOmpThreads::~ScopedOmpThreads() { omp_set_num_threads(saved_); }
 
 const char* to_string(GemmLibrary lib) {
   switch (lib) {

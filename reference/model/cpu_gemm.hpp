@@ -50,6 +50,19 @@ inline void sgemm(GemmShape s, const float* A, std::ptrdiff_t lda, bool a_transp
   sgemm(GemmKernel{}, s, A, lda, a_transposed, B, ldb, b_transposed, C, ldc, accumulate);
 }
 
+/// Sets the calling thread's OpenMP thread count (the nthreads ICV a library's parallel region reads, and what oneDNN's
+/// primitives are made for) for a scope.
+class ScopedOmpThreads {
+ public:
+  explicit ScopedOmpThreads(int n);
+  ~ScopedOmpThreads();
+  ScopedOmpThreads(const ScopedOmpThreads&) = delete;
+  ScopedOmpThreads& operator=(const ScopedOmpThreads&) = delete;
+
+ private:
+  int saved_;
+};
+
 /// The library, its version and the kernel (ISA) it selected on this CPU, e.g. "onednn 2.6.3 avx512_core",
 /// "openblas 0.3.21 SkylakeX", "blis 0.9.0 skx", "eigen 3.4.0 avx512".
 const char* gemm_library_description(GemmLibrary lib);

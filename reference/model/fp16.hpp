@@ -1,7 +1,10 @@
 // IEEE binary16 and bfloat16 <-> binary32 conversions (round to nearest even), as torch's .to(float16) does.
 //   round_to_half(x) = float(half(x)): the value the encoder's q/k hold after CUT3R's fp16 cast.
+//   bfloat16 = the top 16 bits of a binary32, rounded to nearest even: (bits + 0x7fff + bit 16) >> 16 (a NaN stays a
+//   quiet NaN), as torch's .to(bfloat16) and vcvtneps2bf16 do.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 
@@ -87,6 +90,18 @@ inline float bf16_bits_to_float(std::uint16_t h) {
   float f;
   std::memcpy(&f, &bits, 4);
   return f;
+}
+
+inline std::uint16_t float_to_bf16_bits(float f) {
+  std::uint32_t x;
+  std::memcpy(&x, &f, 4);
+  if ((x & 0x7fffffffu) > 0x7f800000u) return static_cast<std::uint16_t>((x >> 16) | 0x40u);  // NaN: quiet
+  return static_cast<std::uint16_t>((x + 0x7fffu + ((x >> 16) & 1u)) >> 16);
+}
+
+/// y[i] = bf16(x[i]), i < n (the compiler vectorises the loop).
+inline void floats_to_bf16(const float* x, std::size_t n, std::uint16_t* y) {
+  for (std::size_t i = 0; i < n; ++i) y[i] = float_to_bf16_bits(x[i]);
 }
 
 }  // namespace afg::ref

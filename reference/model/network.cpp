@@ -13,10 +13,7 @@ namespace {
 using Shape = std::vector<std::int64_t>;
 
 // The v third of a fused qkv Linear [3C, C] (single-token attention only needs proj(v)).
-LinearW v_part(const LinearW& qkv) {
-  const int c = qkv.in;
-  return LinearW{qkv.w + static_cast<std::size_t>(2) * c * c, qkv.b + 2 * c, c, c};
-}
+LinearW v_part(const LinearW& qkv) { return qkv.rows(2 * qkv.in, qkv.in); }
 
 // The q, k and v column ranges of a fused self-attention projection [n, 3C].
 struct Qkv {
@@ -127,7 +124,7 @@ void Network::encode(const float* img, int height, int width, RunBuffers& rb, Ba
                       sizeof(float) * p);
     }
   if (!be_.host_memory()) be_.upload(patches.data(), gather, patch_floats);
-  const LinearW pe{w_.patch_embed.w, w_.patch_embed.b, E, 3 * pp};
+  const LinearW pe = w_.patch_embed.as_linear();
   const BackendMatrix<float> x = rb.x.matrix(be_, K, E);
   be_.linear(patches, pe, x);
   rec(probe, "patch_embed.out", x);

@@ -97,6 +97,7 @@ class Profiler final : public ProfilingBackend {
   explicit Profiler(const Backend& inner) : inner_(inner) {}
   const char* name() const override { return inner_.name(); }
   bool host_memory() const override { return inner_.host_memory(); }
+  WeightFormat weight_format() const override { return inner_.weight_format(); }
   void synchronize() const override { inner_.synchronize(); }
   const Backend& inner() const override { return inner_; }
   std::vector<OpProfile> profile() const override {

@@ -66,6 +66,11 @@ class RandomSource : public WeightSource {
     return out;
   }
 
+  // the tensor just generated (bf16 weights keep their own copy): its memory goes back
+  void release(const float* p, std::size_t) override {
+    if (!storage_->empty() && storage_->back().data() == p) std::vector<float>().swap(storage_->back());
+  }
+
   std::shared_ptr<const void> keepalive() const { return storage_; }
 
  private:
@@ -75,9 +80,9 @@ class RandomSource : public WeightSource {
 
 }  // namespace
 
-Weights Weights::random(const ModelConfig& config, std::uint64_t seed) {
+Weights Weights::random(const ModelConfig& config, std::uint64_t seed, WeightFormat format) {
   RandomSource src(seed);
-  return bind(config, src, src.keepalive());
+  return bind(config, src, src.keepalive(), format);
 }
 
 }  // namespace afg::ref

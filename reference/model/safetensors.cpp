@@ -106,6 +106,11 @@ SafeTensors SafeTensors::open(const std::string& path) {
   return st;
 }
 
+bool SafeTensors::maps(const void* p) const {
+  const auto* b = static_cast<const std::uint8_t*>(p);
+  return storage_->map != nullptr && b >= storage_->data && b < storage_->data + storage_->size;
+}
+
 SafeTensors SafeTensors::from_bytes(std::vector<std::uint8_t> bytes, const std::string& label) {
   SafeTensors st;
   st.path_ = label;

@@ -57,6 +57,8 @@ class SafeTensors {
   std::vector<std::int64_t> i64(const std::string& name) const;
   // Raw bytes of a tensor (inside the mapping).
   const std::uint8_t* bytes(const TensorInfo& t) const;
+  // Whether p lies in the file's read-only mapping (not a widened copy, not an in-memory image).
+  bool maps(const void* p) const;
 
  private:
   struct Storage;

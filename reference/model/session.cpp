@@ -66,6 +66,9 @@ std::array<float, 16> pose_to_matrix(const float* p) {
 }
 
 Model::Model(Weights weights, const Backend& backend) : weights_(std::move(weights)), network_(weights_, backend) {
+  if (weights_.format != backend.weight_format())
+    throw ModelError(std::string("Model: the ") + backend.name() + " backend computes with " +
+                     to_string(backend.weight_format()) + " weights, got " + to_string(weights_.format) + " weights");
   const ModelConfig& c = weights_.config;
   init_state_.resize(static_cast<std::size_t>(c.state_size) * c.dec_embed_dim);
   state_pos_.resize(2 * static_cast<std::size_t>(c.state_size));
@@ -75,11 +78,12 @@ Model::Model(Weights weights, const Backend& backend) : weights_(std::move(weigh
 
 std::shared_ptr<const Model> Model::load(const std::string& dir, const Backend& backend) {
   const ModelConfig cfg = ModelConfig::from_json_file(dir + "/config.json");
-  return std::make_shared<const Model>(Weights::load(cfg, dir + "/weights.safetensors"), backend);
+  return std::make_shared<const Model>(Weights::load(cfg, dir + "/weights.safetensors", backend.weight_format()), backend);
 }
 
 std::shared_ptr<const Model> Model::random(const std::string& preset, std::uint64_t seed, const Backend& backend) {
-  return std::make_shared<const Model>(Weights::random(ModelConfig::preset(preset), seed), backend);
+  return std::make_shared<const Model>(Weights::random(ModelConfig::preset(preset), seed, backend.weight_format()),
+                                       backend);
 }
 
 // Forwards the state stream's cross-attention to the rule (afg computes β from the mean key; no N x K logits here).

@@ -1,8 +1,13 @@
 #include "model/weights.hpp"
 
+#include <sys/mman.h>
+#include <unistd.h>
+
+#include <deque>
 #include <sstream>
 
 #include "model/error.hpp"
+#include "model/fp16.hpp"
 #include "model/safetensors.hpp"
 
 namespace afg::ref {
@@ -20,9 +25,14 @@ std::string shape_str(const Shape& s) {
   return os.str();
 }
 
-// Binds names under one prefix; counts the floats bound.
+using Bf16Storage = std::deque<std::vector<std::uint16_t>>;
+
+// Binds names under one prefix; counts the floats bound. bf16: a GEMM weight is rounded into `bf16` as soon as the
+// source has it, and the source releases its floats, so that at most one weight exists in both forms at a time.
 struct Binder {
   WeightSource& src;
+  WeightFormat format = WeightFormat::fp32;
+  Bf16Storage* bf16 = nullptr;
   std::size_t count = 0;
 
   const float* get(const std::string& name, const Shape& shape, Kind kind) {
@@ -31,11 +41,26 @@ struct Binder {
     count += static_cast<std::size_t>(n);
     return src.get(name, shape, kind);
   }
+  // A GEMM weight: w (fp32) or w_bf16 (bf16), the other null.
+  void gemm_weight(const std::string& name, const Shape& shape, Kind kind, const float*& w, const std::uint16_t*& w16) {
+    const float* f = get(name, shape, kind);
+    if (format == WeightFormat::fp32) {
+      w = f;
+      return;
+    }
+    std::size_t n = 1;
+    for (auto d : shape) n *= static_cast<std::size_t>(d);
+    auto& v = bf16->emplace_back(n);
+    floats_to_bf16(f, n, v.data());
+    src.release(f, n);
+    w = nullptr;
+    w16 = v.data();
+  }
   LinearW linear(const std::string& p, int out, int in) {
     LinearW l;
     l.out = out;
     l.in = in;
-    l.w = get(p + ".weight", {out, in}, Kind::LinearWeight);
+    gemm_weight(p + ".weight", {out, in}, Kind::LinearWeight, l.w, l.w_bf16);
     l.b = get(p + ".bias", {out}, Kind::Bias);
     return l;
   }
@@ -51,7 +76,7 @@ struct Binder {
     c.out = out;
     c.in = in;
     c.kh = c.kw = k;
-    c.w = get(p + ".weight", {out, in, k, k}, Kind::ConvWeight);
+    gemm_weight(p + ".weight", {out, in, k, k}, Kind::ConvWeight, c.w, c.w_bf16);
     c.b = bias ? get(p + ".bias", {out}, Kind::Bias) : nullptr;
     return c;
   }
@@ -60,7 +85,7 @@ struct Binder {
     c.out = out;
     c.in = in;
     c.kh = c.kw = k;
-    c.w = get(p + ".weight", {in, out, k, k}, Kind::ConvWeight);
+    gemm_weight(p + ".weight", {in, out, k, k}, Kind::ConvWeight, c.w, c.w_bf16);
     c.b = get(p + ".bias", {out}, Kind::Bias);
     return c;
   }
@@ -134,6 +159,14 @@ class FileSource : public WeightSource {
                         dtype_name(t.dtype) + ", expected F32 (F16/BF16 accepted)");
     return file_.f32(name).data;
   }
+  // F32 data are the file's mapped pages: the whole pages inside [p, p + n) leave this process's memory (read again
+  // from the file if touched; nothing here touches them). Widened F16 / BF16 copies are kept.
+  void release(const float* p, std::size_t n) override {
+    const auto page = static_cast<std::uintptr_t>(sysconf(_SC_PAGESIZE));
+    const auto a = reinterpret_cast<std::uintptr_t>(p), e = a + n * sizeof(float);
+    const std::uintptr_t lo = (a + page - 1) / page * page, hi = e / page * page;
+    if (hi > lo && file_.maps(p)) (void)madvise(reinterpret_cast<void*>(lo), hi - lo, MADV_DONTNEED);
+  }
 
  private:
   const SafeTensors& file_;
@@ -141,12 +174,18 @@ class FileSource : public WeightSource {
 
 }  // namespace
 
-Weights Weights::bind(const ModelConfig& c, WeightSource& src, std::shared_ptr<const void> keepalive) {
+const char* to_string(WeightFormat f) { return f == WeightFormat::bf16 ? "bf16" : "fp32"; }
+
+Weights Weights::bind(const ModelConfig& c, WeightSource& src, std::shared_ptr<const void> keepalive,
+                      WeightFormat format) {
   c.validate();
-  Binder b{src};
+  auto bf16 = std::make_shared<Bf16Storage>();
+  Binder b{src, format, bf16.get()};
   Weights w;
   w.config = c;
+  w.format = format;
   w.keepalive = std::move(keepalive);
+  if (format == WeightFormat::bf16) w.bf16_storage = bf16;
   const int E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size, M = c.local_mem_size, p = c.patch_size;
   w.pose_token = b.get("pose_token", {D}, Kind::Parameter);
   w.patch_embed = b.conv("patch_embed.proj", E, 3, p);
@@ -208,10 +247,10 @@ Weights Weights::from_safetensors(const ModelConfig& config, const SafeTensors& 
   return bind(config, src, std::make_shared<SafeTensors>(file));
 }
 
-Weights Weights::load(const ModelConfig& config, const std::string& path) {
+Weights Weights::load(const ModelConfig& config, const std::string& path, WeightFormat format) {
   auto file = std::make_shared<SafeTensors>(SafeTensors::open(path));
   FileSource src(*file);
-  return bind(config, src, file);
+  return bind(config, src, file, format);
 }
 
 }  // namespace afg::ref

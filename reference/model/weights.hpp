@@ -2,8 +2,12 @@
 // Shapes use E = enc_embed_dim, D = dec_embed_dim, N = state_size, M = local_mem_size, p = patch_size, h = hidden width.
 // Views point into a memory-mapped safetensors file (F32: no copy; F16/BF16: widened once) or into seeded random storage;
 // the Weights object keeps that storage alive and is read-only, so any number of sessions/threads may share one.
+// Weight format (WeightFormat, what the backend asks for): fp32 keeps every tensor as float. bf16 rounds the GEMM
+// weights (every Linear's and Conv's w) to bfloat16 once while binding, round to nearest even, into w_bf16, and releases
+// their float copy (a mapped file's pages, the random storage): w is null then. Biases, norms and parameters stay fp32.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -17,11 +21,22 @@ namespace afg::ref {
 
 class SafeTensors;
 
+enum class WeightFormat { fp32, bf16 };
+/// "fp32", "bf16".
+const char* to_string(WeightFormat f);
+
 struct LinearW {  // y = x Wᵀ + b
-  const float* w = nullptr;  // [out, in]
+  const float* w = nullptr;  // [out, in] (fp32 weights)
   const float* b = nullptr;  // [out] (never null here: every CUT3R Linear has a bias)
   int out = 0;
   int in = 0;
+  const std::uint16_t* w_bf16 = nullptr;  // [out, in] bfloat16 bits (bf16 weights; w null then)
+
+  /// Rows [first, first + count) of W and b: a Linear to count outputs (e.g. the v third of a fused qkv).
+  LinearW rows(int first, int count) const {
+    const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
+    return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr};
+  }
 };
 
 struct NormW {  // LayerNorm(dim), affine
@@ -50,13 +65,17 @@ class PreparedForms {
 };
 
 struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh, kw]
-  const float* w = nullptr;
+  const float* w = nullptr;  // fp32 weights
   const float* b = nullptr;  // [out] or null (layer_rn has no bias)
   int out = 0;
   int in = 0;
   int kh = 0;
   int kw = 0;
   std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
+  const std::uint16_t* w_bf16 = nullptr;  // w's layout in bfloat16 bits (bf16 weights; w null then)
+
+  /// A Conv2d with stride == kernel and no padding as the Linear on its patches: [out, in·kh·kw].
+  LinearW as_linear() const { return LinearW{w, b, out, in * kh * kw, w_bf16}; }
 };
 
 struct MlpW {
@@ -125,11 +144,16 @@ class WeightSource {
   enum class Kind { LinearWeight, Bias, NormWeight, NormBias, ConvWeight, Parameter };
   virtual ~WeightSource() = default;
   virtual const float* get(const std::string& name, const std::vector<std::int64_t>& shape, Kind kind) = 0;
+  /// The n floats at p, which get returned, are no longer needed (bf16 weights hold their own copy): the source may
+  /// give their memory back. The default keeps them.
+  virtual void release(const float* p, std::size_t n) { (void)p, (void)n; }
 };
 
 struct Weights {
   ModelConfig config;
+  WeightFormat format = WeightFormat::fp32;
   std::shared_ptr<const void> keepalive;  // the mapping / the random storage
+  std::shared_ptr<const void> bf16_storage;  // the bfloat16 copies (bf16 weights)
 
   const float* pose_token = nullptr;       // [D]
   ConvW patch_embed;                       // [E, 3, p, p]
@@ -152,13 +176,14 @@ struct Weights {
   MlpW lin_proj, lin_rgb, lin_cross;       // linear head: D -> h -> 4p² / 3p² / 4p²
   DptW dpt_self, dpt_cross, dpt_rgb;       // dpt head
 
-  // Binds every tensor the config needs from `src` (which checks or generates it).
-  static Weights bind(const ModelConfig& config, WeightSource& src, std::shared_ptr<const void> keepalive);
+  // Binds every tensor the config needs from `src` (which checks or generates it), in the given format.
+  static Weights bind(const ModelConfig& config, WeightSource& src, std::shared_ptr<const void> keepalive,
+                      WeightFormat format = WeightFormat::fp32);
   // Checks every needed tensor of an open file: present, F32/F16/BF16, exact shape (FormatError names file, tensor, offset).
   static Weights from_safetensors(const ModelConfig& config, const SafeTensors& file);
-  static Weights load(const ModelConfig& config, const std::string& path);
+  static Weights load(const ModelConfig& config, const std::string& path, WeightFormat format = WeightFormat::fp32);
   // Seeded random weights (see random_weights.cpp for the distribution).
-  static Weights random(const ModelConfig& config, std::uint64_t seed);
+  static Weights random(const ModelConfig& config, std::uint64_t seed, WeightFormat format = WeightFormat::fp32);
 
   std::size_t parameter_count() const { return parameters; }
   std::size_t parameters = 0;  // floats bound

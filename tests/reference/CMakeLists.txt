@@ -17,6 +17,15 @@ add_test(NAME reference.test_backend_memory_cut3r512
                  $<TARGET_FILE:afg_ref_test_backend_memory>)
 set_tests_properties(reference.test_backend_memory_cut3r512 PROPERTIES SKIP_RETURN_CODE 77)
 
+# The bf16 CPU mode (exit 77, a SKIP, on a CPU without AVX512_BF16), and its refusal where oneDNN is capped at AVX2.
+add_executable(afg_ref_test_bf16 test_bf16.cpp)
+target_link_libraries(afg_ref_test_bf16 PRIVATE afg::reference doctest::doctest afg_project_flags)
+target_compile_definitions(afg_ref_test_bf16 PRIVATE AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
+add_test(NAME reference.test_bf16 COMMAND afg_ref_test_bf16)
+add_test(NAME reference.test_bf16_refusal COMMAND afg_ref_test_bf16)
+set_tests_properties(reference.test_bf16 PROPERTIES SKIP_RETURN_CODE 77)
+set_tests_properties(reference.test_bf16_refusal PROPERTIES ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2;AFG_EXPECT_NO_BF16=1")
+
 # The command-line tool end to end (needs the afg executable of reference/cli).
 if(TARGET afg_cli)
   add_executable(afg_ref_test_cli test_cli.cpp)

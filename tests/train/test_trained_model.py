@@ -3,10 +3,12 @@ renderer's own ground truth with train/reconstruction_metrics.py (trajectory, de
 how each is measured). A random-weight model of the same size (train.py's initialisation, no training) runs on the
 same sequences and misses the trajectory and depth bounds by a wide margin; both models' figures are in
 models/cut3r-small/README.md (train/model_card.py). Reading trajectory.txt with a convention bug (quaternion order,
-inverted poses) fails the bounds: the checks can see such a bug."""
+inverted poses) fails the bounds: the checks can see such a bug. At --device cpu-bf16 (bf16 GEMMs and convolutions)
+every metric stays within 2% of the fp32 run's on each sequence (skipped on a CPU without AVX512_BF16)."""
 
 import json
 import os
+import subprocess
 import sys
 
 import numpy as np
@@ -50,6 +52,37 @@ def trained(tmp):
             cache[seed] = evaluate(AFG, RENDER, MODEL, suffix, seed, tmp)
         return cache[seed]
     return metrics
+
+
+# bf16 against fp32: |bf16 − fp32| <= BF16_RELATIVE · |fp32| for each metric but the first camera's rotation (~0.1°,
+# bounded by FIRST_ROTATION_DEG at either precision) and the point count.
+BF16_RELATIVE = 0.02
+BF16_METRICS = ("ate_over_path", "rotation_deg", "abs_rel", "delta_1_25", "accuracy", "completeness")
+
+
+@pytest.fixture(scope="module")
+def trained_bf16(tmp):
+    """The shipped model's metrics per sequence at --device cpu-bf16 (skipped where this CPU refuses it)."""
+    r = subprocess.run([AFG, "run", "--random", "tiny", "--device", "cpu-bf16", "--input", "synthetic:room,frames=1",
+                        "--size", "64", "--quiet", "--out", str(tmp / "bf16_probe")], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"--device cpu-bf16 is refused here: {r.stderr.strip()}")
+    cache = {}
+
+    def metrics(seed, suffix):
+        if seed not in cache:
+            cache[seed] = evaluate(AFG, RENDER, MODEL, suffix, seed, tmp, device="cpu-bf16")
+        return cache[seed]
+    return metrics
+
+
+@pytest.mark.parametrize("family,seed,suffix", SEQUENCES, ids=[f"{f}-{s}" for f, s, _ in SEQUENCES])
+def test_bf16_metrics_within_2_percent_of_fp32(trained, trained_bf16, family, seed, suffix):
+    fp32, bf16 = trained(seed, suffix), trained_bf16(seed, suffix)
+    print(f"\nbf16 / fp32 {family} seed {seed}: " + "  ".join(f"{k} {bf16[k] / fp32[k]:.4f}" for k in BF16_METRICS))
+    for k in BF16_METRICS:
+        assert abs(bf16[k] - fp32[k]) <= BF16_RELATIVE * abs(fp32[k]), f"{k}: bf16 {bf16[k]:.5g}, fp32 {fp32[k]:.5g}"
+    assert bf16["first_rotation_deg"] <= FIRST_ROTATION_DEG
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,156 @@
+#include "model/cpu_bf16.hpp"
+
+#include "model/plan_cache.hpp"
+
+#include <omp.h>
+
+#include <array>
+#include <memory>
+#include <stdexcept>
+#include <unordered_map>
+#include <vector>
+
+#ifndef AFG_BF16_HAS_ONEDNN
+#define AFG_BF16_HAS_ONEDNN 0
+#endif
+#if AFG_BF16_HAS_ONEDNN
+#include <oneapi/dnnl/dnnl.hpp>
+#endif
+
+namespace afg::ref {
+
+#if AFG_BF16_HAS_ONEDNN
+
+namespace {
+
+using dnnl::memory;
+using Dims = memory::dims;
+constexpr memory::data_type kBf16 = memory::data_type::bf16, kF32 = memory::data_type::f32;
+
+const dnnl::engine& cpu_engine() {
+  static const dnnl::engine engine(dnnl::engine::kind::cpu, 0);
+  return engine;
+}
+
+const char* isa_name(dnnl_cpu_isa_t isa) {
+  switch (isa) {
+    case dnnl_cpu_isa_sse41: return "sse41";
+    case dnnl_cpu_isa_avx: return "avx";
+    case dnnl_cpu_isa_avx2: return "avx2";
+    case dnnl_cpu_isa_avx2_vnni: return "avx2_vnni";
+    case dnnl_cpu_isa_avx512_core: return "avx512_core";
+    case dnnl_cpu_isa_avx512_core_vnni: return "avx512_core_vnni";
+    case dnnl_cpu_isa_avx512_core_bf16: return "avx512_core_bf16";
+    case dnnl_cpu_isa_avx512_core_amx: return "avx512_core_amx";
+    default: return "another";
+  }
+}
+
+// One product shape: the primitive and its operand layouts (strides give the transposes and leading dimensions).
+struct MatmulPlan {
+  memory::desc a, b, c, bias;
+  dnnl::matmul::primitive_desc pd;
+  dnnl::matmul prim;
+};
+
+// m, n, k, lda, at, ldb, bt, ldc, bias, accumulate, threads
+using PlanKey = std::array<std::int64_t, 11>;
+
+std::shared_ptr<const MatmulPlan> make_plan(const PlanKey& key) {
+  const auto [m, n, k, lda, at, ldb, bt, ldc, bias, acc, threads] = key;
+  (void)threads;  // part of the key: a primitive's work split is fixed for the thread count it is made (and run) with
+  auto p = std::make_shared<MatmulPlan>();
+  p->a = memory::desc({m, k}, kBf16, at ? Dims{1, lda} : Dims{lda, 1});
+  p->b = memory::desc({k, n}, kBf16, bt ? Dims{1, ldb} : Dims{ldb, 1});
+  p->c = memory::desc({m, n}, kF32, Dims{ldc, 1});
+  if (bias) p->bias = memory::desc({1, n}, kF32, Dims{n, 1});
+  dnnl::primitive_attr attr;
+  attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+  if (acc) {
+    dnnl::post_ops po;
+    po.append_sum(1.0f);
+    attr.set_post_ops(po);
+  }
+  p->pd = dnnl::matmul::primitive_desc(dnnl::matmul::desc(p->a, p->b, p->bias, p->c), attr, cpu_engine());
+  p->prim = dnnl::matmul(p->pd);
+  return p;
+}
+
+// The plans by key, made once (a model at one input size has a few hundred: attention blocks and conv tiles too).
+std::shared_ptr<const MatmulPlan> plan_for(const PlanKey& key) {
+  static PlanCache<PlanKey, MatmulPlan> plans(1024);
+  return plans.get(key, [&] { return make_plan(key); });
+}
+
+// Threads of a product: one inside a parallel region or below ~2M multiply-adds (an OpenMP region costs more there,
+// as the fp32 GEMMs of cpu_backend.cpp), else OpenMP's.
+int threads_for(GemmShape s) {
+  constexpr double kParallelMacs = double(1 << 21);
+  return omp_in_parallel() || double(s.m) * s.n * s.k < kParallelMacs ? 1 : omp_get_max_threads();
+}
+
+PlanKey key_of(GemmShape s, std::ptrdiff_t lda, bool at, std::ptrdiff_t ldb, bool bt, bool bias, std::ptrdiff_t ldc,
+               bool accumulate) {
+  return {s.m, s.n, s.k, lda, at, ldb, bt, ldc, bias, accumulate, threads_for(s)};
+}
+
+
+
+}  // namespace
+
+std::string cpu_bf16_missing() {
+  const dnnl_cpu_isa_t isa = dnnl_get_effective_cpu_isa();
+  if ((isa & dnnl_cpu_isa_avx512_core_bf16) == dnnl_cpu_isa_avx512_core_bf16) return "";
+  return std::string("this CPU lacks AVX512_BF16 (bf16 dot products; oneDNN finds ") + isa_name(isa) +
+         ", capped by ONEDNN_MAX_CPU_ISA where set)";
+}
+
+void gemm_bf16(GemmShape s, const std::uint16_t* A, std::ptrdiff_t lda, bool at, const std::uint16_t* B,
+               std::ptrdiff_t ldb, bool bt, const float* bias, float* C, std::ptrdiff_t ldc, bool accumulate) {
+  if (s.m <= 0 || s.n <= 0) return;
+  if (s.k <= 0) {  // C = 0 (+ bias), or C += bias
+    for (int i = 0; i < s.m; ++i)
+      for (int j = 0; j < s.n; ++j) {
+        float& c = C[static_cast<std::ptrdiff_t>(i) * ldc + j];
+        c = (accumulate ? c : 0.0f) + (bias != nullptr ? bias[j] : 0.0f);
+      }
+    return;
+  }
+  const PlanKey key = key_of(s, lda, at, ldb, bt, bias != nullptr, ldc, accumulate);
+  const ScopedOmpThreads threads(static_cast<int>(key.back()));
+  const std::shared_ptr<const MatmulPlan> plan = plan_for(key);
+  const dnnl::engine& engine = cpu_engine();
+  thread_local dnnl::stream stream(cpu_engine());
+  thread_local std::vector<std::uint8_t> scratch;
+  const std::size_t bytes = plan->pd.scratchpad_desc().get_size();
+  if (scratch.size() < bytes) scratch.resize(bytes);
+  std::unordered_map<int, memory> args{
+      {DNNL_ARG_SRC, memory(plan->a, engine, const_cast<std::uint16_t*>(A))},
+      {DNNL_ARG_WEIGHTS, memory(plan->b, engine, const_cast<std::uint16_t*>(B))},
+      {DNNL_ARG_DST, memory(plan->c, engine, C)},
+      {DNNL_ARG_SCRATCHPAD, memory(plan->pd.scratchpad_desc(), engine, scratch.data())}};
+  if (bias != nullptr) args.emplace(DNNL_ARG_BIAS, memory(plan->bias, engine, const_cast<float*>(bias)));
+  plan->prim.execute(stream, args);
+  stream.wait();
+}
+
+std::string gemm_bf16_kernel(GemmShape s) {
+  const PlanKey key = key_of(s, s.k, false, s.k, true, true, s.n, false);
+  const ScopedOmpThreads threads(static_cast<int>(key.back()));
+  return plan_for(key)->pd.impl_info_str();
+}
+
+#else
+
+std::string cpu_bf16_missing() { return "this build has no oneDNN (bf16 GEMMs need it: Debian's libdnnl-dev)"; }
+
+void gemm_bf16(GemmShape, const std::uint16_t*, std::ptrdiff_t, bool, const std::uint16_t*, std::ptrdiff_t, bool,
+               const float*, float*, std::ptrdiff_t, bool) {
+  throw std::logic_error("gemm_bf16: this build has no oneDNN");
+}
+
+std::string gemm_bf16_kernel(GemmShape) { return ""; }
+
+#endif
+
+}  // namespace afg::ref

@@ -1,0 +1,32 @@
+// The CPU backend's bfloat16 GEMM (bf16 weights, model/weights.hpp WeightFormat::bf16):
+//
+//   C (= or +=) op(A) · op(B) (+ bias on every row)     op(A) [m, k], op(B) [k, n] bfloat16 bits, C [m, n] and bias [n]
+//                                                         fp32; row-major with leading dimensions, transposes as sgemm
+//
+// every product of two bf16 values is exact in fp32 and the sums are fp32 (oneDNN's matmul primitive: brgemm with
+// vdpbf16ps on AVX512_BF16, tiles on AMX). The operands are plain row-major: oneDNN's blocked weight layout measured
+// no faster at the model's shapes (768 x {768, 2304, 3072, 1024} x {768, 1024, 4096}, one thread, Zen 5: plain 0.9-1.1x
+// blocked), and a plain W lets a Linear use a block of its rows (LinearW::rows) and a patch-embedding Conv be a Linear.
+// On OpenMP's threads (one inside a parallel region); scratchpads per thread (several sessions may run at once).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+
+#include "model/cpu_gemm.hpp"
+
+namespace afg::ref {
+
+/// "" where this build and this CPU run bf16 GEMMs with bf16 arithmetic (oneDNN's ISA, as capped by
+/// ONEDNN_MAX_CPU_ISA, at least avx512_core_bf16); else one line naming what is missing.
+std::string cpu_bf16_missing();
+
+/// Throws std::logic_error where the build has no oneDNN.
+void gemm_bf16(GemmShape s, const std::uint16_t* A, std::ptrdiff_t lda, bool a_transposed, const std::uint16_t* B,
+               std::ptrdiff_t ldb, bool b_transposed, const float* bias, float* C, std::ptrdiff_t ldc, bool accumulate);
+
+/// oneDNN's kernel for this product on this CPU, e.g. "brg:avx512_core_bf16" ("" without oneDNN).
+std::string gemm_bf16_kernel(GemmShape s);
+
+}  // namespace afg::ref
