@@ -13,7 +13,7 @@
 //                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
 //   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM.
-//   BM_FrameBf16, BM_TinyFrameBf16 (CPU binary)  BM_Frame/cut3r and BM_TinyFrame at bf16 (--device cpu-bf16; skipped
+//   BM_Bf16Frame, BM_Bf16TinyFrame (CPU binary)  BM_Frame/cut3r and BM_TinyFrame at bf16 (--device cpu-bf16; skipped
 //                          with the reason on a CPU without AVX512_BF16); counter bf16 = 1 marks a bf16 run.
 //   BM_TinyFrame           the `tiny` preset on 64x48 frames (ttt3r): a frame of a few hundred small ops, where what
 //                          each op costs besides its arithmetic (checks, dispatch, OpenMP regions) shows.
@@ -160,8 +160,8 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
 void BM_Frame(benchmark::State& state, const char* rule, Precision precision) { frame(state, kCut3r512, rule, precision); }
 void BM_TinyFrame(benchmark::State& state, const char* rule, Precision precision) { frame(state, kTiny, rule, precision); }
 #if !AFG_BENCH_CUDA
-void BM_FrameBf16(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
-void BM_TinyFrameBf16(benchmark::State& state, const char* rule, Precision p) { frame(state, kTiny, rule, p); }
+void BM_Bf16Frame(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
+void BM_Bf16TinyFrame(benchmark::State& state, const char* rule, Precision p) { frame(state, kTiny, rule, p); }
 #endif
 
 // Operands for op(A) [m, k] · op(B) [k, n] (B stored [n, k] when bt) and C [m, n], deterministic values in [-0.5, 0.5].
@@ -366,8 +366,8 @@ BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r", Precision::fp32)->Iterations(3)->Uni
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
 // the bf16 twins (--device cpu-bf16), families of their own so that a filter picks one precision
-BENCHMARK_CAPTURE(BM_FrameBf16, cut3r, "cut3r", Precision::bf16)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
-BENCHMARK_CAPTURE(BM_TinyFrameBf16, ttt3r, "ttt3r", Precision::bf16)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Bf16Frame, cut3r, "cut3r", Precision::bf16)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Bf16TinyFrame, ttt3r, "ttt3r", Precision::bf16)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
 #if AFG_BENCH_CUDA
 BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
