@@ -111,9 +111,10 @@ def nearest_distances(a, b, chunk=512):
     return out
 
 
-def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=None):
-    """Runs `afg run --model model --rule rule` on one sequence of `frames` frames (ground truth rendered into tmp
-    once) -> the metrics. The run's folder: tmp/<model folder name>_<seed>[_<frames>][_<rule>]."""
+def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=None, device="cpu"):
+    """Runs `afg run --model model --rule rule --device device` on one sequence of `frames` frames (ground truth
+    rendered into tmp once) -> the metrics. The run's folder: tmp/<model folder name>[_<device>]_<seed>[_<frames>]
+    [_<rule>]."""
     n = T if frames is None else frames
     spec = f"synthetic:room,frames={n},size={W}x{H}{family_suffix}"
     tmp = Path(tmp)
@@ -123,9 +124,10 @@ def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=
         run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_dir)])
     gt = safetensors_np.read(str(gt_dir / f"seed_{seed:06d}.safetensors"))
     safe_rule = "".join(ch if ch.isalnum() else "-" for ch in rule)
-    out = tmp / f"{os.path.basename(model)}_{seed}{tag}{'' if rule == 'cut3r' else '_' + safe_rule}"
+    dev = "" if device == "cpu" else f"_{device}"
+    out = tmp / f"{os.path.basename(model)}{dev}_{seed}{tag}{'' if rule == 'cut3r' else '_' + safe_rule}"
     run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", rule, "--threads", "1",
-         "--quiet", "--out", str(out)])
+         "--device", device, "--quiet", "--out", str(out)])
 
     # trajectory
     est = np.loadtxt(out / "trajectory.txt")
