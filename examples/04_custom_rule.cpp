@@ -5,9 +5,10 @@
 //   G_t = α_t · β_t  with β the TTT3R attention-mean gate,     S_t = S_{t−1} + G_t ⊙ (Ŝ_t − S_{t−1})
 //
 // A frame gate is a small type (afg/gate/concepts.hpp): the State it keeps per stream and how to size it, then
-// needs / check / alpha / commit / print. register_rule adds its row to the rule table, so parse_spec, make_rule,
-// the runner and spec() all know the name. The row is added by a call at the top of main, not by a static
-// registrar: a call cannot be dropped by the linker or run before the table exists, wherever this code moves.
+// needs / check / alpha / commit / print. register_rule adds it to the spec registry as a frame gate word, so
+// parse_spec, make_rule, the runner and spec() know it wherever a built-in frame gate goes: alone, in fusions
+// (`and(img:tau=0.5,cosine-pose)`, `or(pose,cosine-pose)`) and under `alpha-only:cosine-pose`. It is registered by a
+// call at the top of main, not by a static registrar: a call cannot be dropped by the linker, wherever this code moves.
 //   04_custom_rule [OUT_DIR]    the demo: 24 synthetic frames (default out/04_custom_rule; trajectory.txt, gates.csv, ...)
 //   04_custom_rule run ARGS     `afg run` with the rule registered, e.g.
 //     04_custom_rule run --random tiny --input synthetic:room,frames=24,size=64x48 --size 64 --rule cosine-pose:c=0.05 --out out/

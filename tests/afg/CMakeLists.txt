@@ -12,6 +12,7 @@ set(_afg_tests
   gate/rule_test
   gate/spec_test
   gate/any_rule_test
+  gate/registry_test
   gate/golden_test
   update/cpu_test
   diagnostics/run_stats_test)

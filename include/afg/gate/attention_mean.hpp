@@ -173,6 +173,8 @@ struct AttentionMeanGate {
   static constexpr bool applies_attention = true;
 
   const char* spec_name() const noexcept { return "attention-mean"; }
+  /// The rule this token gate forms with α ≡ 1.
+  const char* rule_name() const noexcept { return "ttt3r"; }
   RuleNeeds needs() const noexcept {
     RuleNeeds n;
     n.attention = true;

@@ -12,7 +12,12 @@
 //     void check(const GateState<T>&, const State&, const FrameSignals<T>&) const;   // throws; writes nothing
 //     T    alpha(const GateState<T>&, const State&, const FrameSignals<T>&) const;   // non-bypass frames only
 //     void commit(const GateState<T>&, State&, const FrameSignals<T>&) const;        // every frame, after the update
-//     void print(std::string&) const; };                                 // canonical spec text
+//     void print(std::string&) const;                                    // canonical spec text
+//     // optional: void print_with(std::string&, const std::string* weight, double context_tau) const;
+//     //   its text as a fusion member (NoveltyGate: τ relative to the fusion's default, w= among its parameters)
+//     // optional: void print_rule(std::string&) const;  its text as a whole rule with β = attention-mean
+//     //   (NoveltyGate: afg-img:...); without it the rule reads as print()'s text (fixed:0.3, or(img,pose))
+//   };
 //   // token gate β (UnitBeta, AttentionMeanGate, TtsaGate)
 //   struct B { using scalar = T; using State = ...; static constexpr bool applies_attention;
 //     const char* spec_name() const; RuleNeeds needs() const; State make_state(const GateShape&) const;
@@ -22,7 +27,9 @@
 //     void check(const GateState<T>&, const State&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
 //     void compute(const GateState<T>&, State&, MatrixView<const T> S_hat, const FrameSignals<T>&, T* out) const;
 //     void commit(const GateState<T>&, State&, MatrixView<const T> S_hat, const FrameSignals<T>&) const;
-//     void print(std::string&) const; };
+//     void print(std::string&) const;
+//     // optional: const char* rule_name() const;  the rule it forms with α ≡ 1 (cut3r, ttt3r, ttsa3r)
+//   };
 //   // token mask applied at every frame (NoMask, BottomKMask)
 //   struct M { using scalar = T; using State = ...; static constexpr bool is_identity;
 //     const char* spec_name() const; RuleNeeds needs() const; State make_state(const GateShape&) const;
@@ -107,6 +114,39 @@ struct is_token_mask<
                        std::declval<MatrixView<const scalar_of_t<M>>>(),
                        std::declval<const FrameSignals<scalar_of_t<M>>&>(), std::declval<scalar_of_t<M>*>()))>>
     : is_policy<M> {};
+
+template <class G, class = void>
+struct has_print_with : std::false_type {};
+template <class G>
+struct has_print_with<G, std::void_t<decltype(std::declval<const G&>().print_with(
+                             std::declval<std::string&>(), std::declval<const std::string*>(), 0.0))>>
+    : std::true_type {};
+template <class G, class = void>
+struct has_print_rule : std::false_type {};
+template <class G>
+struct has_print_rule<G, std::void_t<decltype(std::declval<const G&>().print_rule(std::declval<std::string&>()))>>
+    : std::true_type {};
+
+/// A frame gate's text as a fusion member: its print_with, else print() and `w=` as one more parameter
+/// (":w=" after a bare name, ",w=" after parameters or a closing ')').
+template <class G>
+void print_member_text(std::string& out, const G& g, const std::string* weight, double context_tau) {
+  if constexpr (has_print_with<G>::value) {
+    g.print_with(out, weight, context_tau);
+  } else {
+    std::string s;
+    g.print(s);
+    out += s;
+    if (weight) out += (s.find(':') != std::string::npos || (!s.empty() && s.back() == ')') ? ",w=" : ":w=") + *weight;
+  }
+}
+
+/// A frame gate's text as a whole rule with the attention-mean β: its print_rule, else print().
+template <class G>
+void print_rule_text(std::string& out, const G& g) {
+  if constexpr (has_print_rule<G>::value) g.print_rule(out);
+  else g.print(out);
+}
 
 }  // namespace detail
 

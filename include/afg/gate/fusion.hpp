@@ -7,19 +7,21 @@
 //
 // Each member is evaluated in T and combined in T, left to right (for two members: exactly the float32
 // expressions max(a,b), a·b, (a·a + b·b)/(a + b)). FusionGate<Kind, Gates...> is the compile-time form (no
-// virtual call); DynamicFusion<T> is the run-time form the spec parser builds, over AnyFrameGate<T> members.
+// virtual call); DynamicFusion<T> is the run-time form the spec registry builds, over AnyFrameGate<T> members (any
+// frame gate, a registered one included).
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <memory>
 #include <string>
 #include <tuple>
 #include <utility>
-#include <variant>
+#include <type_traits>
 #include <vector>
 
-#include "afg/gate/fixed.hpp"
-#include "afg/gate/novelty.hpp"
+#include "afg/gate/concepts.hpp"
+#include "afg/gate/text.hpp"
 #include "afg/gate/unit.hpp"
 
 namespace afg {
@@ -29,9 +31,6 @@ enum class FusionKind { max, product, weighted };
 inline const char* to_string(FusionKind k) noexcept {
   return k == FusionKind::max ? "or" : k == FusionKind::product ? "and" : "weighted";
 }
-
-template <class T>
-class AnyFrameGate;
 
 namespace detail {
 
@@ -79,15 +78,8 @@ constexpr double context_tau(FusionKind kind) noexcept { return kind == FusionKi
 /// Appends a member's text (relative to the fusion's default τ), with its weight when the fusion has weights.
 template <class G>
 void print_member(std::string& out, const G& g, const double* w, FusionKind kind) {
-  if constexpr (std::is_same_v<G, NoveltyGate<typename G::scalar>> || std::is_same_v<G, AnyFrameGate<typename G::scalar>>) {
-    const std::string ws = w ? number_text(*w) : std::string();
-    g.print_with(out, w ? &ws : nullptr, context_tau(kind));
-  } else {
-    std::string s;
-    g.print(s);
-    out += s;
-    if (w) out += (s.find(':') != std::string::npos || s.back() == ')' ? ",w=" : ":w=") + number_text(*w);
-  }
+  const std::string ws = w ? number_text(*w) : std::string();
+  print_member_text(out, g, w ? &ws : nullptr, context_tau(kind));
 }
 
 }  // namespace detail
@@ -167,46 +159,80 @@ using AndGate = FusionGate<FusionKind::product, G...>;
 template <class... G>
 using WeightedGate = FusionGate<FusionKind::weighted, G...>;
 
-template <class T>
-class DynamicFusion;
-
-/// A run-time frame gate: unit, fixed, novelty or a (shared, immutable) fusion.
+/// A run-time frame gate: any frame gate (afg/gate/concepts.hpp) behind one virtual call per method, shared and
+/// immutable (copies share the gate). The run-time fusions' members, and what the spec registry builds.
 template <class T>
 class AnyFrameGate {
  public:
   using scalar = T;
-  using Variant = std::variant<UnitAlpha<T>, FixedAlpha<T>, NoveltyGate<T>, std::shared_ptr<const DynamicFusion<T>>>;
-
-  AnyFrameGate() = default;
-  AnyFrameGate(UnitAlpha<T> g) : v_(g) {}
-  AnyFrameGate(FixedAlpha<T> g) : v_(g) {}
-  AnyFrameGate(NoveltyGate<T> g) : v_(g) {}
-  AnyFrameGate(DynamicFusion<T> g);
-
-  const Variant& variant() const noexcept { return v_; }
-
   using State = detail::StateBox;  ///< the State of the gate it holds
 
-  const char* spec_name() const;
-  RuleNeeds needs() const;
-  State make_state(const GateShape& shape) const;
-  void check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const;
-  T alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const;
-  void commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const;
-  void print(std::string& out) const;
-  void print_with(std::string& out, const std::string* weight, double context_tau) const;
+  /// α ≡ 1.
+  AnyFrameGate() : AnyFrameGate(UnitAlpha<T>{}) {}
+  /// Wraps a frame gate G with scalar T.
+  template <class G, class = std::enable_if_t<!std::is_same_v<std::decay_t<G>, AnyFrameGate>>>
+  AnyFrameGate(G gate) : impl_(std::make_shared<const Model<std::decay_t<G>>>(std::move(gate))) {
+    static_assert(is_frame_gate_v<std::decay_t<G>>, "AnyFrameGate: G must be a frame gate (afg/gate/concepts.hpp)");
+    static_assert(std::is_same_v<typename std::decay_t<G>::scalar, T>, "AnyFrameGate: G must have scalar T");
+  }
+
+  /// The gate held, if it is a G (else nullptr).
+  template <class G>
+  const G* target() const noexcept {
+    const auto* m = dynamic_cast<const Model<G>*>(impl_.get());
+    return m ? &m->gate : nullptr;
+  }
+
+  const char* spec_name() const { return impl_->spec_name(); }
+  RuleNeeds needs() const { return impl_->needs(); }
+  State make_state(const GateShape& shape) const { return impl_->make_state(shape); }
+  void check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const { impl_->check(st, s, sig); }
+  T alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const { return impl_->alpha(st, s, sig); }
+  void commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const { impl_->commit(st, s, sig); }
+  void print(std::string& out) const { impl_->print(out); }
+  /// The held gate's text as a fusion member (detail::print_member_text) and as a whole rule (detail::print_rule_text).
+  void print_with(std::string& out, const std::string* weight, double context_tau) const {
+    impl_->print_with(out, weight, context_tau);
+  }
+  void print_rule(std::string& out) const { impl_->print_rule(out); }
 
  private:
-  template <class F>
-  decltype(auto) visit(F&& f) const {
-    return std::visit([&](const auto& g) -> decltype(auto) {
-      if constexpr (std::is_same_v<std::decay_t<decltype(g)>, std::shared_ptr<const DynamicFusion<T>>>)
-        return f(*g);
-      else
-        return f(g);
-    }, v_);
-  }
-  Variant v_{UnitAlpha<T>{}};
+  struct Concept {
+    virtual ~Concept() = default;
+    virtual const char* spec_name() const = 0;
+    virtual RuleNeeds needs() const = 0;
+    virtual State make_state(const GateShape&) const = 0;
+    virtual void check(const GateState<T>&, const State&, const FrameSignals<T>&) const = 0;
+    virtual T alpha(const GateState<T>&, const State&, const FrameSignals<T>&) const = 0;
+    virtual void commit(const GateState<T>&, State&, const FrameSignals<T>&) const = 0;
+    virtual void print(std::string&) const = 0;
+    virtual void print_with(std::string&, const std::string*, double) const = 0;
+    virtual void print_rule(std::string&) const = 0;
+  };
+  template <class G>
+  struct Model final : Concept {
+    using S = typename G::State;
+    explicit Model(G g) : gate(std::move(g)) {}
+    const char* spec_name() const override { return gate.spec_name(); }
+    RuleNeeds needs() const override { return gate.needs(); }
+    State make_state(const GateShape& shape) const override { return State(S(gate.make_state(shape))); }
+    void check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const override {
+      gate.check(st, detail::unbox<S>(s), sig);
+    }
+    T alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const override {
+      return gate.alpha(st, detail::unbox<S>(s), sig);
+    }
+    void commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const override {
+      gate.commit(st, detail::unbox<S>(s), sig);
+    }
+    void print(std::string& out) const override { gate.print(out); }
+    void print_with(std::string& out, const std::string* weight, double context_tau) const override {
+      detail::print_member_text(out, gate, weight, context_tau);
+    }
+    void print_rule(std::string& out) const override { detail::print_rule_text(out, gate); }
+    G gate;
+  };
+  std::shared_ptr<const Concept> impl_;
 };
 
 /// Run-time fusion of two or more AnyFrameGate members.
@@ -267,47 +293,5 @@ class DynamicFusion {
   std::vector<AnyFrameGate<T>> members_;
   std::vector<double> weights_;
 };
-
-template <class T>
-AnyFrameGate<T>::AnyFrameGate(DynamicFusion<T> g) : v_(std::make_shared<const DynamicFusion<T>>(std::move(g))) {}
-template <class T>
-const char* AnyFrameGate<T>::spec_name() const {
-  return visit([](const auto& g) { return g.spec_name(); });
-}
-template <class T>
-RuleNeeds AnyFrameGate<T>::needs() const {
-  return visit([](const auto& g) { return g.needs(); });
-}
-template <class T>
-typename AnyFrameGate<T>::State AnyFrameGate<T>::make_state(const GateShape& shape) const {
-  return visit([&](const auto& g) { return State(g.make_state(shape)); });
-}
-template <class T>
-void AnyFrameGate<T>::check(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
-  visit([&](const auto& g) { g.check(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
-}
-template <class T>
-T AnyFrameGate<T>::alpha(const GateState<T>& st, const State& s, const FrameSignals<T>& sig) const {
-  return visit([&](const auto& g) { return g.alpha(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
-}
-template <class T>
-void AnyFrameGate<T>::commit(const GateState<T>& st, State& s, const FrameSignals<T>& sig) const {
-  visit([&](const auto& g) { g.commit(st, detail::unbox<typename std::decay_t<decltype(g)>::State>(s), sig); });
-}
-template <class T>
-void AnyFrameGate<T>::print(std::string& out) const {
-  visit([&](const auto& g) { g.print(out); });
-}
-template <class T>
-void AnyFrameGate<T>::print_with(std::string& out, const std::string* weight, double context_tau) const {
-  if (const auto* n = std::get_if<NoveltyGate<T>>(&v_)) {
-    n->print_with(out, weight, context_tau);
-    return;
-  }
-  std::string s;
-  print(s);
-  out += s;
-  if (weight) out += (s.find(':') != std::string::npos || s.back() == ')' ? ",w=" : ":w=") + *weight;
-}
 
 }  // namespace afg

@@ -14,6 +14,7 @@
 
 #include <algorithm>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "afg/gate/math.hpp"
@@ -47,6 +48,15 @@ enum class NoveltyNorm { raw, l2, relative };
 inline const char* to_string(FeatureSource s) noexcept { return s == FeatureSource::image ? "img" : "pose"; }
 inline const char* to_string(NoveltyNorm n) noexcept {
   return n == NoveltyNorm::raw ? "raw" : n == NoveltyNorm::l2 ? "l2" : "relative";
+}
+/// The norm a spec word names (to_string's inverse); false for any other word.
+inline bool from_string(std::string_view w, NoveltyNorm& n) noexcept {
+  for (NoveltyNorm c : {NoveltyNorm::raw, NoveltyNorm::l2, NoveltyNorm::relative})
+    if (w == to_string(c)) {
+      n = c;
+      return true;
+    }
+  return false;
 }
 
 /// Parameters of a novelty gate (paper defaults: τ = 1, T = 1, α_min = 0, raw).
@@ -148,8 +158,11 @@ class NoveltyGate {
     out += spec_name();
     print_params_with(out, weight, context_tau);
   }
-  /// Parameters only (`:tau=..,T=..`), for the named rules afg-img / afg-pose.
-  void print_params(std::string& out) const { print_params_with(out, nullptr, 1.0); }
+  /// As a whole rule (with the attention-mean β): `afg-img` / `afg-pose` and the parameters.
+  void print_rule(std::string& out) const {
+    out += "afg-";
+    print(out);
+  }
 
  private:
   void print_params_with(std::string& out, const std::string* weight, double context_tau) const {

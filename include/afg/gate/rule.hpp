@@ -14,6 +14,7 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <string_view>
 #include <type_traits>
 
 #include "afg/gate/attention_mean.hpp"
@@ -22,7 +23,6 @@
 #include "afg/gate/fixed.hpp"
 #include "afg/gate/fusion.hpp"
 #include "afg/gate/novelty.hpp"
-#include "afg/gate/registry.hpp"
 #include "afg/gate/ttsa.hpp"
 #include "afg/gate/unit.hpp"
 #include "afg/update/cpu.hpp"
@@ -32,6 +32,45 @@
 #endif
 
 namespace afg {
+
+namespace detail {
+
+template <class B, class = void>
+struct has_rule_name : std::false_type {};
+template <class B>
+struct has_rule_name<B, std::void_t<decltype(std::declval<const B&>().rule_name())>> : std::true_type {};
+
+/// How the rule (frame gate f, token gate b) reads as a spec (docs/gate-rules.md):
+///   α ≡ 1 (f "unit"):          the rule the token gate names alone (b.rule_name(): cut3r, ttt3r, ttsa3r)
+///   β the attention-mean gate: the frame gate's text as a rule (print_rule_text: afg-img:tau=2, fixed:0.3,
+///                               or(img,pose), a registered gate's own text)
+///   β ≡ 1:                      alpha-only: and the frame gate's text
+///   otherwise                   frame*token (outside the grammar)
+template <class F, class B>
+std::string rule_text(const F& f, const B& b) {
+  const std::string_view fk = f.spec_name(), tk = b.spec_name();
+  if constexpr (has_rule_name<B>::value)
+    if (fk == "unit") return b.rule_name();
+  std::string out;
+  if (tk == "attention-mean") {
+    print_rule_text(out, f);
+    return out;
+  }
+  if (tk == "unit") out += "alpha-only:";
+  f.print(out);
+  if (tk != "unit") {
+    out += '*';
+    b.print(out);
+  }
+  return out;
+}
+
+/// A rule's text with its mask's: "base+memix", or the mask alone on the cut3r base.
+inline std::string with_mask_text(std::string base, const std::string& mask) {
+  return base == "cut3r" ? mask : base + "+" + mask;
+}
+
+}  // namespace detail
 
 /// Options of one update() call.
 struct UpdateOptions {
@@ -67,13 +106,10 @@ class GateRule {
     return n;
   }
 
-  /// Canonical spec (docs/gate-rules.md), named by the rule table (afg/gate/registry.hpp);
+  /// Canonical spec (docs/gate-rules.md), from the policies' texts alone (detail::rule_text);
   /// make_rule<T>(spec()).spec() == spec() for every rule the grammar names.
   std::string spec() const {
-    std::string f, b;
-    frame_.print(f);
-    token_.print(b);
-    std::string base = detail::rule_text(frame_.spec_name(), f, token_.spec_name(), b);
+    std::string base = detail::rule_text(frame_, token_);
     if constexpr (!M::is_identity) {
       std::string m;
       mask_.print(m);
@@ -305,5 +341,3 @@ template <class T>
 using Ttt3rMemixRule = GateRule<UnitAlpha<T>, AttentionMeanGate<T>, BottomKMask<T>>;
 
 }  // namespace afg
-
-#include "afg/gate/any_rule.hpp"  // make_rule and the rule table, whichever gate header comes first

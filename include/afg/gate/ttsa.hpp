@@ -85,6 +85,8 @@ struct TtsaGate {
   static constexpr double kTemporalShift = 1.5;
 
   const char* spec_name() const noexcept { return "ttsa"; }
+  /// The rule this token gate forms with α ≡ 1.
+  const char* rule_name() const noexcept { return "ttsa3r"; }
   RuleNeeds needs() const noexcept {
     RuleNeeds n;
     n.attention_logits = true;

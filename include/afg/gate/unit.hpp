@@ -32,6 +32,8 @@ struct UnitBeta : Stateless {
   using scalar = T;
   static constexpr bool applies_attention = false;
   const char* spec_name() const noexcept { return "unit"; }
+  /// The rule this token gate forms with α ≡ 1.
+  const char* rule_name() const noexcept { return "cut3r"; }
   void begin_frame(NoState&) const noexcept {}
   void observe(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>, MatrixView<const T>) const noexcept {}
   void observe_logits(const GateState<T>&, NoState&, Index, Index, MatrixView<const T>) const noexcept {}

@@ -41,8 +41,9 @@ TEST_CASE_TEMPLATE("or = max, and = product, weighted = Σα²/Σα, explicit we
     CHECK(afg_test::near(T(we[t]), (T(2) * x + T(1) * y) / T(3)));
   }
   CHECK(o[0] == 1.0);  // bypass
-  // duplicate frames: both members at σ(−τ)
-  CHECK(T(a[3]) == afg::detail::sigmoid<T>(T(-0.5)) * afg::detail::sigmoid<T>(T(-0.5)));
+  // duplicate frames: both members at σ(−τ) = 1/(1 + e^τ), τ = 0.5 (in double here; the library rounds in T)
+  const double s5 = 1.0 / (1.0 + std::exp(0.5));
+  CHECK(a[3] == doctest::Approx(s5 * s5).epsilon(std::is_same_v<T, float> ? 1e-6 : 1e-14));
 }
 
 TEST_CASE_TEMPLATE("nested fusions and the run-time form agree with the compile-time form", T, float, double) {

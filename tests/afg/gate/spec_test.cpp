@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include "../common.hpp"
+#include "spec_errors.hpp"
 
 TEST_CASE("canonical round trips: make_rule(spec).spec() is canonical and stable") {
   const std::pair<const char*, const char*> cases[] = {
@@ -56,11 +57,11 @@ TEST_CASE("canonical round trips: make_rule(spec).spec() is canonical and stable
 }
 
 TEST_CASE("boundaries parse: fixed:0, fixed:1, floor=0, floor=1, patches=1, k=1, a tiny T") {
-  CHECK(afg::parse_spec("fixed:1").frame.fixed == 1.0);
-  CHECK(afg::parse_spec("fixed:0").frame.fixed == 0.0);
-  CHECK(afg::parse_spec("afg-img:floor=1").frame.novelty.floor == 1.0);
-  CHECK(afg::parse_spec("afg-img:floor=0").frame.novelty.floor == 0.0);
-  CHECK(afg::parse_spec("afg-img:T=1e-9").frame.novelty.temperature == 1e-9);
+  CHECK(afg::parse_spec("fixed:1").frame.number("c") == 1.0);
+  CHECK(afg::parse_spec("fixed:0").frame.number("c") == 0.0);
+  CHECK(afg::parse_spec("afg-img:floor=1").frame.number("floor") == 1.0);
+  CHECK(afg::parse_spec("afg-img:floor=0").frame.number("floor") == 0.0);
+  CHECK(afg::parse_spec("afg-img:T=1e-9").frame.number("T") == 1e-9);
   const auto m = afg::parse_spec("memix:patches=1,k=1");
   CHECK(m.memix_params.patches == 1);
   CHECK(m.memix_params.k == 1);
@@ -72,23 +73,23 @@ TEST_CASE("boundaries parse: fixed:0, fixed:1, floor=0, floor=1, patches=1, k=1,
 TEST_CASE("defaults: τ = 1, τ = 0.5 inside and(...), T = 1, floor 0, raw; P_m = 768, k = 708") {
   const auto a = afg::parse_spec("and(img,pose)");
   REQUIRE(a.frame.members.size() == 2);
-  CHECK(a.frame.members[0].novelty.tau == 0.5);
-  CHECK(a.frame.members[1].novelty.tau == 0.5);
-  CHECK(a.token == afg::RuleSpec::Token::attention_mean);
+  CHECK(a.frame.members[0].number("tau") == 0.5);
+  CHECK(a.frame.members[1].number("tau") == 0.5);
+  CHECK(a.name == "and");
   const auto o = afg::parse_spec("or(img,and(pose,img))");
-  CHECK(o.frame.members[0].novelty.tau == 1.0);
-  CHECK(o.frame.members[1].members[0].novelty.tau == 0.5);
+  CHECK(o.frame.members[0].number("tau") == 1.0);
+  CHECK(o.frame.members[1].members[0].number("tau") == 0.5);
   const auto p = afg::parse_spec("afg-pose");
-  CHECK(p.frame.novelty.tau == 1.0);
-  CHECK(p.frame.novelty.temperature == 1.0);
-  CHECK(p.frame.novelty.floor == 0.0);
-  CHECK(p.frame.novelty.norm == afg::NoveltyNorm::raw);
+  CHECK(p.frame.number("tau") == 1.0);
+  CHECK(p.frame.number("T") == 1.0);
+  CHECK(p.frame.number("floor") == 0.0);
+  CHECK(p.frame.word("norm") == "raw");
   const auto m = afg::parse_spec("ttt3r+memix");
   CHECK(m.memix);
   CHECK(m.memix_params.patches == 768);
   CHECK(m.memix_params.k == 708);
-  CHECK(afg::parse_spec("alpha-only:img").token == afg::RuleSpec::Token::unit);
-  CHECK(afg::parse_spec("memix").token == afg::RuleSpec::Token::unit);
+  CHECK(afg::parse_spec("alpha-only:img").frame.name == "img");
+  CHECK(afg::parse_spec("memix").frame.name.empty());
 }
 
 TEST_CASE("bad specs: SpecError quotes the spec and points at the offending character") {
@@ -139,21 +140,7 @@ TEST_CASE("bad specs: SpecError quotes the spec and points at the offending char
       {"ttt3r ", 5},
       {"afg-img:tau=1.0+", 16},
   };
-  for (const auto& c : cases) {
-    const auto& spec = c.first;  // not a structured binding (Clang 14, CAPTURE)
-    const auto& pos = c.second;
-    CAPTURE(spec);
-    try {
-      afg::make_rule<float>(spec);
-      FAIL("no throw");
-    } catch (const afg::SpecError& e) {
-      CHECK(e.position() == pos);
-      CHECK(e.spec() == spec);
-      const std::string msg = e.what();
-      CHECK(msg.rfind("afg: bad gate spec: expected ", 0) == 0);
-      CHECK(msg.find(std::string("\n  ") + spec + "\n  " + std::string(pos, ' ') + "^") != std::string::npos);
-    }
-  }
+  for (const auto& c : cases) afg_test::check_spec_error(c.first, c.second);
 }
 
 TEST_CASE("the error message names what was expected and what came") {
