@@ -107,7 +107,8 @@ if(AFG_BUILD_TESTS)
   if(AFG_BUILD_TORCH_BRIDGE)
     list(APPEND _afg_pytest_env AFG_EXPECT_TORCH_BRIDGE=1)
   endif()
-  # One ctest entry per test file; run_pytest.py turns "all skipped" into exit 77 and "none collected" into a failure.
+  # One ctest entry per test file; run_pytest.py turns any skipped test into exit 77 (listing each with its reason)
+  # unless one failed, and "none collected" into a failure.
   foreach(t gates errors torch_tensors session examples)
     add_test(NAME python.${t}
       COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/python/run_pytest.py

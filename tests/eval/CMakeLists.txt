@@ -27,6 +27,6 @@ if(TARGET afg_cli)
                                                       AFG_TEST_DATA_DIR="${AFG_TEST_DATA_DIR}")
   add_dependencies(eval_run_probe_test afg_cli)
   add_test(NAME eval_run_probe_test COMMAND eval_run_probe_test "-tce=SIGINT*")
-  add_test(NAME eval_run_probe_sigint COMMAND eval_run_probe_test "-tc=SIGINT*")  # exits 77 without coreutils' timeout
+  add_test(NAME eval_run_probe_sigint COMMAND eval_run_probe_test "-tc=SIGINT*")  # exits 77 without bash
   set_tests_properties(eval_run_probe_sigint PROPERTIES SKIP_RETURN_CODE 77)
 endif()

@@ -117,6 +117,41 @@ TEST_CASE("resize follows Pillow's separable filters") {
   CHECK(u.pixel(0, 0)[0] < u.pixel(1, 0)[0]);
 }
 
+// The largest per-channel difference between two images of the same size (-1 if the sizes differ).
+static int max_difference(const Image& a, const Image& b) {
+  if (a.width != b.width || a.height != b.height) return -1;
+  int d = 0;
+  for (std::size_t i = 0; i < a.rgb.size(); ++i) d = std::max(d, std::abs(int(a.rgb[i]) - int(b.rgb[i])));
+  return d;
+}
+
+TEST_CASE("resize and preprocess give Pillow's pixels (tests/data/pillow_resize, made by Pillow 9.4)") {
+  // Pillow's own outputs of a 101 x 67 pattern with sharp edges and noise (make.py there). The resampler is
+  // Pillow's algorithm in the same fixed-point arithmetic, so the stated tolerance is 0 levels on PNG inputs.
+  const std::string d = std::string(AFG_TEST_DATA_DIR) + "/pillow_resize/";
+  const Image in = load_image(d + "input.png");
+  REQUIRE(in.width == 101);
+  REQUIRE(in.height == 67);
+  struct Case {
+    const char* file;
+    int w, h;
+    ResampleFilter filter;
+  };
+  for (const Case& c : {Case{"lanczos_64x42.png", 64, 42, ResampleFilter::kLanczos},
+                        Case{"lanczos_23x15.png", 23, 15, ResampleFilter::kLanczos},
+                        Case{"bicubic_131x87.png", 131, 87, ResampleFilter::kBicubic},
+                        Case{"bicubic_50x34.png", 50, 34, ResampleFilter::kBicubic}}) {
+    CAPTURE(c.file);
+    CHECK(max_difference(resize(in, c.w, c.h, c.filter), load_image(d + c.file)) == 0);
+  }
+  // CUT3R's load_images at size 64, cropped in make.py by its own Python: LANCZOS to 64 x 42, then 64 x 32
+  PreprocessOptions o;
+  o.size = 64;
+  const Preprocessed p = preprocess(in, o);
+  CHECK(p.plan.filter == ResampleFilter::kLanczos);
+  CHECK(max_difference(p.image, load_image(d + "preprocess_64.png")) == 0);
+}
+
 TEST_CASE("CUT3R preprocessing sizes") {
   struct Case { int w, h, size; bool square_ok; int rw, rh, cw, ch; ResampleFilter f; };
   const Case cases[] = {

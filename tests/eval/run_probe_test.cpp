@@ -81,8 +81,17 @@ TEST_CASE("a 30-frame synthetic run writes every output file") {
   CHECK(s["rule"] == "afg-img");
   CHECK(s["error"].is_null());
   CHECK(s["image_size"][0] == 64);
-  CHECK(s["frames_per_second"].get<double>() > 0);
-  CHECK(s["ate"]["rmse"].get<double>() >= 0);
+  CHECK(s["frames_per_second"].get<double>() == doctest::Approx(30 / s["seconds"].get<double>()).epsilon(1e-12));
+  {  // the ATE of summary.json: mean <= RMSE <= max, and no worse than a translation-only alignment of the files
+    const Trajectory gt = read_tum(o + "/groundtruth.txt");
+    REQUIRE(gt.size() == t.size());
+    std::vector<Eigen::Vector3d> a, b;
+    for (std::size_t i = 0; i < t.size(); ++i) a.push_back(gt[i].translation), b.push_back(t[i].translation);
+    const double rmse = s["ate"]["rmse"].get<double>();
+    CHECK(s["ate"]["mean"].get<double>() <= rmse * (1 + 1e-12));
+    CHECK(rmse <= s["ate"]["max"].get<double>() * (1 + 1e-12));
+    CHECK(rmse <= afg::eval::test::translation_aligned_rmse(a, b) * (1 + 1e-9) + 1e-12);
+  }
   CHECK(s["horizon"]["afg"].get<double>() > s["horizon"]["beta"].get<double>());
   const std::string csv = slurp(o + "/gates.csv");
   CHECK(std::count(csv.begin(), csv.end(), '\n') == 31);
@@ -166,23 +175,37 @@ TEST_CASE("a corrupt image stops the run cleanly, keeping what was written") {
 TEST_CASE("SIGINT stops the run after the current frame with every file closed properly") {
   TempDir dir;
   const std::string o = dir.file("run");
-  if (std::system("command -v timeout > /dev/null 2>&1") != 0) {  // coreutils' timeout sends the SIGINT
-    std::printf("no 'timeout' (coreutils) on PATH: the SIGINT case is skipped\n");
+  if (std::system("command -v bash > /dev/null 2>&1") != 0) {  // bash runs the run in the background and signals it
+    std::printf("no bash on PATH: the SIGINT case is skipped\n");
     std::exit(77);  // its own ctest entry (eval_run_probe_sigint): reported skipped
   }
-  const std::string cmd = std::string("timeout --preserve-status -s INT 2 '") + AFG_CLI_PATH +
-                          "' run --random tiny --input synthetic:room,frames=1000000,size=64x48 --size 64 --out '" + o +
-                          "' > /dev/null 2> '" + dir.file("err.txt") + "'";
-  const int status = std::system(cmd.c_str());
+  // SIGINT only once trajectory.txt holds 3 frames (its header + 3 lines; at most 120 s), so the run is interrupted
+  // mid-stream, never before its first frame
+  const std::string script = dir.file("sigint.sh");
+  afg::eval::test::write_text(script,
+      "'" + std::string(AFG_CLI_PATH) + "' run --random tiny --input synthetic:room,frames=1000000,size=64x48 --size 64 "
+      "--out '" + o + "' > /dev/null 2> '" + dir.file("err.txt") + "' &\n"
+      "pid=$!\n"
+      "for i in $(seq 1200); do\n"
+      "  [ \"$(grep -vc '^#' '" + o + "/trajectory.txt' 2>/dev/null)\" -ge 3 ] 2>/dev/null && break\n"
+      "  sleep 0.1\n"
+      "done\n"
+      "kill -INT $pid\n"
+      "wait $pid\n");
+  const int status = std::system(("bash '" + script + "'").c_str());
   REQUIRE(WIFEXITED(status));
   CHECK(WEXITSTATUS(status) == 130);
   CHECK(slurp(dir.file("err.txt")).find("interrupted after") != std::string::npos);
   const auto s = json_file(o + "/summary.json");
   CHECK(s["interrupted"] == true);
   const std::size_t frames = s["frames"].get<std::size_t>();
+  CHECK(frames >= 3);
   CHECK(frames < 1000000);
   CHECK(read_tum(o + "/trajectory.txt").size() == frames);
   CHECK(read_kitti(o + "/poses_kitti.txt").size() == frames);
+  std::size_t depth_files = 0;
+  for (const auto& e : std::filesystem::directory_iterator(o + "/depth")) depth_files += e.is_regular_file();
+  CHECK(depth_files == 2 * frames);  // a .png and a .npy per frame, none of a frame that did not complete
   CHECK(read_ply(o + "/points.ply").size() <= frames * 64 * 48);
 }
 
@@ -200,7 +223,7 @@ TEST_CASE("usage errors exit 2 and --help shows examples") {
   CHECK(bad.err.find("synthetic:room,frames=x") != std::string::npos);
 }
 
-TEST_CASE("afg probe: alpha at sigma(-tau) on the duplicates and a smaller update norm than ttt3r") {
+TEST_CASE("afg probe: alpha at sigma(-tau) on the duplicates, the segment's update norms from gates.csv") {
   TempDir dir;
   const std::string o = dir.file("probe");
   const Result r = run_afg(dir, "probe --random tiny --input synthetic:room,frames=20,size=64x48 --size 64 --copies 12 --out '" + o + "'");
@@ -219,8 +242,28 @@ TEST_CASE("afg probe: alpha at sigma(-tau) on the duplicates and a smaller updat
   CHECK(img["alpha_min_segment"].get<double>() == doctest::Approx(1.0 / (1.0 + std::exp(1.0))).epsilon(1e-5));
   CHECK(img["alpha_mean_segment"].get<double>() == doctest::Approx(1.0 / (1.0 + std::exp(1.0))).epsilon(1e-5));
   CHECK(ttt3r["alpha_min_segment"].get<double>() == 1.0);
-  CHECK(img["update_norm_segment"].get<double>() < ttt3r["update_norm_segment"].get<double>());
-  CHECK(img["update_ratio_vs_ttt3r"].get<double>() < 1.0);
+  // the segment's update norm: the mean of gates.csv's update_norm over the copies (rows 20..31), and the ratio
+  // against ttt3r's, from the files (which one is larger depends on the model: README's trained model has afg-img's
+  // larger, a random model may not)
+  auto segment_norm = [&](const std::string& rule) {
+    std::istringstream csv(slurp(o + "/" + rule + "/gates.csv"));
+    std::string line;
+    std::getline(csv, line);  // header
+    double sum = 0;
+    int n = 0;
+    while (std::getline(csv, line)) {
+      int frame = 0;
+      double ts = 0, alpha = 0, beta = 0, beta_std = 0, norm = 0;
+      REQUIRE(std::sscanf(line.c_str(), "%d,%lf,%lf,%lf,%lf,%lf", &frame, &ts, &alpha, &beta, &beta_std, &norm) == 6);
+      if (frame >= 20 && frame <= 31) sum += norm, ++n;
+    }
+    REQUIRE(n == 12);
+    return sum / n;
+  };
+  const double seg_img = segment_norm("afg-img"), seg_ttt3r = segment_norm("ttt3r");
+  CHECK(img["update_norm_segment"].get<double>() == doctest::Approx(seg_img).epsilon(1e-7));
+  CHECK(ttt3r["update_norm_segment"].get<double>() == doctest::Approx(seg_ttt3r).epsilon(1e-7));
+  CHECK(img["update_ratio_vs_ttt3r"].get<double>() == doctest::Approx(seg_img / seg_ttt3r).epsilon(1e-7));
   CHECK(img["horizon_afg"].get<double>() > img["horizon_beta"].get<double>());
   for (const char* f : {"probe.svg", "probe.csv", "ttt3r/trajectory.txt", "afg-img/gates.csv", "afg-pose/summary.json"})
     CHECK(std::filesystem::exists(std::filesystem::path(o) / f));

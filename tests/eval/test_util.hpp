@@ -2,11 +2,14 @@
 #pragma once
 
 #include <atomic>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <string>
 #include <vector>
 #include <unistd.h>
+
+#include <Eigen/Core>
 
 namespace afg::eval::test {
 
@@ -31,6 +34,18 @@ class TempDir {
  private:
   std::filesystem::path path_;
 };
+
+/// RMSE of the positions est_i against gt_i (equal length, paired by index) after the best translation alone
+/// (centroids matched), worked out here without the library's alignment code. A translation is one of the
+/// similarities Sim(3) alignment chooses from, so this bounds any Sim(3)- or SE(3)-aligned ATE RMSE from above.
+inline double translation_aligned_rmse(const std::vector<Eigen::Vector3d>& gt, const std::vector<Eigen::Vector3d>& est) {
+  Eigen::Vector3d cg = Eigen::Vector3d::Zero(), ce = Eigen::Vector3d::Zero();
+  for (std::size_t i = 0; i < gt.size(); ++i) cg += gt[i], ce += est[i];
+  cg /= double(gt.size()), ce /= double(gt.size());
+  double sq = 0;
+  for (std::size_t i = 0; i < gt.size(); ++i) sq += ((gt[i] - cg) - (est[i] - ce)).squaredNorm();
+  return std::sqrt(sq / double(gt.size()));
+}
 
 inline void write_text(const std::string& path, const std::string& text) {
   std::ofstream(path, std::ios::binary) << text;

@@ -74,6 +74,45 @@ TEST_CASE("umeyama recovers a known Sim(3) and a known SE(3)") {
   CHECK(r2.rotation.determinant() == doctest::Approx(1.0));
 }
 
+TEST_CASE("umeyama on a mirrored copy: the best rotation, not the reflection") {
+  // src: ±3 e_x, ±2 e_y, ±1 e_z (centred, covariance diag(3, 4/3, 1/3)); dst = Q · diag(1, 1, −1) · src + t0, a
+  // mirror image. The best orthogonal fit is the improper Q·diag(1,1,−1); the best rotation (worked out by hand from
+  // Umeyama's theorem: cov = Q·D·Σ, SVD U = Q·D, V = I, det U·det V = −1, so the smallest axis flips) is Q itself,
+  // with scale (3 + 4/3 − 1/3) / (3 + 4/3 + 1/3) = 6/7 and translation t0.
+  const Eigen::Matrix3d Q = rot(0.9, Eigen::Vector3d(0.3, -1, 2));
+  const Eigen::Vector3d t0(1.5, -0.5, 2.0);
+  const Eigen::Matrix3d mirror = Q * Eigen::Vector3d(1, 1, -1).asDiagonal();
+  std::vector<Eigen::Vector3d> src, dst;
+  for (const Eigen::Vector3d& a : {Eigen::Vector3d(3, 0, 0), Eigen::Vector3d(0, 2, 0), Eigen::Vector3d(0, 0, 1)})
+    for (double sign : {1.0, -1.0}) src.push_back(sign * a), dst.push_back(mirror * (sign * a) + t0);
+  for (bool with_scale : {true, false}) {
+    CAPTURE(with_scale);
+    const Sim3 r = umeyama(src, dst, with_scale);
+    CHECK(r.rotation.determinant() == doctest::Approx(1.0).epsilon(1e-12));
+    CHECK((r.rotation - Q).norm() < 1e-12);
+    CHECK(r.scale == doctest::Approx(with_scale ? 6.0 / 7.0 : 1.0).epsilon(1e-12));
+    CHECK((r.translation - t0).norm() < 1e-12);
+    // and no rotation does better: for each of 2000 random rotations R, its own best scale and translation
+    auto residual = [&](const Eigen::Matrix3d& R, double s, const Eigen::Vector3d& t) {
+      double e = 0;
+      for (std::size_t i = 0; i < src.size(); ++i) e += (dst[i] - (s * R * src[i] + t)).squaredNorm();
+      return e;
+    };
+    const double best = residual(r.rotation, r.scale, r.translation);
+    std::mt19937 g(11);
+    std::normal_distribution<double> n(0, 1);
+    double sq = 0;
+    for (const auto& a : src) sq += a.squaredNorm();
+    for (int k = 0; k < 2000; ++k) {
+      const Eigen::Matrix3d R = Eigen::Quaterniond(n(g), n(g), n(g), n(g)).normalized().toRotationMatrix();
+      double dot = 0;  // src and dst centroids: 0 and t0
+      for (std::size_t i = 0; i < src.size(); ++i) dot += (dst[i] - t0).dot(R * src[i]);
+      const double s = with_scale ? std::max(0.0, dot / sq) : 1.0;
+      CHECK(best <= residual(R, s, t0) + 1e-9);
+    }
+  }
+}
+
 TEST_CASE("umeyama rejects too few points and an estimate without spread") {
   std::vector<Eigen::Vector3d> a(2, Eigen::Vector3d::Zero()), b(2, Eigen::Vector3d::Ones());
   CHECK_THROWS_AS(umeyama(a, b, true), EvalError);

@@ -1,9 +1,10 @@
-# Hardening tests: fuzz-corpus replay and fuzz regressions, concurrency, failure behaviour, soak.
+# Hardening tests: fuzz-corpus replay and fuzz regressions, concurrency, failure behaviour, the session's memory
+# bound, soak.
 # The fuzz targets themselves live in fuzz/ (a separate clang/libFuzzer configuration, scripts/fuzz); every input
 # they found is kept under tests/hardening/data/<target>/ and replayed here by the normal build.
 set(_hardening_tests fuzz_replay_test)
 if(TARGET afg::reference)
-  list(APPEND _hardening_tests concurrency_test failure_test)
+  list(APPEND _hardening_tests concurrency_test failure_test session_memory_test)
 endif()
 foreach(t ${_hardening_tests})
   if(NOT EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${t}.cpp)
@@ -22,6 +23,7 @@ foreach(t ${_hardening_tests})
                              AFG_HARDENING_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data"
                              AFG_FUZZ_CORPUS_DIR="${PROJECT_SOURCE_DIR}/fuzz/corpus")
   add_test(NAME hardening.${t} COMMAND hardening_${t})
+  set_tests_properties(hardening.${t} PROPERTIES SKIP_RETURN_CODE 77)  # a test that cannot measure here says so
 endforeach()
 
 # The `afg` binary on malformed model folders, inputs files, sequences and unwritable outputs.

@@ -62,7 +62,10 @@ def test_novelty_gates_vary_and_cut3r_copies():
               for spec in ("afg-img", "fixed:0.3", "cut3r")}
     assert alphas["fixed:0.3"][1:] == [0.3] * 3
     assert alphas["cut3r"] == [1.0] * 4
-    assert all(0 < a < 1 for a in alphas["afg-img"][1:])
+    # afg-img from its definition (docs/gate-rules.md): α_t = σ((‖g_t − g_{t−1}‖₂ − τ)/T), τ = T = 1
+    for t in range(1, len(frames)):
+        n = float(np.linalg.norm(frames[t][1] - frames[t - 1][1]))
+        assert alphas["afg-img"][t] == pytest.approx(1.0 / (1.0 + np.exp(-(n - 1.0))), rel=1e-12), f"frame {t}"
 
 
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: np.dtype(t).name)

@@ -3,6 +3,8 @@
 // CSV and the table carry every op that ran; reset clears.
 #include <doctest/doctest.h>
 
+#include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -63,10 +65,29 @@ TEST_CASE("profiling backend: one linear and one conv2d, counted and charged, re
   CHECK(lin->flops == 2.0 * 3 * 4 * 5);
   CHECK(conv->calls == 2);
   CHECK(conv->flops == 2 * (2.0 * 4 * 2 * 9 * 5 * 6));
-  CHECK(lin->seconds >= 0);
 
   const std::string csv = profile_csv(p, 2);
   CHECK(csv.rfind("op,calls,seconds,seconds_per_frame,share,gflops_per_s\n", 0) == 0);
+  // every row's derived columns from the profile's own seconds: s/frame = seconds / 2 frames, share = seconds / Σ
+  const double total = lin->seconds + conv->seconds;
+  std::istringstream rows(csv);
+  std::string row;
+  std::getline(rows, row);
+  int checked = 0;
+  while (std::getline(rows, row)) {
+    char op[32] = {};
+    long long calls = 0;
+    double sec = 0, per_frame = 0, share = 0, gflops = 0;
+    REQUIRE(std::sscanf(row.c_str(), "%31[^,],%lld,%lf,%lf,%lf,%lf", op, &calls, &sec, &per_frame, &share, &gflops) == 6);
+    const OpProfile* e = find(p, op);
+    REQUIRE(e != nullptr);
+    CHECK(calls == e->calls);
+    CHECK(std::fabs(sec - e->seconds) <= 5e-7);
+    CHECK(std::fabs(per_frame - e->seconds / 2) <= 5e-7);
+    CHECK(std::fabs(share - (total > 0 ? e->seconds / total : 0.0)) <= 5e-5);
+    ++checked;
+  }
+  CHECK(checked == 2);
   CHECK(csv.find("\nconv2d,2,") != std::string::npos);
   CHECK(csv.find("\nlinear,1,") != std::string::npos);
   const std::string table = profile_table(p, 2);

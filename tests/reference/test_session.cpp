@@ -1,4 +1,4 @@
-// The streaming Session: constant memory over 2,000 frames, read-only frames, resets with pose chaining, several sessions
+// The streaming Session: the pose conversion, read-only frames, resets with pose chaining, several sessions
 // on one model in parallel threads, seeded random models.
 #include <doctest/doctest.h>
 
@@ -6,8 +6,11 @@
 #include <cstring>
 #include <fstream>
 #include <limits>
+#include <random>
 #include <string>
 #include <thread>
+
+#include <Eigen/Geometry>
 
 #include "golden.hpp"
 #include "model/error.hpp"
@@ -17,16 +20,6 @@
 using namespace afg::ref;
 
 namespace {
-
-// VmHWM / VmRSS of this process in kB (Linux).
-long status_kb(const char* key) {
-  std::ifstream f("/proc/self/status");
-  std::string line;
-  const std::string k = std::string(key) + ":";
-  while (std::getline(f, line))
-    if (line.rfind(k, 0) == 0) return std::stol(line.substr(k.size()));
-  return -1;
-}
 
 std::vector<float> synthetic_image(int h, int w, int t) {
   std::vector<float> img(3 * static_cast<std::size_t>(h) * w);
@@ -63,32 +56,25 @@ double max_diff(const std::vector<float>& a, const std::vector<float>& b) {
 
 }  // namespace
 
-TEST_CASE("session: constant memory over 2,000 frames (tiny random model)") {
-  auto model = Model::random("tiny", 3);
-  Session s(model, "afg-pose");
-  const int h = 24, w = 40;
-  std::vector<std::vector<float>> images;
-  for (int t = 0; t < 8; ++t) images.push_back(synthetic_image(h, w, t));
-  long peak100 = 0, rss100 = 0;
-  for (int t = 0; t < 2000; ++t) {
-    const FrameResult& r = s.step({images[t % 8].data(), h, w, true});
-    REQUIRE(std::isfinite(r.out.pts3d_self[0]));
-    if (t + 1 == 100) {
-      peak100 = status_kb("VmHWM");
-      rss100 = status_kb("VmRSS");
+TEST_CASE("pose_to_matrix: general rotations against Eigen's quaternion conversion") {
+  // pose7 = (tx, ty, tz, qw, qx, qy, qz), q not necessarily of unit norm (the conversion scales by 2/|q|^2).
+  // Quaternions drawn from a 4-D Gaussian: every axis, every angle, no term of x, y or z left out.
+  std::mt19937 g(17);
+  std::normal_distribution<double> n(0, 1);
+  for (int k = 0; k < 500; ++k) {
+    const double w = n(g), x = n(g), y = n(g), z = n(g), scale = std::exp(n(g));
+    const float p[7] = {float(n(g)), float(n(g)), float(n(g)), float(scale * w), float(scale * x), float(scale * y),
+                        float(scale * z)};
+    const Eigen::Matrix3d R = Eigen::Quaterniond(p[3], p[4], p[5], p[6]).normalized().toRotationMatrix();
+    const auto m = pose_to_matrix(p);
+    CAPTURE(k);
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 3; ++c) CHECK(std::fabs(m[r * 4 + c] - R(r, c)) <= 2e-6);
+      CHECK(m[r * 4 + 3] == p[r]);
+      CHECK(m[12 + r] == 0.0f);
     }
+    CHECK(m[15] == 1.0f);
   }
-  const long peak2000 = status_kb("VmHWM"), rss2000 = status_kb("VmRSS");
-  MESSAGE("peak RSS after frame 100: " << peak100 << " kB, after frame 2000: " << peak2000 << " kB (RSS " << rss100
-                                       << " -> " << rss2000 << " kB)");
-  REQUIRE(peak100 > 0);
-#if defined(__SANITIZE_ADDRESS__)
-  // AddressSanitizer keeps freed blocks in a quarantine that grows the RSS by design: the figures are reported only.
-  MESSAGE("ASan build: RSS comparison skipped");
-#else
-  CHECK(std::fabs(double(peak2000 - peak100)) <= 0.01 * double(peak100));
-  CHECK(std::fabs(double(rss2000 - rss100)) <= 0.01 * double(rss100));
-#endif
 }
 
 TEST_CASE("session: update=false reads the frame but writes neither state nor memory") {

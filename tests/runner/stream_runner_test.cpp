@@ -1,10 +1,13 @@
 // Tests of the streaming runner's library interface (reference/runner/stream_runner.hpp): bounded memory (no per-frame
 // records unless asked, gates.svg from a bounded number of bins), running gate statistics, and the end-of-run ATE
-// read back from the files against the one computed from in-memory records.
+// against bounds worked out from the records.
 #include <doctest/doctest.h>
 
+#include <atomic>
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 #include "runner/stream_runner.hpp"
@@ -77,12 +80,14 @@ TEST_CASE("a run keeps no per-frame records unless asked, and its statistics mat
           return a / 10;
         }()).epsilon(1e-12));
 
-  // ATE from trajectory.txt + groundtruth.txt (read back) against the in-memory poses (file rounding: 9 digits)
-  afg::eval::Trajectory gt, est;
-  for (const auto& f : full.frames) gt.push_back(*f.gt), est.push_back(f.pose);
-  const auto m = afg::eval::evaluate_trajectory(gt, est);
-  CHECK(s["ate"]["rmse"].get<double>() == doctest::Approx(m.ate.rmse).epsilon(1e-6));
-  CHECK(s["ate"]["max"].get<double>() == doctest::Approx(m.ate.max).epsilon(1e-6));
+  // The ATE (Sim(3)-aligned, from the files read back): mean <= RMSE <= max, and no worse than the best translation
+  // alone, worked out here from the in-memory poses (a translation is one of the similarities it chooses from).
+  std::vector<Eigen::Vector3d> gt, est;
+  for (const auto& f : full.frames) gt.push_back(f.gt->translation), est.push_back(f.pose.translation);
+  const double rmse = s["ate"]["rmse"].get<double>();
+  CHECK(s["ate"]["mean"].get<double>() <= rmse * (1 + 1e-12));
+  CHECK(rmse <= s["ate"]["max"].get<double>() * (1 + 1e-12));
+  CHECK(rmse <= afg::eval::test::translation_aligned_rmse(gt, est) * (1 + 1e-6) + 1e-9);  // files: 9 digits
 }
 
 TEST_CASE("gates.svg of a long run is drawn from bins of 2^k frames, at most plot_points of them") {

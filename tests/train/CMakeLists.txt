@@ -1,5 +1,5 @@
 # Tests of the PyTorch port and its training script (train/): Debian's python3-torch, python3-numpy, python3-pytest.
-# run_pytest.py exits 77 (skipped, with the reason) where torch is not importable.
+# run_pytest.py exits 77 (skipped, with the reason) where torch is not importable or any test skipped itself.
 option(AFG_TEST_TORCH "Register the PyTorch port's tests (Python only: one build of a CI run is enough)" ON)
 if(NOT AFG_TEST_TORCH)
   return()
