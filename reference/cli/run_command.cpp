@@ -7,6 +7,7 @@
 
 #include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
+#include "cli/sigint_stop.hpp"
 #include "cli/stream_commands.hpp"
 #include "runner/stream_runner.hpp"
 #include "eval/frame_source.hpp"
@@ -90,7 +91,8 @@ void add_run_command(CLI::App& app) {
     cfg.write_depth = !opt->no_depth;
     cfg.write_ply = !opt->no_ply;
     cfg.progress = !opt->quiet && isatty(STDERR_FILENO);
-    cfg.install_sigint = true;
+    const SigintStop sigint;  // SIGINT stops the run after the current frame (exit 130)
+    cfg.stop = sigint.token();
     runner::RunResult r;
     try {
       r = runner::run_stream(model, *src, cfg);

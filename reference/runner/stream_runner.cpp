@@ -6,7 +6,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <csignal>
 #include <cstdint>
 #include <cstdio>
 #include <filesystem>
@@ -31,9 +30,6 @@ namespace fs = std::filesystem;
 
 // The rule's name in the outputs: the spec as typed, or the custom rule's canonical spec.
 std::string rule_name(const RunConfig& cfg) { return cfg.custom_rule ? cfg.custom_rule->spec() : cfg.rule; }
-
-volatile std::sig_atomic_t g_interrupted = 0;
-extern "C" void on_sigint(int) { g_interrupted = 1; }
 
 // Line-oriented output that is flushed per frame and checked.
 class LineFile {
@@ -168,6 +164,7 @@ struct RunCompletion {
   fs::path folder;
   nlohmann::ordered_json& summary;
   std::string& error;
+  const RunResult& result;  // frames done, input size, seconds, interrupted
   template <class Write>
   void write_file(const std::string& name, const Write& write) {
     const fs::path path = folder / name;
@@ -182,7 +179,8 @@ struct RunCompletion {
 };
 
 // An output of the run: fed every frame; commit() when the frame is complete in every sink, rollback() after a
-// failure (back to the last commit, so every file holds the same whole frames); finish() once after the loop.
+// failure (back to the last commit, so every file holds the same whole frames); finish() once after the loop (its
+// files completed, its part of summary.json added), then close() once every sink has finished.
 class OutputSink {
  public:
   virtual ~OutputSink() = default;
@@ -190,6 +188,7 @@ class OutputSink {
   virtual void commit() {}
   virtual void rollback() {}
   virtual void finish(RunCompletion&) {}
+  virtual void close(RunCompletion&) {}
 };
 
 // trajectory.txt (TUM), poses_kitti.txt and groundtruth.txt (opened at the first frame that has one); at the end,
@@ -289,13 +288,24 @@ class DepthSink final : public OutputSink {
     char name[32];
     std::snprintf(name, sizeof name, "%06zu", f.index);
     const ev::DepthMap d = ev::depth_from_points(f.points, f.width, f.height);
-    const fs::path base = folder_ / name;
-    ev::write_depth_png16(base.string() + ".png", d);
-    ev::write_npy(base.string() + ".npy", d);
+    const std::string base = (folder_ / name).string();
+    pending_.push_back(base + ".png");  // listed before it is written: a file cut by a failure goes too
+    ev::write_depth_png16(pending_.back(), d);
+    pending_.push_back(base + ".npy");
+    ev::write_npy(pending_.back(), d);
+  }
+  void commit() override { pending_.clear(); }
+  // The files of the frame that did not complete are removed.
+  void rollback() override {
+    std::error_code ec;
+    for (const std::string& p : pending_)
+      if (fs::is_regular_file(p, ec)) fs::remove(p, ec);
+    pending_.clear();
   }
 
  private:
   fs::path folder_;
+  std::vector<std::string> pending_;  // written since the last commit
 };
 
 // points.ply: world points of every ply_pixel_stride-th pixel with conf_self >= conf_threshold, bounded by the
@@ -380,13 +390,46 @@ class GateStatsSink final : public GateReportSink {
   afg::RunStatistics stats_;
 };
 
+// summary.json: the run's facts (rule, model, input, frames, input size, seconds, frames/s, peak RSS) when it finishes,
+// first of all sinks; what the other sinks add follows; at close(), after every sink finished, whether the run was
+// interrupted and its first error, then the file.
+class SummarySink final : public OutputSink {
+ public:
+  SummarySink(const RunConfig& cfg, std::string input)
+      : rule_(rule_name(cfg)), model_(cfg.model_label), input_(std::move(input)), reset_interval_(cfg.reset_interval) {}
+  void frame(const FrameOutput&) override {}
+  void finish(RunCompletion& c) override {
+    const RunResult& r = c.result;
+    nlohmann::ordered_json& j = c.summary;
+    j["rule"] = rule_;
+    j["model"] = model_;
+    j["input"] = input_;
+    j["frames"] = r.frames_done;
+    j["image_size"] = {r.width, r.height};
+    j["reset_interval"] = reset_interval_;
+    j["seconds"] = r.seconds;
+    j["frames_per_second"] = r.seconds > 0 ? double(r.frames_done) / r.seconds : 0.0;
+    j["peak_rss_mib"] = peak_rss_mib();
+  }
+  void close(RunCompletion& c) override {
+    c.summary["interrupted"] = c.result.interrupted;
+    c.summary["error"] = c.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(c.error);
+    c.write_file("summary.json", [&](const std::string& p) { ev::write_text_file(p, c.summary.dump(2) + "\n"); });
+  }
+
+ private:
+  std::string rule_, model_, input_;
+  int reset_interval_;
+};
+
 // The sinks of cfg, in the order they are fed and finished (summary.json's keys follow it).
-std::vector<std::unique_ptr<OutputSink>> open_sinks(const RunConfig& cfg) {
+std::vector<std::unique_ptr<OutputSink>> open_sinks(const RunConfig& cfg, const ev::FrameSource& source) {
   std::vector<std::unique_ptr<OutputSink>> sinks;
   const fs::path o(cfg.out);
   std::error_code ec;
   fs::create_directories(o, ec);
   if (!fs::is_directory(o)) throw ev::IoError("cannot create the output folder '" + cfg.out + "'");
+  sinks.push_back(std::make_unique<SummarySink>(cfg, source.describe()));
   sinks.push_back(std::make_unique<GateStatsSink>());
   sinks.push_back(std::make_unique<TrajectorySink>(o));
   sinks.push_back(std::make_unique<LineSink>(o / "focal.txt", "# frame focal_px", focal_line));
@@ -412,17 +455,36 @@ afg::RunSummary gate_stats(const std::vector<FrameRecord>& f, std::size_t first,
   return stats.summary();
 }
 
+namespace {
+
+// The runner's record of one stepped frame.
+FrameRecord make_record(const ev::Frame& frame, const afg::ref::FrameResult& r, bool have_points, int w, int h) {
+  FrameRecord rec;
+  rec.timestamp = frame.timestamp;
+  rec.pose = to_pose(frame.timestamp, r.camera_to_world);
+  rec.gt = frame.gt_pose;
+  rec.gate = r.report;
+  if (have_points) rec.focal = ev::estimate_focal(r.out.pts3d_self.data(), w, h);
+  return rec;
+}
+
+// The progress line on stderr: frames, rate, ETA, the last α.
+void print_progress(std::size_t done, std::size_t total, double seconds, double alpha) {
+  const double n = double(done), fps = n / std::max(seconds, 1e-9);
+  const double eta = double(total) > n ? (double(total) - n) / std::max(fps, 1e-9) : 0.0;
+  std::fprintf(stderr, "\r%zu/%zu frames  %.2f frames/s  ETA %.0f s  alpha %.3f   ", done, total, fps, eta, alpha);
+  std::fflush(stderr);
+}
+
+bool stop_requested(const RunConfig& cfg) { return cfg.stop != nullptr && cfg.stop->load(); }
+
+}  // namespace
+
 RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSource& source, const RunConfig& cfg) {
   RunResult res;
   std::vector<std::unique_ptr<OutputSink>> sinks;
-  if (!cfg.out.empty()) sinks = open_sinks(cfg);
-  void (*previous)(int) = SIG_DFL;
-  if (cfg.install_sigint) {
-    g_interrupted = 0;
-    previous = std::signal(SIGINT, on_sigint);
-  }
+  if (!cfg.out.empty()) sinks = open_sinks(cfg, source);
   const auto t0 = std::chrono::steady_clock::now();
-  const std::size_t total = source.size();
   try {
     afg::ref::SessionOptions so;
     so.reset_interval = cfg.reset_interval;
@@ -430,7 +492,11 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     afg::ref::Session session(model, cfg.custom_rule ? *cfg.custom_rule : afg::make_rule<float>(cfg.rule), so);
     ev::PreprocessOptions po;
     po.size = cfg.size;
-    while (!(cfg.install_sigint && g_interrupted)) {
+    for (;;) {
+      if (stop_requested(cfg)) {
+        res.interrupted = true;
+        break;
+      }
       auto frame = source.next();
       if (!frame) break;
       const ev::Preprocessed prep = ev::preprocess(frame->image, po);
@@ -441,25 +507,15 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
       in.width = w;
       in.height = h;
       const afg::ref::FrameResult& r = session.step(in);
-      FrameRecord rec;
-      rec.timestamp = frame->timestamp;
-      rec.pose = to_pose(frame->timestamp, r.camera_to_world);
-      rec.gt = frame->gt_pose;
-      rec.gate = r.report;
       const bool have_pts = r.out.pts3d_self.size() == static_cast<std::size_t>(w) * h * 3;
-      if (have_pts) rec.focal = ev::estimate_focal(r.out.pts3d_self.data(), w, h);
+      FrameRecord rec = make_record(*frame, r, have_pts, w, h);
       const FrameOutput fo{res.frames_done, rec, r, prep, w, h, have_pts ? r.out.pts3d_self.data() : nullptr};
       for (auto& sink : sinks) sink->frame(fo);
       for (auto& sink : sinks) sink->commit();
       ++res.frames_done;
-      if (cfg.progress) {
-        const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        const double n = double(res.frames_done), fps = n / std::max(s, 1e-9);
-        const double eta = double(total) > n ? (double(total) - n) / std::max(fps, 1e-9) : 0.0;
-        std::fprintf(stderr, "\r%zu/%zu frames  %.2f frames/s  ETA %.0f s  alpha %.3f   ", res.frames_done, total, fps, eta,
-                     rec.gate.alpha);
-        std::fflush(stderr);
-      }
+      if (cfg.progress)
+        print_progress(res.frames_done, source.size(),
+                       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), rec.gate.alpha);
       if (cfg.keep_records) res.frames.push_back(std::move(rec));
     }
   } catch (const std::exception& e) {
@@ -469,28 +525,14 @@ RunResult run_stream(std::shared_ptr<const afg::ref::Model> model, ev::FrameSour
     for (auto& sink : sinks) sink->rollback();
   }
   if (cfg.progress) std::fprintf(stderr, "\n");
-  res.interrupted = cfg.install_sigint && g_interrupted;
-  if (cfg.install_sigint) std::signal(SIGINT, previous);
   res.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  if (sinks.empty()) return res;
 
-  // Completion for the frames done (also after an error): every sink finishes, summary.json last.
+  // Completion for the frames done (also after an error): every sink finishes, then closes (summary.json last).
   try {
-    nlohmann::ordered_json j;
-    j["rule"] = rule_name(cfg);
-    j["model"] = cfg.model_label;
-    j["input"] = source.describe();
-    j["frames"] = res.frames_done;
-    j["image_size"] = {res.width, res.height};
-    j["reset_interval"] = cfg.reset_interval;
-    j["seconds"] = res.seconds;
-    j["frames_per_second"] = res.seconds > 0 ? double(res.frames_done) / res.seconds : 0.0;
-    j["peak_rss_mib"] = peak_rss_mib();
-    RunCompletion done{fs::path(cfg.out), j, res.error};
+    nlohmann::ordered_json summary;
+    RunCompletion done{fs::path(cfg.out), summary, res.error, res};
     for (auto& sink : sinks) sink->finish(done);
-    j["interrupted"] = res.interrupted;
-    j["error"] = res.error.empty() ? nlohmann::json(nullptr) : nlohmann::json(res.error);
-    done.write_file("summary.json", [&](const std::string& p) { ev::write_text_file(p, j.dump(2) + "\n"); });
+    for (auto& sink : sinks) sink->close(done);
   } catch (const std::exception& e) {
     if (res.error.empty()) res.error = e.what();
   }

@@ -14,12 +14,15 @@
 //   gates.svg        α_t, β̄_t (± std) and ‖ΔS_t‖ over the sequence
 //   summary.json     rule, model, input, frames, seconds, frames/s, peak RSS, gate statistics, horizons, ATE
 // Each output is a sink (stream_runner.cpp: OutputSink): fed every frame, committed when the frame is complete in all
-// of them, rolled back after a failure, finished after the loop (summary.json last, with what each sink adds).
+// of them, rolled back after a failure (back to the last commit: every file, the per-frame depth files included, holds
+// the same whole frames), finished after the loop; summary.json is a sink too, written last with what the others add.
 // A source or model error stops the run after the last good frame: the files above are completed for the frames
-// done, summary.json records the error, and RunResult::error is set. SIGINT (when install_sigint) does the same
-// after the current frame.
+// done, summary.json records the error, and RunResult::error is set. Cancellation: RunConfig::stop, a flag the caller
+// owns (the `afg` CLI's SIGINT handler sets it), is read before each frame; once set, the run ends as at the end of
+// the input, with RunResult::interrupted and summary.json's "interrupted" true. The library installs no handler.
 #pragma once
 
+#include <atomic>
 #include <cstddef>
 #include <memory>
 #include <optional>
@@ -52,7 +55,7 @@ struct RunConfig {
   double voxel = 0.0;
   std::size_t ply_max_points = 2000000;  // memory bound of points.ply (uniform decimation beyond it)
   bool progress = false;     // progress line on stderr
-  bool install_sigint = false;
+  const std::atomic<bool>* stop = nullptr;  // cancellation: when set, no frame starts once *stop is true
   // Memory stays flat over any length: per-frame values go to the files above as they come and into bounded
   // summaries (running gate statistics; gates.svg from at most plot_points bins, each the mean of 2^k frames);
   // the ATE of summary.json is computed once at the end from trajectory.txt and groundtruth.txt.
@@ -74,7 +77,7 @@ struct RunResult {
   double seconds = 0;
   int width = 0, height = 0;  // model input size
   std::string error;          // empty on success
-  bool interrupted = false;
+  bool interrupted = false;   // stopped by RunConfig::stop
 };
 
 // Throws afg::eval::IoError when cfg.out cannot be created; every later fault lands in RunResult::error.

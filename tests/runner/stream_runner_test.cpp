@@ -1,6 +1,6 @@
 // Tests of the streaming runner's library interface (reference/runner/stream_runner.hpp): bounded memory (no per-frame
-// records unless asked, gates.svg from a bounded number of bins), running gate statistics, and the end-of-run ATE
-// against bounds worked out from the records.
+// records unless asked, gates.svg from a bounded number of bins), running gate statistics, the end-of-run ATE
+// against bounds worked out from the records, and cancellation and rollback: every file holds the same whole frames.
 #include <doctest/doctest.h>
 
 #include <atomic>
@@ -98,4 +98,107 @@ TEST_CASE("gates.svg of a long run is drawn from bins of 2^k frames, at most plo
   CHECK(svg.find("(means of 8 frames)") != std::string::npos);
   REQUIRE(run(dir.file("b"), 4096, false).error.empty());
   CHECK(slurp(dir.file("b") + "/gates.svg").find("(means of") == std::string::npos);
+}
+
+namespace {
+
+namespace fs = std::filesystem;
+
+// A source that hands out `inner`'s frames and sets `stop` as it hands out frame number `at` (1-based): the run
+// steps that frame and starts no other.
+class StoppingSource final : public afg::eval::FrameSource {
+ public:
+  StoppingSource(std::unique_ptr<afg::eval::FrameSource> inner, std::atomic<bool>& stop, std::size_t at)
+      : inner_(std::move(inner)), stop_(stop), at_(at) {}
+  std::optional<afg::eval::Frame> next() override {
+    if (++handed_ == at_) stop_ = true;
+    return inner_->next();
+  }
+  std::size_t size() const override { return inner_->size(); }
+  std::string describe() const override { return inner_->describe(); }
+
+ private:
+  std::unique_ptr<afg::eval::FrameSource> inner_;
+  std::atomic<bool>& stop_;
+  std::size_t at_, handed_ = 0;
+};
+
+// Lines of a text file that are not '#' comments.
+std::size_t data_lines(const std::string& path) {
+  std::ifstream in(path);
+  std::size_t n = 0;
+  for (std::string line; std::getline(in, line);) n += !line.empty() && line[0] != '#';
+  return n;
+}
+
+// Every output holds exactly `frames` whole frames: trajectory, KITTI poses, ground truth, focal, gates.csv (a
+// header and one row per frame), the depth files 000000 .. frames-1 (both formats, nothing else), summary.json.
+void check_frames_everywhere(const std::string& o, std::size_t frames) {
+  CAPTURE(frames);
+  CHECK(data_lines(o + "/trajectory.txt") == frames);
+  CHECK(data_lines(o + "/poses_kitti.txt") == frames);
+  CHECK(data_lines(o + "/groundtruth.txt") == frames);
+  CHECK(data_lines(o + "/focal.txt") == frames);
+  CHECK(data_lines(o + "/gates.csv") == frames + 1);
+  std::size_t png = 0, npy = 0, other = 0;
+  for (const auto& e : fs::directory_iterator(o + "/depth")) {
+    const std::string name = e.path().filename().string(), stem = e.path().stem().string();
+    const bool in_range = e.is_regular_file() && stem.size() == 6 && std::stoul(stem) < frames;
+    png += in_range && e.path().extension() == ".png";
+    npy += in_range && e.path().extension() == ".npy";
+    other += !in_range;
+  }
+  CHECK(png == frames);
+  CHECK(npy == frames);
+  CHECK(other == 0);
+  CHECK(nlohmann::json::parse(slurp(o + "/summary.json"))["frames"] == frames);
+}
+
+afg::runner::RunConfig depth_config(const std::string& out) {
+  afg::runner::RunConfig cfg;
+  cfg.rule = "afg-pose";
+  cfg.out = out;
+  cfg.size = 64;
+  cfg.write_ply = false;
+  return cfg;
+}
+
+}  // namespace
+
+TEST_CASE("a stop token set during frame N: N frames in every output, interrupted, no handler installed") {
+  afg::eval::test::TempDir dir;
+  static const auto model = afg::ref::Model::random("tiny", 3);
+  std::atomic<bool> stop{false};
+  StoppingSource source(afg::eval::open_source("synthetic:room,frames=20,size=64x48,seed=2"), stop, 5);
+  auto cfg = depth_config(dir.file("run"));
+  cfg.stop = &stop;
+  const auto r = afg::runner::run_stream(model, source, cfg);
+  CHECK(r.error.empty());
+  CHECK(r.interrupted);
+  CHECK(r.frames_done == 5);
+  check_frames_everywhere(dir.file("run"), 5);
+  CHECK(nlohmann::json::parse(slurp(dir.file("run") + "/summary.json"))["interrupted"] == true);
+  // the same token, never set: the whole input, not interrupted
+  std::atomic<bool> never{false};
+  auto all = depth_config(dir.file("all"));
+  all.stop = &never;
+  const auto src = afg::eval::open_source("synthetic:room,frames=6,size=64x48,seed=2");
+  const auto full = afg::runner::run_stream(model, *src, all);
+  CHECK(!full.interrupted);
+  check_frames_everywhere(dir.file("all"), 6);
+}
+
+TEST_CASE("a failure inside frame N rolls every output back to N whole frames, the depth files included") {
+  afg::eval::test::TempDir dir;
+  static const auto model = afg::ref::Model::random("tiny", 3);
+  const std::string o = dir.file("run");
+  // depth/000003.npy is a folder: frame 3 fails after its lines and its depth PNG are written
+  fs::create_directories(o + "/depth/000003.npy");
+  const auto source = afg::eval::open_source("synthetic:room,frames=8,size=64x48,seed=2");
+  const auto r = afg::runner::run_stream(model, *source, depth_config(o));
+  CHECK(r.error.find("000003.npy") != std::string::npos);
+  CHECK(r.frames_done == 3);
+  fs::remove(o + "/depth/000003.npy");  // the obstacle, not an output
+  CHECK(!fs::exists(o + "/depth/000003.png"));
+  check_frames_everywhere(o, 3);
 }
