@@ -15,9 +15,6 @@
 
 namespace afg::ref {
 
-// Output height/width of the adapter for a gh x gw token grid (16 gh x 16 gw).
-inline int dpt_output_size(int grid) { return 16 * grid; }
-
 // RCU on [F, h, w] maps, out-of-place: y = x + conv2(relu(conv1(relu(x)))); tmp holds 2 F h w floats.
 void dpt_residual_conv_unit(const Backend& be, const ConvW& conv1, const ConvW& conv2, BackendMaps<const float> x,
                             BackendPtr<float> tmp, BackendMaps<float> y);
