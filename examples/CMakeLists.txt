@@ -40,7 +40,7 @@ if(TARGET afg::runner)
     # the registered gate as a fusion member and under alpha-only: (a spec the parser refused would exit 2)
     add_test(NAME afg_example_04_custom_rule_cli_fusion
              COMMAND afg_example_04_custom_rule run --random tiny --input synthetic:room,frames=4,size=64x48 --size 64
-                     --rule alpha-only:or(pose,and(img:tau=0.5,cosine-pose:c=0.05)) --no-depth --no-ply --quiet
+                     --rule "alpha-only:or(pose,and(img:tau=0.5,cosine-pose:c=0.05))" --no-depth --no-ply --quiet
                      --out ${CMAKE_CURRENT_BINARY_DIR}/out_04_fusion)
     add_test(NAME afg_example_04_custom_rule_cli_bad
              COMMAND afg_example_04_custom_rule run --random tiny --input synthetic:room,frames=2 --rule cosine-pose:c=0
