@@ -49,7 +49,8 @@ def main():
             rel = target.split("#", 1)[0]
             resolved = os.path.normpath(os.path.join(os.path.dirname(path), rel))
             if not os.path.exists(resolved):
-                broken.append(f"{os.path.relpath(path, root)}: ({target}) -> {os.path.relpath(resolved, root)}: no such file")
+                broken.append(f"{os.path.relpath(path, root)}: ({target}) -> "
+                              f"{os.path.relpath(resolved, root)}: no such file")
     print(f"docs.links: {checked} relative links in {len(files)} Markdown files")
     for b in broken:
         print("broken:", b)

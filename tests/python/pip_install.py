@@ -35,7 +35,8 @@ def main():
     version, dist_version, license_, path, spec = out
     site = os.path.realpath(os.path.join(venv, "lib"))
     ok = True
-    for what, got, want in [("afg.__version__", version, expected), ("the distribution's version", dist_version, expected),
+    for what, got, want in [("afg.__version__", version, expected),
+                            ("the distribution's version", dist_version, expected),
                             ("License", license_, "Apache-2.0"), ("Rule('ttt3r').spec", spec, "ttt3r")]:
         if got != want:
             print(f"FAILED: {what}: expected {want}, got {got}")
