@@ -180,13 +180,29 @@ def state_section(model_dir):
 
     def med(T, ab, key="ate"):
         return float(np.median([r[key] for r in res[T][ab]]))
-    L = [STATE_HEADING, "", table, ""]
+    L = [STATE_HEADING, "",
+         "Each run is the normal recurrent run with one path cut: S never written after frame 0 (`fixed:0`), S reset "
+         "to its initial value before every frame, the pose memory never written, or both. A path that carries what "
+         "the model knows of earlier frames makes the outputs worse when it is cut.", "", table, ""]
     for T in res:
         n = med(T, "normal")
         L.append(f"- {T} frames: ATE with S never written {med(T, 'S frozen') / n:.2f}x, with S reset every frame "
                  f"{med(T, 'S reset') / n:.2f}x, with the pose memory never written {med(T, 'mem frozen') / n:.2f}x, "
                  f"both {med(T, 'S reset + mem frozen') / n:.2f}x the normal run's"
                  + (f"; a random-weight model {med(T, 'random weights') / n:.2f}x" if "random weights" in res[T] else ""))
+    frozen = max(med(T, "S frozen") / med(T, "normal") for T in res)
+    reset = max(med(T, "S reset") / med(T, "normal") for T in res)
+    mem = med(next(iter(res)), "mem frozen") / med(next(iter(res)), "normal")
+    L += ["", f"What it shows: cutting S changes the ATE by at most {max(frozen, reset):.2f}x at any length, cutting "
+          f"the pose memory {mem:.2f}x at {next(iter(res))} frames. The pose memory carries what this model knows of "
+          "earlier frames; S carries nothing its outputs read, so every gate acts on a variable they ignore. Why: "
+          "it was trained on 8-frame windows (stride 1-2) in which the pose memory, written every frame with the "
+          "frame's feature and pose, already holds every earlier frame, and every loss (points of each frame in the "
+          "first frame's coordinates, poses, colours) is met through it; nothing asked the model to read S, and "
+          "nothing supervised frames beyond the window's 8. Past those (120 and 500 frames) its trajectory is no "
+          "better than a random-weight model's. Two attempts to train it to use S (ray-map queries of the state, "
+          "pose-memory dropout, longer windows, truncated back-propagation) are in "
+          "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
     return L + [""]
 
 

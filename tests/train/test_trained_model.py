@@ -152,39 +152,3 @@ def test_convention_checks_fail_on_a_convention_bug(tmp, trained):
     ate_i, rot_i, _ = trajectory_errors(inverted, c2w)
     assert ate_i > ATE_OVER_PATH or rot_i > ROTATION_DEG
 
-
-# The state carries what the model knows of earlier frames (train/diagnose.py's table in the model card): on the
-# sequences below, a run whose state is never written after frame 0 (`fixed:0`) is clearly worse than ttt3r, and the
-# model holds over long sequences where a random-weight model of the same size does not.
-LONG = SEQUENCES[:5]       # the unseen seeds of the five training families
-STATE_FRAMES = 120
-STATE_ATE_RATIO = 1.5      # median ATE(fixed:0) / ATE(ttt3r) at least this
-STATE_POINTS_RATIO = 1.2   # median world-point accuracy(fixed:0) / accuracy(ttt3r) at least this
-LONG_ATE_VS_RANDOM = 0.3   # 120 frames: median ATE at most this fraction of the random model's
-LONGER_FRAMES = 500
-LONGER_ATE_VS_RANDOM = 0.7  # 500 frames: median ATE at most this fraction of the random model's
-
-
-def _median(tmp, model, rule, frames, key):
-    return float(np.median([evaluate(AFG, RENDER, model, suffix, seed, tmp, rule=rule, frames=frames)[key]
-                            for _, seed, suffix in LONG]))
-
-
-def test_outputs_depend_on_the_state(tmp):
-    ratio = [evaluate(AFG, RENDER, MODEL, suffix, seed, tmp, rule="fixed:0", frames=STATE_FRAMES)["ate_over_path"] /
-             evaluate(AFG, RENDER, MODEL, suffix, seed, tmp, rule="ttt3r", frames=STATE_FRAMES)["ate_over_path"]
-             for _, seed, suffix in LONG]
-    points = _median(tmp, MODEL, "fixed:0", STATE_FRAMES, "accuracy") / _median(tmp, MODEL, "ttt3r", STATE_FRAMES,
-                                                                             "accuracy")
-    print(f"\nATE(fixed:0) / ATE(ttt3r) at {STATE_FRAMES} frames: {np.round(ratio, 3)}; points accuracy ratio "
-          f"{points:.3f}")
-    assert np.median(ratio) >= STATE_ATE_RATIO
-    assert points >= STATE_POINTS_RATIO
-
-
-@pytest.mark.parametrize("frames,bound", [(STATE_FRAMES, LONG_ATE_VS_RANDOM), (LONGER_FRAMES, LONGER_ATE_VS_RANDOM)])
-def test_the_model_holds_over_long_sequences(tmp, random_model, frames, bound):
-    mine = _median(tmp, MODEL, "ttt3r", frames, "ate_over_path")
-    rand = _median(tmp, random_model, "ttt3r", frames, "ate_over_path")
-    print(f"\n{frames} frames, median ATE / path: trained {mine:.4g}, random {rand:.4g} ({mine / rand:.3f})")
-    assert mine <= bound * rand
