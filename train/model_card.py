@@ -167,7 +167,7 @@ def data_shape(args):
 STATE_HEADING = "## What the state carries (train/diagnose.py)"
 
 
-def state_section(model_dir):
+def state_section(model_dir, ray_encoder_trained=False):
     """The diagnosis table (train/diagnose.py's DIAGNOSIS.md beside the card) and what it shows: which path carries
     what the model knows of earlier frames, read off the table's medians."""
     path = os.path.join(model_dir, "DIAGNOSIS.md")
@@ -203,6 +203,10 @@ def state_section(model_dir):
           "better than a random-weight model's. Two attempts to train it to use S (ray-map queries of the state, "
           "pose-memory dropout, longer windows, truncated back-propagation) are in "
           "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+    if not ray_encoder_trained:
+        L += ["", "Its ray-map encoder was never trained (train.py trains it only with `--queries`); config.json gives it "
+              "4 heads (upstream's 16 would make its head dim 6 at width 96, which RoPE2D cannot rotate). `afg query` "
+              "runs on it, but its views say nothing of the state."]
     return L + [""]
 
 
@@ -307,7 +311,7 @@ def main():
                  f"{v['cross']:.4f}, pose {v['pose']:.4f}, depth abs-rel {v['abs_rel']:.4f} (the first "
                  f"{frames_at_step(args, val_last[0] - 1)} frames of each validation sequence)")
     L += ["- curves: [loss.svg](loss.svg)", ""]
-    L += state_section(a.model)
+    L += state_section(a.model, bool(args.get("queries")))
     L += ["",
           "## Reconstruction (measured by train/model_card.py; bounds in tests/train/test_trained_model.py)", "",
           f"`afg run --rule cut3r` on {rm.T}-frame sequences at {W}x{H}: one unseen seed of each training family, "

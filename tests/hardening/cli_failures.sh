@@ -151,7 +151,8 @@ if any(len(l.split()) != 8 for l in traj) or not open(os.path.join(out, "traject
 ply = open(os.path.join(out, "points.ply"), "rb").read()
 head = ply[:ply.index(b"end_header\n") + 11]
 n = int(re.search(rb"element vertex (\d+)", head).group(1))
-if len(ply) != len(head) + 15 * n: fail("points.ply holds %d bytes for %d vertices" % (len(ply), n))
+record = 19 if b"property float confidence" in head else 15  # xyz float32, rgb uint8 (, confidence float32)
+if len(ply) != len(head) + record * n: fail("points.ply holds %d bytes for %d vertices" % (len(ply), n))
 print("ok   run: SIGINT after %d frames: exit 130, %d poses, points.ply %d vertices, summary.json interrupted" % (len(traj), len(traj), n))
 PY
   then :; else fails=$((fails + 1)); fi
