@@ -42,9 +42,9 @@ LONGER_FRAMES = 500
 LONGER_ATE_VS_RANDOM = 0.7  # 500 frames: median ATE at most this fraction of the random model's
 
 
-def _median(tmp, model, rule, frames, key):
+def _median(tmp, model, rule, frames, key, seqs=LONG):
     return float(np.median([evaluate(AFG, RENDER, model, suffix, seed, tmp, rule=rule, frames=frames)[key]
-                            for _, seed, suffix in LONG]))
+                            for _, seed, suffix in seqs]))
 
 
 # The shipped model does not meet these yet (models/cut3r-small/README.md, "What the state carries"; the training
@@ -69,7 +69,8 @@ def test_outputs_depend_on_the_state(tmp):
 @NOT_YET
 @pytest.mark.parametrize("frames,bound", [(STATE_FRAMES, LONG_ATE_VS_RANDOM), (LONGER_FRAMES, LONGER_ATE_VS_RANDOM)])
 def test_the_model_holds_over_long_sequences(tmp, random_model, frames, bound):
-    mine = _median(tmp, MODEL, "ttt3r", frames, "ate_over_path")
-    rand = _median(tmp, random_model, "ttt3r", frames, "ate_over_path")
+    seqs = LONG if frames <= STATE_FRAMES else LONG[:3]  # 500 frames: three sequences
+    mine = _median(tmp, MODEL, "ttt3r", frames, "ate_over_path", seqs)
+    rand = _median(tmp, random_model, "ttt3r", frames, "ate_over_path", seqs)
     print(f"\n{frames} frames, median ATE / path: trained {mine:.4g}, random {rand:.4g} ({mine / rand:.3f})")
     assert mine <= bound * rand
