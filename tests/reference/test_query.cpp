@@ -115,8 +115,10 @@ TEST_CASE("query: parity with the upstream traces, every tensor, both heads") {
                                              sess.state().size());
       CHECK(before.ok(kBound));
       const FrameResult& r = sess.step(s.frame(t));
-      for (const auto& [name, mine] : {std::pair{".state_after", &r.state_after}, {".mem_after", &r.mem_after},
-                                       {".out.pts3d_in_other_view", &r.out.pts3d_other}}) {
+      for (const auto& entry : {std::pair{".state_after", &r.state_after}, {".mem_after", &r.mem_after},
+                                {".out.pts3d_in_other_view", &r.out.pts3d_other}}) {
+        const char* name = entry.first;  // not a structured binding: clang 14 cannot name one inside CHECK_MESSAGE
+        const auto* mine = entry.second;
         const auto d = afg::test::compare(mine->data(), s.trace.f32(pre + std::string(name)).data, mine->size());
         CHECK_MESSAGE(d.ok(kBound), pre << name << ": " << d.max_abs);
         worst_frames = std::max(worst_frames, d.max_abs / std::max(1.0, d.max_ref));
