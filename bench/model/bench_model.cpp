@@ -28,6 +28,7 @@
 #include <string>
 #include <vector>
 
+#include "model/cpu_backend.hpp"
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"

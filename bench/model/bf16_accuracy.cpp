@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "model/cpu_backend.hpp"
 #include "model/cpu_bf16.hpp"
 #include "model/frame_diff.hpp"
 #include "model/trace.hpp"

@@ -98,7 +98,8 @@ target_compile_definitions(afg_reference PUBLIC EIGEN_DONT_PARALLELIZE)
 # the binaries need no CUDA library besides the static runtime, and run where only the NVIDIA driver is installed.
 if(AFG_ENABLE_CUDA)
   option(AFG_CUDA_CUBLAS "CUDA backend: cuBLAS GEMMs when libcublas is found at run time (OFF: always the built-in kernel)" ON)
-  target_sources(afg_reference PRIVATE cuda_backend.cu)
+  target_sources(afg_reference PRIVATE cuda_backend.cpp cuda/allocations.cpp cuda/factory.cpp cuda/gemm.cu cuda/ops.cu
+                                       cuda/rope_tables.cpp cuda/rounding.cu cuda/scratch.cpp cuda/weight_cache.cpp)
   target_link_libraries(afg_reference PUBLIC CUDA::cudart_static)
   target_compile_definitions(afg_reference PRIVATE AFG_REFERENCE_HAS_CUDA=1)
   if(AFG_CUDA_CUBLAS)

@@ -148,17 +148,26 @@ inline void require_memory(const char* op, const char* name, BackendPtr<T> p, st
   require(p || n == 0, op, "memory for every tensor", [&] { return std::string("a null ") + name; });
 }
 
+// A weight view carries its PreparedForms (model/weights.hpp), where a backend keeps what it makes of the weight.
+template <class View>
+inline void require_forms(const char* op, const View& w) {
+  require(w.prepared != nullptr, op, "a weight view with its prepared forms (the view's PreparedForms)",
+          [] { return std::string("a view whose prepared is null (moved from, or reset)"); });
+}
+
 }  // namespace
 
 void NetworkOps::linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const {
   require(x.cols() == w.in && y.cols() == w.out && y.rows() == x.rows(), "linear", "x [n, in] and y [n, out]",
           [&] { return "x " + x.shape() + ", y " + y.shape() + " for a weight of in " + str(w.in) + ", out " + str(w.out); });
+  require_forms("linear", w);
   do_linear(x, w, y, accumulate);
 }
 
 void NetworkOps::layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const {
   require(x.cols() == w.dim && y.cols() == w.dim && y.rows() == x.rows(), "layernorm", "x and y [n, dim]",
           [&] { return "x " + x.shape() + ", y " + y.shape() + " for dim " + str(w.dim); });
+  require_forms("layernorm", w);
   do_layernorm(x, w, eps, y);
 }
 
@@ -196,6 +205,7 @@ void NetworkOps::conv2d(BackendMaps<const float> x, const ConvW& c, int stride, 
             return "x " + x.shape() + ", y " + y.shape() + " for in " + str(c.in) + ", out " + str(c.out) + " (ho " +
                    str(ho) + ", wo " + str(wo) + ")";
           });
+  require_forms("conv2d", c);
   do_conv2d(x, c, stride, pad, y);
 }
 
@@ -206,6 +216,7 @@ void NetworkOps::conv_transpose2d(BackendMaps<const float> x, const ConvW& c, Ba
             return "x " + x.shape() + ", y " + y.shape() + " for in " + str(c.in) + ", out " + str(c.out) + ", k " +
                    str(c.kh) + "x" + str(c.kw);
           });
+  require_forms("conv_transpose2d", c);
   do_conv_transpose2d(x, c, y);
 }
 

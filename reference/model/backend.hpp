@@ -7,8 +7,8 @@
 // BackendBuffer): host memory on the CPU backend (host_memory() == true), device memory on the CUDA one. Host data
 // enters only through upload and leaves only through download (or host_view); host_as_backend / backend_as_host name
 // the places where the two are the same memory (a host-memory backend). Host arrays stay plain pointers: weights
-// (LinearW / NormW / ConvW; a device backend caches them), positions (int64 pos arrays; copied per call) and the
-// gate's row factors G of gated_update.
+// (LinearW / NormW / ConvW; what a backend makes of one, e.g. a device copy, it keeps in the view's PreparedForms,
+// model/backend_forms.hpp), positions (int64 pos arrays; copied per call) and the gate's row factors G of gated_update.
 //   allocate    count floats of backend memory, zero-filled;  release frees them (null: nothing)
 //   upload      dst[0, n) = host[0, n)  (backend <- host);  download: host[0, n) = src[0, n)  (host <- backend)
 //   copy        dst[0, n) = src[0, n)   (both backend memory, not overlapping)
@@ -55,7 +55,6 @@
 #include "afg/update/element.hpp"
 #include "model/backend_ptr.hpp"
 #include "model/backend_tensor.hpp"
-#include "model/cpu_conv.hpp"
 #include "model/weights.hpp"
 
 namespace afg::ref {
@@ -249,18 +248,10 @@ T* backend_as_host(const BackendMemory& be, BackendPtr<T> p) {
 }
 
 // The process-wide CPU backend (stateless apart from per-thread scratch; safe to share between threads), its
-// convolutions by default_conv_method() (model/cpu_conv.hpp: oneDNN's primitive where the build has it).
+// convolutions by the default method (oneDNN's primitive where the build has it). The CPU backend with a chosen
+// convolution method or precision: model/cpu_backend.hpp.
 const Backend& cpu_backend();
-// The CPU backend with convolutions by the given method (ModelError where the build lacks it).
-const Backend& cpu_backend(ConvMethod conv);
-// The CPU backend's precision (model/cpu_backend.cpp): fp32; bf16 (weights bound as bf16, every Linear, Conv and
-// ConvTranspose bf16 x bf16 with fp32 sums, everything else fp32); bf16_attention (bf16, and attention's Q·Kᵀ and P·V
-// too: a measured alternative, docs/performance.md). ModelError with cpu_bf16_missing()'s line (model/cpu_bf16.hpp)
-// where a bf16 precision cannot run here.
-enum class CpuPrecision { fp32, bf16, bf16_attention };
-const char* to_string(CpuPrecision p);
-const Backend& cpu_backend(ConvMethod conv, CpuPrecision precision);
-// --device cpu-bf16: cpu_backend(default_conv_method(), CpuPrecision::bf16).
+// --device cpu-bf16: the CPU backend in bf16 (model/cpu_backend.hpp), ModelError where it cannot run here.
 const Backend& cpu_bf16_backend();
 
 // The backend a user names: "cpu", "cpu-bf16" (cpu_bf16_backend), or "cuda" / "cuda-tf32" / "cuda-fp16" / "cuda-bf16"

@@ -1,6 +1,6 @@
 // The CPU backend: GEMMs through model/cpu_gemm.hpp (a GEMM library, or Eigen) and OpenMP loops; its memory is host
 // memory (allocate: 64-byte aligned, zero-filled). The element ops are the network's former host loops, arithmetic unchanged.
-// bf16 (CpuPrecision, model/backend.hpp): a Linear, Conv or ConvTranspose with bf16 weights (or any weights on the bf16
+// bf16 (CpuPrecision, model/cpu_backend.hpp): a Linear, Conv or ConvTranspose with bf16 weights (or any weights on the bf16
 // backend) rounds its input to bfloat16 and runs model/cpu_bf16.hpp's GEMM (or oneDNN's bf16 convolution), the sums
 // and the output fp32; bias, every element op, layernorm, softmax and RoPE are the fp32 code. Attention's two
 // activation products (Q·Kᵀ, P·V) stay fp32 unless the precision is bf16_attention.
@@ -16,7 +16,7 @@
 
 #include "afg/gate/attention_mean.hpp"
 #include "afg/update/cpu.hpp"
-#include "model/backend.hpp"
+#include "model/cpu_backend.hpp"
 #include "model/cpu_bf16.hpp"
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"

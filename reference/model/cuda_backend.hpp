@@ -24,12 +24,15 @@
 // around the rule (the rule is host code): each a download or upload, i.e. a synchronisation point.
 // Limitations, plainly: positions (int64) stay host arrays; rope2d keeps the frequencies 1 / base^(j/q) and each
 // position array on the device keyed by content (a table is uploaded once, a changed or evicted one again); the
-// per-frame syncs above remain; no second stream, no graph capture; fp16 / bf16 / TF32 for the
-// GEMMs only (CudaPrecision). Weights (LinearW / NormW / ConvW pointers) are uploaded on first use and cached by host pointer and size for the backend's lifetime: they must not change in place. A cached pointer is
-// re-uploaded when its size or 8 probed values differ (memory reused for other weights, e.g. a second model loaded
-// after the first was freed), which catches reuse in practice but is no proof: call clear_weight_cache() when a
-// model is dropped. Calls are serialised by a mutex (safe to share between threads, no concurrency). CUDA errors throw
-// ModelError naming the operation; an error of an enqueued kernel surfaces at the next synchronising call.
+// per-frame syncs above remain; no second stream, no graph capture; fp16 / bf16 / TF32 for the GEMMs only
+// (CudaPrecision). Weights (LinearW / NormW / ConvW) are uploaded on first use, each device copy kept in the weight's
+// PreparedForms (model/weights.hpp, cuda/weight_cache.hpp): it lives while the weight's views do and the backend
+// does, whichever ends first, so a new weight at a freed one's address is uploaded afresh; a weight's values must not
+// change while its views live. Calls are serialised by a mutex (safe to share between threads, no concurrency).
+// CUDA errors throw ModelError naming the operation; an error of an enqueued kernel surfaces at the next
+// synchronising call.
+// Files: cuda_backend.cpp (lifetime, memory), cuda/backend_state.hpp (the parts the backend holds, one file each),
+// cuda/ops.cu (the ops), cuda/factory.cpp (the process-wide instances); kernels in cuda/*.cuh.
 // Results match the CPU backend up to float summation order and the device's erf/exp/sin/cos (a few ulps).
 #pragma once
 
@@ -72,9 +75,9 @@ class CudaBackend final : public Backend {
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const override;
 
-  /// Frees the cached device copies of the weights.
-  void clear_weight_cache() const;
-  /// Bytes of device memory held (weights + scratch + allocate()d activations).
+  /// Bytes of device memory held for weights: the device copies of the weights alive, and the RoPE tables.
+  std::size_t weight_bytes() const;
+  /// Bytes of device memory held (weight_bytes() + scratch + allocate()d activations).
   std::size_t device_bytes() const;
   /// "cublas" or "builtin": the GEMM this instance runs.
   const char* gemm_name() const;
@@ -107,8 +110,10 @@ class CudaBackend final : public Backend {
   afg::UpdateNorms do_gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat,
                                    const float* G) const override;
 
+ public:
+  struct Impl;  // what the backend holds (cuda/backend_state.hpp), complete in the backend's own files only
+
  private:
-  struct Impl;
   std::unique_ptr<Impl> impl_;
 };
 

@@ -25,29 +25,13 @@ enum class WeightFormat { fp32, bf16 };
 /// "fp32", "bf16".
 const char* to_string(WeightFormat f);
 
-struct LinearW {  // y = x Wᵀ + b
-  const float* w = nullptr;  // [out, in] (fp32 weights)
-  const float* b = nullptr;  // [out] (never null here: every CUT3R Linear has a bias)
-  int out = 0;
-  int in = 0;
-  const std::uint16_t* w_bf16 = nullptr;  // [out, in] bfloat16 bits (bf16 weights; w null then)
-
-  /// Rows [first, first + count) of W and b: a Linear to count outputs (e.g. the v third of a fused qkv).
-  LinearW rows(int first, int count) const {
-    const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
-    return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr};
-  }
-};
-
-struct NormW {  // LayerNorm(dim), affine
-  const float* w = nullptr;  // [dim]
-  const float* b = nullptr;  // [dim]
-  int dim = 0;
-};
-
-// A backend's prepared forms of one weight (e.g. the CPU backend's oneDNN layout of a convolution's w), each made on
-// first use under its key and shared by every copy of the weight's struct: they live exactly as long as the weights,
-// so a freed and reused address never meets a stale copy. Safe to call from several threads.
+// A backend's prepared forms of one weight (the CPU backend's oneDNN layout of a convolution's w, the CUDA backend's
+// device copies), each made on first use under its key and shared by every copy of the weight's view: the Weights
+// binding makes one per tensor's view (a default-constructed view makes its own), and views of a part of it
+// (LinearW::rows, ConvW::as_linear) share it. The forms live exactly as long as the views, so a freed and reused address
+// never meets a stale form: a new view is a new PreparedForms. A weight's values must not change while its views live.
+// A backend keeps its forms under keys that name the backend instance (model/backend_forms.hpp). Safe to call from
+// several threads.
 class PreparedForms {
  public:
   template <class Make>  // Make: () -> std::shared_ptr<const void>
@@ -58,10 +42,39 @@ class PreparedForms {
     forms_.emplace_back(key, make());
     return forms_.back().second;
   }
+  /// Forms held (for tests).
+  std::size_t size() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return forms_.size();
+  }
 
  private:
-  std::mutex mutex_;
+  mutable std::mutex mutex_;
   std::vector<std::pair<std::string, std::shared_ptr<const void>>> forms_;
+};
+
+struct LinearW {  // y = x Wᵀ + b
+  const float* w = nullptr;  // [out, in] (fp32 weights)
+  const float* b = nullptr;  // [out] (never null here: every CUT3R Linear has a bias)
+  int out = 0;
+  int in = 0;
+  const std::uint16_t* w_bf16 = nullptr;  // [out, in] bfloat16 bits (bf16 weights; w null then)
+  std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
+
+  /// Rows [first, first + count) of W and b: a Linear to count outputs (e.g. the v third of a fused qkv), sharing
+  /// this weight's prepared forms.
+  LinearW rows(int first, int count) const {
+    const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
+    return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr,
+                   prepared};
+  }
+};
+
+struct NormW {  // LayerNorm(dim), affine
+  const float* w = nullptr;  // [dim]
+  const float* b = nullptr;  // [dim]
+  int dim = 0;
+  std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
 };
 
 struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh, kw]
@@ -74,8 +87,9 @@ struct ConvW {  // Conv2d: w [out, in, kh, kw]; ConvTranspose2d: w [in, out, kh,
   std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
   const std::uint16_t* w_bf16 = nullptr;  // w's layout in bfloat16 bits (bf16 weights; w null then)
 
-  /// A Conv2d with stride == kernel and no padding as the Linear on its patches: [out, in·kh·kw].
-  LinearW as_linear() const { return LinearW{w, b, out, in * kh * kw, w_bf16}; }
+  /// A Conv2d with stride == kernel and no padding as the Linear on its patches: [out, in·kh·kw], sharing this
+  /// weight's prepared forms.
+  LinearW as_linear() const { return LinearW{w, b, out, in * kh * kw, w_bf16, prepared}; }
 };
 
 struct MlpW {

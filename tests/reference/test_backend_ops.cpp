@@ -22,6 +22,7 @@
 
 #include "../afg/common.hpp"
 #include "model/backend.hpp"
+#include "model/cpu_backend.hpp"
 #include "model/error.hpp"
 #include "model/profiling_backend.hpp"
 
@@ -34,13 +35,9 @@ using Doubles = std::vector<double>;
 using M = BackendMatrix<float>;    // the ops' token matrices and channel maps (model/backend_tensor.hpp)
 using Maps = BackendMaps<float>;
 
-/// Seeded values in [-scale, scale); kept alive for the whole test, so that a backend caching weights by host
-/// address (CUDA) never meets a reused address.
-const Floats& seeded(std::size_t n, std::uint64_t seed, double scale = 1.0) {
-  static std::deque<Floats> keep;
-  keep.push_back(afg_test::noise_as<float>(n, seed, scale));
-  return keep.back();
-}
+/// Seeded values in [-scale, scale). A row's weights live as long as its run: the next row's may come at the same
+/// addresses, as any weights may (a backend keeps what it makes of a weight in the weight's PreparedForms).
+Floats seeded(std::size_t n, std::uint64_t seed, double scale = 1.0) { return afg_test::noise_as<float>(n, seed, scale); }
 Doubles widen(const Floats& v) { return Doubles(v.begin(), v.end()); }
 
 /// Host vectors into and out of one backend's memory (BackendBuffers released at the end of the op's run).
@@ -138,8 +135,8 @@ std::vector<OpRow> ops() {
                               LinearCase{"linear accumulate", 9, 64, 40, 64, 48, true}}) {
     t.push_back({lc.name, 1e-5, [lc](OnBackend& b) {
                    const std::uint64_t s = std::uint64_t(lc.n * 1000 + lc.in);
-                   const LinearW w{seeded(std::size_t(lc.out) * lc.in, s, 0.2).data(), seeded(lc.out, s + 1).data(), lc.out,
-                                   lc.in};
+                   const Floats wv = seeded(std::size_t(lc.out) * lc.in, s, 0.2), bv = seeded(lc.out, s + 1);
+                   const LinearW w{wv.data(), bv.data(), lc.out, lc.in};
                    const Floats& x = seeded(std::size_t(lc.n) * lc.ldx, s + 2);
                    const Floats& y0 = seeded(std::size_t(lc.n) * lc.ldy, s + 3);
                    BackendPtr<float> Y = b.put(y0);
@@ -147,10 +144,39 @@ std::vector<OpRow> ops() {
                    return outcome(b.get(Y, y0.size()), linear_ref(x, lc.n, lc.ldx, w, y0, lc.ldy, lc.accumulate));
                  }});
   }
+  // A weight freed and a new one placed in its storage: the same addresses, other values, everywhere but at the first,
+  // the last and every seventh of the way between (where a cache keyed by address with a staleness probe would look):
+  // the second product must be the second weight's.
+  t.push_back({"linear, then a new weight in the old one's storage", 1e-5, [](OnBackend& b) {
+                 const int n = 5, in = 16, out = 12;
+                 const std::size_t count = std::size_t(out) * in;
+                 Floats wv = seeded(count, 60, 0.2);
+                 const Floats bv = seeded(out, 61), x = seeded(std::size_t(n) * in, 62);
+                 const auto probed = [count](std::size_t i) {
+                   for (std::size_t k = 0; k < 8; ++k)
+                     if (i == (count - 1) * k / 7) return true;
+                   return false;
+                 };
+                 Outcome r;
+                 for (int round = 0; round < 2; ++round) {
+                   if (round == 1)
+                     for (std::size_t i = 0; i < count; ++i)
+                       if (!probed(i)) wv[i] = -wv[i];
+                   const LinearW w{wv.data(), bv.data(), out, in};  // round 1: a new view at the old one's addresses
+                   BackendPtr<float> Y = b.put(Floats(std::size_t(n) * out, 0.0f));
+                   b.be().linear(M(b.put(x), n, in), w, M(Y, n, out));
+                   const Doubles got = widen(b.get(Y, std::size_t(n) * out));
+                   const Doubles want = linear_ref(x, n, in, w, Floats(std::size_t(n) * out, 0.0f), out, false);
+                   r.got.insert(r.got.end(), got.begin(), got.end());
+                   r.want.insert(r.want.end(), want.begin(), want.end());
+                 }
+                 return r;
+               }});
   t.push_back({"layernorm (biased variance, eps)", 1e-5, [](OnBackend& b) {
                  const int n = 11, d = 70, ldx = 75, ldy = 72;
                  const float eps = 1e-6f;
-                 const NormW w{seeded(d, 9).data(), seeded(d, 10).data(), d};
+                 const Floats wv = seeded(d, 9), bv = seeded(d, 10);
+                 const NormW w{wv.data(), bv.data(), d};
                  Floats x = seeded(std::size_t(n) * ldx, 11, 3.0);
                  for (float& v : x) v += 2.0f;  // a mean to subtract
                  const Floats& y0 = seeded(std::size_t(n) * ldy, 12);
@@ -239,9 +265,10 @@ std::vector<OpRow> ops() {
                             ConvCase{"conv2d 4x4 stride 4 (patch embedding)", 3, 8, 8, 12, 4, 4, 0, true}}) {
     t.push_back({cc.name, 1e-5, [cc](OnBackend& b) {
                    const std::uint64_t s = std::uint64_t(cc.in * 100 + cc.k * 10 + cc.stride);
+                   const Floats wv = seeded(std::size_t(cc.out) * cc.in * cc.k * cc.k, s, 0.3), bv = seeded(cc.out, s + 1);
                    ConvW c;
-                   c.w = seeded(std::size_t(cc.out) * cc.in * cc.k * cc.k, s, 0.3).data();
-                   c.b = cc.bias ? seeded(cc.out, s + 1).data() : nullptr;
+                   c.w = wv.data();
+                   c.b = cc.bias ? bv.data() : nullptr;
                    c.out = cc.out, c.in = cc.in, c.kh = c.kw = cc.k;
                    const Floats& x = seeded(std::size_t(cc.in) * cc.h * cc.w, s + 2);
                    const Doubles want = conv2d_ref(x, cc.h, cc.w, c, cc.stride, cc.pad);
@@ -253,9 +280,10 @@ std::vector<OpRow> ops() {
   }
   t.push_back({"conv_transpose2d (stride = kernel)", 1e-5, [](OnBackend& b) {
                  const int in = 3, out = 2, k = 2, h = 3, w = 4;
+                 const Floats wv = seeded(std::size_t(in) * out * k * k, 30), bv = seeded(out, 31);  // w [in, out, k, k]
                  ConvW c;
-                 c.w = seeded(std::size_t(in) * out * k * k, 30).data();  // [in, out, k, k]
-                 c.b = seeded(out, 31).data();
+                 c.w = wv.data();
+                 c.b = bv.data();
                  c.out = out, c.in = in, c.kh = c.kw = k;
                  const Floats& x = seeded(std::size_t(in) * h * w, 32);
                  Doubles want(std::size_t(out) * h * k * w * k);
@@ -496,6 +524,12 @@ struct MisfitRow {
 };
 
 BackendPtr<float> mem(OnBackend& o) { return o.put(Floats(4096, 0.0f)); }  // room for any tensor below
+/// A weight view that fits but has lost its prepared forms (as a moved-from view has).
+template <class View>
+View without_forms(View w) {
+  w.prepared.reset();
+  return w;
+}
 
 std::vector<MisfitRow> misfits() {
   static const Floats w(64 * 64, 0.1f), b(64, 0.0f);
@@ -509,14 +543,19 @@ std::vector<MisfitRow> misfits() {
   return {
       {"linear", [=](OnBackend& o) { o.be().linear(M(mem(o), 3, 7), lw, M(mem(o), 3, 6)); }},  // x has 7 columns, not 8
       {"linear", [=](OnBackend& o) { o.be().linear(M(mem(o), 3, 8), lw, M(mem(o), 4, 6)); }},  // y has 4 rows, not 3
+      {"linear", [=](OnBackend& o) { o.be().linear(M(mem(o), 3, 8), without_forms(lw), M(mem(o), 3, 6)); }},
       {"layernorm", [=](OnBackend& o) { o.be().layernorm(M(mem(o), 3, 8), nw, 1e-6f, M(mem(o), 3, 9)); }},
+      {"layernorm", [=](OnBackend& o) { o.be().layernorm(M(mem(o), 3, 8), without_forms(nw), 1e-6f, M(mem(o), 3, 8)); }},
       {"rope2d", [=](OnBackend& o) { o.be().rope2d(M(mem(o), 3, 12), 2, pos.data(), 100.0f, false); }},  // hd 6
       {"attention",
        [=](OnBackend& o) { o.be().attention(M(mem(o), 3, 8), M(mem(o), 5, 8), M(mem(o), 4, 8), 2, M(mem(o), 3, 8)); }},
       {"conv2d", [=](OnBackend& o) { o.be().conv2d(Maps(mem(o), 2, 5, 5), cw, 1, 1, Maps(mem(o), 4, 4, 5)); }},
       {"conv2d", [=](OnBackend& o) { o.be().conv2d(Maps(mem(o), 3, 5, 5), cw, 1, 1, Maps(mem(o), 4, 5, 5)); }},
+      {"conv2d", [=](OnBackend& o) { o.be().conv2d(Maps(mem(o), 2, 5, 5), without_forms(cw), 1, 1, Maps(mem(o), 4, 5, 5)); }},
       {"conv_transpose2d",
        [=](OnBackend& o) { o.be().conv_transpose2d(Maps(mem(o), 2, 3, 3), ct, Maps(mem(o), 4, 6, 7)); }},
+      {"conv_transpose2d",
+       [=](OnBackend& o) { o.be().conv_transpose2d(Maps(mem(o), 2, 3, 3), without_forms(ct), Maps(mem(o), 4, 6, 6)); }},
       {"upsample2x", [](OnBackend& o) { o.be().upsample2x(Maps(mem(o), 2, 3, 3), Maps(mem(o), 2, 6, 5)); }},
       {"add_row", [](OnBackend& o) { o.be().add_row(M(mem(o), 3, 8), nullptr); }},
       {"column_mean", [](OnBackend& o) { o.be().column_mean(M(mem(o), 0, 8), mem(o)); }},

@@ -15,6 +15,7 @@
 
 #include "cpu_memory.hpp"
 #include "golden.hpp"
+#include "model/cpu_backend.hpp"
 #include "model/cpu_bf16.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"

@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <limits>
+#include <new>
 #include <cstdlib>
 #include <algorithm>
 #include <fstream>
@@ -118,7 +119,6 @@ TEST_CASE("memory: device buffers, zero fill, upload / copy / download exact") {
 
 TEST_CASE("linear: strided rows, bias, accumulate") {
   for (const CudaBackend* g : engines()) {
-    g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int n = 77, in = 96, out = 130, ldx = 100, ldy = 140;
     const auto w = seeded(std::size_t(out) * in, 1, 0.1f), b = seeded(out, 2);
     LinearW lw{w.data(), b.data(), out, in};
@@ -137,7 +137,6 @@ TEST_CASE("linear: strided rows, bias, accumulate") {
 
 TEST_CASE("layernorm, gelu") {
   for (const CudaBackend* g : engines()) {
-    g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int n = 33, d = 200, ld = 210;
     const auto w = seeded(d, 5), b = seeded(d, 6);
     NormW nw{w.data(), b.data(), d};
@@ -160,7 +159,6 @@ TEST_CASE("layernorm, gelu") {
 
 TEST_CASE("rope2d fp32 and fp16") {
   for (const CudaBackend* g : engines()) {
-    g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int n = 50, heads = 3, hd = 16, ld = heads * hd + 5;
     std::vector<std::int64_t> pos(std::size_t(2 * n));
     for (int i = 0; i < 2 * n; ++i) pos[std::size_t(i)] = (i * 7) % 23 - 4;
@@ -190,7 +188,6 @@ TEST_CASE("rope2d fp32 and fp16") {
 
 TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block") {
   for (const CudaBackend* g : engines()) {
-    g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int nq = 300, nk = 41, heads = 4, hd = 8, C = heads * hd, ld = 3 * C;
     const auto qkv = seeded(std::size_t(nq) * ld, 10, 2.0f), kv = seeded(std::size_t(nk) * ld, 11, 2.0f);
     std::vector<float> o0(std::size_t(nq) * (C + 3), 0.5f);
@@ -208,7 +205,6 @@ TEST_CASE("attention: heads, strided q/k/v/out, nq not a multiple of the block")
 
 TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d, upsample2x") {
   for (const CudaBackend* g : engines()) {
-    g->clear_weight_cache();  // the previous case's weights are freed: their addresses may come back
     const int in = 6, out = 10, h = 19, w = 23;
     const auto x = seeded(std::size_t(in) * h * w, 12);
     BackendBuffer dx, dy;
@@ -247,6 +243,109 @@ TEST_CASE("conv2d (3x3 pad 1, 1x1, 4x4 stride 4 without bias), conv_transpose2d,
 }
 
 /// Checks NMSE <= bound (a reduced-precision GEMM against the fp32 CPU), and prints it.
+void expect_nmse(const std::vector<float>& got, const std::vector<float>& want, double bound, const std::string& what);
+
+/// The CUDA backends this build and machine have for the weight cache's cases: each GEMM at fp32, and cuBLAS at
+/// fp16 / bf16 (whose GEMM weights are 16-bit copies), each a backend of its own.
+struct CacheCase {
+  CudaGemm gemm;
+  CudaPrecision precision;
+  double bound;  // NMSE against the fp32 CPU
+};
+std::vector<CacheCase> cache_cases() {
+  std::vector<CacheCase> c{{CudaGemm::automatic, CudaPrecision::fp32, 1e-7}};
+  if (engines().size() > 1) {
+    c.push_back({CudaGemm::builtin, CudaPrecision::fp32, 1e-7});
+    c.push_back({CudaGemm::automatic, CudaPrecision::fp16, 2e-6});
+    c.push_back({CudaGemm::automatic, CudaPrecision::bf16, 1e-4});
+  }
+  return c;
+}
+
+TEST_CASE("weight cache: a weight freed and another placed in its storage gets fresh device copies") {
+  // The same storage refilled, equal to the old values at the first, the last and every seventh of the way between
+  // (where a cache keyed by address with a staleness probe would look), and a new view placed at the old view's
+  // address: the second results must be the second weights', for a Linear, a LayerNorm and a Conv.
+  for (const CacheCase& cc : cache_cases()) {
+    const CudaBackend g(0, cc.gemm, cc.precision);
+    const std::string p = std::string(to_string(cc.precision)) + " [" + g.gemm_name() + "]";
+    const int n = 40, in = 64, out = 48, c_in = 4, c_out = 6, h = 9, w = 11;
+    std::vector<float> wl = seeded(std::size_t(out) * in, 70, 0.1f), bl = seeded(out, 71);
+    std::vector<float> wn = seeded(in, 72), bn = seeded(in, 73);
+    std::vector<float> wc = seeded(std::size_t(c_out) * c_in * 9, 74, 0.3f), bc = seeded(c_out, 75);
+    const auto x = seeded(std::size_t(n) * in, 76), xc = seeded(std::size_t(c_in) * h * w, 77);
+    BackendBuffer dx, dy, dxc, dyc;
+    BackendPtr<const float> X = on_device(&g, dx, x), XC = on_device(&g, dxc, xc);
+    alignas(LinearW) unsigned char lin_view[sizeof(LinearW)];
+    alignas(NormW) unsigned char norm_view[sizeof(NormW)];
+    alignas(ConvW) unsigned char conv_view[sizeof(ConvW)];
+    const auto refill = [](std::vector<float>& v) {
+      const std::size_t count = v.size();
+      for (std::size_t i = 0; i < count; ++i) {
+        bool probed = false;
+        for (std::size_t k = 0; k < 8; ++k) probed = probed || i == (count - 1) * k / 7;
+        if (!probed) v[i] = -0.5f * v[i] + 0.01f;
+      }
+    };
+    const std::size_t weights_before = g.weight_bytes();
+    for (int round = 0; round < 2; ++round) {
+      if (round == 1)
+        for (auto* v : {&wl, &bl, &wn, &bn, &wc, &bc}) refill(*v);
+      auto* lw = new (lin_view) LinearW{wl.data(), bl.data(), out, in};
+      auto* nw = new (norm_view) NormW{wn.data(), bn.data(), in};
+      auto* cw = new (conv_view) ConvW{wc.data(), bc.data(), c_out, c_in, 3, 3};
+      std::vector<float> yl(std::size_t(n) * out), yn(std::size_t(n) * in), yc(std::size_t(c_out) * h * w);
+      cpu().linear(CMat(cpu_mem(x.data()), n, in), *lw, Mat(cpu_mem(yl.data()), n, out));
+      cpu().layernorm(CMat(cpu_mem(x.data()), n, in), *nw, 1e-6f, Mat(cpu_mem(yn.data()), n, in));
+      cpu().conv2d(CMaps(cpu_mem(xc.data()), c_in, h, w), *cw, 1, 1, Maps(cpu_mem(yc.data()), c_out, h, w));
+      for (int again = 0; again < 2; ++again) {  // the second call: the copies made by the first
+        BackendPtr<float> Y = dy.ensure(g, yl.size());
+        g.linear(CMat(X, n, in), *lw, Mat(Y, n, out));
+        expect_nmse(on_host(&g, Y, yl.size()), yl, cc.bound, "linear, round " + std::to_string(round) + " " + p);
+        Y = dy.ensure(g, yn.size());
+        g.layernorm(CMat(X, n, in), *nw, 1e-6f, Mat(Y, n, in));
+        expect_close(on_host(&g, Y, yn.size()), yn, "layernorm, round " + std::to_string(round) + " " + p);
+        BackendPtr<float> YC = dyc.ensure(g, yc.size());
+        g.conv2d(CMaps(XC, c_in, h, w), *cw, 1, 1, Maps(YC, c_out, h, w));
+        expect_nmse(on_host(&g, YC, yc.size()), yc, cc.bound, "conv2d, round " + std::to_string(round) + " " + p);
+      }
+      // one copy per array: the GEMM weights in 4 or 2 bytes a value, biases and norms in 4
+      const std::size_t gemm_bytes = cc.precision == CudaPrecision::fp16 || cc.precision == CudaPrecision::bf16 ? 2 : 4;
+      CHECK(g.weight_bytes() - weights_before ==
+            (wl.size() + wc.size()) * gemm_bytes + (bl.size() + wn.size() + bn.size() + bc.size()) * 4);
+      lw->~LinearW();
+      nw->~NormW();
+      cw->~ConvW();
+      CHECK(g.weight_bytes() == weights_before);  // the views gone: their device copies with them
+    }
+  }
+}
+
+TEST_CASE("weight cache: the backend dies before its weights, and a backend at its address uploads afresh") {
+  const int n = 8, in = 32, out = 16;
+  std::vector<float> w = seeded(std::size_t(out) * in, 80, 0.1f), b = seeded(out, 81);
+  const auto x = seeded(std::size_t(n) * in, 82);
+  const LinearW lw{w.data(), b.data(), out, in};  // outlives both backends
+  std::vector<float> want(std::size_t(n) * out);
+  cpu().linear(CMat(cpu_mem(x.data()), n, in), lw, Mat(cpu_mem(want.data()), n, out));
+  alignas(CudaBackend) unsigned char storage[sizeof(CudaBackend)];
+  for (int round = 0; round < 2; ++round) {
+    auto* g = new (storage) CudaBackend(0);  // round 1: at the first one's address
+    {
+      BackendBuffer dx, dy;
+      BackendPtr<float> Y = dy.ensure(*g, want.size());
+      g->linear(CMat(on_device(g, dx, x), n, in), lw, Mat(Y, n, out));
+      expect_close(on_host(g, Y, want.size()), want, "linear, backend " + std::to_string(round));
+      CHECK(g->weight_bytes() == (w.size() + b.size()) * sizeof(float));
+    }
+    g->~CudaBackend();  // its device copies freed now; the weight keeps their husks and frees nothing later
+    if (round == 0) {
+      for (float& v : w) v = -v;  // the weight as the second backend must see it (the first one is gone)
+      cpu().linear(CMat(cpu_mem(x.data()), n, in), lw, Mat(cpu_mem(want.data()), n, out));
+    }
+  }
+}
+
 void expect_nmse(const std::vector<float>& got, const std::vector<float>& want, double bound, const std::string& what) {
   REQUIRE(got.size() == want.size());
   const Err e = errors(got.data(), want.data(), got.size());
@@ -472,7 +571,6 @@ std::string golden_dir(const std::string& set) {
 void golden_set(const std::string& set) {
   const std::string dir = golden_dir(set);
   const auto on_cpu = Model::load(dir, cpu_backend());
-  static_cast<const CudaBackend&>(cuda_backend()).clear_weight_cache();  // the other set's weights are freed
   const auto on_gpu = Model::load(dir, cuda_backend());
   const SafeTensors inputs = SafeTensors::open(dir + "/inputs.safetensors");
   std::ifstream f(dir + "/rules.json");

@@ -9,6 +9,7 @@
 
 #include "cpu_memory.hpp"
 #include "model/backend.hpp"
+#include "model/cpu_backend.hpp"
 #include "model/dpt_head.hpp"
 #include "model/network.hpp"
 #include "model/vec_math.hpp"

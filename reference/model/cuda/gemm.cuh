@@ -1,10 +1,7 @@
-// reference/model/cuda/gemm.cuh — the GEMM: the built-in tiled kernel, the 16-bit operand rounding and the run-time cuBLAS loader.
-// Private to the CUDA backend: included once, by cuda_backend.cu (one translation unit, the kernels in its anonymous
-// namespace).
+// reference/model/cuda/gemm.cuh — the GEMM's kernel and library: the built-in tiled kernel and the run-time cuBLAS loader.
+// Private to the CUDA backend: included by gemm.cu only (its kernel in that file's anonymous namespace).
 #pragma once
 
-#include <cuda_bf16.h>
-#include <cuda_fp16.h>
 #include <cuda_runtime.h>
 #if AFG_CUDA_CUBLAS
 #include <cublas_v2.h>
@@ -14,30 +11,13 @@
 #include <cstddef>
 #include <string>
 
+#include "model/cuda/gemm.hpp"
 #include "model/cuda/launch.cuh"
 
 namespace afg::ref {
 namespace {
 
-// ---- GEMM -------------------------------------------------------------------------------------------------------
-// Row-major C[m x n] (ldc) = op(A)[m x k] · op(B)[k x n] (+ C when accumulate), batched over z with element strides:
-// A(i, p) = ta ? a[p·lda + i] : a[i·lda + p], B(p, j) = tb ? b[j·ldb + p] : b[p·ldb + j].
-// a16 / b16: the operand already in 16 bits (cached weights; reduced precisions only, a / b then unused).
-struct GemmArgs {
-  bool ta = false, tb = false;
-  int m = 0, n = 0, k = 0;
-  const float* a = nullptr;
-  const void* a16 = nullptr;
-  long long lda = 0, sa = 0;
-  const float* b = nullptr;
-  const void* b16 = nullptr;
-  long long ldb = 0, sb = 0;
-  float* c = nullptr;
-  long long ldc = 0, sc = 0;
-  int batch = 1;
-  bool accumulate = false;
-};
-
+// ---- the built-in GEMM kernel (GemmArgs: gemm.hpp) ---------------------------------------------------------------
 constexpr int kTile = 64, kTileK = 16;  // built-in kernel: 64 x 64 tile of C per block, 256 threads x (4 x 4)
 
 template <bool TA, bool TB>
@@ -86,14 +66,6 @@ __global__ void gemm_kernel(GemmArgs g) {
         *dst = g.accumulate ? *dst + acc[u][v] : acc[u][v];
       }
     }
-}
-
-__device__ inline __half to_16bit(float v, __half*) { return __float2half_rn(v); }
-__device__ inline __nv_bfloat16 to_16bit(float v, __nv_bfloat16*) { return __float2bfloat16_rn(v); }
-// y[i] = x[i] rounded to 16 bits (round to nearest even), i < n
-template <class H>
-__global__ void to_16bit_kernel(const float* x, std::size_t n, H* y) {
-  AFG_GRID_STRIDE(i, n) y[i] = to_16bit(x[i], static_cast<H*>(nullptr));
 }
 
 #if AFG_CUDA_CUBLAS

@@ -1,8 +1,9 @@
 // reference/model/cuda/kernels.cuh — the network's and the gate's element kernels (backend.hpp's ops), one thread per element or one block per row.
-// Private to the CUDA backend: included once, by cuda_backend.cu (one translation unit, the kernels in its anonymous
-// namespace).
+// Private to the CUDA backend: included by cuda/ops.cu only (the op launches' translation unit, the kernels in its
+// anonymous namespace).
 #pragma once
 
+#include <cuda_fp16.h>
 #include <cuda_runtime.h>
 
 #include <cstddef>
