@@ -89,6 +89,10 @@ def objective_text(args):
         out.append(f"- {args['queries']} ray-map queries per window (CUT3R's ray-map views): after a random frame t, "
                    "the state is read out (`query`: ray-map encoder, decoder against S, heads; nothing written) by the "
                    "camera of a random frame j <= t and supervised with frame j's points, pose and colours")
+    if args.get("constant_pose_memory"):
+        out.append("- a constant pose memory: the last layer of each residual branch of the memory's write blocks is "
+                   "zero and untrained, so each write returns the memory unchanged and every pose is read from its "
+                   "initial value; S is the only path from earlier frames to the outputs")
     if args.get("mem_dropout"):
         out.append(f"- pose-memory dropout {args['mem_dropout']:g}: that share of the windows never writes the pose "
                    "memory, so the pose must come from the state")
@@ -103,8 +107,9 @@ def train_command(args, out, init, data_frames):
                 "lr", "warmup", "min_lr", "stop_after"):
         if args.get(key) not in (None, 0, 0.0, False, ""):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
-    if args.get("metric"):
-        flags.append("--metric")
+    for key in ("metric", "constant_pose_memory"):
+        if args.get(key):
+            flags.append(f"--{key.replace('_', '-')}")
     if init:
         flags.append(f"--init {init}")
     flags += [f"--threads {args['threads']}", f"--log-every {args['log_every']}", f"--save-every {args['save_every']}",
@@ -190,19 +195,30 @@ def state_section(model_dir, ray_encoder_trained=False):
                  f"{med(T, 'S reset') / n:.2f}x, with the pose memory never written {med(T, 'mem frozen') / n:.2f}x, "
                  f"both {med(T, 'S reset + mem frozen') / n:.2f}x the normal run's"
                  + (f"; a random-weight model {med(T, 'random weights') / n:.2f}x" if "random weights" in res[T] else ""))
-    frozen = max(med(T, "S frozen") / med(T, "normal") for T in res)
-    reset = max(med(T, "S reset") / med(T, "normal") for T in res)
-    mem = med(next(iter(res)), "mem frozen") / med(next(iter(res)), "normal")
-    L += ["", f"What it shows: cutting S changes the ATE by at most {max(frozen, reset):.2f}x at any length, cutting "
-          f"the pose memory {mem:.2f}x at {next(iter(res))} frames. The pose memory carries what this model knows of "
-          "earlier frames; S carries nothing its outputs read, so every gate acts on a variable they ignore. Why: "
-          "it was trained on 8-frame windows (stride 1-2) in which the pose memory, written every frame with the "
-          "frame's feature and pose, already holds every earlier frame, and every loss (points of each frame in the "
-          "first frame's coordinates, poses, colours) is met through it; nothing asked the model to read S, and "
-          "nothing supervised frames beyond the window's 8. Past those (120 and 500 frames) its trajectory is no "
-          "better than a random-weight model's. Two attempts to train it to use S (ray-map queries of the state, "
-          "pose-memory dropout, longer windows, truncated back-propagation) are in "
-          "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+    frozen = {T: med(T, "S frozen") / med(T, "normal") for T in res}
+    reset = {T: med(T, "S reset") / med(T, "normal") for T in res}
+    mem = {T: med(T, "mem frozen") / med(T, "normal") for T in res}
+    first = next(iter(res))
+    if min(frozen[first], reset[first]) >= 1.5:
+        L += ["", f"What it shows: at {first} frames, cutting S makes the ATE {frozen[first]:.2f}x (never written) and "
+              f"{reset[first]:.2f}x (reset every frame) the normal run's; cutting the pose memory "
+              f"{mem[first]:.2f}x. S carries what this model knows of earlier frames, so the gates act on a variable "
+              "its outputs read. Why: its pose memory is constant (see Training), so the pose of a frame relative to "
+              "the first one, and with it every point in the first frame's coordinates, can only come from S. The "
+              "shipped model before it (trained with a pose memory that is written every frame, on 8-frame windows) "
+              "met every loss through that memory and left S unused; the attempts that kept the memory are in "
+              "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+    else:
+        worst = max(max(frozen.values()), max(reset.values()))
+        L += ["", f"What it shows: cutting S changes the ATE by at most {worst:.2f}x at any length, cutting the pose "
+              f"memory {mem[first]:.2f}x at {first} frames. The pose memory carries what this model knows of "
+              "earlier frames; S carries nothing its outputs read, so every gate acts on a variable they ignore. Why: "
+              "it was trained on 8-frame windows (stride 1-2) in which the pose memory, written every frame with the "
+              "frame's feature and pose, already holds every earlier frame, and every loss (points of each frame in "
+              "the first frame's coordinates, poses, colours) is met through it; nothing asked the model to read S, "
+              "and nothing supervised frames beyond the window's 8. Two attempts to train it to use S (ray-map "
+              "queries of the state, pose-memory dropout, longer windows, truncated back-propagation) are in "
+              "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
     if not ray_encoder_trained:
         L += ["", "Its ray-map encoder was never trained (train.py trains it only with `--queries`); config.json gives it "
               "4 heads (upstream's 16 would make its head dim 6 at width 96, which RoPE2D cannot rotate). `afg query` "

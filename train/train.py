@@ -323,6 +323,23 @@ def smooth(vals, k=20):
 
 # ---- main ----------------------------------------------------------------------------------------------------------
 
+WRITE_OUTPUTS = ("attn.proj", "cross_attn.proj", "mlp.fc2")  # the residual branches of a DecoderBlock
+
+
+def silence_memory_writes(model):
+    """Zeroes the last layer of every residual branch of the pose memory's write blocks: each block then returns its
+    input unchanged (x + 0), so update_mem(mem, ...) = mem and the memory holds its initial value."""
+    with torch.no_grad():
+        for name, p in model.pose_retriever.write_blocks.named_parameters():
+            if name.split(".", 1)[1].rsplit(".", 1)[0] in WRITE_OUTPUTS:
+                p.zero_()
+
+
+def memory_writes_silent(model):
+    return all(not p.any() for name, p in model.pose_retriever.write_blocks.named_parameters()
+               if name.split(".", 1)[1].rsplit(".", 1)[0] in WRITE_OUTPUTS)
+
+
 def lr_at(step, args):
     if step < args.warmup:
         return args.lr * (step + 1) / args.warmup
@@ -379,6 +396,9 @@ def main(argv=None):
                     "frame's coordinates)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
                     "the camera of the frame just written (the rest: a random earlier frame)")
+    ap.add_argument("--constant-pose-memory", action="store_true", help="zero the residual outputs of the pose "
+                    "memory's write blocks and train none of their weights: the memory keeps its initial value in "
+                    "every frame (exactly, in every port), so S is the only path from earlier frames to the outputs")
     ap.add_argument("--init", help="model folder to start from (fine-tuning; ignored when OUT/last.pth exists)")
     ap.add_argument("--ray-heads", type=int, default=0, help="heads of the ray-map encoder (0: the config's; the "
                     "upstream 16 need enc_embed_dim a multiple of 64)")
@@ -437,9 +457,16 @@ def main(argv=None):
             print(f"initialised from {args.init}", flush=True)
         step, history = 0, {"train": [], "val": []}
         ck = None
+        if args.constant_pose_memory:
+            silence_memory_writes(model)
     model.train()
     unused = ("masked_",) if args.queries else ("patch_embed_ray_map", "enc_blocks_ray_map", "enc_norm_ray_map",
                                                  "masked_")
+    if args.constant_pose_memory:
+        if not memory_writes_silent(model):
+            raise SystemExit(f"train.py: --constant-pose-memory: {last} has pose-memory writes that are not zero "
+                             "(it was trained without the flag)")
+        unused += ("pose_retriever.write_blocks",)
     params = [p for n, p in model.named_parameters() if not n.startswith(unused)]
     decay = [p for p in params if p.ndim >= 2]
     no_decay = [p for p in params if p.ndim < 2]
@@ -450,7 +477,8 @@ def main(argv=None):
     n_params = sum(p.numel() for p in params)
     print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
           f"at {data.W}x{data.H}; batch {args.batch} x {schedule} (step: frames) frames, {args.queries} queries, "
-          f"memory dropout {args.mem_dropout}; {args.threads} threads", flush=True)
+          f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}; "
+          f"{args.threads} threads", flush=True)
 
     t_log, c_log, s_log = time.time(), time.process_time(), step
     acc = []
