@@ -50,3 +50,40 @@ def test_resume_matches_uninterrupted(tmp_path):
     model = cut3r_torch.CUT3R.from_folder(str(tmp_path / "full" / "model"))
     for k, v in model.state_dict().items():
         assert torch.equal(v, a[k]), k
+
+
+def test_constant_pose_memory(tmp_path):
+    """--constant-pose-memory: after training, the memory after any frame is bitwise its initial value (the write
+    blocks return their input), every other part still trains, and a run trained with writes refuses the flag."""
+    data = tmp_path / "data"
+    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    train(data, tmp_path / "const", "--constant-pose-memory", "--no-export")
+    ck = torch.load(tmp_path / "const" / "last.pth")
+    model = cut3r_torch.CUT3R(ck["config"])
+    model.load_state_dict(ck["model"])
+    model.eval()
+    S, mem0 = model.initial_state(1)
+    mem = mem0
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for t in range(3):
+            _, S, mem = model.step(torch.rand(1, 3, 48, 64, generator=g) * 2 - 1, S, mem, t == 0)
+            assert torch.equal(mem, mem0), f"frame {t}: the pose memory changed"
+    init = cut3r_torch.CUT3R(ck["config"]).state_dict()
+    assert not torch.equal(ck["model"]["pose_retriever.proj_q.weight"], init["pose_retriever.proj_q.weight"])
+    # A free-running memory: without the flag the same step changes it (the check above can fail).
+    train(data, tmp_path / "free", "--no-export", "--steps", "2")
+    ck2 = torch.load(tmp_path / "free" / "last.pth")
+    free = cut3r_torch.CUT3R(ck2["config"])
+    free.load_state_dict(ck2["model"])
+    with torch.no_grad():
+        S, m0 = free.initial_state(1)
+        _, _, m1 = free.step(torch.zeros(1, 3, 48, 64), S, m0, True)
+    assert not torch.equal(m1, m0)
+    cmd = [sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+           str(tmp_path / "free"), "--preset", "tiny", "--steps", "4", "--batch", "1", "--frames", "3", "--threads",
+           "1", "--constant-pose-memory"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode != 0 and "not zero" in r.stderr, r.stdout + r.stderr
