@@ -208,6 +208,13 @@ def state_section(model_dir, ray_encoder_trained=False):
               "shipped model before it (trained with a pose memory that is written every frame, on 8-frame windows) "
               "met every loss through that memory and left S unused; the attempts that kept the memory are in "
               "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+        lost = [T for T in res if "random weights" in res[T] and med(T, "normal") > 0.9 * med(T, "random weights")]
+        if lost:
+            T = lost[0]
+            L[-1] += (f" Its limit: at {T} frames its trajectory is no better than a random-weight model's (ATE / path "
+                      f"{med(T, 'normal'):.3g} against {med(T, 'random weights'):.3g}), though its world points are "
+                      f"still {med(T, 'S frozen', 'world') / med(T, 'normal', 'world'):.2f}x worse with S never "
+                      "written.")
     else:
         worst = max(max(frozen.values()), max(reset.values()))
         L += ["", f"What it shows: cutting S changes the ATE by at most {worst:.2f}x at any length, cutting the pose "
@@ -235,7 +242,7 @@ def update_state_section(model_dir):
     if STATE_HEADING in text:
         head, rest = text.split(STATE_HEADING, 1)
         tail = rest[rest.find("\n## "):] if "\n## " in rest else ""
-        text = head + section + tail.lstrip("\n") if tail else head + section
+        text = head + section + "\n" + tail.lstrip("\n") if tail else head + section
     else:
         files = text.find("\n## Files")
         text = (text[:files + 1] + section + "\n" + text[files + 1:]) if files >= 0 else text + "\n" + section

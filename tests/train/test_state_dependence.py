@@ -47,13 +47,12 @@ def _median(tmp, model, rule, frames, key, seqs=LONG):
                             for _, seed, suffix in seqs]))
 
 
-# The shipped model does not meet these yet (models/cut3r-small/README.md, "What the state carries"; the training
-# attempts: train/results/state-attempts.md). Strict: a model that meets them turns these into failures, so that the
-# marks go when the bounds become the model's own.
-NOT_YET = pytest.mark.xfail(strict=True, reason="the shipped model's outputs do not depend on its state")
+# The shipped model reads its state but does not hold over long sequences yet (models/cut3r-small/README.md, "What
+# the state carries"; train/diagnose.py: ATE / path 0.48x the random model's at 120 frames, 0.98x at 500). Strict: a
+# model that meets the bounds turns these into failures, so that the mark goes when they become the model's own.
+NOT_YET = pytest.mark.xfail(strict=True, reason="the shipped model does not hold over long sequences")
 
 
-@NOT_YET
 def test_outputs_depend_on_the_state(tmp):
     ratio = [evaluate(AFG, RENDER, MODEL, suffix, seed, tmp, rule="fixed:0", frames=STATE_FRAMES)["ate_over_path"] /
              evaluate(AFG, RENDER, MODEL, suffix, seed, tmp, rule="ttt3r", frames=STATE_FRAMES)["ate_over_path"]
