@@ -326,18 +326,22 @@ def smooth(vals, k=20):
 WRITE_OUTPUTS = ("attn.proj", "cross_attn.proj", "mlp.fc2")  # the residual branches of a DecoderBlock
 
 
+def memory_write_outputs(model):
+    """The last layer's weights and biases of every residual branch of the pose memory's write blocks."""
+    return [p for name, p in model.pose_retriever.write_blocks.named_parameters()
+            if name.split(".", 1)[1].rsplit(".", 1)[0] in WRITE_OUTPUTS]
+
+
 def silence_memory_writes(model):
-    """Zeroes the last layer of every residual branch of the pose memory's write blocks: each block then returns its
-    input unchanged (x + 0), so update_mem(mem, ...) = mem and the memory holds its initial value."""
+    """Zeroes memory_write_outputs: each write block then returns its input unchanged (x + 0), so
+    update_mem(mem, ...) = mem and the memory holds its initial value."""
     with torch.no_grad():
-        for name, p in model.pose_retriever.write_blocks.named_parameters():
-            if name.split(".", 1)[1].rsplit(".", 1)[0] in WRITE_OUTPUTS:
-                p.zero_()
+        for p in memory_write_outputs(model):
+            p.zero_()
 
 
 def memory_writes_silent(model):
-    return all(not p.any() for name, p in model.pose_retriever.write_blocks.named_parameters()
-               if name.split(".", 1)[1].rsplit(".", 1)[0] in WRITE_OUTPUTS)
+    return all(not p.any() for p in memory_write_outputs(model))
 
 
 def lr_at(step, args):

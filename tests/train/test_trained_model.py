@@ -85,7 +85,7 @@ def trained_bf16(tmp):
 
 def test_bf16_metrics_within_2_percent_of_fp32(trained, trained_bf16):
     """Each metric's mean over the sequences at bf16 within 2% of fp32's; each sequence's within BF16_PER_SEQUENCE
-    (measured worst on Zen 5: ATE / path +2.5%, completeness -3.8%, single 16-frame runs)."""
+    (measured worst on Zen 5, shipped model: completeness -1.7%, single 16-frame runs)."""
     fp32 = {seed: trained(seed, suffix) for _, seed, suffix in SEQUENCES}
     bf16 = {seed: trained_bf16(seed, suffix) for _, seed, suffix in SEQUENCES}
     for seed in fp32:
