@@ -63,7 +63,7 @@ def trained(tmp):
 # bf16 against fp32: |bf16 − fp32| <= BF16_RELATIVE · |fp32| for each metric but the first camera's rotation (~0.1°,
 # bounded by FIRST_ROTATION_DEG at either precision) and the point count.
 BF16_RELATIVE = 0.02
-BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (about 3x the measured worst, 3.8%)
+BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (measured worst on the shipped model 1.7%)
 BF16_METRICS = ("ate_over_path", "rotation_deg", "abs_rel", "delta_1_25", "accuracy", "completeness")
 
 
