@@ -1,4 +1,4 @@
-# afg::reference -- the CPU port of CUT3R (config, safetensors weights, backend, network, heads, streaming session).
+# afg::reference -- the port of CUT3R (config, safetensors weights, backends, network, heads, streaming session).
 find_package(nlohmann_json 3 REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
@@ -17,6 +17,7 @@ add_library(afg_reference STATIC
   network.cpp
   dpt_head.cpp
   session.cpp
+  residency.cpp
   camera.cpp
   trace.cpp
 )

@@ -120,6 +120,17 @@ const float* host_view(const BackendMemory& be, BackendPtr<const float> p, std::
   return scratch.data();
 }
 
+float* host_staging(const BackendMemory& be, BackendPtr<float> p, std::size_t n, std::vector<float>& scratch) {
+  if (be.host_memory()) return backend_as_host(be, p);
+  if (scratch.size() < n) scratch.resize(n);
+  return scratch.data();
+}
+
+void commit_staging(const BackendMemory& be, BackendPtr<float> p, const float* staged, std::size_t n) {
+  if (be.host_memory() && backend_as_host(be, p) == staged) return;
+  be.upload(p, staged, n);
+}
+
 void require_host_memory(const BackendMemory& be) {
   if (!be.host_memory())
     throw ModelError(std::string("host memory passed as backend memory of the ") + be.name() +

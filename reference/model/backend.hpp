@@ -231,6 +231,11 @@ void download_doubles(const BackendMemory& be, double* host, BackendPtr<const do
 
 // Host access to n floats of backend memory: `p` itself on a host-memory backend, else a download into `scratch`.
 const float* host_view(const BackendMemory& be, BackendPtr<const float> p, std::size_t n, std::vector<float>& scratch);
+// Its writing counterpart, for n floats the host fills: host_staging gives the host memory to write (`p` itself on a
+// host-memory backend, else `scratch`, grown to n), commit_staging moves what was written into p (an upload; nothing to
+// move when the staging memory is p itself).
+float* host_staging(const BackendMemory& be, BackendPtr<float> p, std::size_t n, std::vector<float>& scratch);
+void commit_staging(const BackendMemory& be, BackendPtr<float> p, const float* staged, std::size_t n);
 
 // The two doors between host and backend memory on a host-memory backend, where they are the same memory
 // (ModelError on a device backend: upload / download instead): host memory used as be's, and be's memory written

@@ -94,7 +94,7 @@ void Network::self_attention(const AttnW& w, BackendMatrix<const float> t, const
 }
 
 void Network::mlp(const MlpW& m, BackendMatrix<const float> x, RunBuffers& rb, BackendMatrix<float> y) const {
-  BackendMatrix<float> h = rb.h.matrix(be_, x.rows(), m.fc1.out);
+  BackendMatrix<float> h = rb.mlp_hidden.matrix(be_, x.rows(), m.fc1.out);
   be_.linear(x, m.fc1, h);
   be_.gelu(h.data(), h.size());
   be_.linear(h, m.fc2, y);
@@ -125,12 +125,9 @@ void Network::encode_patches(const float* input, int channels, int height, int w
   int gh, gw;
   grid(height, width, gh, gw);
   const int K = gh * gw, E = c.enc_embed_dim, p = c.patch_size, pp = p * p, C = channels;
-  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host: in place on a host-memory
-  // backend, else into a host buffer, then uploaded
-  const BackendMatrix<float> patches = rb.h.matrix(be_, K, C * pp);
-  const std::size_t patch_floats = patches.size();
-  if (!be_.host_memory() && rb.host_patches.size() < patch_floats) rb.host_patches.resize(patch_floats);
-  float* gather = be_.host_memory() ? backend_as_host(be_, patches.data()) : rb.host_patches.data();
+  // patch embedding = Linear over flattened (c, dy, dx) patches, gathered on the host (host_staging) into `patches`
+  const BackendMatrix<float> patches = rb.patches.matrix(be_, K, C * pp);
+  float* gather = host_staging(be_, patches.data(), patches.size(), rb.host_patches);
   for (int gy = 0; gy < gh; ++gy)
     for (int gx = 0; gx < gw; ++gx) {
       const int k = gy * gw + gx;
@@ -142,7 +139,7 @@ void Network::encode_patches(const float* input, int channels, int height, int w
           std::memcpy(dst + ch * pp + dy * p,
                       input + (static_cast<std::size_t>(ch) * height + gy * p + dy) * width + gx * p, sizeof(float) * p);
     }
-  if (!be_.host_memory()) be_.upload(patches.data(), gather, patch_floats);
+  commit_staging(be_, patches.data(), gather, patches.size());
   const LinearW pe = embed.as_linear();
   const BackendMatrix<float> x = rb.x.matrix(be_, K, E);
   be_.linear(patches, pe, x);
@@ -170,18 +167,12 @@ void Network::encode_patches(const float* input, int channels, int height, int w
 void Network::initial_state(float* state, std::int64_t* state_pos, float* mem) const {
   const ModelConfig& c = config();
   const std::size_t nd = static_cast<std::size_t>(c.state_size) * c.dec_embed_dim;
-  if (be_.host_memory()) {  // the weights and the host arrays are the backend's memory
-    be_.linear(BackendMatrix<const float>(host_as_backend(be_, w_.register_tokens), c.state_size, c.enc_embed_dim),
-               w_.decoder_embed_state,
-               BackendMatrix<float>(host_as_backend(be_, state), c.state_size, c.dec_embed_dim));
-  } else {
-    BackendBuffer tokens, out;
-    const BackendMatrix<float> t = tokens.matrix(be_, c.state_size, c.enc_embed_dim);
-    be_.upload(t.data(), w_.register_tokens, t.size());
-    const BackendMatrix<float> s = out.matrix(be_, c.state_size, c.dec_embed_dim);
-    be_.linear(t, w_.decoder_embed_state, s);
-    be_.download(state, s.data(), nd);
-  }
+  BackendBuffer tokens, out;  // once per model: uploaded, embedded, downloaded
+  const BackendMatrix<float> t = tokens.matrix(be_, c.state_size, c.enc_embed_dim);
+  be_.upload(t.data(), w_.register_tokens, t.size());
+  const BackendMatrix<float> s = out.matrix(be_, c.state_size, c.dec_embed_dim);
+  be_.linear(t, w_.decoder_embed_state, s);
+  be_.download(state, s.data(), nd);
   const int width = c.state_pos_width();
   for (int i = 0; i < c.state_size; ++i) {
     state_pos[2 * i] = c.state_pe_2d ? i / width : i;
@@ -236,7 +227,7 @@ void Network::inquire(BackendPtr<const float> g_mem, BackendPtr<const float> mem
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size, Hm = c.pose_retriever.num_heads;
   const float eps = c.layernorm_eps;
   const BackendMatrix<const float> g(g_mem, 1, c.enc_embed_dim), mem(mem_mem, M, P);
-  const BackendMatrix<float> x = rb.img2.matrix(be_, 1, P);  // one token, 2D wide: [proj_q(g), masked_token]
+  const BackendMatrix<float> x = rb.pose_query.matrix(be_, 1, P);  // one token, 2D wide: [proj_q(g), masked_token]
   be_.linear(g, w_.proj_q, x.middle_cols(0, D));
   be_.upload(x.data() + D, w_.masked_token, D);
   rec(probe, "pose_ret.inquire.in", x);
@@ -278,24 +269,24 @@ void Network::update_memory(BackendPtr<const float> mem, BackendPtr<const float>
   const int D = c.dec_embed_dim, P = c.pose_retriever.dim, M = c.local_mem_size;
   const float eps = c.layernorm_eps;
   const std::size_t mp = static_cast<std::size_t>(M) * P;
-  const BackendMatrix<float> feat = rb.img2.matrix(be_, 1, P);  // [proj_q(g), pose_out]
-  be_.linear(BackendMatrix<const float>(g_mem, 1, c.enc_embed_dim), w_.proj_q, feat.middle_cols(0, D));
-  be_.copy(feat.data() + D, pose_out, D);
-  rec(probe, "pose_ret.update.feat", feat);
+  const BackendMatrix<float> key = rb.mem_key.matrix(be_, 1, P);  // [proj_q(g), pose_out]
+  be_.linear(BackendMatrix<const float>(g_mem, 1, c.enc_embed_dim), w_.proj_q, key.middle_cols(0, D));
+  be_.copy(key.data() + D, pose_out, D);
+  rec(probe, "pose_ret.update.feat", key);
   const BackendMatrix<float> x(mem_new, M, P);
   be_.copy(x.data(), mem, mp);
   const BackendMatrix<float> t = rb.t.matrix(be_, M, P);
   const BackendMatrix<float> o = rb.o.matrix(be_, M, P);
   const BackendMatrix<float> yn = rb.y.matrix(be_, 1, P);
   const BackendMatrix<float> v = rb.v.matrix(be_, 1, P);
-  const BackendMatrix<float> cv = rb.q.matrix(be_, 1, P);
+  const BackendMatrix<float> cv = rb.mem_write.matrix(be_, 1, P);
   for (std::size_t i = 0; i < w_.write_blocks.size(); ++i) {
     const DecBlockW& b = w_.write_blocks[i];
     be_.layernorm(x, b.norm1, eps, t);
     self_attention(b.attn, t, nullptr, false, rb, o, probe, {}, {});
     be_.add(x.data(), o.data(), mp);
     // cross-attention to one key: softmax = 1, every slot receives proj(v)
-    be_.layernorm(feat, b.norm_y, eps, yn);
+    be_.layernorm(key, b.norm_y, eps, yn);
     be_.linear(yn, b.cross.projv, v);
     be_.linear(v, b.cross.proj, cv);
     be_.add_row(x, cv.data());
@@ -312,9 +303,9 @@ Decoded Network::decode(BackendPtr<const float> state, const std::int64_t* state
   const ModelConfig& c = config();
   const int D = c.dec_embed_dim, N = c.state_size, n = 1 + K;
   BackendMatrix<float> img = rb.img.matrix(be_, n, D);    // [pose; patches]
-  BackendMatrix<float> img2 = rb.img2.matrix(be_, n, D);
+  BackendMatrix<float> img2 = rb.img_next.matrix(be_, n, D);
   BackendMatrix<float> st = rb.st.matrix(be_, N, D);
-  BackendMatrix<float> st2 = rb.st2.matrix(be_, N, D);
+  BackendMatrix<float> st2 = rb.st_next.matrix(be_, N, D);
   if (rb.ipos.size() < static_cast<std::size_t>(2 * n)) rb.ipos.resize(2 * n);
   rb.ipos[0] = rb.ipos[1] = -1;
   std::memcpy(rb.ipos.data() + 2, pos, sizeof(std::int64_t) * 2 * K);

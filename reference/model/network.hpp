@@ -14,10 +14,11 @@
 // RunBuffers only grow: after the first frame of a given size no allocation happens (constant memory).
 // Memory: activations live in the backend's memory (model/backend.hpp: host on the CPU backend, device on the CUDA one).
 // Backend memory is typed BackendPtr (model/backend_ptr.hpp); plain pointers are host memory. Host edges: the image
-// (patchified on the host, then uploaded), positions (int64, host), the weights used as activations (register_tokens,
-// memory, masked_token: uploaded per use), HeadOutputs (maps downloaded, postprocessed on the host) and probes. The
-// attention observer is handed backend memory: it reduces q and k on the backend or downloads them itself
-// (model/session.cpp).
+// (patchified on the host into host_staging, then committed), positions (int64, host), the weights used as activations
+// (register_tokens, memory, masked_token: uploaded per use), HeadOutputs (maps read through host_view, postprocessed
+// on the host) and probes. The network never asks where the backend's memory is: host_view / host_staging
+// (model/backend.hpp) are the two doors. The attention observer is handed backend memory: it reduces q and k on the
+// backend or downloads them itself (model/session.cpp).
 #pragma once
 
 #include <cstdint>
@@ -59,28 +60,39 @@ struct HeadOutputs {
   std::vector<float> camera_pose;  // [7] tx ty tz qw qx qy qz (camera to world, within the chunk)
 };
 
-// The activations of one stream, named as the network uses them (K patches, E / D encoder / decoder width, N state
+// The network's activations for one stream, one buffer per role (K patches, E / D encoder / decoder width, N state
 // tokens, M memory slots, P = 2D the pose retriever's width, n x C a block's tokens: K x E, (1+K) x D, N x D, M x P).
-// The work buffers serve every stage in turn and keep the size of their largest use.
+// The roles of a transformer block (t, qkv, q/k/v, a, o, mlp_hidden, y) recur in every stage, one stage after the
+// other: each of those buffers keeps the size of its largest use. Every other buffer has one use.
 struct RunBuffers {
-  BackendBuffer x;          // the encoder stream [K, E]
-  BackendBuffer t;          // a block's normalised input [n, C]
-  BackendBuffer qkv;        // self-attention q | k | v [n, 3C]
-  BackendBuffer q, k, v;    // cross-attention projections [n, C], [m, C], [m, C]
-  BackendBuffer a, o;       // attention output, projection or MLP output [n, C]
-  BackendBuffer h;          // MLP hidden [n, hidden]; the patchified image [K, 3p²]
-  BackendBuffer y;          // the other stream normalised, a cross-attention's keys and values [m, C]
-  BackendBuffer img, img2;  // the decoder's image stream and its next layer [1 + K, D]
-  BackendBuffer st, st2;    // the decoder's state stream and its next layer [N, D]
-  BackendBuffer dec_last;   // Decoded::tokens [1 + K, D]
-  BackendBuffer routing;    // Decoded::routing [D]
+  // a transformer block (encoder, decoder, pose retriever, final_transform)
+  BackendBuffer t;           // the block's normalised input [n, C]
+  BackendBuffer qkv;         // self-attention q | k | v [n, 3C]
+  BackendBuffer q, k, v;     // cross-attention projections [n, C], [m, C], [m, C]
+  BackendBuffer a, o;        // attention output [n, C]; a branch's output (projection or MLP) [n, C]
+  BackendBuffer mlp_hidden;  // the MLP's hidden layer [n, hidden]
+  BackendBuffer y;           // the other stream normalised, a cross-attention's keys and values [m, C]
+  // encoder
+  BackendBuffer patches;     // the patchified image (or ray map) [K, C·p²]
+  BackendBuffer x;           // the encoder stream [K, E]
+  // decoder
+  BackendBuffer img, img_next;  // the image stream [pose; patches] and its next layer [1 + K, D]
+  BackendBuffer st, st_next;    // the state stream and its next layer [N, D]
+  BackendBuffer dec_last;       // Decoded::tokens [1 + K, D]
+  BackendBuffer routing;        // Decoded::routing [D]
   std::vector<BackendBuffer> hooks;  // Decoded::hooks [K, D] each
-  BackendBuffer cross;      // final_transform's output [K, D]
-  BackendBuffer map, map2, map3, map4;  // head maps [ch, H, W] and the DPT's work maps
+  std::vector<std::int64_t> ipos;    // the image stream's positions [(-1,-1); pos] (host)
+  // pose retriever
+  BackendBuffer pose_query;  // inquire's one token [proj_q(g), masked_token] [1, P]
+  BackendBuffer mem_key;     // update_memory's one key [proj_q(g), pose_out] [1, P]
+  BackendBuffer mem_write;   // the write blocks' cross-attention branch proj(v) [1, P], added to every slot
+  // heads
+  BackendBuffer cross;       // final_transform's output [K, D]
   BackendBuffer silu, mod, pose_raw;    // final_transform modulation [D], [2D]; pose head [7]
-  std::vector<std::int64_t> ipos;       // [(-1,-1); pos] (host)
+  BackendBuffer map, map2, map3, map4;  // linear head: raw maps [ch, H, W] and the tokens before unpatchify; DPT: its
+                                        // output and work maps (dpt_head.cpp names each use)
   std::vector<BackendBuffer> dpt_layers;  // DPT per-level maps
-  std::vector<float> host_patches, host_map;  // host scratch (device backends): patchified image, a head map
+  std::vector<float> host_patches, host_map;  // host staging (device backends): the patchified image, a head map
 };
 
 // What Network::decode computed besides Ŝ: backend memory inside the RunBuffers it was given, valid until the next

@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "model/error.hpp"
+#include "model/residency.hpp"
 
 namespace afg::ref {
 
@@ -87,14 +88,14 @@ std::shared_ptr<const Model> Model::random(const std::string& preset, std::uint6
 }
 
 // Forwards the state stream's cross-attention to the rule (afg computes β from the mean key; no N x K logits here).
-// On a host-memory backend, or for a rule that reads q and k itself (TTSA3R), the rule observes each layer's q and k
-// on the host (downloaded first on a device backend). Otherwise q and k stay in the backend's memory: the backend adds
+// Unless on_backend (Residency::attention_on_backend), the rule observes each layer's q and k on the host (downloaded
+// first on a device backend). Otherwise q and k stay in the backend's memory: the backend adds
 // each layer's mean-key contribution to x [N] (doubles in backend memory), and finish() hands the rule the sums of
 // all observed layers, one download of N doubles per frame instead of (N + K)·C floats per layer.
 class Session::Observer : public AttentionObserver {
  public:
-  Observer(const Backend& be, const afg::AnyRule<float>& rule, afg::GateState<float>& st)
-      : be_(be), rule_(rule), st_(st), on_backend_(!be.host_memory() && !rule.needs().attention_logits) {}
+  Observer(const Backend& be, const afg::AnyRule<float>& rule, afg::GateState<float>& st, bool on_backend)
+      : be_(be), rule_(rule), st_(st), on_backend_(on_backend) {}
   void begin_frame() { layers_ = 0; }
   void observe_layer(int layer, BackendMatrix<const float> q, BackendMatrix<const float> k, int heads) override {
     if (!on_backend_) {
@@ -144,14 +145,13 @@ const Model& checked(const std::shared_ptr<const Model>& model) {
 Session::Session(std::shared_ptr<const Model> model, afg::AnyRule<float> rule, SessionOptions options)
     : model_(std::move(model)),
       rule_(std::move(rule)),
-      needs_(rule_.needs()),
       options_(options),
-      state_(checked(model_).network().backend(), model_->initial_state()),
+      io_(std::make_unique<Residency>(checked(model_).network().backend(), rule_.needs(), options_.full_result)),
+      state_(model_->network().backend(), model_->initial_state()),
       mem_(model_->network().backend(), model_->initial_memory()) {
   if (options_.reset_interval < 0)
     throw ModelError("Session: reset_interval must be >= 0, got " + std::to_string(options_.reset_interval));
-  base_ = identity4();
-  update_on_backend_ = !model_->network().backend().host_memory() && !needs_.candidate;
+  chunk_.to_world = identity4();
 }
 
 Session::~Session() = default;
@@ -159,198 +159,168 @@ Session::~Session() = default;
 void Session::restart_chunk() {
   state_.assign(model_->initial_state());
   mem_.assign(model_->initial_memory());
-  if (gate_tokens_ >= 0) rule_.reset(gate_);
-  first_of_chunk_ = true;
-  chunk_frames_ = 0;
-  ++chunk_;
+  if (gate_patches_ >= 0) rule_.reset(gate_);
+  chunk_.opening = true;
+  chunk_.frames_in_chunk = 0;
+  ++chunk_.index;
 }
 
 void Session::reset() {
   // poses of the next chunk chain onto the last frame's pose
-  if (frames_ > 0) base_ = result_.camera_to_world;
-  pending_overlap_ = false;
+  if (chunk_.frames > 0) chunk_.to_world = result_.camera_to_world;
+  chunk_.overlap_pending = false;
   restart_chunk();
 }
 
 const FrameResult& Session::step(const FrameInput& frame) {
   check_frame(model_->network(), frame);
-  if (pending_overlap_) {
-    pending_overlap_ = false;
-    FrameInput ov{overlap_image_.data(), overlap_h_, overlap_w_, true};
-    run(ov, true);
+  if (chunk_.overlap_pending) {
+    chunk_.overlap_pending = false;
+    run({chunk_.overlap_image.data(), chunk_.overlap_height, chunk_.overlap_width, true}, true);
   }
   run(frame, false);
-  ++frames_;
-  ++chunk_frames_;
-  if (options_.reset_interval > 0 && chunk_frames_ % options_.reset_interval == 0) {
-    base_ = result_.camera_to_world;
+  ++chunk_.frames;
+  ++chunk_.frames_in_chunk;
+  if (options_.reset_interval > 0 && chunk_.frames_in_chunk % options_.reset_interval == 0) {
+    chunk_.to_world = result_.camera_to_world;
     restart_chunk();
     if (options_.reset_overlap) {
       const std::size_t n = static_cast<std::size_t>(3) * frame.height * frame.width;
-      if (overlap_image_.size() < n) overlap_image_.resize(n);
-      std::memcpy(overlap_image_.data(), frame.image, sizeof(float) * n);
-      overlap_h_ = frame.height;
-      overlap_w_ = frame.width;
-      pending_overlap_ = true;
+      if (chunk_.overlap_image.size() < n) chunk_.overlap_image.resize(n);
+      std::memcpy(chunk_.overlap_image.data(), frame.image, sizeof(float) * n);
+      chunk_.overlap_height = frame.height;
+      chunk_.overlap_width = frame.width;
+      chunk_.overlap_pending = true;
     }
   }
   return result_;
 }
 
-// Backend memory of n floats for one of FrameResult's vectors: the vector itself (resized to n) on a host-memory
-// backend, else `b` (grown to n; the vector is sized when something is downloaded into it).
-BackendPtr<float> Session::output(BackendBuffer& b, std::vector<float>& host, std::size_t n) {
-  const Backend& be = model_->network().backend();
-  if (be.host_memory()) {
-    host.resize(n);
-    return host_as_backend(be, host.data());
-  }
-  return b.ensure(be, n);
-}
-
-// host = d[0, n) (nothing to copy when d is the host vector itself).
-void Session::to_host(std::vector<float>& host, BackendPtr<const float> d, std::size_t n) {
-  const Backend& be = model_->network().backend();
-  if (be.host_memory() && backend_as_host(be, d) == host.data()) return;
-  host.resize(n);
-  be.download(host.data(), d, n);
+void Session::size_gate_state(int patches) {
+  if (gate_patches_ == patches) return;
+  const ModelConfig& c = model_->config();
+  afg::GateShape shape;
+  shape.tokens = c.state_size;  // N: the gate acts on the state's tokens
+  shape.channels = c.dec_embed_dim;
+  shape.image_feature_dim = c.enc_embed_dim;
+  shape.pose_feature_dim = c.dec_embed_dim;
+  shape.patches = patches;
+  shape.layers = c.dec_depth;
+  shape.heads = c.state_dec_num_heads;
+  shape.head_dim = c.state_head_dim();
+  gate_ = rule_.make_state(shape);
+  observer_ = std::make_unique<Observer>(model_->network().backend(), rule_, gate_, io_->attention_on_backend());
+  gate_patches_ = patches;  // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
 }
 
 void Session::run(const FrameInput& frame, bool overlap) {
-  const Network& net = model_->network();
-  const Backend& be = net.backend();
-  const ModelConfig& c = model_->config();
   int gh, gw;
-  net.grid(frame.height, frame.width, gh, gw);
-  const int K = gh * gw, E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size;
+  model_->network().grid(frame.height, frame.width, gh, gw);
+  size_gate_state(gh * gw);
   FrameResult& r = result_;
   r.height = frame.height;
   r.width = frame.width;
-  r.tokens = K;
-  r.pos.resize(2 * static_cast<std::size_t>(K));
-  r.pose_out.resize(D);
-  r.beta.resize(N);
-  r.gate.resize(N);
-  if (gate_tokens_ != K) {  // (re)size the gate state for this patch count
-    afg::GateShape shape;
-    shape.tokens = N;
-    shape.channels = D;
-    shape.image_feature_dim = E;
-    shape.pose_feature_dim = D;
-    shape.patches = K;
-    shape.layers = c.dec_depth;
-    shape.heads = c.state_dec_num_heads;
-    shape.head_dim = c.state_head_dim();
-    gate_ = rule_.make_state(shape);
-    observer_ = std::make_unique<Observer>(model_->network().backend(), rule_, gate_);
-    gate_tokens_ = K;  // a new image size mid-chunk: the rule's history does not carry over (its next frame bypasses)
+  r.tokens = gh * gw;
+  r.bypass = chunk_.opening;
+  forward(frame, overlap ? nullptr : probe_);  // an overlap re-run shows the probe nothing
+  chunk_.opening = false;
+  r.camera_to_world = matmul4(chunk_.to_world, pose_to_matrix(r.out.camera_pose.data()));  // chained over chunks
+  r.frame = chunk_.frames;
+  r.chunk = chunk_.index;
+}
+
+namespace {
+
+// Fills StepTimings as the forward goes: lap(stage) charges the time since the last lap to that stage once the
+// backend has finished the ops queued so far.
+class StageClock {
+ public:
+  StageClock(const BackendMemory& be, StepTimings& timings) : be_(be), t_(timings), start_(Clock::now()), last_(start_) {
+    t_ = StepTimings{};
   }
-  Probe* probe = overlap ? nullptr : probe_;
+  void lap(double StepTimings::*stage) {
+    be_.synchronize();
+    const Clock::time_point now = Clock::now();
+    t_.*stage += std::chrono::duration<double>(now - last_).count();
+    t_.total = std::chrono::duration<double>(now - start_).count();
+    last_ = now;
+  }
+
+ private:
   using Clock = std::chrono::steady_clock;
-  auto seconds = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); };
-  StepTimings& tm = r.timings;
-  const auto t0 = Clock::now();
-  // Activations in the backend's memory (on the CPU backend the host vectors themselves); host copies of FrameResult's
-  // tensors downloaded at the edges (on a device backend with full_result = false only those the rule reads). S: the
-  // host rule updates the host S (uploaded before the next decode), or update_elsewhere has the backend update it in
-  // place (device backends, rules that do not read Ŝ on the host: S then stays on the device).
-  const bool device = !be.host_memory(), lean = device && !options_.full_result;
-  const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
-  const std::size_t MD = mem_.size();
-  BackendPtr<float> feat = output(dev_.feat, r.feat, KE);
-  BackendPtr<float> g = output(dev_.g, r.g, E);
-  BackendPtr<float> pose_in = output(dev_.pose_in, r.pose_in, D);
-  BackendPtr<float> state_new = output(dev_.state_new, r.state_new, ND);
-  BackendPtr<float> mem_after = output(dev_.mem_after, r.mem_after, MD);
-  BackendPtr<float> mem = mem_.on_backend();
-  // encoder and global feature
-  net.encode(frame.image, frame.height, frame.width, rb_, feat, r.pos.data(), probe);
-  be.column_mean(BackendMatrix<const float>(feat, K, E), g);
-  if (!lean || needs_.patch_features) to_host(r.feat, feat, KE);
-  to_host(r.g, g, E);
-  const auto t1 = Clock::now();
-  // pose token
-  r.bypass = first_of_chunk_;
-  if (first_of_chunk_) be.upload(pose_in, model_->weights().pose_token, D);
-  else net.inquire(g, mem, rb_, pose_in, probe);
-  to_host(r.pose_in, pose_in, D);
-  const auto t2 = Clock::now();
-  // decoder (the rule observes the state stream's cross-attention)
+  const BackendMemory& be_;
+  StepTimings& t_;
+  Clock::time_point start_, last_;
+};
+
+}  // namespace
+
+// One frame, the model's equations (session.hpp) top to bottom, on run_'s tensors (placed by io_).
+void Session::forward(const FrameInput& frame, Probe* probe) {
+  const Network& net = model_->network();
+  const Backend& be = net.backend();
+  const ModelConfig& c = model_->config();
+  RunState& s = run_;
+  FrameResult& r = result_;
+  io_->place(s, r, r.tokens, c);
+  StageClock clock(be, r.timings);
+  // f, pos = encode(img);  g = mean_k f
+  net.encode(frame.image, frame.height, frame.width, s.net, s.feat.data(), r.pos.data(), probe);
+  be.column_mean(s.feat, s.g);
+  clock.lap(&StepTimings::encoder);
+  // pose_in = pose_token (the first frame of a chunk) | inquire(g, mem)
+  if (chunk_.opening) be.upload(s.pose_in, model_->weights().pose_token, c.dec_embed_dim);
+  else net.inquire(s.g, mem_.on_backend(), s.net, s.pose_in, probe);
+  clock.lap(&StepTimings::pose_retriever);
+  // Ŝ, dec = decode(S, f, pose_in); the rule observes the state stream's cross-attention
   rule_.begin_frame(gate_);
   observer_->begin_frame();
-  BackendPtr<float> state = state_.on_backend();
-  const Decoded dec =
-      net.decode(state, model_->state_pos().data(), feat, r.pos.data(), K, pose_in, rb_, state_new, observer_.get(), probe);
+  s.dec = net.decode(state_.on_backend(), model_->state_pos().data(), s.feat.data(), r.pos.data(), r.tokens,
+                     s.pose_in, s.net, s.state_new.data(), observer_.get(), probe);
   observer_->finish();
-  if (!lean || !update_on_backend_) to_host(r.state_new, state_new, ND);
-  be.download(r.pose_out.data(), dec.pose_out.data(), D);
-  const auto t3 = Clock::now();
-  // heads (before the state update)
-  net.heads(feat, r.pos.data(), frame.height, frame.width, dec, rb_, r.out, probe);
-  const auto t4 = Clock::now();
-  // memory; the backend's copy is the current one
-  net.update_memory(mem, g, dec.pose_out.data(), rb_, mem_after, probe);
-  if (!lean) to_host(r.mem_after, mem_after, MD);
-  const auto t5 = Clock::now();
-  if (frame.update) {  // mem ← mem_after on the backend, and on the host where FrameResult has it
-    if (device) be.copy(mem, mem_after, MD);
-    if (!lean) {
-      std::memcpy(mem_.on_host().data(), r.mem_after.data(), sizeof(float) * MD);
-      mem_.wrote_both();
-    } else {
-      mem_.wrote_backend();
-    }
-  } else if (!lean) {
-    std::memcpy(r.mem_after.data(), mem_.on_host().data(), sizeof(float) * MD);
+  clock.lap(&StepTimings::decoder);
+  // outputs = heads(dec), before the update of frame t
+  net.heads(s.feat.data(), r.pos.data(), frame.height, frame.width, s.dec, s.net, r.out, probe);
+  clock.lap(&StepTimings::heads);
+  // mem' = update_mem(mem, g, pose_out)
+  const BackendPtr<float> mem_new = s.mem_new.ensure(be, mem_.size());
+  net.update_memory(mem_.on_backend(), s.g, s.dec.pose_out.data(), s.net, mem_new, probe);
+  clock.lap(&StepTimings::pose_retriever);
+  // S += G ⊙ (Ŝ − S), G from the rule (u = frame.update);  mem = mem' iff u
+  update_state(io_->download_frame(s, r, frame.update));
+  if (frame.update) {
+    be.copy(mem_.on_backend(), mem_new, mem_.size());
+    mem_.wrote_backend();
   }
-  // state update through the rule
-  const float* routing =
-      device && !needs_.routing_query ? nullptr : host_view(be, dec.routing.data(), dec.routing.size(), routing_);
-  afg::FrameSignals<float> sig;
-  sig.image_feature = afg::VectorView<const float>(r.g.data(), E);
-  sig.pose_feature = afg::VectorView<const float>(r.pose_out.data(), D);
-  if (!r.feat.empty()) sig.patch_features = afg::MatrixView<const float>(r.feat.data(), K, E);
-  if (routing != nullptr) sig.routing_query = afg::VectorView<const float>(routing, D);
-  sig.update = frame.update;
-  if (update_on_backend_) {
-    const BackendMatrix<float> S(state, N, D), S_hat(state_new, N, D);
+  clock.lap(&StepTimings::gate);
+  io_->download_after(state_, mem_, r);
+}
+
+// S += G ⊙ (Ŝ − S) where S lives (Residency): the rule updates the host S, or forms G for the backend to apply.
+void Session::update_state(const afg::FrameSignals<float>& signals) {
+  const Backend& be = model_->network().backend();
+  const int N = run_.state_new.rows(), D = run_.state_new.cols();
+  FrameResult& r = result_;
+  if (io_->update_on_backend()) {
+    const BackendMatrix<float> S(state_.on_backend(), N, D);
+    const BackendMatrix<const float> S_hat = run_.state_new;
     if (!be.all_finite(S, S_hat))
       throw afg::NumericError(std::string("afg: state S or candidate state Ŝ (") + be.name() +
                               " memory): expected finite values, got NaN or Inf");
-    r.report = rule_.update_elsewhere(gate_, sig, [&](const float* G) { return be.gated_update(S, S_hat, G); });
+    r.report = rule_.update_elsewhere(gate_, signals, [&](const float* G) { return be.gated_update(S, S_hat, G); });
     state_.wrote_backend();
   } else {
     r.report = rule_.update(gate_, afg::MatrixView<float>(state_.on_host().data(), N, D),
-                            afg::MatrixView<const float>(r.state_new.data(), N, D), sig);
+                            afg::MatrixView<const float>(r.state_new.data(), N, D), signals);
     state_.wrote_host();
   }
-  const auto t6 = Clock::now();
-  tm.encoder = seconds(t0, t1);
-  tm.pose_retriever = seconds(t1, t2) + seconds(t4, t5);
-  tm.decoder = seconds(t2, t3);
-  tm.heads = seconds(t3, t4);
-  tm.gate = seconds(t5, t6);
-  tm.total = seconds(t0, t6);
-  if (!lean) {
-    r.state_after.resize(ND);
-    state_.copy_current(r.state_after.data());
-  }
-  if (lean) {  // left empty rather than stale
-    if (!needs_.patch_features) r.feat.clear();
-    if (update_on_backend_) r.state_new.clear();
-    r.state_after.clear();
-    r.mem_after.clear();
-  }
+  r.beta.resize(N);
+  r.gate.resize(N);
   const auto beta = gate_.beta();
   for (int j = 0; j < N; ++j) r.beta[j] = beta.size() == N ? beta[j] : 1.0f;
   const auto gate = gate_.gate();
   for (int j = 0; j < N; ++j) r.gate[j] = gate.size() == N ? gate[j] : 1.0f;
   r.alpha = gate_.alpha();
-  first_of_chunk_ = false;
-  // poses chained over chunks
-  r.camera_to_world = matmul4(base_, pose_to_matrix(r.out.camera_pose.data()));
-  r.frame = frames_;
-  r.chunk = chunk_;
 }
 
 QueryResult Session::query(const QueryCamera& camera) {
@@ -363,7 +333,7 @@ QueryResult Session::query(const QueryCamera& camera) {
     for (int col = 0; col < 4; ++col) {
       float v = 0.0f;
       for (int k = 0; k < 3; ++k)  // (Rᵀ)[r][k] = R[k][r]
-        v += base_[k * 4 + r] * (camera.camera_to_world[k * 4 + col] - (col == 3 ? base_[k * 4 + 3] : 0.0f));
+        v += chunk_.to_world[k * 4 + r] * (camera.camera_to_world[k * 4 + col] - (col == 3 ? chunk_.to_world[k * 4 + 3] : 0.0f));
       local.camera_to_world[r * 4 + col] = v;
     }
   query_rays_.resize(static_cast<std::size_t>(6) * camera.height * camera.width);
@@ -374,7 +344,6 @@ QueryResult Session::query(const QueryCamera& camera) {
 QueryResult Session::query_ray_map(const float* rays, int height, int width) {
   const Network& net = model_->network();
   const Backend& be = net.backend();
-  const ModelConfig& c = model_->config();
   if (rays == nullptr) throw ModelError("Session::query: expected a ray map, got null");
   int gh, gw;
   net.grid(height, width, gh, gw);
@@ -383,31 +352,22 @@ QueryResult Session::query_ray_map(const float* rays, int height, int width) {
   if (at >= 0)
     throw afg::NumericError("Session::query: ray map [6, H, W]", "finite values",
                             afg::detail::cat(rays[at], " at channel ", at / (Index(height) * width)));
-  const int K = gh * gw, E = c.enc_embed_dim, D = c.dec_embed_dim, N = c.state_size;
-  const std::size_t KE = static_cast<std::size_t>(K) * E, ND = static_cast<std::size_t>(N) * D;
   QueryResult q;
   q.height = height;
   q.width = width;
-  q.tokens = K;
-  q.pos.resize(2 * static_cast<std::size_t>(K));
-  q.pose_out.resize(D);
-  BackendPtr<float> feat = output(query_dev_.feat, q.feat, KE);
-  BackendPtr<float> g = output(query_dev_.g, q.g, E);
-  BackendPtr<float> pose_in = output(query_dev_.pose_in, q.pose_in, D);
-  BackendPtr<float> state_new = output(query_dev_.state_new, q.state_new, ND);
-  net.encode_ray_map(rays, height, width, rb_, feat, q.pos.data(), nullptr);
-  be.column_mean(BackendMatrix<const float>(feat, K, E), g);
-  net.inquire(g, mem_.on_backend(), rb_, pose_in, nullptr);
-  // no observer: the rule sees nothing of a query
-  const Decoded dec = net.decode(state_.on_backend(), model_->state_pos().data(), feat, q.pos.data(), K, pose_in, rb_,
-                                 state_new, nullptr, nullptr);
-  be.download(q.pose_out.data(), dec.pose_out.data(), D);
-  net.heads(feat, q.pos.data(), height, width, dec, rb_, q.out, nullptr);
-  to_host(q.feat, feat, KE);
-  to_host(q.g, g, E);
-  to_host(q.pose_in, pose_in, D);
-  to_host(q.state_new, state_new, ND);
-  q.camera_to_world = matmul4(base_, pose_to_matrix(q.out.camera_pose.data()));
+  q.tokens = gh * gw;
+  RunState& s = run_;
+  io_->place(s, q, q.tokens, model_->config());
+  // f = ray-map encoder(rays);  g = mean_k f;  pose_in = inquire(g, mem)
+  net.encode_ray_map(rays, height, width, s.net, s.feat.data(), q.pos.data(), nullptr);
+  be.column_mean(s.feat, s.g);
+  net.inquire(s.g, mem_.on_backend(), s.net, s.pose_in, nullptr);
+  // Ŝ, dec = decode(S, f, pose_in), no observer: the rule sees nothing of a query;  outputs = heads(dec)
+  s.dec = net.decode(state_.on_backend(), model_->state_pos().data(), s.feat.data(), q.pos.data(), q.tokens, s.pose_in,
+                     s.net, s.state_new.data(), nullptr, nullptr);
+  net.heads(s.feat.data(), q.pos.data(), height, width, s.dec, s.net, q.out, nullptr);
+  io_->download_query(s, q);
+  q.camera_to_world = matmul4(chunk_.to_world, pose_to_matrix(q.out.camera_pose.data()));
   return q;
 }
 

@@ -11,11 +11,11 @@
 //   initial values; the next chunk starts with the closing frame again (TTT3R demo's overlap view, outputs dropped) and
 //   its camera poses are left-multiplied by the closing frame's pose (camera_to_world chains over chunks).
 // Memory: every buffer is sized by the first frame of a given image size and reused: constant memory over any length.
-// Activations live in the backend's memory (model/network.hpp); S and the memory are MirroredTensors
-// (model/backend.hpp: a host vector and a backend copy that know which one is current; state(), memory(), FrameResult). On a device backend, for rules that do not read Ŝ on the host (all but TTSA3R and MeMix), S stays on
-// the device: the rule forms G on the host (update_elsewhere) and the backend applies the update in place; state() and
-// memory() download the device's copy when it is the newer one. Otherwise the rule updates the host S, uploaded before
-// the next decode.
+// Session::forward is the frame above, line by line, on a RunState (below: one tensor per role, the network's
+// activations); where those tensors live and what FrameResult gets copied is Residency's job (model/residency.hpp:
+// above the backend layer, the only code that asks whether the backend's memory is the host's). S and the memory are
+// MirroredTensors (model/backend.hpp: a host vector and a backend copy that know which one is current; state(),
+// memory() download the backend's copy when it is the newer one); S is updated where it lives.
 // Session::query(camera): the state's view of a camera (upstream ARCroco3DStereo.inference_step):
 //   rays      = ray_map(inv(B) · camera_to_world, K)   -- B: the current chunk's pose in the session's world (identity
 //                                                         without resets); model/camera.hpp
@@ -78,13 +78,14 @@ struct SessionOptions {
   bool full_result = true;
 };
 
-// Wall time of one step's parts, seconds.
+// Wall time of one step's stages, seconds (Session::forward's stage clock: each stage ends once the backend has
+// finished the ops queued so far). The host copies of FrameResult's tensors count in gate (none on the CPU backend).
 struct StepTimings {
   double encoder = 0;         // patch embedding, ViT blocks, enc_norm, g
   double pose_retriever = 0;  // inquire + update_mem
   double decoder = 0;         // both streams (incl. the rule's attention observations)
   double heads = 0;           // pose head, final_transform, pixel head, postprocess
-  double gate = 0;            // the rule's update of S
+  double gate = 0;            // FrameResult's host copies, the rule's update of S, mem ← mem'
   double total = 0;
 };
 
@@ -125,6 +126,22 @@ struct QueryResult {
   int height = 0, width = 0, tokens = 0;
 };
 
+class Residency;
+
+// A forward pass's tensors, one per role. Backend memory; Residency::place points feat, g, pose_in and state_new at
+// the memory of the pass's result (on a host-memory backend FrameResult's or QueryResult's own vectors: nothing
+// copied) at the start of each pass, and they are read during it only. Sizes: K patches, E / D encoder / decoder
+// width, N state tokens, M memory slots.
+struct RunState {
+  BackendMatrix<float> feat;       // f [K, E]: the encoder's patch features
+  BackendPtr<float> g;             // [E] mean_k f
+  BackendPtr<float> pose_in;       // [D] the decoder's pose token
+  BackendMatrix<float> state_new;  // Ŝ [N, D]: the decoder's candidate state
+  Decoded dec;                     // the rest of the decoder's output (dec_L, pose_out, routing, hooks), in net's buffers
+  BackendBuffer mem_new;           // mem' [M, 2D] = update_mem(mem, g, pose_out)
+  RunBuffers net;                  // the network's activations (model/network.hpp)
+};
+
 class Session {
  public:
   Session(std::shared_ptr<const Model> model, const std::string& rule_spec, SessionOptions options = {});
@@ -152,39 +169,39 @@ class Session {
 
  private:
   class Observer;
+  // The rule's state, sized for K patches (a new patch count restarts the rule's history).
+  void size_gate_state(int patches);
   void run(const FrameInput& frame, bool overlap);
+  void forward(const FrameInput& frame, Probe* probe);
+  void update_state(const afg::FrameSignals<float>& signals);
   void restart_chunk();
-  BackendPtr<float> output(BackendBuffer& b, std::vector<float>& host, std::size_t n);
-  void to_host(std::vector<float>& host, BackendPtr<const float> d, std::size_t n);
 
-  // Backend memory of FrameResult's per-frame tensors (used only when the backend's memory is not host memory).
-  struct BackendOutputs {
-    BackendBuffer feat, g, pose_in, state_new, mem_after;
+  // Chunks and resets (SessionOptions::reset_interval).
+  struct Chunks {
+    bool opening = true;             // the next frame opens a chunk: pose token, full write (FrameResult::bypass)
+    std::int64_t frames = 0;         // frames stepped since the session started (overlap re-runs not counted)
+    std::int64_t index = 0;          // the current chunk
+    std::int64_t frames_in_chunk = 0;
+    std::array<float, 16> to_world{};  // B: the current chunk's pose in the session's world (row-major 4x4)
+    std::vector<float> overlap_image;  // the closing frame [3, H, W], re-run first in the next chunk
+    int overlap_height = 0, overlap_width = 0;
+    bool overlap_pending = false;
   };
 
   std::shared_ptr<const Model> model_;
   afg::AnyRule<float> rule_;
-  afg::RuleNeeds needs_;
   SessionOptions options_;
+  std::unique_ptr<Residency> io_;  // where the tensors live and what is copied (model/residency.hpp)
   afg::GateState<float> gate_;
+  int gate_patches_ = -1;          // K the gate state was sized for (-1: not yet)
   std::unique_ptr<Observer> observer_;
-  mutable MirroredTensor state_;  // S [N, D], on the host and the backend (model/backend.hpp)
-  mutable MirroredTensor mem_;    // the pose memory [M, 2D], likewise
-  std::vector<float> routing_;
-  RunBuffers rb_;
-  BackendOutputs dev_;
-  BackendOutputs query_dev_;  // a query's backend memory (device backends)
-  std::vector<float> query_rays_;
-  bool update_on_backend_ = false;  // device backend and a rule that does not read Ŝ on the host: S stays there
+  mutable MirroredTensor state_;   // S [N, D], on the host and the backend (model/backend.hpp)
+  mutable MirroredTensor mem_;     // the pose memory [M, 2D], likewise
+  RunState run_;                   // a forward pass's tensors (frames and queries)
   FrameResult result_;
-  std::vector<float> overlap_image_;
-  bool pending_overlap_ = false;
-  int overlap_h_ = 0, overlap_w_ = 0;
-  bool first_of_chunk_ = true;
-  std::int64_t frames_ = 0, chunk_ = 0, chunk_frames_ = 0;
-  std::array<float, 16> base_{};  // world <- chunk
+  Chunks chunk_;
+  std::vector<float> query_rays_;
   Probe* probe_ = nullptr;
-  int gate_tokens_ = -1;  // patches the gate state was sized for
 };
 
 // [tx, ty, tz, qw, qx, qy, qz] -> row-major 4x4 camera-to-world.
