@@ -33,6 +33,6 @@ struct ModelOptions {
 };
 void add_model_options(CLI::App& cmd, ModelOptions& opt);
 // The model on `backend` (null: the one --device names); throws afg::ref::ModelError.
-std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt, const afg::ref::Backend* backend = nullptr);
+std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt);
 
 }  // namespace afg::cli

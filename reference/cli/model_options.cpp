@@ -23,9 +23,9 @@ void add_model_options(CLI::App& cmd, ModelOptions& opt) {
       ->capture_default_str();
 }
 
-std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt, const afg::ref::Backend* be) {
+std::shared_ptr<const afg::ref::Model> load_model(const ModelOptions& opt) {
   if (opt.threads > 0) omp_set_num_threads(opt.threads);
-  const afg::ref::Backend& backend = be != nullptr ? *be : afg::ref::backend_named(opt.device);
+  const afg::ref::Backend& backend = afg::ref::backend_named(opt.device);
   if (!opt.random.empty()) return afg::ref::Model::random(opt.random, opt.seed, backend);
   if (opt.dir.empty()) throw afg::ref::ModelError("expected --model DIR or --random PRESET");
   return afg::ref::Model::load(opt.dir, backend);

@@ -153,7 +153,7 @@ void add_query_command(CLI::App& app) {
     }
     const std::set<std::size_t> at(opt->at.begin(), opt->at.end());
     try {
-      auto model = load_model(opt->model, nullptr);
+      auto model = load_model(opt->model);
       eval::SourceOptions so;
       so.stride = opt->stride;
       so.max_frames = opt->max_frames;

@@ -4,6 +4,7 @@
 #include <CLI/CLI.hpp>
 #include <iostream>
 #include <memory>
+#include <optional>
 
 #include "afg/gate/spec.hpp"
 #include "cli/commands.hpp"
@@ -13,7 +14,7 @@
 #include "runner/stream_runner.hpp"
 #include "eval/frame_source.hpp"
 #include "eval/svg_plot.hpp"
-#include "model/profiling_backend.hpp"
+#include "model/op_profiler.hpp"
 #include "model/session.hpp"
 
 namespace afg::cli {
@@ -73,13 +74,12 @@ void add_run_command(CLI::App& app) {
     } catch (const afg::SpecError& e) {
       throw CLI::ValidationError("--rule", e.what());  // a usage error: exit 2
     }
-    std::unique_ptr<afg::ref::ProfilingBackend> profiler;  // declared first: outlives the model bound to it
     std::shared_ptr<const afg::ref::Model> model;
     std::unique_ptr<afg::eval::FrameSource> src;
+    std::optional<afg::ref::OpProfiler> profiler;
     try {
-      if (opt->profile) profiler = afg::ref::make_profiling_backend(afg::ref::backend_named(opt->model.device));
-      model = load_model(opt->model, profiler.get());
-      if (profiler) profiler->reset();
+      model = load_model(opt->model);
+      if (opt->profile) profiler.emplace(model->network().backend());
       afg::eval::SourceOptions so;
       so.stride = opt->stride;
       so.max_frames = opt->max_frames;
@@ -98,6 +98,8 @@ void add_run_command(CLI::App& app) {
     cfg.stop = sigint.token();
     runner::RunResult r;
     try {
+      std::optional<afg::ref::ScopedOpHook> hook;  // the run's ops, on this thread, model loading excluded
+      if (profiler) hook.emplace(*profiler);
       r = runner::run_stream(model, *src, cfg);
     } catch (const std::exception& e) {
       throw CLI::RuntimeError(std::string("afg run: ") + e.what(), 1);

@@ -13,7 +13,7 @@ add_library(afg_reference STATIC
   cpu_gemm.cpp
   cpu_conv.cpp
   cpu_bf16.cpp
-  profiling_backend.cpp
+  op_profiler.cpp
   network.cpp
   dpt_head.cpp
   session.cpp

@@ -4,6 +4,7 @@
 
 #include "model/cpu_bf16.hpp"
 #include "model/error.hpp"
+#include "model/op_hook.hpp"
 
 #if AFG_REFERENCE_HAS_CUDA
 #include "model/cuda_backend.hpp"
@@ -168,30 +169,60 @@ inline void require_forms(const char* op, const View& w) {
 
 }  // namespace
 
+// ---- the memory ops: memory for what they move, then do_<op> ----
+
+BackendPtr<float> BackendMemory::allocate(std::size_t count) const {
+  return detail::observed_op("allocate", 0, [&] { return do_allocate(count); });
+}
+
+void BackendMemory::release(BackendPtr<float> p) const {
+  detail::observed_op("release", 0, [&] { do_release(p); });
+}
+
+void BackendMemory::upload(BackendPtr<float> dst, const float* host, std::size_t n) const {
+  require_memory("upload", "dst", dst, n);
+  require(host != nullptr || n == 0, "upload", "host memory to read",
+          [] { return std::string("a null host array"); });
+  detail::observed_op("upload", 0, [&] { do_upload(dst, host, n); });
+}
+
+void BackendMemory::download(float* host, BackendPtr<const float> src, std::size_t n) const {
+  require_memory("download", "src", src, n);
+  require(host != nullptr || n == 0, "download", "host memory to write",
+          [] { return std::string("a null host array"); });
+  detail::observed_op("download", 0, [&] { do_download(host, src, n); });
+}
+
+void BackendMemory::copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const {
+  require_memory("copy", "dst", dst, n);
+  require_memory("copy", "src", src, n);
+  detail::observed_op("copy", 0, [&] { do_copy(dst, src, n); });
+}
+
 void NetworkOps::linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const {
   require(x.cols() == w.in && y.cols() == w.out && y.rows() == x.rows(), "linear", "x [n, in] and y [n, out]",
           [&] { return "x " + x.shape() + ", y " + y.shape() + " for a weight of in " + str(w.in) + ", out " + str(w.out); });
   require_forms("linear", w);
-  do_linear(x, w, y, accumulate);
+  detail::observed_op("linear", 2.0 * x.rows() * w.in * w.out, [&] { do_linear(x, w, y, accumulate); });
 }
 
 void NetworkOps::layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const {
   require(x.cols() == w.dim && y.cols() == w.dim && y.rows() == x.rows(), "layernorm", "x and y [n, dim]",
           [&] { return "x " + x.shape() + ", y " + y.shape() + " for dim " + str(w.dim); });
   require_forms("layernorm", w);
-  do_layernorm(x, w, eps, y);
+  detail::observed_op("layernorm", 0, [&] { do_layernorm(x, w, eps, y); });
 }
 
 void NetworkOps::gelu(BackendPtr<float> x, std::size_t count) const {
   require_memory("gelu", "x", x, count);
-  do_gelu(x, count);
+  detail::observed_op("gelu", 0, [&] { do_gelu(x, count); });
 }
 
 void NetworkOps::rope2d(BackendMatrix<float> x, int heads, const std::int64_t* pos, float base, bool fp16) const {
   require(heads > 0 && x.cols() % heads == 0 && (x.cols() / heads) % 4 == 0, "rope2d",
           "x [n, heads·hd] with hd a multiple of 4", [&] { return "x " + x.shape() + " for " + str(heads) + " heads"; });
   require(pos != nullptr || x.rows() == 0, "rope2d", "positions [n, 2]", [] { return std::string("none"); });
-  do_rope2d(x, heads, pos, base, fp16);
+  detail::observed_op("rope2d", 0, [&] { do_rope2d(x, heads, pos, base, fp16); });
 }
 
 void NetworkOps::attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v,
@@ -202,7 +233,7 @@ void NetworkOps::attention(BackendMatrix<const float> q, BackendMatrix<const flo
             return "q " + q.shape() + ", k " + k.shape() + ", v " + v.shape() + ", out " + out.shape() + " for " +
                    str(heads) + " heads";
           });
-  do_attention(q, k, v, heads, out);
+  detail::observed_op("attention", 4.0 * q.rows() * k.rows() * q.cols(), [&] { do_attention(q, k, v, heads, out); });
 }
 
 void NetworkOps::conv2d(BackendMaps<const float> x, const ConvW& c, int stride, int pad, BackendMaps<float> y) const {
@@ -217,7 +248,7 @@ void NetworkOps::conv2d(BackendMaps<const float> x, const ConvW& c, int stride, 
                    str(ho) + ", wo " + str(wo) + ")";
           });
   require_forms("conv2d", c);
-  do_conv2d(x, c, stride, pad, y);
+  detail::observed_op("conv2d", 2.0 * c.out * c.in * c.kh * c.kw * ho * wo, [&] { do_conv2d(x, c, stride, pad, y); });
 }
 
 void NetworkOps::conv_transpose2d(BackendMaps<const float> x, const ConvW& c, BackendMaps<float> y) const {
@@ -228,61 +259,62 @@ void NetworkOps::conv_transpose2d(BackendMaps<const float> x, const ConvW& c, Ba
                    str(c.kh) + "x" + str(c.kw);
           });
   require_forms("conv_transpose2d", c);
-  do_conv_transpose2d(x, c, y);
+  detail::observed_op("conv_transpose2d", 2.0 * c.in * c.out * c.kh * c.kw * x.height() * x.width(),
+                      [&] { do_conv_transpose2d(x, c, y); });
 }
 
 void NetworkOps::upsample2x(BackendMaps<const float> x, BackendMaps<float> y) const {
   require(y.channels() == x.channels() && y.height() == 2 * x.height() && y.width() == 2 * x.width(), "upsample2x",
           "y [c, 2h, 2w] for x [c, h, w]", [&] { return "x " + x.shape() + ", y " + y.shape(); });
-  do_upsample2x(x, y);
+  detail::observed_op("upsample2x", 0, [&] { do_upsample2x(x, y); });
 }
 
 void NetworkOps::add(BackendPtr<float> x, BackendPtr<const float> y, std::size_t n) const {
   require_memory("add", "x", x, n);
   require_memory("add", "y", y, n);
-  do_add(x, y, n);
+  detail::observed_op("add", 0, [&] { do_add(x, y, n); });
 }
 
 void NetworkOps::add_row(BackendMatrix<float> x, BackendPtr<const float> v) const {
   require_memory("add_row", "v", v, static_cast<std::size_t>(x.cols()));
-  do_add_row(x, v);
+  detail::observed_op("add_row", 0, [&] { do_add_row(x, v); });
 }
 
 void NetworkOps::column_mean(BackendMatrix<const float> x, BackendPtr<float> mean) const {
   require(x.rows() > 0 || x.cols() == 0, "column_mean", "at least one row", [&] { return "x " + x.shape(); });
   require_memory("column_mean", "mean", mean, static_cast<std::size_t>(x.cols()));
-  do_column_mean(x, mean);
+  detail::observed_op("column_mean", 0, [&] { do_column_mean(x, mean); });
 }
 
 void NetworkOps::silu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
   require_memory("silu", "x", x, n);
   require_memory("silu", "y", y, n);
-  do_silu(x, y, n);
+  detail::observed_op("silu", 0, [&] { do_silu(x, y, n); });
 }
 
 void NetworkOps::modulate(BackendMatrix<float> x, BackendPtr<const float> shift, BackendPtr<const float> scale) const {
   require_memory("modulate", "shift", shift, static_cast<std::size_t>(x.cols()));
   require_memory("modulate", "scale", scale, static_cast<std::size_t>(x.cols()));
-  do_modulate(x, shift, scale);
+  detail::observed_op("modulate", 0, [&] { do_modulate(x, shift, scale); });
 }
 
 void NetworkOps::relu(BackendPtr<const float> x, BackendPtr<float> y, std::size_t n) const {
   require_memory("relu", "x", x, n);
   require_memory("relu", "y", y, n);
-  do_relu(x, y, n);
+  detail::observed_op("relu", 0, [&] { do_relu(x, y, n); });
 }
 
 void NetworkOps::transpose(BackendMatrix<const float> x, BackendMatrix<float> y) const {
   require(y.rows() == x.cols() && y.cols() == x.rows() && y.contiguous(), "transpose",
           "a contiguous y [cols, rows] for x [rows, cols]",
           [&] { return "x " + x.shape() + ", y " + y.shape(); });
-  do_transpose(x, y);
+  detail::observed_op("transpose", 0, [&] { do_transpose(x, y); });
 }
 
 void NetworkOps::crop(BackendMaps<const float> x, BackendMaps<float> y) const {
   require(y.channels() == x.channels() && y.height() <= x.height() && y.width() <= x.width(), "crop",
           "y [c, ho, wo] inside x [c, h, w]", [&] { return "x " + x.shape() + ", y " + y.shape(); });
-  do_crop(x, y);
+  detail::observed_op("crop", 0, [&] { do_crop(x, y); });
 }
 
 void NetworkOps::unpatchify(BackendMatrix<const float> x, int patch, BackendMaps<float> y) const {
@@ -290,7 +322,7 @@ void NetworkOps::unpatchify(BackendMatrix<const float> x, int patch, BackendMaps
               x.rows() == (y.height() / patch) * (y.width() / patch) && x.cols() == y.channels() * patch * patch,
           "unpatchify", "a contiguous x [gh·gw, c·p²] for y [c, gh·p, gw·p]",
           [&] { return "x " + x.shape() + ", y " + y.shape() + " for patch " + str(patch); });
-  do_unpatchify(x, patch, y);
+  detail::observed_op("unpatchify", 0, [&] { do_unpatchify(x, patch, y); });
 }
 
 void GateOps::attention_mean(BackendMatrix<const float> q, BackendMatrix<const float> k, int head_dim,
@@ -299,20 +331,21 @@ void GateOps::attention_mean(BackendMatrix<const float> q, BackendMatrix<const f
           "q [n, C] and k [m >= 1, C], C a multiple of head_dim",
           [&] { return "q " + q.shape() + ", k " + k.shape() + " for head_dim " + str(head_dim); });
   require_memory("attention_mean", "x", x, static_cast<std::size_t>(q.rows()));
-  do_attention_mean(q, k, head_dim, x, accumulate);
+  detail::observed_op("attention_mean", (2.0 * q.rows() + k.rows()) * q.cols(),
+                      [&] { do_attention_mean(q, k, head_dim, x, accumulate); });
 }
 
 bool GateOps::all_finite(BackendMatrix<const float> a, BackendMatrix<const float> b) const {
   require(a.rows() == b.rows() && a.cols() == b.cols(), "all_finite", "a and b of one shape",
           [&] { return "a " + a.shape() + ", b " + b.shape(); });
-  return do_all_finite(a, b);
+  return detail::observed_op("all_finite", 0, [&] { return do_all_finite(a, b); });
 }
 
 afg::UpdateNorms GateOps::gated_update(BackendMatrix<float> S, BackendMatrix<const float> S_hat, const float* G) const {
   require(S_hat.rows() == S.rows() && S_hat.cols() == S.cols(), "gated_update", "S and S_hat of one shape",
           [&] { return "S " + S.shape() + ", S_hat " + S_hat.shape(); });
   require(G != nullptr || S.rows() == 0, "gated_update", "the row factors G [rows]", [] { return std::string("none"); });
-  return do_gated_update(S, S_hat, G);
+  return detail::observed_op("gated_update", 0, [&] { return do_gated_update(S, S_hat, G); });
 }
 
 // "cpu", "cpu-bf16", "cuda" (fp32) or "cuda-tf32" / "cuda-fp16" / "cuda-bf16": the GEMM precision of the CUDA backend

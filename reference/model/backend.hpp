@@ -43,7 +43,9 @@
 //                   rule formed: update_elsewhere's apply); returns the applied update's norms (afg::UpdateNorms, S
 //                   before the update). The library's executors, one call shape: CPU afg::CpuExecutor (bitwise the host
 //                   rule's), CUDA afg::CudaExecutor.
-// synchronize waits for the queued ops (a no-op on the CPU). model/profiling_backend.hpp times every op of another backend.
+// synchronize waits for the queued ops (a no-op on the CPU).
+// Every public op, the memory ops included, checks its arguments and then runs the backend's do_<op> (NVI), reported to
+// the calling thread's OpHook when one is installed (model/op_hook.hpp; the profiler, model/op_profiler.hpp, is one).
 #pragma once
 
 #include <cstddef>
@@ -63,19 +65,26 @@ namespace afg::ref {
 // views: model/backend.hpp below), NetworkOps (the network and the DPT head) and GateOps (the session's gate and its
 // attention observer). A backend implements all three: Backend.
 
-// Memory of a backend and its queue.
+// Memory of a backend and its queue. Each public op checks that it has memory for n floats and runs do_<op>.
 class BackendMemory {
  public:
   virtual ~BackendMemory() = default;
   virtual const char* name() const = 0;  // the backend's name, for messages
   virtual bool host_memory() const = 0;
-  virtual BackendPtr<float> allocate(std::size_t count) const = 0;
-  virtual void release(BackendPtr<float> p) const = 0;
-  virtual void upload(BackendPtr<float> dst, const float* host, std::size_t n) const = 0;
-  virtual void download(float* host, BackendPtr<const float> src, std::size_t n) const = 0;
-  virtual void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const = 0;
+  BackendPtr<float> allocate(std::size_t count) const;
+  void release(BackendPtr<float> p) const;
+  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const;
+  void download(float* host, BackendPtr<const float> src, std::size_t n) const;
+  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const;
   /// Waits until every op queued so far has finished (a device backend queues them; the CPU's ops return done).
   virtual void synchronize() const {}
+
+ protected:
+  virtual BackendPtr<float> do_allocate(std::size_t count) const = 0;
+  virtual void do_release(BackendPtr<float> p) const = 0;
+  virtual void do_upload(BackendPtr<float> dst, const float* host, std::size_t n) const = 0;
+  virtual void do_download(float* host, BackendPtr<const float> src, std::size_t n) const = 0;
+  virtual void do_copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const = 0;
 };
 
 // The network's ops: tensor ops, then the element ops. Each public op checks that its tensors fit one another (ModelError

@@ -134,28 +134,29 @@ class CpuBackend final : public Backend {
     return precision_ == CpuPrecision::fp32 ? WeightFormat::fp32 : WeightFormat::bf16;
   }
   bool host_memory() const override { return true; }
+
+ protected:
   // 64-byte aligned: a 512-bit access never spans two cache lines (the update step ran ~15% slower on the 16-byte
   // alignment of a large new[] / std::vector, bench/gate BM_Update offset:4)
-  BackendPtr<float> allocate(std::size_t count) const override {
+  BackendPtr<float> do_allocate(std::size_t count) const override {
     auto* p = static_cast<float*>(::operator new[](std::max<std::size_t>(count, 1) * sizeof(float), std::align_val_t(64)));
     std::fill(p, p + count, 0.0f);
     return BackendPtr<float>::adopt(p);
   }
-  void release(BackendPtr<float> p_mem) const override {
+  void do_release(BackendPtr<float> p_mem) const override {
     float* p = p_mem.get();
     if (p != nullptr) ::operator delete[](p, std::align_val_t(64));
   }
-  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
+  void do_upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
     copy_floats(dst.get(), host, n);
   }
-  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
+  void do_download(float* host, BackendPtr<const float> src, std::size_t n) const override {
     copy_floats(host, src.get(), n);
   }
-  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
+  void do_copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
     copy_floats(dst.get(), src.get(), n);
   }
 
- protected:
   void do_linear(BackendMatrix<const float> x_mat, const LinearW& w, BackendMatrix<float> y_mat,
                  bool accumulate) const override {
     const float* x = x_mat.data().get();

@@ -44,12 +44,12 @@ std::size_t CudaBackend::device_bytes() const {
   return impl_->weights.bytes() + impl_->rope.bytes() + impl_->scratch.bytes() + impl_->allocations.bytes();
 }
 
-BackendPtr<float> CudaBackend::allocate(std::size_t count) const {
+BackendPtr<float> CudaBackend::do_allocate(std::size_t count) const {
   const auto held = impl_->enter();
   return BackendPtr<float>::adopt(impl_->allocations.allocate(count));
 }
 
-void CudaBackend::release(BackendPtr<float> p) const {
+void CudaBackend::do_release(BackendPtr<float> p) const {
   if (!p) return;
   const auto held = impl_->enter();
   impl_->allocations.release(p.get());
@@ -66,15 +66,15 @@ void transfer(CudaBackend::Impl& d, void* dst, const void* src, std::size_t n, c
 }
 }  // namespace
 
-void CudaBackend::upload(BackendPtr<float> dst, const float* host, std::size_t n) const {
+void CudaBackend::do_upload(BackendPtr<float> dst, const float* host, std::size_t n) const {
   transfer(*impl_, dst.get(), host, n, cudaMemcpyHostToDevice, "upload");
 }
 
-void CudaBackend::download(float* host, BackendPtr<const float> src, std::size_t n) const {
+void CudaBackend::do_download(float* host, BackendPtr<const float> src, std::size_t n) const {
   transfer(*impl_, host, src.get(), n, cudaMemcpyDeviceToHost, "download");
 }
 
-void CudaBackend::copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const {
+void CudaBackend::do_copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const {
   if (n == 0 || dst.get() == src.get()) return;
   const auto held = impl_->enter();
   check_cuda(cudaMemcpyAsync(dst.get(), src.get(), n * sizeof(float), cudaMemcpyDeviceToDevice, impl_->stream.get()),

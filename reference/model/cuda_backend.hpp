@@ -66,11 +66,6 @@ class CudaBackend final : public Backend {
 
   // memory
   bool host_memory() const override { return false; }
-  BackendPtr<float> allocate(std::size_t count) const override;
-  void release(BackendPtr<float> p) const override;
-  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override;
-  void download(float* host, BackendPtr<const float> src, std::size_t n) const override;
-  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override;
 
   /// Waits for every op enqueued so far (timing; errors of enqueued kernels surface here).
   void synchronize() const override;
@@ -84,6 +79,11 @@ class CudaBackend final : public Backend {
   CudaPrecision precision() const;
 
  protected:
+  BackendPtr<float> do_allocate(std::size_t count) const override;
+  void do_release(BackendPtr<float> p) const override;
+  void do_upload(BackendPtr<float> dst, const float* host, std::size_t n) const override;
+  void do_download(float* host, BackendPtr<const float> src, std::size_t n) const override;
+  void do_copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override;
   void do_linear(BackendMatrix<const float> x, const LinearW& w, BackendMatrix<float> y, bool accumulate) const override;
   void do_layernorm(BackendMatrix<const float> x, const NormW& w, float eps, BackendMatrix<float> y) const override;
   void do_gelu(BackendPtr<float> x, std::size_t count) const override;

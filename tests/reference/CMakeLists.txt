@@ -1,6 +1,6 @@
 # Tests of the reference CUT3R port (afg::reference): loader, layers, parity with the golden traces, streaming session.
 set(_afg_ref_tests test_safetensors test_ops test_backend_ops test_layers test_parity test_session test_backend_memory
-    test_profiling_backend test_cpu_gemm test_query test_backend_forms)
+    test_op_profiler test_cpu_gemm test_query test_backend_forms)
 foreach(t ${_afg_ref_tests})
   add_executable(afg_ref_${t} ${t}.cpp)
   target_link_libraries(afg_ref_${t} PRIVATE afg::reference afg_doctest_main afg_project_flags)

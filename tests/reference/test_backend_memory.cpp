@@ -33,7 +33,7 @@ class FenceBackend final : public Backend {
   const char* name() const override { return "fence"; }
   bool host_memory() const override { return false; }
 
-  BackendPtr<float> allocate(std::size_t count) const override {
+  BackendPtr<float> do_allocate(std::size_t count) const override {
     std::lock_guard<std::mutex> lock(m_);
     const std::size_t bytes = round_up(std::max<std::size_t>(count, 1) * sizeof(float));
     void* p = mmap(nullptr, bytes, PROT_NONE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);  // zero-filled on first access
@@ -41,7 +41,7 @@ class FenceBackend final : public Backend {
     regions_[static_cast<float*>(p)] = Region{count, bytes};
     return BackendPtr<float>::adopt(static_cast<float*>(p));
   }
-  void release(BackendPtr<float> p) const override {
+  void do_release(BackendPtr<float> p) const override {
     if (!p) return;
     std::lock_guard<std::mutex> lock(m_);
     const auto it = regions_.find(p.get());
@@ -49,18 +49,18 @@ class FenceBackend final : public Backend {
     munmap(p.get(), it->second.bytes);
     regions_.erase(it);
   }
-  void upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
+  void do_upload(BackendPtr<float> dst, const float* host, std::size_t n) const override {
     Op op(*this, "upload");
     dev(dst, n, op), hst(host, n, op);
     cpu().upload(dst, host, n);
   }
-  void download(float* host, BackendPtr<const float> src, std::size_t n) const override {
+  void do_download(float* host, BackendPtr<const float> src, std::size_t n) const override {
     Op op(*this, "download");
     dev(src, n, op), hst(host, n, op);
     downloaded_ += n;
     cpu().download(host, src, n);
   }
-  void copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
+  void do_copy(BackendPtr<float> dst, BackendPtr<const float> src, std::size_t n) const override {
     Op op(*this, "copy");
     dev(dst, n, op), dev(src, n, op);
     cpu().copy(dst, src, n);

@@ -17,6 +17,7 @@
 #include <functional>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -24,7 +25,7 @@
 #include "model/backend.hpp"
 #include "model/cpu_backend.hpp"
 #include "model/error.hpp"
-#include "model/profiling_backend.hpp"
+#include "model/op_profiler.hpp"
 
 using namespace afg::ref;
 
@@ -473,15 +474,15 @@ std::vector<OpRow> ops() {
 struct Named {
   std::string name;
   const Backend* backend;
+  bool profiled = false;  // run under an OpProfiler (model/op_profiler.hpp)
 };
 
 /// The backends of this build and machine.
 std::vector<Named> backends() {
-  static const std::unique_ptr<ProfilingBackend> profiled = make_profiling_backend(cpu_backend());
   std::vector<Named> all;
   for (ConvMethod m : {ConvMethod::onednn, ConvMethod::gemm})
     if (conv_method_available(m)) all.push_back({std::string("cpu (") + to_string(m) + " convolutions)", &cpu_backend(m)});
-  all.push_back({"profiling(cpu)", profiled.get()});
+  all.push_back({"cpu under the op profiler", &cpu_backend(), true});
   try {
     all.push_back({"cuda", &backend_named("cuda")});
   } catch (const ModelError& e) {
@@ -501,7 +502,17 @@ TEST_CASE("every backend op on every backend equals its plain double-precision l
       CAPTURE(be.name);
       CAPTURE(op.name);
       OnBackend on(*be.backend);
+      OpProfiler profiler(*be.backend);
+      std::optional<ScopedOpHook> hook;
+      if (be.profiled) hook.emplace(profiler);
       const Outcome r = op.run(on);
+      hook.reset();
+      if (be.profiled) {  // the op the row is named for was seen (its name is the row's first word)
+        const std::string first = op.name.substr(0, op.name.find_first_of(" ,"));
+        const auto p = profiler.profile();
+        CHECK_MESSAGE(std::any_of(p.begin(), p.end(), [&](const OpProfile& e) { return e.op == first && e.calls > 0; }),
+                      "the profiler did not see " << first);
+      }
       REQUIRE(r.got.size() == r.want.size());
       double max_err = 0, max_want = 0;
       for (std::size_t i = 0; i < r.got.size(); ++i) {
@@ -558,6 +569,9 @@ std::vector<MisfitRow> misfits() {
        [=](OnBackend& o) { o.be().conv_transpose2d(Maps(mem(o), 2, 3, 3), without_forms(ct), Maps(mem(o), 4, 6, 6)); }},
       {"upsample2x", [](OnBackend& o) { o.be().upsample2x(Maps(mem(o), 2, 3, 3), Maps(mem(o), 2, 6, 5)); }},
       {"add_row", [](OnBackend& o) { o.be().add_row(M(mem(o), 3, 8), nullptr); }},
+      {"upload", [](OnBackend& o) { o.be().upload(mem(o), nullptr, 4); }},  // no host array to read
+      {"download", [](OnBackend& o) { o.be().download(nullptr, mem(o), 4); }},
+      {"copy", [](OnBackend& o) { o.be().copy(nullptr, mem(o), 4); }},
       {"column_mean", [](OnBackend& o) { o.be().column_mean(M(mem(o), 0, 8), mem(o)); }},
       {"modulate", [](OnBackend& o) { o.be().modulate(M(mem(o), 3, 8), mem(o), nullptr); }},
       {"transpose", [](OnBackend& o) { o.be().transpose(M(mem(o), 3, 8), M(mem(o), 3, 8)); }},
