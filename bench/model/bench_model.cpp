@@ -32,6 +32,7 @@
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"
+#include "model/op_profiler.hpp"
 #include "model/session.hpp"
 #include "synthetic_frame.hpp"
 #if AFG_BENCH_CUDA
@@ -125,7 +126,8 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
   for (int t = 0; t < 4; ++t) frames.push_back(afg::bench::synthetic_frame(t, fm.height, fm.width));
   s.step({frames[0].data(), fm.height, fm.width, true});  // warm-up: sizes every buffer
   const double bytes_after_warmup = device_bytes(precision);
-  StepTimings sum;
+  StageTimer stages(model->network().backend());  // Session::forward's stages, through the op hook
+  const ScopedOpHook hook(stages);
   double wall = 0;
   int n = 0;
   for (auto _ : state) {
@@ -133,18 +135,10 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
     const FrameResult& r = s.step({frames[1 + n % 3].data(), fm.height, fm.width, true});
     wall += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     benchmark::DoNotOptimize(r.out.pts3d_self.data());
-    sum.encoder += r.timings.encoder;
-    sum.pose_retriever += r.timings.pose_retriever;
-    sum.decoder += r.timings.decoder;
-    sum.heads += r.timings.heads;
-    sum.gate += r.timings.gate;
     ++n;
   }
-  state.counters["encoder_s"] = sum.encoder / n;
-  state.counters["decoder_s"] = sum.decoder / n;
-  state.counters["pose_retriever_s"] = sum.pose_retriever / n;
-  state.counters["heads_s"] = sum.heads / n;
-  state.counters["gate_s"] = sum.gate / n;
+  for (const char* stage : {"encoder", "decoder", "pose_retriever", "heads", "gate"})
+    state.counters[std::string(stage) + "_s"] = stages.seconds(stage) / n;
   state.counters["fps"] = n / wall;
   state.counters["peak_rss_GB"] = vm_hwm_gb();
 #if AFG_BENCH_CUDA

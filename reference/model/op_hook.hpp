@@ -7,11 +7,16 @@
 //   flops: linear 2·n·in·out · conv2d 2·out·in·kh·kw·ho·wo · conv_transpose2d 2·in·out·kh·kw·h·w ·
 //          attention 4·nq·nk·C · attention_mean (2n + m)·C; every other op 0
 //
+//   stage_begin(stage) / stage_end(stage)   a stage of the forward begins / ends (Stage below; Session::forward:
+//                                            encoder, pose_retriever, decoder, heads, gate); the ops between belong to it
+//
 // Only the outermost op is reported: an op that a backend implements through other public ops counts once. The public
 // ops are the only place that reports (model/backend.cpp), so a new op is seen by every hook with no change to one.
-// The profiler (model/op_profiler.hpp) is a hook. Without a hook an op pays a thread-local load and a branch.
+// The profiler and the stage timer (model/op_profiler.hpp) are hooks. Without a hook an op pays a thread-local load
+// and a branch.
 #pragma once
 
+#include <exception>
 #include <type_traits>
 
 namespace afg::ref {
@@ -21,6 +26,8 @@ class OpHook {
   virtual ~OpHook() = default;
   virtual void op_begin(const char* op) = 0;
   virtual void op_end(const char* op, double flops) = 0;
+  virtual void stage_begin(const char* /*stage*/) {}
+  virtual void stage_end(const char* /*stage*/) {}
 };
 
 namespace detail {
@@ -41,6 +48,25 @@ class ScopedOpHook {
 
  private:
   OpHook* previous_;
+};
+
+/// A stage of the forward for this object's lifetime, told to the hook installed on the thread when it began (none: a
+/// no-op). A stage left by an exception does not end.
+class Stage {
+ public:
+  explicit Stage(const char* name) : hook_(detail::thread_op_hook.hook), name_(name) {
+    if (hook_ != nullptr) hook_->stage_begin(name_);
+  }
+  ~Stage() {
+    if (hook_ != nullptr && std::uncaught_exceptions() == exceptions_) hook_->stage_end(name_);
+  }
+  Stage(const Stage&) = delete;
+  Stage& operator=(const Stage&) = delete;
+
+ private:
+  OpHook* hook_;
+  const char* name_;
+  int exceptions_ = std::uncaught_exceptions();
 };
 
 namespace detail {

@@ -77,4 +77,29 @@ std::vector<OpProfile> OpProfiler::profile() const {
   return out;
 }
 
+void StageTimer::stage_begin(const char*) {
+  backend_.synchronize();  // what was queued before is not this stage's
+  start_ = std::chrono::steady_clock::now();
+}
+
+void StageTimer::stage_end(const char* stage) {
+  backend_.synchronize();
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  auto it = std::find_if(totals_.begin(), totals_.end(), [&](const auto& t) { return t.first == stage; });
+  if (it == totals_.end()) it = totals_.insert(totals_.end(), {stage, 0.0});
+  it->second += seconds;
+}
+
+double StageTimer::seconds(const std::string& stage) const {
+  for (const auto& t : totals_)
+    if (t.first == stage) return t.second;
+  return 0;
+}
+
+std::vector<std::string> StageTimer::stages() const {
+  std::vector<std::string> out;
+  for (const auto& t : totals_) out.push_back(t.first);
+  return out;
+}
+
 }  // namespace afg::ref

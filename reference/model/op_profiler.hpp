@@ -1,5 +1,6 @@
-// Where a frame's time goes (`afg run --profile`, the model benchmark): an OpHook (model/op_hook.hpp) that
-// accumulates, per op, the calls, the wall time and the arithmetic of the ops run on the thread it is installed on:
+// Where a frame's time goes, two OpHooks (model/op_hook.hpp) for the thread they are installed on.
+//
+// OpProfiler (`afg run --profile`): per op, the calls, the wall time and the arithmetic:
 //
 //   seconds(op) = Σ over calls of the wall time from op_begin to op_end, each end after backend.synchronize() on a
 //                 device backend, so that a kernel is charged to the op that queued it
@@ -11,10 +12,16 @@
 //   OpProfiler profiler(backend);
 //   { ScopedOpHook hook(profiler); session.step(...); ... }
 //   std::cout << profile_table(profiler.profile(), frames);
+//
+// StageTimer (the model benchmark): per stage of the forward (Session::forward: encoder, pose_retriever, decoder,
+// heads, gate), the wall time from stage_begin to stage_end, summed over its runs; each end after
+// backend.synchronize() (a device backend's ops are waited for once per stage, not per op, so a timed run keeps its
+// overlap within a stage).
 #pragma once
 
 #include <chrono>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "model/backend.hpp"
@@ -48,6 +55,27 @@ class OpProfiler final : public OpHook {
  private:
   const BackendMemory& backend_;
   std::vector<OpProfile> stats_;  // in the order first seen
+  std::chrono::steady_clock::time_point start_;
+};
+
+class StageTimer final : public OpHook {
+ public:
+  /// backend: the one whose queue each stage's end waits for.
+  explicit StageTimer(const BackendMemory& backend) : backend_(backend) {}
+  /// Seconds summed over the runs of `stage` since construction or reset() (0 for a stage never run).
+  double seconds(const std::string& stage) const;
+  /// The stages seen, in the order first seen.
+  std::vector<std::string> stages() const;
+  void reset() { totals_.clear(); }
+
+  void op_begin(const char*) override {}
+  void op_end(const char*, double) override {}
+  void stage_begin(const char* stage) override;
+  void stage_end(const char* stage) override;
+
+ private:
+  const BackendMemory& backend_;
+  std::vector<std::pair<std::string, double>> totals_;
   std::chrono::steady_clock::time_point start_;
 };
 

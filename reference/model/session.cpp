@@ -1,10 +1,10 @@
 #include "model/session.hpp"
 
-#include <chrono>
 #include <cmath>
 #include <cstring>
 
 #include "model/error.hpp"
+#include "model/op_hook.hpp"
 #include "model/residency.hpp"
 
 namespace afg::ref {
@@ -229,32 +229,6 @@ void Session::run(const FrameInput& frame, bool overlap) {
   r.chunk = chunk_.index;
 }
 
-namespace {
-
-// Fills StepTimings as the forward goes: lap(stage) charges the time since the last lap to that stage once the
-// backend has finished the ops queued so far.
-class StageClock {
- public:
-  StageClock(const BackendMemory& be, StepTimings& timings) : be_(be), t_(timings), start_(Clock::now()), last_(start_) {
-    t_ = StepTimings{};
-  }
-  void lap(double StepTimings::*stage) {
-    be_.synchronize();
-    const Clock::time_point now = Clock::now();
-    t_.*stage += std::chrono::duration<double>(now - last_).count();
-    t_.total = std::chrono::duration<double>(now - start_).count();
-    last_ = now;
-  }
-
- private:
-  using Clock = std::chrono::steady_clock;
-  const BackendMemory& be_;
-  StepTimings& t_;
-  Clock::time_point start_, last_;
-};
-
-}  // namespace
-
 // One frame, the model's equations (session.hpp) top to bottom, on run_'s tensors (placed by io_).
 void Session::forward(const FrameInput& frame, Probe* probe) {
   const Network& net = model_->network();
@@ -263,36 +237,41 @@ void Session::forward(const FrameInput& frame, Probe* probe) {
   RunState& s = run_;
   FrameResult& r = result_;
   io_->place(s, r, r.tokens, c);
-  StageClock clock(be, r.timings);
-  // f, pos = encode(img);  g = mean_k f
-  net.encode(frame.image, frame.height, frame.width, s.net, s.feat.data(), r.pos.data(), probe);
-  be.column_mean(s.feat, s.g);
-  clock.lap(&StepTimings::encoder);
-  // pose_in = pose_token (the first frame of a chunk) | inquire(g, mem)
-  if (chunk_.opening) be.upload(s.pose_in, model_->weights().pose_token, c.dec_embed_dim);
-  else net.inquire(s.g, mem_.on_backend(), s.net, s.pose_in, probe);
-  clock.lap(&StepTimings::pose_retriever);
-  // Ŝ, dec = decode(S, f, pose_in); the rule observes the state stream's cross-attention
-  rule_.begin_frame(gate_);
-  observer_->begin_frame();
-  s.dec = net.decode(state_.on_backend(), model_->state_pos().data(), s.feat.data(), r.pos.data(), r.tokens,
-                     s.pose_in, s.net, s.state_new.data(), observer_.get(), probe);
-  observer_->finish();
-  clock.lap(&StepTimings::decoder);
-  // outputs = heads(dec), before the update of frame t
-  net.heads(s.feat.data(), r.pos.data(), frame.height, frame.width, s.dec, s.net, r.out, probe);
-  clock.lap(&StepTimings::heads);
-  // mem' = update_mem(mem, g, pose_out)
   const BackendPtr<float> mem_new = s.mem_new.ensure(be, mem_.size());
-  net.update_memory(mem_.on_backend(), s.g, s.dec.pose_out.data(), s.net, mem_new, probe);
-  clock.lap(&StepTimings::pose_retriever);
-  // S += G ⊙ (Ŝ − S), G from the rule (u = frame.update);  mem = mem' iff u
-  update_state(io_->download_frame(s, r, frame.update));
-  if (frame.update) {
-    be.copy(mem_.on_backend(), mem_new, mem_.size());
-    mem_.wrote_backend();
+  {  // f, pos = encode(img);  g = mean_k f
+    const Stage stage("encoder");
+    net.encode(frame.image, frame.height, frame.width, s.net, s.feat.data(), r.pos.data(), probe);
+    be.column_mean(s.feat, s.g);
   }
-  clock.lap(&StepTimings::gate);
+  {  // pose_in = pose_token (the first frame of a chunk) | inquire(g, mem)
+    const Stage stage("pose_retriever");
+    if (chunk_.opening) be.upload(s.pose_in, model_->weights().pose_token, c.dec_embed_dim);
+    else net.inquire(s.g, mem_.on_backend(), s.net, s.pose_in, probe);
+  }
+  {  // Ŝ, dec = decode(S, f, pose_in); the rule observes the state stream's cross-attention
+    const Stage stage("decoder");
+    rule_.begin_frame(gate_);
+    observer_->begin_frame();
+    s.dec = net.decode(state_.on_backend(), model_->state_pos().data(), s.feat.data(), r.pos.data(), r.tokens,
+                       s.pose_in, s.net, s.state_new.data(), observer_.get(), probe);
+    observer_->finish();
+  }
+  {  // outputs = heads(dec), before the update of frame t
+    const Stage stage("heads");
+    net.heads(s.feat.data(), r.pos.data(), frame.height, frame.width, s.dec, s.net, r.out, probe);
+  }
+  {  // mem' = update_mem(mem, g, pose_out)
+    const Stage stage("pose_retriever");
+    net.update_memory(mem_.on_backend(), s.g, s.dec.pose_out.data(), s.net, mem_new, probe);
+  }
+  {  // S += G ⊙ (Ŝ − S), G from the rule (u = frame.update);  mem = mem' iff u
+    const Stage stage("gate");
+    update_state(io_->download_frame(s, r, frame.update));
+    if (frame.update) {
+      be.copy(mem_.on_backend(), mem_new, mem_.size());
+      mem_.wrote_backend();
+    }
+  }
   io_->download_after(state_, mem_, r);
 }
 

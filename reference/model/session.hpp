@@ -78,17 +78,6 @@ struct SessionOptions {
   bool full_result = true;
 };
 
-// Wall time of one step's stages, seconds (Session::forward's stage clock: each stage ends once the backend has
-// finished the ops queued so far). The host copies of FrameResult's tensors count in gate (none on the CPU backend).
-struct StepTimings {
-  double encoder = 0;         // patch embedding, ViT blocks, enc_norm, g
-  double pose_retriever = 0;  // inquire + update_mem
-  double decoder = 0;         // both streams (incl. the rule's attention observations)
-  double heads = 0;           // pose head, final_transform, pixel head, postprocess
-  double gate = 0;            // FrameResult's host copies, the rule's update of S, mem ← mem'
-  double total = 0;
-};
-
 // Everything one frame produced; owned by the session and overwritten by the next step.
 struct FrameResult {
   std::int64_t frame = 0;        // index since the session started (overlap re-runs not counted)
@@ -108,7 +97,6 @@ struct FrameResult {
   HeadOutputs out;                  // per-pixel maps, pose_raw, camera_pose (within the chunk)
   std::array<float, 16> camera_to_world{};  // row-major 4x4, chained over resets
   afg::FrameReport report;
-  StepTimings timings;
   int height = 0, width = 0, tokens = 0;
 };
 

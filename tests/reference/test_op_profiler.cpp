@@ -1,7 +1,8 @@
 // model/op_profiler.hpp through model/op_hook.hpp: a profiler installed on a thread times every op and changes
 // nothing — a golden trace under it is byte-identical to one without; calls and flops are counted per op
 // (hand-computed for one linear and one conv2d); an op another op runs is not counted; the hook leaves with its scope
-// and other threads never see it; the CSV and the table carry every op that ran; reset clears.
+// and other threads never see it; the CSV and the table carry every op that ran; reset clears. A session step is the
+// forward's stages in order, with every op inside one, and the stage timer sums them.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -236,4 +237,61 @@ TEST_CASE("op hook: the outermost op only, balanced, gone with its scope, not se
   }
   CHECK(rec.ops.back() == "gelu");
   CHECK(rec.nested == 0);
+}
+
+namespace {
+// Records the stages and whether every op ran inside one.
+struct StageRecorder final : OpHook {
+  std::vector<std::string> events;  // "+stage" / "-stage"
+  int open = 0, ops_outside = 0, ops = 0;
+  void op_begin(const char*) override { ops_outside += open == 0, ++ops; }
+  void op_end(const char*, double) override {}
+  void stage_begin(const char* stage) override { events.push_back(std::string("+") + stage), ++open; }
+  void stage_end(const char* stage) override { events.push_back(std::string("-") + stage), --open; }
+};
+}  // namespace
+
+TEST_CASE("stages: a session step is the forward's stages in order, every op inside one; the stage timer sums them") {
+  const auto model = Model::random("tiny", 7, cpu_backend());
+  Session session(model, "ttt3r");
+  const int H = 48, W = 64;
+  std::vector<float> img(3 * H * W);
+  for (std::size_t i = 0; i < img.size(); ++i) img[i] = std::sin(0.1f * float(i));
+  session.step({img.data(), H, W, true});  // sizes the buffers: the next steps allocate nothing
+  StageRecorder rec;
+  {
+    const ScopedOpHook hook(rec);
+    session.step({img.data(), H, W, true});
+  }
+  const std::vector<std::string> want = {"+encoder", "-encoder", "+pose_retriever", "-pose_retriever", "+decoder",
+                                         "-decoder", "+heads", "-heads", "+pose_retriever", "-pose_retriever",
+                                         "+gate", "-gate"};
+  CHECK(rec.events == want);
+  CHECK(rec.ops > 0);
+  CHECK(rec.ops_outside == 0);
+  StageTimer timer(cpu_backend());
+  {
+    const ScopedOpHook hook(timer);
+    for (int t = 0; t < 3; ++t) session.step({img.data(), H, W, true});
+  }
+  CHECK(timer.stages() == std::vector<std::string>{"encoder", "pose_retriever", "decoder", "heads", "gate"});
+  for (const std::string& stage : timer.stages()) CHECK(timer.seconds(stage) > 0);
+  CHECK(timer.seconds("no such stage") == 0);
+  timer.reset();
+  CHECK(timer.stages().empty());
+}
+
+TEST_CASE("stages: a stage left by an exception begins and never ends; with no hook a stage is nothing") {
+  StageRecorder rec;
+  {
+    const ScopedOpHook hook(rec);
+    try {
+      const Stage stage("encoder");
+      throw std::runtime_error("fails inside the stage");
+    } catch (const std::runtime_error&) {
+    }
+    { const Stage stage("heads"); }
+  }
+  { const Stage stage("gate"); }  // no hook: nothing to tell
+  CHECK(rec.events == std::vector<std::string>{"+encoder", "+heads", "-heads"});
 }
