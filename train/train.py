@@ -398,6 +398,9 @@ def main(argv=None):
     ap.add_argument("--burn-in", type=int, default=0, help="frames run before each window without gradients "
                     "(their poses still anchor the window: points and poses are supervised in the first burn-in "
                     "frame's coordinates)")
+    ap.add_argument("--burn-in-max", type=int, default=None, help="draw each step's burn-in uniformly in "
+                    "[--burn-in, this] (a mix of windows that start the sequence and windows that read a state of "
+                    "up to this many frames)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
                     "the camera of the frame just written (the rest: a random earlier frame)")
     ap.add_argument("--constant-pose-memory", action="store_true", help="zero the residual outputs of the pose "
@@ -423,6 +426,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.queries and not args.metric:
         ap.error("--queries needs --metric (a query camera's ray map is in the data's units)")
+    if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
+        ap.error(f"--burn-in-max {args.burn_in_max} is below --burn-in {args.burn_in}")
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
                                            for item in (args.frames_schedule.split(",") if args.frames_schedule else []))
     frames_at = lambda k: [f for s0, f in schedule if s0 <= k][-1]  # noqa: E731
@@ -490,7 +495,7 @@ def main(argv=None):
     while step < stop:
         rng = np.random.default_rng([args.seed, step])
         F_t = frames_at(step)
-        B0 = args.burn_in
+        B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
         windows = data.windows(rng, args.batch, B0 + F_t, args.max_stride)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)

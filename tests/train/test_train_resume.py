@@ -87,3 +87,23 @@ def test_constant_pose_memory(tmp_path):
            "1", "--constant-pose-memory"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode != 0 and "not zero" in r.stderr, r.stdout + r.stderr
+
+
+def test_burn_in_range(tmp_path):
+    """--burn-in-max draws each step's burn-in from the step's seed: a resumed run still ends with the uninterrupted
+    run's weights; a range whose top is below its bottom is a usage error naming both."""
+    data = tmp_path / "data"
+    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    args = ("--burn-in", "0", "--burn-in-max", "4", "--max-stride", "1", "--no-export")
+    train(data, tmp_path / "full", *args)
+    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
+    train(data, tmp_path / "resumed", *args)
+    a = torch.load(tmp_path / "full" / "last.pth")["model"]
+    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+                          str(tmp_path / "bad"), "--burn-in", "3", "--burn-in-max", "1"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--burn-in-max 1 is below --burn-in 3" in bad.stderr, bad.stderr
