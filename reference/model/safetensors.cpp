@@ -31,15 +31,15 @@ constexpr DTypeEntry kDTypes[] = {{DType::F64, "F64", 8}, {DType::F32, "F32", 4}
                                   {DType::I16, "I16", 2},  {DType::I8, "I8", 1},   {DType::U8, "U8", 1},
                                   {DType::BOOL, "BOOL", 1}};
 
-std::string shape_str(const std::vector<std::int64_t>& s) {
+}  // namespace
+
+std::string shape_string(const std::vector<std::int64_t>& s) {
   std::ostringstream os;
   os << '[';
   for (std::size_t i = 0; i < s.size(); ++i) os << (i ? ", " : "") << s[i];
   os << ']';
   return os.str();
 }
-
-}  // namespace
 
 const char* dtype_name(DType t) {
   for (const auto& e : kDTypes)
@@ -187,7 +187,7 @@ void SafeTensors::parse() {
                         std::to_string(size) + " bytes)");
     const std::uint64_t expect = numel * dtype_size(t.dtype);
     if (e - b != expect)
-      throw FormatError(where + ": " + dt + " " + shape_str(t.shape) + " needs " + std::to_string(expect) +
+      throw FormatError(where + ": " + dt + " " + shape_string(t.shape) + " needs " + std::to_string(expect) +
                         " bytes, data_offsets give " + std::to_string(e - b) + " (at byte offset " +
                         std::to_string(data_begin + b) + ")");
     t.begin = data_begin + static_cast<std::size_t>(b);
@@ -291,7 +291,7 @@ void SafeTensorsWriter::add_raw(const std::string& name, DType dtype, std::vecto
   std::int64_t n = 1;
   for (auto d : shape) n *= d;
   if (static_cast<std::size_t>(n) * dtype_size(dtype) != bytes)
-    throw FormatError("safetensors writer: tensor '" + name + "' " + shape_str(shape) + " needs " +
+    throw FormatError("safetensors writer: tensor '" + name + "' " + shape_string(shape) + " needs " +
                       std::to_string(static_cast<std::size_t>(n) * dtype_size(dtype)) + " bytes, got " +
                       std::to_string(bytes));
   for (const auto& e : entries_)

@@ -21,6 +21,8 @@ enum class DType { F64, F32, F16, BF16, I64, I32, I16, I8, U8, BOOL };
 
 const char* dtype_name(DType t);
 std::size_t dtype_size(DType t);
+/// "[2, 3, 4]": a tensor's shape in messages.
+std::string shape_string(const std::vector<std::int64_t>& shape);
 
 // A read-only float tensor: data points into a mapping or into storage owned by the SafeTensors object.
 struct FloatTensor {

@@ -4,7 +4,6 @@
 #include <unistd.h>
 
 #include <deque>
-#include <sstream>
 
 #include "model/error.hpp"
 #include "model/fp16.hpp"
@@ -16,14 +15,6 @@ namespace {
 
 using Kind = WeightSource::Kind;
 using Shape = std::vector<std::int64_t>;
-
-std::string shape_str(const Shape& s) {
-  std::ostringstream os;
-  os << '[';
-  for (std::size_t i = 0; i < s.size(); ++i) os << (i ? ", " : "") << s[i];
-  os << ']';
-  return os.str();
-}
 
 using Bf16Storage = std::deque<std::vector<std::uint16_t>>;
 
@@ -150,7 +141,7 @@ class FileSource : public WeightSource {
   bool has(const std::string& name) const override { return file_.contains(name); }
   const float* get(const std::string& name, const Shape& shape, Kind) override {
     if (!file_.contains(name))
-      throw FormatError(file_.path() + ": tensor '" + name + "' " + shape_str(shape) + " required by the model config is missing");
+      throw FormatError(file_.path() + ": tensor '" + name + "' " + shape_string(shape) + " required by the model config is missing");
     const TensorInfo& t = file_.info(name);
     Shape got = t.shape;
     // Parameters stored with leading singleton dims ([1, 1, D], [1, M, 2D]) match the squeezed expectation.
@@ -158,7 +149,7 @@ class FileSource : public WeightSource {
     while (a.size() > b.size() && a.front() == 1) a.erase(a.begin());
     if (a != b)
       throw FormatError(file_.path() + ": tensor '" + name + "' (byte offset " + std::to_string(t.begin) + ") has shape " +
-                        shape_str(got) + ", the model config expects " + shape_str(shape));
+                        shape_string(got) + ", the model config expects " + shape_string(shape));
     if (t.dtype != DType::F32 && t.dtype != DType::F16 && t.dtype != DType::BF16)
       throw FormatError(file_.path() + ": tensor '" + name + "' (byte offset " + std::to_string(t.begin) + ") has dtype " +
                         dtype_name(t.dtype) + ", expected F32 (F16/BF16 accepted)");
