@@ -177,13 +177,14 @@ def avg_dis(pts_list, valid):
 OUT_KEYS = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
 
 
-def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0):
-    """The recurrent forward over img [B,T,3,H,W] (cut3r rule); stacked outputs [B, T, ...].
+def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0, rule="cut3r"):
+    """The recurrent forward over img [B,T,3,H,W] (the given rule); stacked outputs [B, T, ...].
     queries: (t, j) pairs: after frame t's update, the state is read out (model.query) by frame j's camera (its ray
     map rays[:, j]); their outputs come back stacked [B, Q, ...] in the same order. mem_frozen [B] bool: those
     sequences' pose memory is never written (every pose read from its initial value). burn_in: the first frames run
     without gradients (truncated back-propagation) and return no outputs: the model learns to read a state and a
-    memory that have taken many frames, at the cost of a forward pass for each."""
+    memory that have taken many frames, at the cost of a forward pass for each. rule: how S is written (cut3r: S = Ŝ;
+    ttt3r: S += β ⊙ (Ŝ − S), the gate the runs are evaluated with, its β differentiated through)."""
     S, mem = model.initial_state(img.shape[0])
     mem0 = mem
     outs, qouts = [], {}
@@ -192,9 +193,9 @@ def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0):
             mem = torch.where(mem_frozen[:, None, None], mem0, mem)
         if t < burn_in:
             with torch.no_grad():
-                _, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
+                _, S, mem = model.step(img[:, t], S, mem, t == 0, rule)
             continue
-        o, S, mem = model.step(img[:, t], S, mem, t == 0, "cut3r")
+        o, S, mem = model.step(img[:, t], S, mem, t == 0, rule)
         outs.append(o)
         for q, (tq, j) in enumerate(queries):
             if tq == t:
@@ -401,6 +402,8 @@ def main(argv=None):
     ap.add_argument("--burn-in-max", type=int, default=None, help="draw each step's burn-in uniformly in "
                     "[--burn-in, this] (a mix of windows that start the sequence and windows that read a state of "
                     "up to this many frames)")
+    ap.add_argument("--rule", choices=("cut3r", "ttt3r"), default="cut3r", help="how the training windows write S "
+                    "(cut3r: S = Ŝ, CUT3R's training; ttt3r: S += β ⊙ (Ŝ − S), the rule the diagnosis runs with)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
                     "the camera of the frame just written (the rest: a random earlier frame)")
     ap.add_argument("--constant-pose-memory", action="store_true", help="zero the residual outputs of the pose "
@@ -504,7 +507,7 @@ def main(argv=None):
             qs = [(int(t), int(t) if rng.random() < args.current_queries else int(rng.integers(0, t + 1)))
                   for t in sorted(rng.integers(max(1, B0), B0 + F_t, size=args.queries))]
             frozen = torch.from_numpy(rng.random(args.batch) < args.mem_dropout)
-            out = run_sequence(model, img, rays, qs, frozen, burn_in=B0)
+            out = run_sequence(model, img, rays, qs, frozen, burn_in=B0, rule=args.rule)
             pred, qpred = out if qs else (out, None)
             w = slice(B0, None)
             loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
@@ -517,7 +520,7 @@ def main(argv=None):
                 parts["query_cross"] = qparts["cross"]
         else:
             img, gs, gc, valid, pg = collate(windows)
-            pred = run_sequence(model, img)
+            pred = run_sequence(model, img, rule=args.rule)
             loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
         if not math.isfinite(parts["loss"]):
             raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")

@@ -107,3 +107,17 @@ def test_burn_in_range(tmp_path):
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
                           str(tmp_path / "bad"), "--burn-in", "3", "--burn-in-max", "1"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--burn-in-max 1 is below --burn-in 3" in bad.stderr, bad.stderr
+
+
+def test_rule_reaches_the_windows(tmp_path):
+    """--rule ttt3r writes S through β in the training windows: the same seeded run ends with other weights than under
+    cut3r (full writes)."""
+    data = tmp_path / "data"
+    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    train(data, tmp_path / "cut3r", "--rule", "cut3r", "--no-export")
+    train(data, tmp_path / "ttt3r", "--rule", "ttt3r", "--no-export")
+    a = torch.load(tmp_path / "cut3r" / "last.pth")["model"]
+    b = torch.load(tmp_path / "ttt3r" / "last.pth")["model"]
+    assert any(not torch.equal(a[k], b[k]) for k in a), "the rule changed nothing"
