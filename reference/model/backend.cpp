@@ -160,6 +160,10 @@ inline void require_memory(const char* op, const char* name, BackendPtr<T> p, st
   require(p || n == 0, op, "memory for every tensor", [&] { return std::string("a null ") + name; });
 }
 
+inline void require_host_array(const char* op, const char* what, const float* host, std::size_t n) {
+  require(host != nullptr || n == 0, op, what, [] { return std::string("a null host array"); });
+}
+
 // A weight view carries its PreparedForms (model/weights.hpp), where a backend keeps what it makes of the weight.
 template <class View>
 inline void require_forms(const char* op, const View& w) {
@@ -181,15 +185,13 @@ void BackendMemory::release(BackendPtr<float> p) const {
 
 void BackendMemory::upload(BackendPtr<float> dst, const float* host, std::size_t n) const {
   require_memory("upload", "dst", dst, n);
-  require(host != nullptr || n == 0, "upload", "host memory to read",
-          [] { return std::string("a null host array"); });
+  require_host_array("upload", "host memory to read", host, n);
   detail::observed_op("upload", 0, [&] { do_upload(dst, host, n); });
 }
 
 void BackendMemory::download(float* host, BackendPtr<const float> src, std::size_t n) const {
   require_memory("download", "src", src, n);
-  require(host != nullptr || n == 0, "download", "host memory to write",
-          [] { return std::string("a null host array"); });
+  require_host_array("download", "host memory to write", host, n);
   detail::observed_op("download", 0, [&] { do_download(host, src, n); });
 }
 

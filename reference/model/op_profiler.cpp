@@ -55,19 +55,30 @@ std::string profile_table(const std::vector<OpProfile>& profile, long long frame
   return out + line;
 }
 
+namespace {
+/// The wall time since start, once the backend has finished what was queued (a no-op on a host-memory backend).
+double finished_since(const BackendMemory& backend, std::chrono::steady_clock::time_point start) {
+  backend.synchronize();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+/// The entry named `name`, appended (zeroed) when there is none yet.
+OpProfile& entry(std::vector<OpProfile>& entries, const char* name) {
+  auto it = std::find_if(entries.begin(), entries.end(), [&](const OpProfile& e) { return e.op == name; });
+  return it != entries.end() ? *it : entries.emplace_back(OpProfile{name, 0, 0, 0});
+}
+}  // namespace
+
 void OpProfiler::op_begin(const char*) {
-  if (!backend_.host_memory()) backend_.synchronize();  // what was queued before is not this op's
+  backend_.synchronize();  // what was queued before is not this op's
   start_ = std::chrono::steady_clock::now();
 }
 
 void OpProfiler::op_end(const char* op, double flops) {
-  if (!backend_.host_memory()) backend_.synchronize();
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
-  auto it = std::find_if(stats_.begin(), stats_.end(), [&](const OpProfile& s) { return s.op == op; });
-  if (it == stats_.end()) it = stats_.insert(stats_.end(), OpProfile{op, 0, 0, 0});
-  it->calls += 1;
-  it->seconds += seconds;
-  it->flops += flops;
+  const double seconds = finished_since(backend_, start_);
+  OpProfile& e = entry(stats_, op);
+  e.calls += 1;
+  e.seconds += seconds;
+  e.flops += flops;
 }
 
 std::vector<OpProfile> OpProfiler::profile() const {
@@ -83,22 +94,21 @@ void StageTimer::stage_begin(const char*) {
 }
 
 void StageTimer::stage_end(const char* stage) {
-  backend_.synchronize();
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
-  auto it = std::find_if(totals_.begin(), totals_.end(), [&](const auto& t) { return t.first == stage; });
-  if (it == totals_.end()) it = totals_.insert(totals_.end(), {stage, 0.0});
-  it->second += seconds;
+  const double seconds = finished_since(backend_, start_);
+  OpProfile& e = entry(totals_, stage);
+  e.calls += 1;
+  e.seconds += seconds;
 }
 
 double StageTimer::seconds(const std::string& stage) const {
   for (const auto& t : totals_)
-    if (t.first == stage) return t.second;
+    if (t.op == stage) return t.seconds;
   return 0;
 }
 
 std::vector<std::string> StageTimer::stages() const {
   std::vector<std::string> out;
-  for (const auto& t : totals_) out.push_back(t.first);
+  for (const auto& t : totals_) out.push_back(t.op);
   return out;
 }
 

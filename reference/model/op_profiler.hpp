@@ -21,7 +21,6 @@
 
 #include <chrono>
 #include <string>
-#include <utility>
 #include <vector>
 
 #include "model/backend.hpp"
@@ -43,7 +42,7 @@ std::string profile_table(const std::vector<OpProfile>& profile, long long frame
 
 class OpProfiler final : public OpHook {
  public:
-  /// backend: the one whose queue each op's end waits for (a host-memory backend's ops return done: no wait).
+  /// backend: the one whose queue each op's end waits for (a host-memory backend's synchronize is a no-op).
   explicit OpProfiler(const BackendMemory& backend) : backend_(backend) {}
   /// Every op seen at least once since construction or reset(), the most time first.
   std::vector<OpProfile> profile() const;
@@ -75,7 +74,7 @@ class StageTimer final : public OpHook {
 
  private:
   const BackendMemory& backend_;
-  std::vector<std::pair<std::string, double>> totals_;
+  std::vector<OpProfile> totals_;  // per stage (op: its name), in the order first seen
   std::chrono::steady_clock::time_point start_;
 };
 
