@@ -21,8 +21,10 @@ RGBLoss(MSE)` (CUT3R/CUT3R src/dust3r/losses.py; paper: CUT3R, "Continuous 3D Pe
   total         L = L_pts + L_pose + L_rgb
 Sequences: windows of --frames consecutive frames (random start, stride 1 or 2) run recurrently from the initial
 state with CUT3R's update rule (S_t = Ŝ_t, every frame a full write) and back-propagated through the whole window, so
-the state and the pose memory are trained. Optimiser AdamW (β = (0.9, 0.95), weight decay 0.05 as CUT3R), linear
-warm-up then cosine decay, gradient norm clipped at 1 (ours).
+the state and the pose memory are trained. With --chunks K, a window of K chunks is trained chunk by chunk
+(truncated back-propagation through time): one optimiser update per chunk, the state carried detached from one
+chunk to the next, so windows reach far into a sequence at the memory of one chunk. Optimiser AdamW (β = (0.9, 0.95),
+weight decay 0.05 as CUT3R), linear warm-up then cosine decay, gradient norm clipped at 1 (ours).
 
 Seeded: the batch of step k depends only on (--seed, k), so a resumed run draws the same batches. Resumable: OUT/last.pth
 (model, optimiser, step, history) is written every --save-every steps and read back on start. Progress: one line
@@ -177,31 +179,37 @@ def avg_dis(pts_list, valid):
 OUT_KEYS = ("pts3d_in_self_view", "conf_self", "pts3d_in_other_view", "conf", "camera_pose", "rgb")
 
 
-def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0, rule="cut3r"):
+def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0, rule="cut3r", carry=None,
+                 return_state=False):
     """The recurrent forward over img [B,T,3,H,W] (the given rule); stacked outputs [B, T, ...].
     queries: (t, j) pairs: after frame t's update, the state is read out (model.query) by frame j's camera (its ray
     map rays[:, j]); their outputs come back stacked [B, Q, ...] in the same order. mem_frozen [B] bool: those
     sequences' pose memory is never written (every pose read from its initial value). burn_in: the first frames run
     without gradients (truncated back-propagation) and return no outputs: the model learns to read a state and a
     memory that have taken many frames, at the cost of a forward pass for each. rule: how S is written (cut3r: S = Ŝ;
-    ttt3r: S += β ⊙ (Ŝ − S), the gate the runs are evaluated with, its β differentiated through)."""
-    S, mem = model.initial_state(img.shape[0])
+    ttt3r: S += β ⊙ (Ŝ − S), the gate the runs are evaluated with, its β differentiated through).
+    carry: (S, mem) after earlier frames of the same sequence to start from (detached: truncated back-propagation)
+    instead of the initial state. return_state: also return the final (S, mem), after the outputs."""
+    S, mem = model.initial_state(img.shape[0]) if carry is None else (carry[0].detach(), carry[1].detach())
     mem0 = mem
     outs, qouts = [], {}
     for t in range(img.shape[1]):
         if mem_frozen is not None:
             mem = torch.where(mem_frozen[:, None, None], mem0, mem)
+        first = t == 0 and carry is None
         if t < burn_in:
             with torch.no_grad():
-                _, S, mem = model.step(img[:, t], S, mem, t == 0, rule)
+                _, S, mem = model.step(img[:, t], S, mem, first, rule)
             continue
-        o, S, mem = model.step(img[:, t], S, mem, t == 0, rule)
+        o, S, mem = model.step(img[:, t], S, mem, first, rule)
         outs.append(o)
         for q, (tq, j) in enumerate(queries):
             if tq == t:
                 m = torch.where(mem_frozen[:, None, None], mem0, mem) if mem_frozen is not None else mem
                 qouts[q] = model.query(rays[:, j], S, m)
     pred = {k: torch.stack([o[k] for o in outs], 1) for k in OUT_KEYS}
+    if return_state:
+        return pred, (S, mem)
     if not queries:
         return pred
     return pred, {k: torch.stack([qouts[q][k] for q in range(len(queries))], 1) for k in OUT_KEYS}
@@ -402,6 +410,10 @@ def main(argv=None):
     ap.add_argument("--burn-in-max", type=int, default=None, help="draw each step's burn-in uniformly in "
                     "[--burn-in, this] (a mix of windows that start the sequence and windows that read a state of "
                     "up to this many frames)")
+    ap.add_argument("--chunks", type=int, default=1, help="truncated back-propagation through time: each step draws "
+                    "a window of CHUNKS x --frames frames (after the burn-in) and trains on its chunks in order, one "
+                    "optimiser update per chunk, each chunk starting from the state and memory the previous one left "
+                    "(detached); all of them supervised in the window's first frame's coordinates")
     ap.add_argument("--rule", choices=("cut3r", "ttt3r"), default="cut3r", help="how the training windows write S "
                     "(cut3r: S = Ŝ, CUT3R's training; ttt3r: S += β ⊙ (Ŝ − S), the rule the diagnosis runs with)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
@@ -429,6 +441,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.queries and not args.metric:
         ap.error("--queries needs --metric (a query camera's ray map is in the data's units)")
+    if args.chunks < 1:
+        ap.error(f"--chunks {args.chunks}: expected at least 1")
+    if args.chunks > 1 and (args.queries or args.mem_dropout):
+        ap.error("--chunks does not combine with --queries or --mem-dropout")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
         ap.error(f"--burn-in-max {args.burn_in_max} is below --burn-in {args.burn_in}")
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
@@ -492,6 +508,32 @@ def main(argv=None):
           f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}; "
           f"{args.threads} threads", flush=True)
 
+    def update(loss):
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+
+    def train_chunks(windows, B0, F):
+        """--chunks: burn-in without gradients, then one update per chunk of F frames, the state carried between
+        chunks. -> the chunks' mean loss parts."""
+        img, gs, gc, valid, pg = collate(windows)
+        carry = None
+        if B0:
+            with torch.no_grad():
+                _, carry = run_sequence(model, img[:, :B0], rule=args.rule, return_state=True)
+        chunk_parts = []
+        for c in range(args.chunks):
+            w = slice(B0 + c * F, B0 + (c + 1) * F)
+            pred, carry = run_sequence(model, img[:, w], rule=args.rule, carry=carry, return_state=True)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
+            if not math.isfinite(parts["loss"]):
+                raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}, chunk {c}; stopping (last good: "
+                                 f"{last})")
+            update(loss)
+            chunk_parts.append(parts)
+        return {k: float(np.mean([p[k] for p in chunk_parts])) for k in chunk_parts[0]}
+
     t_log, c_log, s_log = time.time(), time.process_time(), step
     acc = []
     stop = min(args.steps, args.stop_after) if args.stop_after else args.steps
@@ -499,10 +541,12 @@ def main(argv=None):
         rng = np.random.default_rng([args.seed, step])
         F_t = frames_at(step)
         B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
-        windows = data.windows(rng, args.batch, B0 + F_t, args.max_stride)
+        windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        if args.queries or args.mem_dropout or B0:
+        if args.chunks > 1:
+            parts = train_chunks(windows, B0, F_t)
+        elif args.queries or args.mem_dropout or B0:
             img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
             qs = [(int(t), int(t) if rng.random() < args.current_queries else int(rng.integers(0, t + 1)))
                   for t in sorted(rng.integers(max(1, B0), B0 + F_t, size=args.queries))]
@@ -522,12 +566,10 @@ def main(argv=None):
             img, gs, gc, valid, pg = collate(windows)
             pred = run_sequence(model, img, rule=args.rule)
             loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
-        if not math.isfinite(parts["loss"]):
-            raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
+        if args.chunks == 1:
+            if not math.isfinite(parts["loss"]):
+                raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")
+            update(loss)
         step += 1
         acc.append(parts)
         if step % args.log_every == 0 or step == args.steps:

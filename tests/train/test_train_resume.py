@@ -121,3 +121,50 @@ def test_rule_reaches_the_windows(tmp_path):
     a = torch.load(tmp_path / "cut3r" / "last.pth")["model"]
     b = torch.load(tmp_path / "ttt3r" / "last.pth")["model"]
     assert any(not torch.equal(a[k], b[k]) for k in a), "the rule changed nothing"
+
+
+def test_chunks_carry_the_state(tmp_path):
+    """--chunks: run_sequence over the chunks of a window, each started from the state and memory the previous one
+    returned, gives the outputs of one run over the whole window (the first frame's full write happens once, at the
+    window's start); a run trained in chunks resumes to the uninterrupted run's weights, and --chunks 0 is refused."""
+    import train as train_py
+    model = cut3r_torch.CUT3R(train_py.model_config("tiny"))
+    train_py.init_weights(model, 0)
+    model.eval()
+    g = torch.Generator().manual_seed(1)
+    img = torch.rand(1, 6, 3, 48, 64, generator=g) * 2 - 1
+    with torch.no_grad():
+        whole = train_py.run_sequence(model, img, rule="ttt3r")
+        carry, parts = None, []
+        for c in range(3):
+            pred, carry = train_py.run_sequence(model, img[:, 2 * c:2 * c + 2], rule="ttt3r", carry=carry,
+                                                return_state=True)
+            parts.append(pred)
+    for k in train_py.OUT_KEYS:
+        joined = torch.cat([p[k] for p in parts], 1)
+        assert torch.allclose(joined, whole[k], rtol=1e-5, atol=1e-6), k
+    # a chunk started afresh (no carry) is not the continuation: the check above can fail
+    with torch.no_grad():
+        fresh = train_py.run_sequence(model, img[:, 2:4], rule="ttt3r")
+    assert not torch.allclose(fresh["camera_pose"], whole["camera_pose"][:, 2:4], atol=1e-4)
+
+    data = tmp_path / "data"
+    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    args = ("--frames", "2", "--chunks", "3", "--burn-in", "0", "--burn-in-max", "2", "--max-stride", "1",
+            "--no-export")
+    train(data, tmp_path / "full", *args)
+    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
+    train(data, tmp_path / "resumed", *args)
+    a = torch.load(tmp_path / "full" / "last.pth")["model"]
+    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    one = train(data, tmp_path / "one", "--frames", "2", "--chunks", "1", "--max-stride", "1", "--no-export")
+    assert "steps/s" in one
+    c = torch.load(tmp_path / "one" / "last.pth")["model"]
+    assert any(not torch.equal(a[k], c[k]) for k in a), "--chunks 3 trained as --chunks 1"
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+                          str(tmp_path / "bad"), "--chunks", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--chunks 0: expected at least 1" in bad.stderr, bad.stderr
