@@ -103,10 +103,12 @@ def train_command(args, out, init, data_frames):
     """The train.py command line of a run's recorded arguments (last.pth's "args")."""
     flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
              f"--frames {args['frames']}"]
-    for key in ("frames_schedule", "burn_in", "max_stride", "queries", "current_queries", "mem_dropout", "ray_heads",
-                "lr", "warmup", "min_lr", "stop_after"):
-        if args.get(key) not in (None, 0, 0.0, False, ""):
+    for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "max_stride", "queries", "current_queries",
+                "mem_dropout", "ray_heads", "lr", "warmup", "min_lr", "stop_after"):
+        if args.get(key) not in (None, 0, 0.0, False, "") and not (key == "chunks" and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
+    if args.get("rule", "cut3r") != "cut3r":
+        flags.append(f"--rule {args['rule']}")
     for key in ("metric", "constant_pose_memory"):
         if args.get(key):
             flags.append(f"--{key.replace('_', '-')}")
@@ -126,12 +128,20 @@ def stages_text(stages):
            f"{f['cpu_h']:.2f} CPU-hours"]
     for i, st in enumerate(stages):
         args = st["args"]
+        frames, fps = st["data"]
+        chunks = args.get("chunks", 1)
+        burn = (f"{args.get('burn_in', 0)}-{args['burn_in_max']}" if args.get("burn_in_max") is not None
+                else str(args.get("burn_in", 0)))
         out.append(f"- stage {i + 2}: {st['steps']} steps" + (f" (of a {args['steps']}-step schedule, stopped and "
-                   "exported)" if st["steps"] < args["steps"] else "") + f", from stage {i + 1}'s weights: batch "
-                   f"{args['batch']} x {windows_text(args)} (every s-th frame, s in [1, {args.get('max_stride', 2)}])"
-                   + (f" after {args['burn_in']} frames without gradients (truncated back-propagation; the window's "
+                   "exported)" if st["steps"] < args["steps"] else "") + f", from stage {i + 1}'s weights, on "
+                   f"{frames}-frame sequences at {fps:g} fps: batch {args['batch']} x "
+                   + (f"{chunks} consecutive chunks of {windows_text(args)} (truncated back-propagation through time: "
+                      "one update per chunk, the state carried from one chunk to the next)" if chunks > 1
+                      else windows_text(args))
+                   + f" (every s-th frame, s in [1, {args.get('max_stride', 2)}])"
+                   + (f" after {burn} frames without gradients (truncated back-propagation; the window's "
                       "points and poses are supervised in the first of those frames' coordinates)"
-                      if args.get("burn_in") else "")
+                      if burn != "0" else "")
                    + f"; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g}); "
                    f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours")
         out += ["  " + line for line in objective_text(args)]
@@ -142,14 +152,17 @@ def stages_text(stages):
     return out
 
 
-def retrain_commands(stages, data_frames, fps):
+def retrain_commands(stages):
     render = "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes"
     out = [f"{render} --split train --out data/train64 --frames 64",
            f"{render} --split val   --out data/val64 --frames 64", FIRST_STAGE["command"]]
-    if stages:
-        out += [f"{render} --split train --out data/train{data_frames} --frames {data_frames} --fps {fps:g}",
-                f"{render} --split val   --out data/val{data_frames} --frames {data_frames} --fps {fps:g}"]
+    rendered = set()
     for i, st in enumerate(stages):
+        data_frames, fps = st["data"]
+        if st["data"] not in rendered:
+            rendered.add(st["data"])
+            out += [f"{render} --split train --out data/train{data_frames} --frames {data_frames} --fps {fps:g}",
+                    f"{render} --split val   --out data/val{data_frames} --frames {data_frames} --fps {fps:g}"]
         args = dict(st["args"])
         if st["steps"] < args["steps"]:
             args["stop_after"] = st["steps"]
@@ -161,12 +174,17 @@ def retrain_commands(stages, data_frames, fps):
 
 
 def data_shape(args):
-    """(frames, fps) of the training sequences (read from the data folder's first file when it is there)."""
-    import safetensors_np
+    """(frames, fps) of a stage's training sequences, from the header of its data folder's first file (the frame
+    count and the renderer's spec: fps=, 30 where the spec leaves it out); --data-fps where the folder is gone."""
     files = sorted(f for f in os.listdir(args["data"]) if f.endswith(".safetensors")) if os.path.isdir(
         args["data"]) else []
-    frames = safetensors_np.read(os.path.join(args["data"], files[0]))["frames"].shape[0] if files else 64
-    return frames, float(args.get("data_fps", 30))
+    if not files:
+        return 64, float(args.get("data_fps", 30))
+    with open(os.path.join(args["data"], files[0]), "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        meta = json.loads(f.read(n)).get("__metadata__", {})
+    keys = dict(kv.split("=", 1) for kv in meta.get("spec", "").split(",") if "=" in kv)
+    return int(meta["frames"]), float(keys.get("fps", 30))
 
 
 STATE_HEADING = "## What the state carries (train/diagnose.py)"
@@ -278,15 +296,17 @@ def main():
         run_dir, log = item.split(":", 1)
         sck = torch.load(os.path.join(run_dir, "last.pth"), map_location="cpu")
         n, w, c = progress(log)
-        stages.append({"args": dict(sck["args"]), "steps": sck["step"], "wall": w, "cpu": c})
+        st_args = dict(sck["args"], data_fps=a.data_fps)
+        stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args)})
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
     args, hist = dict(ck["args"]), ck["history"]
     args["data_fps"] = a.data_fps
     steps, wall, cpu = progress(a.log)
     weights = os.path.join(a.model, "weights.safetensors")
     sha = sha256(weights)
-    data_frames, fps = data_shape(args)
-    data_fps = f" ({fps:g} fps)"
+    shapes = {}  # (frames, fps) -> the stages trained on it
+    for i, st in enumerate(stages):
+        shapes.setdefault(st["data"], []).append(i + 2)
     with open(os.path.join(a.model, "config.json")) as f:
         cfg = json.load(f)["model"]
     H, W = cfg["img_size_ctor"]
@@ -310,15 +330,16 @@ def main():
          f"`train/train.py` with CUT3R's losses on `afg_render_scenes` sequences, input {W}x{H} (config.json's "
          f"`img_size_ctor`: `afg run --model` and `afg probe --model` run at that size without `--size`). It "
          "reconstructs synthetic rooms; it has never seen a real image.", "",
-         "## Retrain", "", "```", *retrain_commands(stages, data_frames, fps), "```", "",
+         "## Retrain", "", "```", *retrain_commands(stages), "```", "",
          "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
          f"an interrupted run from `runs/.../last.pth`. Then `cp runs/stage{len(stages) + 1}/model/* "
          + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
          *stages_text(stages),
          f"- data of stages 2-{len(stages) + 1}: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences "
-         f"of {data_frames} frames at "
-         f"{W}x{H}{data_fps}, "
+         "of " + " and of ".join(f"{n} frames ({fps:g} fps; stage{'s' if len(st) > 1 else ''} "
+                                 f"{st[0] if len(st) == 1 else f'{st[0]}-{st[-1]}'})" for (n, fps), st in shapes.items())
+         + f" at {W}x{H}, "
          f"{families.TRAIN_PER_FAMILY} seeds of each of {len(families.TRAIN_FAMILIES)} renderer families "
          f"(train/families.py; validation: {families.VAL_PER_FAMILY} other seeds of each):",
          *[f"  - {name}: `{keys or '(the defaults: room=7x3x8, boxes=3, spheres=2, path=orbit)'}`, seeds "
