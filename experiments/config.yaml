@@ -8,7 +8,7 @@ report: docs/experiments      # RESULTS.md and the SVG figures
 # training family produces (those: rooms 5-9 x 3-3.4 x 6-10 m, 2-6 boxes, 0-2 tables): 8 boxes and no sphere; a larger
 # room with 3 tables and 5 boxes seen by a hand-held camera. At the model's input size. In every 100 frames the camera holds still
 # for the last 40: redundant frames, the regime the paper's frame gate is for.
-frames: 300
+frames: 2000
 size: 128x96
 sequences:
   3000: boxes=8,spheres=0
@@ -29,7 +29,7 @@ sequences:
   5307: room=10x3x11,tables=3,path=handheld,boxes=5,spheres=1
 static_every: 100
 static_len: 40
-lengths: [100, 200, 300]
+lengths: [100, 300, 1000, 2000]
 rules:
   cut3r: cut3r
   ttt3r: ttt3r
