@@ -180,9 +180,8 @@ def data_shape(args):
         args["data"]) else []
     if not files:
         return 64, float(args.get("data_fps", 30))
-    with open(os.path.join(args["data"], files[0]), "rb") as f:
-        n = int.from_bytes(f.read(8), "little")
-        meta = json.loads(f.read(n)).get("__metadata__", {})
+    import safetensors_np
+    meta = safetensors_np.metadata(os.path.join(args["data"], files[0]))
     keys = dict(kv.split("=", 1) for kv in meta.get("spec", "").split(",") if "=" in kv)
     return int(meta["frames"]), float(keys.get("fps", 30))
 

@@ -5,6 +5,7 @@ Layout: u64 little-endian header length n, then n bytes of JSON {name: {"dtype",
 """
 
 import json
+import os
 import struct
 
 import numpy as np
@@ -18,20 +19,32 @@ class SafetensorsError(Exception):
     pass
 
 
+def _header(f, path):
+    """The JSON header of the open file f (positioned at 0), f left at the data block; SafetensorsError when it is
+    malformed."""
+    size = os.fstat(f.fileno()).st_size
+    if size < 8:
+        raise SafetensorsError(f"{path}: {size} bytes, too short for a safetensors header")
+    (n,) = struct.unpack("<Q", f.read(8))
+    if 8 + n > size:
+        raise SafetensorsError(f"{path}: header length {n} exceeds the file size {size}")
+    try:
+        return json.loads(f.read(n))
+    except ValueError as e:
+        raise SafetensorsError(f"{path}: header is not JSON ({e})") from None
+
+
+def metadata(path):
+    """The header's "__metadata__" ({str: str}; empty when absent), without reading the tensors."""
+    with open(path, "rb") as f:
+        return _header(f, path).get("__metadata__", {})
+
+
 def read(path):
     """{name: numpy array} (BF16 widened to float32), in file order; raises SafetensorsError on a malformed file."""
     with open(path, "rb") as f:
-        blob = f.read()
-    if len(blob) < 8:
-        raise SafetensorsError(f"{path}: {len(blob)} bytes, too short for a safetensors header")
-    (n,) = struct.unpack("<Q", blob[:8])
-    if 8 + n > len(blob):
-        raise SafetensorsError(f"{path}: header length {n} exceeds the file size {len(blob)}")
-    try:
-        header = json.loads(blob[8:8 + n])
-    except ValueError as e:
-        raise SafetensorsError(f"{path}: header is not JSON ({e})") from None
-    data = memoryview(blob)[8 + n:]
+        header = _header(f, path)
+        data = memoryview(f.read())
     out = {}
     for name, info in header.items():
         if name == "__metadata__":

@@ -508,7 +508,10 @@ def main(argv=None):
           f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}; "
           f"{args.threads} threads", flush=True)
 
-    def update(loss):
+    def update(loss, parts, where):
+        """One optimiser step on loss; a loss that is not finite stops the run (where: the step, for the message)."""
+        if not math.isfinite(parts["loss"]):
+            raise SystemExit(f"train.py: loss is {parts['loss']} at {where}; stopping (last good: {last})")
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -527,10 +530,7 @@ def main(argv=None):
             w = slice(B0 + c * F, B0 + (c + 1) * F)
             pred, carry = run_sequence(model, img[:, w], rule=args.rule, carry=carry, return_state=True)
             loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
-            if not math.isfinite(parts["loss"]):
-                raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}, chunk {c}; stopping (last good: "
-                                 f"{last})")
-            update(loss)
+            update(loss, parts, f"step {step}, chunk {c}")
             chunk_parts.append(parts)
         return {k: float(np.mean([p[k] for p in chunk_parts])) for k in chunk_parts[0]}
 
@@ -567,9 +567,7 @@ def main(argv=None):
             pred = run_sequence(model, img, rule=args.rule)
             loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
         if args.chunks == 1:
-            if not math.isfinite(parts["loss"]):
-                raise SystemExit(f"train.py: loss is {parts['loss']} at step {step}; stopping (last good: {last})")
-            update(loss)
+            update(loss, parts, f"step {step}")
         step += 1
         acc.append(parts)
         if step % args.log_every == 0 or step == args.steps:

@@ -26,11 +26,24 @@ def train(data, out, *extra):
     return r.stdout
 
 
-def test_resume_matches_uninterrupted(tmp_path):
+def render(tmp_path, seeds):
+    """8-frame 64x48 rendered sequences of the given seeds ("a:b") in tmp_path/data."""
     data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:2", "--out", str(data)],
+    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", seeds, "--out", str(data)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    return data
+
+
+def assert_usage_error(data, out, message, *args):
+    """train.py with these arguments stops with argparse's usage error (exit 2) saying message."""
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+                          str(out), *args], capture_output=True, text=True)
+    assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+
+
+def test_resume_matches_uninterrupted(tmp_path):
+    data = render(tmp_path, "0:2")
     full = train(data, tmp_path / "full")
     assert "steps/s" in full and "wrote" in full
     part = train(data, tmp_path / "resumed", "--stop-after", "2", "--no-export")
@@ -55,10 +68,7 @@ def test_resume_matches_uninterrupted(tmp_path):
 def test_constant_pose_memory(tmp_path):
     """--constant-pose-memory: after training, the memory after any frame is bitwise its initial value (the write
     blocks return their input), every other part still trains, and a run trained with writes refuses the flag."""
-    data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    data = render(tmp_path, "0:1")
     train(data, tmp_path / "const", "--constant-pose-memory", "--no-export")
     ck = torch.load(tmp_path / "const" / "last.pth")
     model = cut3r_torch.CUT3R(ck["config"])
@@ -92,10 +102,7 @@ def test_constant_pose_memory(tmp_path):
 def test_burn_in_range(tmp_path):
     """--burn-in-max draws each step's burn-in from the step's seed: a resumed run still ends with the uninterrupted
     run's weights; a range whose top is below its bottom is a usage error naming both."""
-    data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    data = render(tmp_path, "0:1")
     args = ("--burn-in", "0", "--burn-in-max", "4", "--max-stride", "1", "--no-export")
     train(data, tmp_path / "full", *args)
     train(data, tmp_path / "resumed", "--stop-after", "2", *args)
@@ -104,18 +111,14 @@ def test_burn_in_range(tmp_path):
     b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
-    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
-                          str(tmp_path / "bad"), "--burn-in", "3", "--burn-in-max", "1"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "--burn-in-max 1 is below --burn-in 3" in bad.stderr, bad.stderr
+    assert_usage_error(data, tmp_path / "bad", "--burn-in-max 1 is below --burn-in 3", "--burn-in", "3",
+                       "--burn-in-max", "1")
 
 
 def test_rule_reaches_the_windows(tmp_path):
     """--rule ttt3r writes S through β in the training windows: the same seeded run ends with other weights than under
     cut3r (full writes)."""
-    data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    data = render(tmp_path, "0:1")
     train(data, tmp_path / "cut3r", "--rule", "cut3r", "--no-export")
     train(data, tmp_path / "ttt3r", "--rule", "ttt3r", "--no-export")
     a = torch.load(tmp_path / "cut3r" / "last.pth")["model"]
@@ -148,10 +151,7 @@ def test_chunks_carry_the_state(tmp_path):
         fresh = train_py.run_sequence(model, img[:, 2:4], rule="ttt3r")
     assert not torch.allclose(fresh["camera_pose"], whole["camera_pose"][:, 2:4], atol=1e-4)
 
-    data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", "0:1", "--out", str(data)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    data = render(tmp_path, "0:1")
     args = ("--frames", "2", "--chunks", "3", "--burn-in", "0", "--burn-in-max", "2", "--max-stride", "1",
             "--no-export")
     train(data, tmp_path / "full", *args)
@@ -165,6 +165,4 @@ def test_chunks_carry_the_state(tmp_path):
     assert "steps/s" in one
     c = torch.load(tmp_path / "one" / "last.pth")["model"]
     assert any(not torch.equal(a[k], c[k]) for k in a), "--chunks 3 trained as --chunks 1"
-    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
-                          str(tmp_path / "bad"), "--chunks", "0"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "--chunks 0: expected at least 1" in bad.stderr, bad.stderr
+    assert_usage_error(data, tmp_path / "bad", "--chunks 0: expected at least 1", "--chunks", "0")
