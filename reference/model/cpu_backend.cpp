@@ -99,9 +99,9 @@ void im2col_tile(const float* x, int h, int w, int in, int k, int stride, int pa
   }
 }
 
-// bf16 operands (thread scratch): 0 a Linear's input, attention's Q and P; 1 conv columns, attention's K and V; 2 weights
+// bf16 operands (thread scratch): 0 a Linear's input, attention's P; 1 conv columns; 2 weights; 3 attention's Q, K, V
 std::uint16_t* scratch_bf16(int slot, std::size_t n) {
-  thread_local std::vector<std::uint16_t> buffers[3];
+  thread_local std::vector<std::uint16_t> buffers[4];
   auto& v = buffers[slot];
   if (v.size() < n) v.resize(n);
   return v.data();
@@ -255,45 +255,51 @@ class CpuBackend final : public Backend {
     }
   }
 
+  // Per (head, query block) task: S = Q_h·K_hᵀ, row softmax of S·hd^-½, O_h = P·V_h. bf16_attention: Q, K and V
+  // rounded to bf16 once for every head and block, P rounded as softmax writes it.
   void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
                     BackendMatrix<float> out) const override {
-    const int nq = q.rows(), nk = k.rows(), hd = q.cols() / heads;
+    const int nq = q.rows(), nk = k.rows(), C = q.cols(), hd = C / heads;
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
     const int tasks = heads * blocks;
     const bool par = static_cast<std::size_t>(nq) * nk * heads > kParallelElems;
+    const bool b16 = precision_ == CpuPrecision::bf16_attention;
+    std::uint16_t *Qb = nullptr, *Kb = nullptr, *Vb = nullptr;  // [n, C] each, contiguous
+    if (b16) {
+      Qb = scratch_bf16(3, (static_cast<std::size_t>(nq) + 2 * static_cast<std::size_t>(nk)) * C);
+      Kb = Qb + static_cast<std::size_t>(nq) * C;
+      Vb = Kb + static_cast<std::size_t>(nk) * C;
+      matrix_to_bf16(q.data().get(), nq, C, q.ld(), Qb);
+      matrix_to_bf16(k.data().get(), nk, C, k.ld(), Kb);
+      matrix_to_bf16(v.data().get(), nk, C, v.ld(), Vb);
+    }
 #pragma omp parallel for schedule(dynamic) if (par)
     for (int t = 0; t < tasks; ++t) {
       const int h = t / blocks, b = t % blocks;
       const int q0 = b * kQueryBlock, bn = std::min(kQueryBlock, nq - q0);
       // head h of query rows [q0, q0 + bn): columns h·hd .. h·hd + hd of each matrix (the op checked the shapes)
-      const float* Q = q.row(q0).get() + h * hd;
-      const float* K = k.data().get() + h * hd;
-      const float* V = v.data().get() + h * hd;
-      float* O = out.row(q0).get() + h * hd;
       float* sbuf = scratch_floats(0, static_cast<std::size_t>(bn) * nk);
-      const bool b16 = precision_ == CpuPrecision::bf16_attention;
+      float* O = out.row(q0).get() + h * hd;
       if (b16) {
-        std::uint16_t *Qb = scratch_bf16(0, static_cast<std::size_t>(bn) * hd), *Kb = scratch_bf16(1, std::size_t(nk) * hd);
-        matrix_to_bf16(Q, bn, hd, q.ld(), Qb);
-        matrix_to_bf16(K, nk, hd, k.ld(), Kb);
-        gemm_bf16({bn, nk, hd}, Qb, hd, false, Kb, hd, true, nullptr, sbuf, nk, false);
+        gemm_bf16({bn, nk, hd}, Qb + static_cast<std::size_t>(q0) * C + h * hd, C, false, Kb + h * hd, C, true, nullptr,
+                  sbuf, nk, false);
       } else {
-        sgemm({bn, nk, hd}, Q, q.ld(), false, K, k.ld(), true, sbuf, nk, false);  // S = Q_h · K_hᵀ
+        sgemm({bn, nk, hd}, q.row(q0).get() + h * hd, q.ld(), false, k.data().get() + h * hd, k.ld(), true, sbuf, nk,
+              false);  // S = Q_h · K_hᵀ
       }
       // softmax per row, vectorised (vec_math.hpp: the scalar std::exp cost more than the two GEMMs around it)
+      std::uint16_t* Pb = b16 ? scratch_bf16(0, static_cast<std::size_t>(bn) * nk) : nullptr;
       for (int i = 0; i < bn; ++i) {
         float* r = sbuf + static_cast<std::size_t>(i) * nk;
         for (int j = 0; j < nk; ++j) r[j] *= scale;
         softmax_row(r, nk);
+        if (b16) floats_to_bf16(r, static_cast<std::size_t>(nk), Pb + static_cast<std::size_t>(i) * nk);
       }
       if (b16) {
-        std::uint16_t *Pb = scratch_bf16(0, static_cast<std::size_t>(bn) * nk), *Vb = scratch_bf16(1, std::size_t(nk) * hd);
-        floats_to_bf16(sbuf, static_cast<std::size_t>(bn) * nk, Pb);
-        matrix_to_bf16(V, nk, hd, v.ld(), Vb);
-        gemm_bf16({bn, hd, nk}, Pb, nk, false, Vb, hd, false, nullptr, O, out.ld(), false);
+        gemm_bf16({bn, hd, nk}, Pb, nk, false, Vb + h * hd, C, false, nullptr, O, out.ld(), false);
       } else {
-        sgemm({bn, hd, nk}, sbuf, nk, false, V, v.ld(), false, O, out.ld(), false);  // O_h = P · V_h
+        sgemm({bn, hd, nk}, sbuf, nk, false, v.data().get() + h * hd, v.ld(), false, O, out.ld(), false);  // O_h = P · V_h
       }
     }
   }
@@ -381,6 +387,8 @@ class CpuBackend final : public Backend {
     }
   }
 
+  // Bilinear, align_corners: y = ly0·(lx0·a + lx1·b) + ly1·(lx0·c + lx1·d). Each channel's source rows are blended
+  // along x once (the bracketed terms, one per source row and output column), then each output row blends two of them.
   void do_upsample2x(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const override {
     const float* x = x_maps.data().get();
     float* y = y_maps.data().get();
@@ -388,23 +396,34 @@ class CpuBackend final : public Backend {
     const int ho = 2 * h, wo = 2 * w;
     const float sh = ho > 1 ? static_cast<float>(h - 1) / static_cast<float>(ho - 1) : 0.0f;
     const float sw = wo > 1 ? static_cast<float>(w - 1) / static_cast<float>(wo - 1) : 0.0f;
+    std::vector<int> x0(wo), x1(wo);
+    std::vector<float> lx0(wo), lx1(wo);
+    for (int ox = 0; ox < wo; ++ox) {
+      const float fx = sw * static_cast<float>(ox);
+      x0[ox] = static_cast<int>(fx);
+      x1[ox] = x0[ox] + (x0[ox] < w - 1 ? 1 : 0);
+      lx1[ox] = fx - static_cast<float>(x0[ox]);
+      lx0[ox] = 1.0f - lx1[ox];
+    }
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(c) * ho * wo > kParallelElems)
     for (int ch = 0; ch < c; ++ch) {
       const float* src = x + static_cast<std::size_t>(ch) * h * w;
       float* dst = y + static_cast<std::size_t>(ch) * ho * wo;
+      float* blended = scratch_floats(1, static_cast<std::size_t>(h) * wo);  // [h, wo]: source rows blended along x
+      for (int sy = 0; sy < h; ++sy) {
+        const float* row = src + static_cast<std::size_t>(sy) * w;
+        float* b = blended + static_cast<std::size_t>(sy) * wo;
+        for (int ox = 0; ox < wo; ++ox) b[ox] = lx0[ox] * row[x0[ox]] + lx1[ox] * row[x1[ox]];
+      }
       for (int oy = 0; oy < ho; ++oy) {
         const float fy = sh * static_cast<float>(oy);
         const int y0 = static_cast<int>(fy);
         const int y1 = y0 + (y0 < h - 1 ? 1 : 0);
         const float ly1 = fy - static_cast<float>(y0), ly0 = 1.0f - ly1;
-        for (int ox = 0; ox < wo; ++ox) {
-          const float fx = sw * static_cast<float>(ox);
-          const int x0 = static_cast<int>(fx);
-          const int x1 = x0 + (x0 < w - 1 ? 1 : 0);
-          const float lx1 = fx - static_cast<float>(x0), lx0 = 1.0f - lx1;
-          dst[static_cast<std::size_t>(oy) * wo + ox] =
-              ly0 * (lx0 * src[y0 * w + x0] + lx1 * src[y0 * w + x1]) + ly1 * (lx0 * src[y1 * w + x0] + lx1 * src[y1 * w + x1]);
-        }
+        const float* b0 = blended + static_cast<std::size_t>(y0) * wo;
+        const float* b1 = blended + static_cast<std::size_t>(y1) * wo;
+        float* out = dst + static_cast<std::size_t>(oy) * wo;
+        for (int ox = 0; ox < wo; ++ox) out[ox] = ly0 * b0[ox] + ly1 * b1[ox];
       }
     }
   }
