@@ -57,6 +57,36 @@ FIRST_STAGE = dict(
             "--steps 2500 --threads 1 --log-every 20 --save-every 100 --val-every 500")
 
 
+# Stages 2-4 of the model of commit 9f076f5, as its card recorded them (their run folders are not kept): each one's
+# train.py command (read with train.py's own parser), the steps it ran, its wall and CPU hours, and its data (frames,
+# fps). --recorded-stages puts them before the --stage and --run stages.
+RECORDED_STAGES = [
+    dict(command="--data data/train128 --val data/val128 --out runs/stage2 --preset small --steps 2000 --batch 1 "
+                 "--frames 12 --frames-schedule 500:16,1200:24 --max-stride 3 --lr 0.0003 --warmup 50 --min-lr 1e-05 "
+                 "--stop-after 950 --constant-pose-memory --init runs/stage1/model --threads 1 --log-every 10 "
+                 "--save-every 50 --val-every 500 --seed 0", steps=950, wall_h=0.63, cpu_h=0.60, data=(128, 15.0)),
+    dict(command="--data data/train128 --val data/val128 --out runs/stage3 --preset small --steps 600 --batch 1 "
+                 "--frames 32 --max-stride 4 --lr 0.00015 --warmup 20 --min-lr 1e-05 --stop-after 175 "
+                 "--constant-pose-memory --init runs/stage2/model --threads 1 --log-every 10 --save-every 25 "
+                 "--val-every 300 --seed 2", steps=175, wall_h=0.34, cpu_h=0.27, data=(128, 15.0)),
+    dict(command="--data data/train128 --val data/val128 --out runs/stage4 --preset small --steps 350 --batch 1 "
+                 "--frames 40 --max-stride 3 --lr 0.0001 --warmup 10 --min-lr 1e-05 --constant-pose-memory "
+                 "--init runs/stage3/model --threads 1 --log-every 10 --save-every 25 --val-every 350 --seed 3",
+         steps=350, wall_h=0.69, cpu_h=0.66, data=(128, 15.0)),
+]
+
+
+def recorded_stages():
+    """RECORDED_STAGES in the form of the stages read from run folders."""
+    import train
+    out = []
+    for st in RECORDED_STAGES:
+        args = vars(train.argument_parser().parse_args(st["command"].split()))
+        out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
+                    "data": st["data"]})
+    return out
+
+
 def sha256(path):
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()
@@ -281,6 +311,9 @@ def main():
     ap.add_argument("--stage", action="append", default=[], metavar="RUN_DIR:LOG",
                     help="an earlier train.py stage (its --out folder and standard output), in order; --run is the "
                     "last stage")
+    ap.add_argument("--recorded-stages", action="store_true",
+                    help="stages 2-4 of the model of commit 9f076f5 (RECORDED_STAGES: their run folders are not kept) "
+                    "come before the --stage and --run stages")
     ap.add_argument("--state-section-only", action="store_true",
                     help="only rewrite the card's state section from MODEL/DIAGNOSIS.md (train/diagnose.py)")
     a = ap.parse_args()
@@ -290,7 +323,7 @@ def main():
     if not (a.run and a.log and a.afg and a.render):
         ap.error("--run, --log, --afg and --render are needed to write the whole card")
     torch.set_num_threads(1)
-    stages = []
+    stages = recorded_stages() if a.recorded_stages else []
     for item in a.stage + [f"{a.run}:{a.log}"]:
         run_dir, log = item.split(":", 1)
         sck = torch.load(os.path.join(run_dir, "last.pth"), map_location="cpu")

@@ -385,7 +385,8 @@ def export(model, out, img_hw, step):
     print(f"wrote {ckpt} and {os.path.join(out, 'model')}/ (step {step})", flush=True)
 
 
-def main(argv=None):
+def argument_parser():
+    """train.py's command line (train/model_card.py reads recorded commands with it)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="folder of training seed_*.safetensors")
     ap.add_argument("--val", help="folder of validation seed_*.safetensors")
@@ -438,6 +439,11 @@ def main(argv=None):
                     "the schedule still follows --steps")
     ap.add_argument("--export-only", action="store_true",
                     help="export OUT/last.pth as it stands (a run in progress, or stopped) and exit; trains nothing")
+    return ap
+
+
+def main(argv=None):
+    ap = argument_parser()
     args = ap.parse_args(argv)
     if args.queries and not args.metric:
         ap.error("--queries needs --metric (a query camera's ray map is in the data's units)")

@@ -1,5 +1,6 @@
 """train/train.py end to end on rendered sequences: a run interrupted and resumed from OUT/last.pth ends with the very
-weights of an uninterrupted run (seeded batches, saved optimiser state), and its exported model folder loads."""
+weights of an uninterrupted run (seeded batches, saved optimiser state), and its exported model folder loads; the
+model card's recorded stages give back what the shipped card says of them."""
 
 import os
 import subprocess
@@ -166,3 +167,16 @@ def test_chunks_carry_the_state(tmp_path):
     c = torch.load(tmp_path / "one" / "last.pth")["model"]
     assert any(not torch.equal(a[k], c[k]) for k in a), "--chunks 3 trained as --chunks 1"
     assert_usage_error(data, tmp_path / "bad", "--chunks 0: expected at least 1", "--chunks", "0")
+
+
+def test_recorded_stages_retrain_as_the_shipped_card_says():
+    """train/model_card.py's RECORDED_STAGES (stages 2-4, whose run folders are not kept) give back the retrain
+    commands and costs that the shipped card wrote from their runs."""
+    import model_card
+    with open(os.path.join(ROOT, "models", "cut3r-small", "README.md")) as f:
+        card = f.read()
+    retrain = card.split("## Retrain", 1)[1].split("```")[1].strip().splitlines()
+    stages = model_card.recorded_stages()
+    assert model_card.retrain_commands(stages) == retrain
+    for st in stages:
+        assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card
