@@ -142,6 +142,9 @@ def train_command(args, out, init, data_frames):
     for key in ("metric", "constant_pose_memory"):
         if args.get(key):
             flags.append(f"--{key.replace('_', '-')}")
+    if args.get("short_data"):
+        short_frames, _ = data_shape({"data": args["short_data"], "data_fps": args.get("data_fps", 30)})
+        flags.append(f"--short-data data/train{short_frames} --short-share {args['short_share']:g}")
     if init:
         flags.append(f"--init {init}")
     flags += [f"--threads {args['threads']}", f"--log-every {args['log_every']}", f"--save-every {args['save_every']}",
@@ -174,6 +177,9 @@ def stages_text(stages):
                       if burn != "0" else "")
                    + f"; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g}); "
                    f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours")
+        if st.get("short"):
+            out.append(f"  - a {args['short_share']:g} share of the steps: one {windows_text(args).replace('windows', 'window')} "
+                       f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no chunks, no burn-in)")
         out += ["  " + line for line in objective_text(args)]
     total_wall = f["wall_h"] + sum(st["wall"] for st in stages) / 3600
     total_cpu = f["cpu_h"] + sum(st["cpu"] for st in stages) / 3600
@@ -189,10 +195,11 @@ def retrain_commands(stages):
     rendered = set()
     for i, st in enumerate(stages):
         data_frames, fps = st["data"]
-        if st["data"] not in rendered:
-            rendered.add(st["data"])
-            out += [f"{render} --split train --out data/train{data_frames} --frames {data_frames} --fps {fps:g}",
-                    f"{render} --split val   --out data/val{data_frames} --frames {data_frames} --fps {fps:g}"]
+        for n, f in [st["data"]] + ([st["short"]] if st.get("short") else []):
+            if (n, f) not in rendered:
+                rendered.add((n, f))
+                out += [f"{render} --split train --out data/train{n} --frames {n} --fps {f:g}",
+                        f"{render} --split val   --out data/val{n} --frames {n} --fps {f:g}"]
         args = dict(st["args"])
         if st["steps"] < args["steps"]:
             args["stop_after"] = st["steps"]
@@ -329,7 +336,9 @@ def main():
         sck = torch.load(os.path.join(run_dir, "last.pth"), map_location="cpu")
         n, w, c = progress(log)
         st_args = dict(sck["args"], data_fps=a.data_fps)
-        stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args)})
+        short = data_shape({"data": st_args["short_data"], "data_fps": a.data_fps}) if st_args.get("short_data") else None
+        stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args),
+                       "short": short})
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
     args, hist = dict(ck["args"]), ck["history"]
     args["data_fps"] = a.data_fps
@@ -338,7 +347,8 @@ def main():
     sha = sha256(weights)
     shapes = {}  # (frames, fps) -> the stages trained on it
     for i, st in enumerate(stages):
-        shapes.setdefault(st["data"], []).append(i + 2)
+        for shape in [st["data"]] + ([st["short"]] if st.get("short") else []):
+            shapes.setdefault(shape, []).append(i + 2)
     with open(os.path.join(a.model, "config.json")) as f:
         cfg = json.load(f)["model"]
     H, W = cfg["img_size_ctor"]

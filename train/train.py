@@ -415,6 +415,11 @@ def argument_parser():
                     "a window of CHUNKS x --frames frames (after the burn-in) and trains on its chunks in order, one "
                     "optimiser update per chunk, each chunk starting from the state and memory the previous one left "
                     "(detached); all of them supervised in the window's first frame's coordinates")
+    ap.add_argument("--short-data", help="a second folder of training sequences for single windows: a --short-share of "
+                    "the steps trains one --frames window from it (no chunks, no burn-in), the rest train as the other "
+                    "options say; e.g. the lower-frame-rate data of an earlier stage beside chunked windows")
+    ap.add_argument("--short-share", type=float, default=0.0, help="share of the steps drawn from --short-data "
+                    "(decided per step from the seed and the step)")
     ap.add_argument("--rule", choices=("cut3r", "ttt3r"), default="cut3r", help="how the training windows write S "
                     "(cut3r: S = Ŝ, CUT3R's training; ttt3r: S += β ⊙ (Ŝ − S), the rule the diagnosis runs with)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
@@ -451,6 +456,8 @@ def main(argv=None):
         ap.error(f"--chunks {args.chunks}: expected at least 1")
     if args.chunks > 1 and (args.queries or args.mem_dropout):
         ap.error("--chunks does not combine with --queries or --mem-dropout")
+    if (args.short_data is None) != (args.short_share == 0.0) or not 0.0 <= args.short_share <= 1.0:
+        ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
         ap.error(f"--burn-in-max {args.burn_in_max} is below --burn-in {args.burn_in}")
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
@@ -459,6 +466,10 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
     data = Sequences(args.data)
+    short = Sequences(args.short_data) if args.short_data else None
+    if short is not None and (short.H, short.W) != (data.H, data.W):
+        raise SystemExit(f"train.py: --short-data {args.short_data}: images of {short.H}x{short.W}, expected "
+                         f"{data.H}x{data.W} as in --data")
     last = os.path.join(args.out, "last.pth")
     if args.export_only:
         if not os.path.exists(last):
@@ -511,8 +522,9 @@ def main(argv=None):
     n_params = sum(p.numel() for p in params)
     print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
           f"at {data.W}x{data.H}; batch {args.batch} x {schedule} (step: frames) frames, {args.queries} queries, "
-          f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}; "
-          f"{args.threads} threads", flush=True)
+          f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}"
+          + (f"; a {args.short_share:g} share of the steps from {len(short.seqs)} sequences of {short.T} frames "
+             f"({args.short_data})" if short is not None else "") + f"; {args.threads} threads", flush=True)
 
     def update(loss, parts, where):
         """One optimiser step on loss; a loss that is not finite stops the run (where: the step, for the message)."""
@@ -546,11 +558,17 @@ def main(argv=None):
     while step < stop:
         rng = np.random.default_rng([args.seed, step])
         F_t = frames_at(step)
-        B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
-        windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride)
+        # a step from --short-data: its own draw, so that the other steps' windows do not depend on the share
+        from_short = short is not None and np.random.default_rng([args.seed, step, 1]).random() < args.short_share
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        if args.chunks > 1:
+        if from_short:  # one window, no chunks, no burn-in
+            B0, windows = 0, short.windows(rng, args.batch, F_t, args.max_stride)
+        else:
+            B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
+            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride)
+        chunked = args.chunks > 1 and not from_short
+        if chunked:
             parts = train_chunks(windows, B0, F_t)
         elif args.queries or args.mem_dropout or B0:
             img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
@@ -572,7 +590,7 @@ def main(argv=None):
             img, gs, gc, valid, pg = collate(windows)
             pred = run_sequence(model, img, rule=args.rule)
             loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
-        if args.chunks == 1:
+        if not chunked:
             update(loss, parts, f"step {step}")
         step += 1
         acc.append(parts)

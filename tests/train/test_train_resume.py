@@ -27,11 +27,11 @@ def train(data, out, *extra):
     return r.stdout
 
 
-def render(tmp_path, seeds):
-    """8-frame 64x48 rendered sequences of the given seeds ("a:b") in tmp_path/data."""
-    data = tmp_path / "data"
-    r = subprocess.run([TOOL, "--spec", "synthetic:room,frames=8,size=64x48", "--seeds", seeds, "--out", str(data)],
-                       capture_output=True, text=True)
+def render(tmp_path, seeds, name="data", frames=8):
+    """frames-frame 64x48 rendered sequences of the given seeds ("a:b") in tmp_path/name."""
+    data = tmp_path / name
+    r = subprocess.run([TOOL, "--spec", f"synthetic:room,frames={frames},size=64x48", "--seeds", seeds, "--out",
+                        str(data)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return data
 
@@ -167,6 +167,25 @@ def test_chunks_carry_the_state(tmp_path):
     c = torch.load(tmp_path / "one" / "last.pth")["model"]
     assert any(not torch.equal(a[k], c[k]) for k in a), "--chunks 3 trained as --chunks 1"
     assert_usage_error(data, tmp_path / "bad", "--chunks 0: expected at least 1", "--chunks", "0")
+
+
+def test_short_data_steps(tmp_path):
+    """--short-data with --short-share 1: every step trains one --frames window of the second folder, so a chunked run
+    on other data ends with the weights of a plain run on that folder; with share 0.5 some steps come from each (the
+    weights differ from both), and a share without a folder is refused."""
+    long = render(tmp_path, "0:1", "long", frames=12)
+    short = render(tmp_path, "5:7", "short")
+    args = ("--frames", "2", "--max-stride", "1", "--no-export")
+    train(long, tmp_path / "mixed1", "--chunks", "3", "--short-data", str(short), "--short-share", "1", *args)
+    train(short, tmp_path / "plain", *args)
+    train(long, tmp_path / "mixed", "--chunks", "3", "--short-data", str(short), "--short-share", "0.5", *args)
+    train(long, tmp_path / "chunked", "--chunks", "3", *args)
+    w = {n: torch.load(tmp_path / n / "last.pth")["model"] for n in ("mixed1", "plain", "mixed", "chunked")}
+    for k in w["plain"]:
+        assert torch.equal(w["mixed1"][k], w["plain"][k]), k
+    for other in ("plain", "chunked"):
+        assert any(not torch.equal(w["mixed"][k], w[other][k]) for k in w["mixed"]), f"share 0.5 trained as {other}"
+    assert_usage_error(long, tmp_path / "bad", "--short-data and --short-share go together", "--short-share", "0.5")
 
 
 def test_recorded_stages_retrain_as_the_shipped_card_says():
