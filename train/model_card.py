@@ -129,8 +129,14 @@ def objective_text(args):
     return out
 
 
-def train_command(args, out, init, data_frames):
-    """The train.py command line of a run's recorded arguments (last.pth's "args")."""
+def stage_shapes(st):
+    """(frames, fps) of each data folder a stage trained on: its --data, then its --short-data where it had one."""
+    return [st["data"]] + ([st["short"]] if st.get("short") else [])
+
+
+def train_command(args, out, init, data_frames, short_frames=None):
+    """The train.py command line of a run's recorded arguments (last.pth's "args"); short_frames: the frame count of
+    its --short-data sequences."""
     flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
              f"--frames {args['frames']}"]
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "max_stride", "queries", "current_queries",
@@ -142,8 +148,7 @@ def train_command(args, out, init, data_frames):
     for key in ("metric", "constant_pose_memory"):
         if args.get(key):
             flags.append(f"--{key.replace('_', '-')}")
-    if args.get("short_data"):
-        short_frames, _ = data_shape({"data": args["short_data"], "data_fps": args.get("data_fps", 30)})
+    if short_frames is not None:
         flags.append(f"--short-data data/train{short_frames} --short-share {args['short_share']:g}")
     if init:
         flags.append(f"--init {init}")
@@ -195,7 +200,7 @@ def retrain_commands(stages):
     rendered = set()
     for i, st in enumerate(stages):
         data_frames, fps = st["data"]
-        for n, f in [st["data"]] + ([st["short"]] if st.get("short") else []):
+        for n, f in stage_shapes(st):
             if (n, f) not in rendered:
                 rendered.add((n, f))
                 out += [f"{render} --split train --out data/train{n} --frames {n} --fps {f:g}",
@@ -203,7 +208,8 @@ def retrain_commands(stages):
         args = dict(st["args"])
         if st["steps"] < args["steps"]:
             args["stop_after"] = st["steps"]
-        out.append(train_command(args, f"runs/stage{i + 2}", f"runs/stage{i + 1}/model", data_frames))
+        out.append(train_command(args, f"runs/stage{i + 2}", f"runs/stage{i + 1}/model", data_frames,
+                                 st["short"][0] if st.get("short") else None))
         if st["steps"] < args["steps"]:
             out.append(f"/usr/bin/python3 train/train.py --data data/val{data_frames} --out runs/stage{i + 2} "
                        "--export-only")
@@ -347,7 +353,7 @@ def main():
     sha = sha256(weights)
     shapes = {}  # (frames, fps) -> the stages trained on it
     for i, st in enumerate(stages):
-        for shape in [st["data"]] + ([st["short"]] if st.get("short") else []):
+        for shape in stage_shapes(st):
             shapes.setdefault(shape, []).append(i + 2)
     with open(os.path.join(a.model, "config.json")) as f:
         cfg = json.load(f)["model"]
