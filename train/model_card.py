@@ -158,8 +158,8 @@ def train_command(args, out, init, data_frames, short_frames=None):
             + " ".join(flags))
 
 
-def stages_text(stages):
-    """One line per training stage: what it ran and what it cost."""
+def stages_text(stages, graft=None):
+    """One line per training stage: what it ran and what it cost; graft: as retrain_commands."""
     f = FIRST_STAGE
     out = [f"- stage 1 (the model of commit {f['commit']}): {f['steps']} steps of batch {f['batch']} x {f['frames']}-frame "
            f"windows (stride 1 or 2) on {f['data_frames']}-frame sequences at {f['fps']} fps, {f['wall_h']:.2f} h wall, "
@@ -186,6 +186,12 @@ def stages_text(stages):
             out.append(f"  - a {args['short_share']:g} share of the steps: one {windows_text(args).replace('windows', 'window')} "
                        f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no chunks, no burn-in)")
         out += ["  " + line for line in objective_text(args)]
+    if graft:
+        n = len(stages) + 1
+        out.append(f"- then the parameters whose names start with {', '.join(f'`{p}`' for p in graft.split(','))} "
+                   f"taken back from stage {n - 1}'s weights, the rest from stage {n}'s (`train/graft.py`): stage "
+                   f"{n} alone lost depth on some sequences, and the kept parameters carry it; the measurements are in "
+                   "[train/results/state-attempts.md](../../train/results/state-attempts.md)")
     total_wall = f["wall_h"] + sum(st["wall"] for st in stages) / 3600
     total_cpu = f["cpu_h"] + sum(st["cpu"] for st in stages) / 3600
     out.append(f"- in all: {total_wall:.2f} h wall, {total_cpu:.2f} CPU-hours ({stages[-1]['args']['threads'] if stages else 1} "
@@ -193,7 +199,16 @@ def stages_text(stages):
     return out
 
 
-def retrain_commands(stages):
+def graft_command(stages, prefixes):
+    """train/graft.py's command line: the last stage's weights with the named parameters of the stage before it."""
+    n = len(stages) + 1
+    return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from runs/stage{n - 1}/model "
+            f"--prefixes {prefixes} --out runs/stage{n}/grafted")
+
+
+def retrain_commands(stages, graft=None):
+    """The card's Retrain block; graft: the --prefixes of a last step that takes those parameters from the stage
+    before the last."""
     render = "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes"
     out = [f"{render} --split train --out data/train64 --frames 64",
            f"{render} --split val   --out data/val64 --frames 64", FIRST_STAGE["command"]]
@@ -213,6 +228,8 @@ def retrain_commands(stages):
         if st["steps"] < args["steps"]:
             out.append(f"/usr/bin/python3 train/train.py --data data/val{data_frames} --out runs/stage{i + 2} "
                        "--export-only")
+    if graft:
+        out.append(graft_command(stages, graft))
     return out
 
 
@@ -265,7 +282,7 @@ def state_section(model_dir, ray_encoder_trained=False):
               f"{mem[first]:.2f}x. S carries what this model knows of earlier frames, so the gates act on a variable "
               "its outputs read. Why: its pose memory is constant (see Training), so the pose of a frame relative to "
               "the first one, and with it every point in the first frame's coordinates, can only come from S. The "
-              "shipped model before it (trained with a pose memory that is written every frame, on 8-frame windows) "
+              "earliest model (trained with a pose memory that is written every frame, on 8-frame windows) "
               "met every loss through that memory and left S unused; the attempts that kept the memory are in "
               "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
         lost = [T for T in res if "random weights" in res[T] and med(T, "normal") > 0.9 * med(T, "random weights")]
@@ -327,6 +344,9 @@ def main():
     ap.add_argument("--recorded-stages", action="store_true",
                     help="stages 2-4 of the model of commit 9f076f5 (RECORDED_STAGES: their run folders are not kept) "
                     "come before the --stage and --run stages")
+    ap.add_argument("--graft", metavar="PREFIXES",
+                    help="the model folder holds --run's weights with these parameters (train/graft.py --prefixes) "
+                    "taken from the stage before it")
     ap.add_argument("--state-section-only", action="store_true",
                     help="only rewrite the card's state section from MODEL/DIAGNOSIS.md (train/diagnose.py)")
     a = ap.parse_args()
@@ -378,12 +398,13 @@ def main():
          f"`train/train.py` with CUT3R's losses on `afg_render_scenes` sequences, input {W}x{H} (config.json's "
          f"`img_size_ctor`: `afg run --model` and `afg probe --model` run at that size without `--size`). It "
          "reconstructs synthetic rooms; it has never seen a real image.", "",
-         "## Retrain", "", "```", *retrain_commands(stages), "```", "",
+         "## Retrain", "", "```", *retrain_commands(stages, a.graft), "```", "",
          "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
-         f"an interrupted run from `runs/.../last.pth`. Then `cp runs/stage{len(stages) + 1}/model/* "
+         f"an interrupted run from `runs/.../last.pth`. Then `cp runs/stage{len(stages) + 1}/"
+         f"{'grafted' if a.graft else 'model'}/* "
          + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
-         *stages_text(stages),
+         *stages_text(stages, a.graft),
          f"- data of stages 2-{len(stages) + 1}: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences "
          "of " + " and of ".join(f"{n} frames ({fps:g} fps; stage{'s' if len(st) > 1 else ''} "
                                  f"{st[0] if len(st) == 1 else f'{st[0]}-{st[-1]}'})" for (n, fps), st in shapes.items())

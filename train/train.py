@@ -427,6 +427,9 @@ def argument_parser():
     ap.add_argument("--constant-pose-memory", action="store_true", help="zero the residual outputs of the pose "
                     "memory's write blocks and train none of their weights: the memory keeps its initial value in "
                     "every frame (exactly, in every port), so S is the only path from earlier frames to the outputs")
+    ap.add_argument("--train-only", help="comma-separated parameter-name prefixes: only those parameters are trained, "
+                    "every other one keeps its value (e.g. downstream_head.proj, the self-view head: a polish of "
+                    "the depth that leaves the state, the poses and the world points as they are)")
     ap.add_argument("--init", help="model folder to start from (fine-tuning; ignored when OUT/last.pth exists)")
     ap.add_argument("--ray-heads", type=int, default=0, help="heads of the ray-map encoder (0: the config's; the "
                     "upstream 16 need enc_embed_dim a multiple of 64)")
@@ -513,6 +516,16 @@ def main(argv=None):
                              "(it was trained without the flag)")
         unused += ("pose_retriever.write_blocks",)
     params = [p for n, p in model.named_parameters() if not n.startswith(unused)]
+    if args.train_only:
+        only = tuple(args.train_only.split(","))
+        names = [n for n, _ in model.named_parameters()]
+        for prefix in only:
+            if not any(n.startswith(prefix) for n in names):
+                raise SystemExit(f"train.py: --train-only {prefix}: no parameter starts with it (expected a prefix of "
+                                 f"a state_dict name, e.g. downstream_head.proj)")
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith(only))
+        params = [p for n, p in model.named_parameters() if n.startswith(only) and not n.startswith(unused)]
     decay = [p for p in params if p.ndim >= 2]
     no_decay = [p for p in params if p.ndim < 2]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
@@ -523,6 +536,7 @@ def main(argv=None):
     print(f"model {args.preset}: {n_params:,} trained parameters; data {len(data.seqs)} sequences of {data.T} frames "
           f"at {data.W}x{data.H}; batch {args.batch} x {schedule} (step: frames) frames, {args.queries} queries, "
           f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}"
+          + (f"; only {args.train_only} trained" if args.train_only else "")
           + (f"; a {args.short_share:g} share of the steps from {len(short.seqs)} sequences of {short.T} frames "
              f"({args.short_data})" if short is not None else "") + f"; {args.threads} threads", flush=True)
 

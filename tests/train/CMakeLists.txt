@@ -10,7 +10,7 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render_scenes families train_resume afg_agreement
+foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render_scenes families train_resume graft afg_agreement
              trained_model state_dependence)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py

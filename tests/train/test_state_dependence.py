@@ -47,10 +47,10 @@ def _median(tmp, model, rule, frames, key, seqs=LONG):
                             for _, seed, suffix in seqs]))
 
 
-# The shipped model reads its state but does not hold over long sequences yet (models/cut3r-small/README.md, "What
-# the state carries"; train/diagnose.py: ATE / path 0.48x the random model's at 120 frames, 0.98x at 500). Strict: a
-# model that meets the bounds turns these into failures, so that the mark goes when they become the model's own.
-NOT_YET = pytest.mark.xfail(strict=True, reason="the shipped model does not hold over long sequences")
+# The shipped model reads its state and holds over 120 frames, not yet over 500 (models/cut3r-small/README.md, "What
+# the state carries": ATE / path 0.27x the random model's at 120 frames, 0.98x at 500). Strict: a model that meets
+# the bound turns this into a failure, so that the mark goes when the bound becomes the model's own.
+NOT_YET = pytest.mark.xfail(strict=True, reason="the shipped model does not hold over 500 frames")
 
 
 def test_outputs_depend_on_the_state(tmp):
@@ -62,9 +62,8 @@ def test_outputs_depend_on_the_state(tmp):
 
 
 # points.ply's accuracy (each predicted point to the nearest ground-truth surface) forgives a misplaced point that lands
-# near another surface: 1.10x with S never written at 120 frames, where train/diagnose.py's per-pixel world-point error
-# is 2.41x. Strict, as NOT_YET.
-@pytest.mark.xfail(strict=True, reason="points accuracy with S never written is 1.10x ttt3r's at 120 frames, not 1.2x")
+# near another surface, so it moves less than train/diagnose.py's per-pixel world-point error (measured on the shipped
+# model at 120 frames: 1.30x with S never written).
 def test_world_points_depend_on_the_state(tmp):
     points = _median(tmp, MODEL, "fixed:0", STATE_FRAMES, "accuracy") / _median(tmp, MODEL, "ttt3r", STATE_FRAMES,
                                                                              "accuracy")
@@ -72,8 +71,8 @@ def test_world_points_depend_on_the_state(tmp):
     assert points >= STATE_POINTS_RATIO
 
 
-@NOT_YET
-@pytest.mark.parametrize("frames,bound", [(STATE_FRAMES, LONG_ATE_VS_RANDOM), (LONGER_FRAMES, LONGER_ATE_VS_RANDOM)])
+@pytest.mark.parametrize("frames,bound", [(STATE_FRAMES, LONG_ATE_VS_RANDOM),
+                                          pytest.param(LONGER_FRAMES, LONGER_ATE_VS_RANDOM, marks=NOT_YET)])
 def test_the_model_holds_over_long_sequences(tmp, random_model, frames, bound):
     seqs = LONG if frames <= STATE_FRAMES else LONG[:3]  # 500 frames: three sequences
     mine = _median(tmp, MODEL, "ttt3r", frames, "ate_over_path", seqs)

@@ -188,14 +188,33 @@ def test_short_data_steps(tmp_path):
     assert_usage_error(long, tmp_path / "bad", "--short-data and --short-share go together", "--short-share", "0.5")
 
 
+def test_train_only_keeps_every_other_parameter(tmp_path):
+    """--train-only downstream_head.proj: the self-view head's weights move, every other parameter ends bit for bit
+    at its seeded initial value; a prefix that names no parameter is refused."""
+    import train as train_py
+    data = render(tmp_path, "0:2")
+    train(data, tmp_path / "head", "--train-only", "downstream_head.proj", "--no-export")
+    trained = torch.load(tmp_path / "head" / "last.pth")["model"]
+    initial = cut3r_torch.CUT3R(train_py.model_config("tiny"))
+    train_py.init_weights(initial, 0)
+    moved = {k for k, v in initial.state_dict().items() if not torch.equal(trained[k], v)}
+    assert moved, "nothing was trained"
+    assert all(k.startswith("downstream_head.proj.") for k in moved), sorted(moved)
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+                          str(tmp_path / "bad"), "--preset", "tiny", "--train-only", "no_such_head"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "--train-only no_such_head: no parameter starts with it" in bad.stderr, bad.stderr
+
+
 def test_recorded_stages_retrain_as_the_shipped_card_says():
     """train/model_card.py's RECORDED_STAGES (stages 2-4, whose run folders are not kept) give back the retrain
-    commands and costs that the shipped card wrote from their runs."""
+    commands and costs that the shipped card wrote from their runs (the card's later stages follow them)."""
     import model_card
     with open(os.path.join(ROOT, "models", "cut3r-small", "README.md")) as f:
         card = f.read()
     retrain = card.split("## Retrain", 1)[1].split("```")[1].strip().splitlines()
     stages = model_card.recorded_stages()
-    assert model_card.retrain_commands(stages) == retrain
+    expected = model_card.retrain_commands(stages)
+    assert retrain[:len(expected)] == expected
     for st in stages:
         assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card

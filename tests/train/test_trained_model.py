@@ -27,14 +27,14 @@ pytestmark = pytest.mark.skipif(not (AFG and RENDER), reason="AFG_CLI and AFG_RE
 
 # Bounds (worst over the eight sequences, and the trajectory's mean over them), about 1.2x the shipped model's worst.
 # Measured and the random model's figures: models/cut3r-small/README.md.
-ATE_OVER_PATH = 0.24       # ATE RMSE / length of the ground-truth camera path, each sequence (measured worst 0.198)
-ATE_MEAN = 0.14            # the same, mean over the sequences (0.123; the random model: 0.25-0.31 on each)
-ROTATION_DEG = 20.0        # largest rotation error of an aligned camera (16.2)
-FIRST_ROTATION_DEG = 1.0   # rotation of the first camera-to-world in trajectory.txt (0.754)
-ABS_REL = 0.42             # depth abs-rel after median scaling (0.353)
-DELTA_125 = 0.50           # fraction of pixels with max(d/g, g/d) < 1.25 (0.578)
-POINTS_ACCURACY = 0.20     # median distance, predicted point -> ground-truth surface, over the room's height (0.169)
-POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height (0.080)
+ATE_OVER_PATH = 0.24       # ATE RMSE / length of the ground-truth camera path, each sequence (measured worst 0.190)
+ATE_MEAN = 0.14            # the same, mean over the sequences (0.134; the random model: 0.25-0.31 on each)
+ROTATION_DEG = 8.0         # largest rotation error of an aligned camera (6.48)
+FIRST_ROTATION_DEG = 1.0   # rotation of the first camera-to-world in trajectory.txt (0.964)
+ABS_REL = 0.42             # depth abs-rel after median scaling (0.367)
+DELTA_125 = 0.50           # fraction of pixels with max(d/g, g/d) < 1.25 (0.540)
+POINTS_ACCURACY = 0.20     # median distance, predicted point -> ground-truth surface, over the room's height (0.173)
+POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height (0.0799)
 
 # The bounds of the model that preceded the shipped one (it ignored its state S; worst measured: rotation 8.0 deg,
 # abs-rel 0.263, δ 0.709, accuracy 0.084, completeness 0.043). The shipped model reads S and holds longer sequences,
@@ -127,7 +127,7 @@ def test_trained_model_meets_the_bounds(trained, family, seed, suffix):
     assert m["completeness"] <= POINTS_COMPLETENESS
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped model misses the previous model's rotation and depth bounds on "
+@pytest.mark.xfail(strict=True, reason="the shipped model misses the previous model's depth and point bounds on "
                    "some 16-frame sequences (models/cut3r-small/README.md)")
 def test_trained_model_meets_the_previous_models_bounds(trained):
     for _, seed, suffix in SEQUENCES:

@@ -1,0 +1,58 @@
+"""train/graft.py: the named parameters come from one folder, every other one from the other, bit for bit; folders
+of different architectures and prefixes that name nothing are refused with the reason."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "train"))
+import safetensors_np  # noqa: E402
+
+NAMES = {"patch_embed.proj.weight": (4, 3), "patch_embed_ray_map.proj.weight": (4, 3), "enc_blocks.0.w": (2, 2),
+         "dec_blocks.0.w": (2, 2), "downstream_head.proj.bias": (5,)}
+
+
+def folder(path, seed, width=8):
+    rng = np.random.default_rng(seed)
+    os.makedirs(path)
+    with open(path / "config.json", "w") as f:
+        json.dump({"name": "model", "model": {"enc_embed_dim": width, "dec_depth": 2}}, f)
+    w = {k: rng.standard_normal(s).astype(np.float32) for k, s in NAMES.items()}
+    safetensors_np.write(str(path / "weights.safetensors"), w, {"source": f"folder {seed}"})
+    return w
+
+
+def graft(*args):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "train", "graft.py"), *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def test_graft_takes_the_named_parameters(tmp_path):
+    a, b = folder(tmp_path / "a", 1), folder(tmp_path / "b", 2)
+    r = graft("--model", tmp_path / "a", "--take-from", tmp_path / "b", "--prefixes", "patch_embed.,enc_blocks.",
+              "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    out = safetensors_np.read(str(tmp_path / "out" / "weights.safetensors"))
+    assert list(out) == list(NAMES)
+    for k in NAMES:
+        expected = b[k] if k in ("patch_embed.proj.weight", "enc_blocks.0.w") else a[k]
+        assert np.array_equal(out[k], expected), k
+    assert safetensors_np.metadata(str(tmp_path / "out" / "weights.safetensors")) == {"source": "folder 1"}
+    with open(tmp_path / "out" / "config.json") as f, open(tmp_path / "a" / "config.json") as g:
+        assert json.load(f) == json.load(g)
+
+
+@pytest.mark.parametrize("case", ["architecture", "prefix"])
+def test_graft_refuses(tmp_path, case):
+    folder(tmp_path / "a", 1)
+    folder(tmp_path / "b", 2, width=8 if case == "prefix" else 16)
+    prefixes = "no_such." if case == "prefix" else "enc_blocks."
+    r = graft("--model", tmp_path / "a", "--take-from", tmp_path / "b", "--prefixes", prefixes, "--out",
+              tmp_path / "out")
+    expected = "no parameter of" if case == "prefix" else "config.json differs in enc_embed_dim"
+    assert r.returncode == 1 and expected in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
