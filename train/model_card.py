@@ -123,6 +123,10 @@ def objective_text(args):
         out.append("- a constant pose memory: the last layer of each residual branch of the memory's write blocks is "
                    "zero and untrained, so each write returns the memory unchanged and every pose is read from its "
                    "initial value; S is the only path from earlier frames to the outputs")
+    if args.get("train_only"):
+        out.append("- only the parameters whose names start with "
+                   + ", ".join(f"`{p}`" for p in args["train_only"].split(",")) + " trained; every other one keeps "
+                   "the value it started from")
     if args.get("mem_dropout"):
         out.append(f"- pose-memory dropout {args['mem_dropout']:g}: that share of the windows never writes the pose "
                    "memory, so the pose must come from the state")
@@ -140,7 +144,7 @@ def train_command(args, out, init, data_frames, short_frames=None):
     flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
              f"--frames {args['frames']}"]
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "max_stride", "queries", "current_queries",
-                "mem_dropout", "ray_heads", "lr", "warmup", "min_lr", "stop_after"):
+                "mem_dropout", "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
         if args.get(key) not in (None, 0, 0.0, False, "") and not (key == "chunks" and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
     if args.get("rule", "cut3r") != "cut3r":

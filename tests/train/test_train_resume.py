@@ -200,6 +200,9 @@ def test_train_only_keeps_every_other_parameter(tmp_path):
     moved = {k for k, v in initial.state_dict().items() if not torch.equal(trained[k], v)}
     assert moved, "nothing was trained"
     assert all(k.startswith("downstream_head.proj.") for k in moved), sorted(moved)
+    import model_card  # the card's retrain command of such a stage keeps the flag
+    args = torch.load(tmp_path / "head" / "last.pth")["args"]
+    assert "--train-only downstream_head.proj " in model_card.train_command(args, "runs/s", None, 8)
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
                           str(tmp_path / "bad"), "--preset", "tiny", "--train-only", "no_such_head"],
                          capture_output=True, text=True)
