@@ -446,7 +446,8 @@ def main():
           f"SHA-256 `{sha}`",
           "- `loss.svg`: training and validation curves",
           "- `GENERALISATION.md`: the same metrics on renderer families it never saw (larger and narrower rooms, more "
-          "tables and boxes; `train/generalisation.py`)", ""]
+          "tables and boxes), and on the same families at 120 frames the long-sequence measures of the state tests "
+          "(`train/generalisation.py`)", ""]
     with open(os.path.join(a.model, "README.md"), "w") as f:
         f.write("\n".join(L))
     print("\n".join(L))
