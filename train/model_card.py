@@ -203,11 +203,16 @@ def stages_text(stages, graft=None):
     return out
 
 
+def final_model_dir(stages, graft=None):
+    """The folder the retrain commands leave the shipped weights in: the last stage's model, or its graft."""
+    return f"runs/stage{len(stages) + 1}/{'grafted' if graft else 'model'}"
+
+
 def graft_command(stages, prefixes):
     """train/graft.py's command line: the last stage's weights with the named parameters of the stage before it."""
     n = len(stages) + 1
     return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from runs/stage{n - 1}/model "
-            f"--prefixes {prefixes} --out runs/stage{n}/grafted")
+            f"--prefixes {prefixes} --out {final_model_dir(stages, prefixes)}")
 
 
 def retrain_commands(stages, graft=None):
@@ -404,8 +409,7 @@ def main():
          "reconstructs synthetic rooms; it has never seen a real image.", "",
          "## Retrain", "", "```", *retrain_commands(stages, a.graft), "```", "",
          "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
-         f"an interrupted run from `runs/.../last.pth`. Then `cp runs/stage{len(stages) + 1}/"
-         f"{'grafted' if a.graft else 'model'}/* "
+         f"an interrupted run from `runs/.../last.pth`. Then `cp {final_model_dir(stages, a.graft)}/* "
          + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
          *stages_text(stages, a.graft),

@@ -518,14 +518,13 @@ def main(argv=None):
     params = [p for n, p in model.named_parameters() if not n.startswith(unused)]
     if args.train_only:
         only = tuple(args.train_only.split(","))
-        names = [n for n, _ in model.named_parameters()]
         for prefix in only:
-            if not any(n.startswith(prefix) for n in names):
+            if not any(n.startswith(prefix) for n, _ in model.named_parameters()):
                 raise SystemExit(f"train.py: --train-only {prefix}: no parameter starts with it (expected a prefix of "
                                  f"a state_dict name, e.g. downstream_head.proj)")
         for n, p in model.named_parameters():
             p.requires_grad_(n.startswith(only))
-        params = [p for n, p in model.named_parameters() if n.startswith(only) and not n.startswith(unused)]
+        params = [p for p in params if p.requires_grad]
     decay = [p for p in params if p.ndim >= 2]
     no_decay = [p for p in params if p.ndim < 2]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
