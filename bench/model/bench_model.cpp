@@ -12,7 +12,10 @@
 //   BM_Sgemm (CPU binary)  every GEMM library of the build (model/cpu_gemm.hpp: oneDNN, OpenBLAS, BLIS, Eigen) on the
 //                          model's shapes, 1 and 2 threads (threaded by the library, or
 //                          split by columns into one-thread calls): GFLOP/s; bench/model/run-gemm-bench tabulates them.
-//   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM.
+//   BM_Gemm                the backend's linear at the model's shapes against its library's sgemm; bf16: the weights
+//                          blocked as a cpu-bf16 model binds them, bf16_rowmajor: left row-major (model/cpu_bf16.hpp).
+//   BM_Conv (CPU binary)   the CPU backend's conv2d at the DPT head's shapes, oneDNN's primitive against im2col + GEMM,
+//                          fp32 and bf16.
 //   BM_Bf16Frame, BM_Bf16TinyFrame (CPU binary)  BM_Frame/cut3r and BM_TinyFrame at bf16 (--device cpu-bf16; skipped
 //                          with the reason on a CPU without AVX512_BF16); counter bf16 = 1 marks a bf16 run.
 //   BM_TinyFrame           the `tiny` preset on 64x48 frames (ttt3r): a frame of a few hundred small ops, where what
@@ -29,6 +32,7 @@
 #include <vector>
 
 #include "model/cpu_backend.hpp"
+#include "model/cpu_bf16.hpp"
 #include "model/cpu_gemm.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"
@@ -194,7 +198,7 @@ GemmKernel library_kernel() {
 // backend's memory, as inside the model; W the host weights the backend caches on first use). The CPU binary times the
 // default library's own sgemm on the same product alternately (on all OpenMP threads, threaded by the library):
 // vs_library = t(library) / t(linear).
-void BM_Gemm(benchmark::State& state, Precision precision) {
+void BM_Gemm(benchmark::State& state, Precision precision, bool bf16_rowmajor = false) {
   if (!backend_usable(state, precision)) return;
   const Backend& be = bench_backend(precision);
   const int n = static_cast<int>(state.range(0)), in = static_cast<int>(state.range(1)),
@@ -212,6 +216,13 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
     floats_to_bf16(w.data(), w.size(), w16.data());
     lw.w = nullptr;
     lw.w_bf16 = w16.data();
+#if !AFG_BENCH_CUDA
+    if (!bf16_rowmajor && bf16_blockable(out, in)) {  // ... and blocked where they fit (model/cpu_bf16.hpp)
+      std::vector<std::uint16_t> rows = w16;
+      bf16_block_weights(rows.data(), out, in, w16.data());
+      lw.w_bf16_blocked = true;
+    }
+#endif
   }
   std::vector<float> one(1);
   double t_linear = 0, t_library = 0;
@@ -236,7 +247,8 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
 #if !AFG_BENCH_CUDA
   state.counters["library_GFLOP/s"] = flops / t_library * 1e-9;
   state.counters["vs_library"] = t_library / t_linear;
-  state.SetLabel(std::string(device_label(precision)) + ", " + sgemm_kernel_name());
+  state.SetLabel(std::string(device_label(precision)) + (lw.w_bf16_blocked ? " blocked" : "") + ", " +
+                 sgemm_kernel_name());
 #else
   (void)t_library;
   state.SetLabel(device_label(precision));
@@ -244,7 +256,10 @@ void BM_Gemm(benchmark::State& state, Precision precision) {
 }
 
 void gemm_shapes(benchmark::internal::Benchmark* b) {
-  b->Args({768, 768, 768})->Args({768, 1024, 3072})->Args({769, 768, 3072})->Unit(benchmark::kMillisecond)->UseManualTime();
+  // n x in x out: the decoders' projections and MLP (768 wide), the encoder's qkv, MLP in and out (1024 wide), an odd n
+  b->Args({768, 768, 768})->Args({768, 768, 3072})->Args({768, 3072, 768})->Args({768, 1024, 3072})
+      ->Args({768, 1024, 4096})->Args({768, 4096, 1024})->Args({769, 768, 3072})
+      ->Unit(benchmark::kMillisecond)->UseManualTime();
 }
 
 // model/cpu_gemm.hpp's sgemm through one library (lib: GemmLibrary in the order of kGemmLibraries) on op(A) [m, k] ·
@@ -298,16 +313,20 @@ void sgemm_shapes(benchmark::internal::Benchmark* b) {
 
 #if !AFG_BENCH_CUDA
 // 2-D convolution at the DPT head's shapes of CUT3R-512 (512x384 input): oneDNN's primitive (method 0) against the
-// CPU backend's im2col + GEMM (method 1; for a 1x1, one direct GEMM), on the OpenMP threads. Which one the backend
-// runs for a shape: onednn_takes (model/cpu_conv.hpp). A method absent from this build reports an error.
+// CPU backend's im2col + GEMM (method 1; for a 1x1, one direct GEMM), on the OpenMP threads, in fp32 (bf16 0) or
+// with bf16 weights as --device cpu-bf16 binds them (bf16 1; skipped with the reason on a CPU without AVX512_BF16).
+// Which one the backend runs for a shape: onednn_takes (model/cpu_conv.hpp). A method absent from this build reports
+// an error.
 void BM_Conv(benchmark::State& state) {
   const int in = int(state.range(0)), out = int(state.range(1)), k = int(state.range(2)), h = int(state.range(3)),
             w = int(state.range(4)), stride = int(state.range(5));
   const ConvMethod method = state.range(6) == 0 ? ConvMethod::onednn : ConvMethod::gemm;
+  const Precision precision = state.range(7) == 0 ? Precision::fp32 : Precision::bf16;
   if (!conv_method_available(method)) {
     state.SkipWithError((std::string(to_string(method)) + " is not in this build").c_str());
     return;
   }
+  if (!backend_usable(state, precision)) return;
   const int pad = k / 2, ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   std::vector<float> x(std::size_t(in) * h * w), wt(std::size_t(out) * in * k * k), b(static_cast<std::size_t>(out)),
       y(std::size_t(out) * ho * wo);
@@ -317,7 +336,15 @@ void BM_Conv(benchmark::State& state) {
   c.w = wt.data();
   c.b = b.data();
   c.out = out, c.in = in, c.kh = c.kw = k;
-  const Backend& gemm = cpu_backend(ConvMethod::gemm);
+  std::vector<std::uint16_t> w16;  // bf16: the weights rounded once, as a model binds them
+  if (precision == Precision::bf16) {
+    w16.resize(wt.size());
+    floats_to_bf16(wt.data(), wt.size(), w16.data());
+    c.w = nullptr;
+    c.w_bf16 = w16.data();
+  }
+  const Backend& gemm =
+      cpu_backend(ConvMethod::gemm, precision == Precision::bf16 ? CpuPrecision::bf16 : CpuPrecision::fp32);
   auto conv = [&] {
     if (method == ConvMethod::onednn) conv2d_onednn(x.data(), h, w, c, stride, pad, y.data());
     else
@@ -331,11 +358,13 @@ void BM_Conv(benchmark::State& state) {
   }
   state.counters["GFLOP/s"] = benchmark::Counter(2.0 * out * in * k * k * double(ho) * wo * double(state.iterations()) * 1e-9,
                                                  benchmark::Counter::kIsRate);
-  state.SetLabel(method == ConvMethod::onednn ? conv2d_onednn_kernel(in, out, k, h, w, stride, pad, true) : "im2col + gemm");
+  const bool b16 = precision == Precision::bf16;
+  state.SetLabel(method == ConvMethod::onednn ? conv2d_onednn_kernel(in, out, k, h, w, stride, pad, true, b16)
+                                              : b16 ? "im2col + gemm bf16" : "im2col + gemm");
 }
 
 void conv_shapes(benchmark::internal::Benchmark* b) {
-  b->ArgNames({"in", "out", "k", "h", "w", "stride", "method"});
+  b->ArgNames({"in", "out", "k", "h", "w", "stride", "method", "bf16"});
   const int shapes[][6] = {
       {256, 256, 3, 96, 128, 1},   // refinenet residual units at 1/4 resolution
       {256, 256, 3, 24, 32, 1},    // ... at 1/16
@@ -346,7 +375,8 @@ void conv_shapes(benchmark::internal::Benchmark* b) {
       {128, 4, 1, 384, 512, 1},    // the 1x1 output conv (points + confidence)
   };
   for (const auto& s : shapes)
-    for (int method = 0; method < 2; ++method) b->Args({s[0], s[1], s[2], s[3], s[4], s[5], method});
+    for (int bf16 = 0; bf16 < 2; ++bf16)
+      for (int method = 0; method < 2; ++method) b->Args({s[0], s[1], s[2], s[3], s[4], s[5], method, bf16});
   b->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 #endif
@@ -366,6 +396,7 @@ BENCHMARK_CAPTURE(BM_Frame, ttt3r_fp16, "ttt3r", Precision::fp16)->Iterations(10
 BENCHMARK_CAPTURE(BM_Frame, afg_pose_fp16, "afg-pose", Precision::fp16)->Iterations(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 #else
 BENCHMARK_CAPTURE(BM_Gemm, bf16, Precision::bf16)->Apply(gemm_shapes);
+BENCHMARK_CAPTURE(BM_Gemm, bf16_rowmajor, Precision::bf16, true)->Apply(gemm_shapes);  // weights left row-major
 BENCHMARK_CAPTURE(BM_Frame, cut3r, "cut3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Frame, ttt3r, "ttt3r", Precision::fp32)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -164,9 +164,13 @@ class CpuBackend final : public Backend {
     const int n = x_mat.rows(), ldx = x_mat.ld(), ldy = y_mat.ld();
     if (n == 0) return;
     if (bf16(w.w_bf16)) {  // Y (+)= bf16(X) · bf16(W)ᵀ + b
-      const std::uint16_t* W = weight_bf16(w.w_bf16, w.w, static_cast<std::size_t>(w.out) * w.in);
       std::uint16_t* X = scratch_bf16(0, static_cast<std::size_t>(n) * w.in);
       matrix_to_bf16(x, n, w.in, ldx, X);
+      if (w.w_bf16_blocked) {
+        gemm_bf16_blocked(n, X, w.in, w.w_bf16, w.out, w.in, w.b, y, ldy, accumulate);
+        return;
+      }
+      const std::uint16_t* W = weight_bf16(w.w_bf16, w.w, static_cast<std::size_t>(w.out) * w.in);
       gemm_bf16({n, w.out, w.in}, X, w.in, false, W, w.in, true, w.b, y, ldy, accumulate);
       return;
     }

@@ -53,7 +53,12 @@ struct MatmulPlan {
   dnnl::matmul prim;
 };
 
-// m, n, k, lda, at, ldb, bt, ldc, bias, accumulate, threads
+// B = Wᵀ [in, out] in the blocked layout (cpu_bf16.hpp)
+memory::desc blocked_weights(int out, int in) {
+  return memory::desc({in, out}, kBf16, memory::format_tag::BA16a64b2a);
+}
+
+// m, n, k, lda, at, ldb, bt (2: B blocked), ldc, bias, accumulate, threads
 using PlanKey = std::array<std::int64_t, 11>;
 
 std::shared_ptr<const MatmulPlan> make_plan(const PlanKey& key) {
@@ -61,7 +66,8 @@ std::shared_ptr<const MatmulPlan> make_plan(const PlanKey& key) {
   (void)threads;  // part of the key: a primitive's work split is fixed for the thread count it is made (and run) with
   auto p = std::make_shared<MatmulPlan>();
   p->a = memory::desc({m, k}, kBf16, at ? Dims{1, lda} : Dims{lda, 1});
-  p->b = memory::desc({k, n}, kBf16, bt ? Dims{1, ldb} : Dims{ldb, 1});
+  p->b = bt == 2 ? blocked_weights(static_cast<int>(n), static_cast<int>(k))
+                 : memory::desc({k, n}, kBf16, bt ? Dims{1, ldb} : Dims{ldb, 1});
   p->c = memory::desc({m, n}, kF32, Dims{ldc, 1});
   if (bias) p->bias = memory::desc({1, n}, kF32, Dims{n, 1});
   dnnl::primitive_attr attr;
@@ -89,12 +95,42 @@ int threads_for(GemmShape s) {
   return omp_in_parallel() || double(s.m) * s.n * s.k < kParallelMacs ? 1 : omp_get_max_threads();
 }
 
-PlanKey key_of(GemmShape s, std::ptrdiff_t lda, bool at, std::ptrdiff_t ldb, bool bt, bool bias, std::ptrdiff_t ldc,
+PlanKey key_of(GemmShape s, std::ptrdiff_t lda, bool at, std::ptrdiff_t ldb, int bt, bool bias, std::ptrdiff_t ldc,
                bool accumulate) {
   return {s.m, s.n, s.k, lda, at, ldb, bt, ldc, bias, accumulate, threads_for(s)};
 }
 
+void run_plan(const PlanKey& key, const std::uint16_t* A, const std::uint16_t* B, const float* bias, float* C) {
+  const ScopedOmpThreads threads(static_cast<int>(key.back()));
+  const std::shared_ptr<const MatmulPlan> plan = plan_for(key);
+  const dnnl::engine& engine = cpu_engine();
+  thread_local dnnl::stream stream(cpu_engine());
+  thread_local std::vector<std::uint8_t> scratch;
+  const std::size_t bytes = plan->pd.scratchpad_desc().get_size();
+  if (scratch.size() < bytes) scratch.resize(bytes);
+  std::unordered_map<int, memory> args{
+      {DNNL_ARG_SRC, memory(plan->a, engine, const_cast<std::uint16_t*>(A))},
+      {DNNL_ARG_WEIGHTS, memory(plan->b, engine, const_cast<std::uint16_t*>(B))},
+      {DNNL_ARG_DST, memory(plan->c, engine, C)},
+      {DNNL_ARG_SCRATCHPAD, memory(plan->pd.scratchpad_desc(), engine, scratch.data())}};
+  if (bias != nullptr) args.emplace(DNNL_ARG_BIAS, memory(plan->bias, engine, const_cast<float*>(bias)));
+  plan->prim.execute(stream, args);
+  stream.wait();
+}
 
+// One reorder between W [out, in] row-major (B = Wᵀ with strides {1, in}) and the blocked layout
+void reorder_weights(const std::uint16_t* from, bool from_blocked, int out, int in, std::uint16_t* to) {
+  if (!bf16_blockable(out, in))
+    throw std::invalid_argument("bf16 blocked weights: need out % 64 == 0 and in % 32 == 0, got out " +
+                                std::to_string(out) + ", in " + std::to_string(in));
+  const memory::desc plain({in, out}, kBf16, Dims{1, in}), blocked = blocked_weights(out, in);
+  const dnnl::engine& engine = cpu_engine();
+  memory src(from_blocked ? blocked : plain, engine, const_cast<std::uint16_t*>(from));
+  memory dst(from_blocked ? plain : blocked, engine, to);
+  dnnl::stream stream(engine);
+  dnnl::reorder(src, dst).execute(stream, src, dst);
+  stream.wait();
+}
 
 }  // namespace
 
@@ -116,22 +152,24 @@ void gemm_bf16(GemmShape s, const std::uint16_t* A, std::ptrdiff_t lda, bool at,
       }
     return;
   }
-  const PlanKey key = key_of(s, lda, at, ldb, bt, bias != nullptr, ldc, accumulate);
-  const ScopedOmpThreads threads(static_cast<int>(key.back()));
-  const std::shared_ptr<const MatmulPlan> plan = plan_for(key);
-  const dnnl::engine& engine = cpu_engine();
-  thread_local dnnl::stream stream(cpu_engine());
-  thread_local std::vector<std::uint8_t> scratch;
-  const std::size_t bytes = plan->pd.scratchpad_desc().get_size();
-  if (scratch.size() < bytes) scratch.resize(bytes);
-  std::unordered_map<int, memory> args{
-      {DNNL_ARG_SRC, memory(plan->a, engine, const_cast<std::uint16_t*>(A))},
-      {DNNL_ARG_WEIGHTS, memory(plan->b, engine, const_cast<std::uint16_t*>(B))},
-      {DNNL_ARG_DST, memory(plan->c, engine, C)},
-      {DNNL_ARG_SCRATCHPAD, memory(plan->pd.scratchpad_desc(), engine, scratch.data())}};
-  if (bias != nullptr) args.emplace(DNNL_ARG_BIAS, memory(plan->bias, engine, const_cast<float*>(bias)));
-  plan->prim.execute(stream, args);
-  stream.wait();
+  run_plan(key_of(s, lda, at, ldb, bt ? 1 : 0, bias != nullptr, ldc, accumulate), A, B, bias, C);
+}
+
+bool bf16_blockable(int out, int in) { return out > 0 && in > 0 && out % 64 == 0 && in % 32 == 0; }
+
+void bf16_block_weights(const std::uint16_t* w, int out, int in, std::uint16_t* blocked) {
+  reorder_weights(w, false, out, in, blocked);
+}
+
+void bf16_unblock_weights(const std::uint16_t* blocked, int out, int in, std::uint16_t* w) {
+  reorder_weights(blocked, true, out, in, w);
+}
+
+void gemm_bf16_blocked(int m, const std::uint16_t* A, std::ptrdiff_t lda, const std::uint16_t* W_blocked, int out,
+                       int in, const float* bias, float* C, std::ptrdiff_t ldc, bool accumulate) {
+  if (m <= 0) return;
+  const GemmShape s{m, out, in};
+  run_plan(key_of(s, lda, false, in, 2, bias != nullptr, ldc, accumulate), A, W_blocked, bias, C);
 }
 
 std::string gemm_bf16_kernel(GemmShape s) {
@@ -150,6 +188,21 @@ void gemm_bf16(GemmShape, const std::uint16_t*, std::ptrdiff_t, bool, const std:
 }
 
 std::string gemm_bf16_kernel(GemmShape) { return ""; }
+
+bool bf16_blockable(int, int) { return false; }
+
+void bf16_block_weights(const std::uint16_t*, int, int, std::uint16_t*) {
+  throw std::logic_error("bf16_block_weights: this build has no oneDNN");
+}
+
+void bf16_unblock_weights(const std::uint16_t*, int, int, std::uint16_t*) {
+  throw std::logic_error("bf16_unblock_weights: this build has no oneDNN");
+}
+
+void gemm_bf16_blocked(int, const std::uint16_t*, std::ptrdiff_t, const std::uint16_t*, int, int, const float*, float*,
+                       std::ptrdiff_t, bool) {
+  throw std::logic_error("gemm_bf16_blocked: this build has no oneDNN");
+}
 
 #endif
 

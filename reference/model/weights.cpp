@@ -5,11 +5,23 @@
 
 #include <deque>
 
+#include "model/cpu_bf16.hpp"
 #include "model/error.hpp"
 #include "model/fp16.hpp"
 #include "model/safetensors.hpp"
 
 namespace afg::ref {
+
+LinearW LinearW::rows(int first, int count) const {
+  if (w_bf16_blocked && (first % 64 != 0 || (count % 64 != 0 && first + count != out)))
+    throw std::invalid_argument("LinearW::rows: blocked bf16 weights split at multiples of 64 outputs, got rows " +
+                                std::to_string(first) + " .. " + std::to_string(first + count) + " of " +
+                                std::to_string(out));
+  // row-major, and blocked without padding (in % 32 == 0): output row r starts at element r · in
+  const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
+  return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr,
+                 prepared, w_bf16_blocked};
+}
 
 namespace {
 
@@ -52,6 +64,14 @@ struct Binder {
     l.out = out;
     l.in = in;
     gemm_weight(p + ".weight", {out, in}, Kind::LinearWeight, l.w, l.w_bf16);
+    if (l.w_bf16 != nullptr && bf16_blockable(out, in)) {  // the matmul's own layout, once (model/cpu_bf16.hpp)
+      std::vector<std::uint16_t>& v = bf16->back();
+      std::vector<std::uint16_t> blocked(v.size());
+      bf16_block_weights(v.data(), out, in, blocked.data());
+      v.swap(blocked);
+      l.w_bf16 = v.data();
+      l.w_bf16_blocked = true;
+    }
     l.b = get(p + ".bias", {out}, Kind::Bias);
     return l;
   }

@@ -4,7 +4,8 @@
 // the Weights object keeps that storage alive and is read-only, so any number of sessions/threads may share one.
 // Weight format (WeightFormat, what the backend asks for): fp32 keeps every tensor as float. bf16 rounds the GEMM
 // weights (every Linear's and Conv's w) to bfloat16 once while binding, round to nearest even, into w_bf16, and releases
-// their float copy (a mapped file's pages, the random storage): w is null then. Biases, norms and parameters stay fp32.
+// their float copy (a mapped file's pages, the random storage): w is null then. A Linear's w_bf16 takes oneDNN's
+// blocked layout where it fits (LinearW::w_bf16_blocked, model/cpu_bf16.hpp). Biases, norms and parameters stay fp32.
 #pragma once
 
 #include <cstddef>
@@ -60,14 +61,12 @@ struct LinearW {  // y = x Wᵀ + b
   int in = 0;
   const std::uint16_t* w_bf16 = nullptr;  // [out, in] bfloat16 bits (bf16 weights; w null then)
   std::shared_ptr<PreparedForms> prepared = std::make_shared<PreparedForms>();  // see PreparedForms
+  bool w_bf16_blocked = false;  // w_bf16 in oneDNN's blocked layout (model/cpu_bf16.hpp), not row-major
 
   /// Rows [first, first + count) of W and b: a Linear to count outputs (e.g. the v third of a fused qkv), sharing
-  /// this weight's prepared forms.
-  LinearW rows(int first, int count) const {
-    const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
-    return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr,
-                   prepared};
-  }
+  /// this weight's prepared forms. Blocked weights: first a multiple of 64, count too unless the rows run to the end
+  /// (the layout's blocks of outputs; else std::invalid_argument).
+  LinearW rows(int first, int count) const;
 };
 
 struct NormW {  // LayerNorm(dim), affine

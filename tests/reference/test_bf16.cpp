@@ -11,6 +11,7 @@
 #include <cstdlib>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "cpu_memory.hpp"
@@ -83,6 +84,51 @@ TEST_CASE("bf16: linear is fp32 sums of bf16 products, with the bias and accumul
     INFO("accumulate " << accumulate);
     c.check();
   }
+}
+
+TEST_CASE("bf16: a Linear with blocked weights gives the row-major weights' result, also for a block of its rows") {
+  const Backend& be = cpu_bf16_backend();
+  const int n = 21, in = 96, out = 192;
+  std::vector<float> x(std::size_t(n) * in), w(std::size_t(out) * in), b(out);
+  for (std::size_t i = 0; i < x.size(); ++i) x[i] = std::sin(0.29f * float(i) + 0.3f);
+  for (std::size_t i = 0; i < w.size(); ++i) w[i] = std::cos(0.77f * float(i));
+  for (int o = 0; o < out; ++o) b[std::size_t(o)] = 0.02f * float(o);
+  std::vector<std::uint16_t> w16(w.size()), blocked(w.size());
+  floats_to_bf16(w.data(), w.size(), w16.data());
+  REQUIRE(bf16_blockable(out, in));
+  bf16_block_weights(w16.data(), out, in, blocked.data());
+  CHECK(blocked != w16);  // a different layout of the same values
+  std::vector<std::uint16_t> back(w.size());
+  bf16_unblock_weights(blocked.data(), out, in, back.data());
+  CHECK(back == w16);
+  LinearW rowmajor{nullptr, b.data(), out, in, w16.data()}, blockw{nullptr, b.data(), out, in, blocked.data()};
+  blockw.w_bf16_blocked = true;
+  for (const auto& [first, count] : {std::pair{0, out}, std::pair{64, 64}, std::pair{128, 64}}) {
+    for (bool accumulate : {false, true}) {
+      INFO("rows " << first << " + " << count << ", accumulate " << accumulate);
+      std::vector<float> y1(std::size_t(n) * count, 0.25f), y2 = y1;
+      be.linear(cpu_matrix(x.data(), n, in), rowmajor.rows(first, count), cpu_matrix(y1.data(), n, count), accumulate);
+      be.linear(cpu_matrix(x.data(), n, in), blockw.rows(first, count), cpu_matrix(y2.data(), n, count), accumulate);
+      SumCheck c;
+      for (int i = 0; i < n; ++i)
+        for (int o = 0; o < count; ++o) {
+          double rs = b[std::size_t(first + o)] + (accumulate ? 0.25 : 0.0), es = rs, mag = std::abs(rs);
+          for (int k = 0; k < in; ++k) {
+            const float xv = x[std::size_t(i) * in + k], wv = w[std::size_t(first + o) * in + k];
+            rs += double(r16(xv)) * double(r16(wv));
+            es += double(xv) * double(wv);
+            mag += std::abs(double(xv) * double(wv));
+          }
+          c.add(y2[std::size_t(i) * count + o], rs, es, mag);
+        }
+      c.check();
+      double worst = 0;
+      for (std::size_t i = 0; i < y1.size(); ++i) worst = std::max(worst, double(std::abs(y1[i] - y2[i])));
+      CHECK(worst <= 1e-5);
+    }
+  }
+  CHECK_THROWS_AS(blockw.rows(32, 64), std::invalid_argument);  // not at a block of 64 outputs
+  CHECK_THROWS_AS(bf16_block_weights(w16.data(), 96, 192, blocked.data()), std::invalid_argument);  // out 96
 }
 
 TEST_CASE("bf16: conv2d (oneDNN's bf16 convolution and im2col) and conv_transpose2d") {
@@ -171,13 +217,20 @@ TEST_CASE("bf16: a cpu-bf16 model holds its GEMM weights as the rounded fp32 wei
     REQUIRE(b16.w_bf16 != nullptr);
     for (int o = 0; o < a.out; ++o)
       if (b16.b[o] != a.b[o]) return false;  // biases stay fp32
-    for (std::size_t i = 0; i < std::size_t(a.out) * a.in; ++i)
-      if (b16.w_bf16[i] != float_to_bf16_bits(a.w[i])) return false;
+    const std::size_t n = std::size_t(a.out) * a.in;
+    std::vector<std::uint16_t> rows(b16.w_bf16, b16.w_bf16 + n);  // row-major, or unblocked by oneDNN's reorder
+    if (b16.w_bf16_blocked) bf16_unblock_weights(b16.w_bf16, b16.out, b16.in, rows.data());
+    for (std::size_t i = 0; i < n; ++i)
+      if (rows[i] != float_to_bf16_bits(a.w[i])) return false;
     return true;
   };
   const Weights &a = fp32->weights(), &b = bf16->weights();
   CHECK(same(a.enc_blocks[0].attn.qkv, b.enc_blocks[0].attn.qkv));
   CHECK(same(a.dec_blocks_state.back().mlp.fc2, b.dec_blocks_state.back().mlp.fc2));
+  // a Linear whose shape fits the blocked layout (out 128 = 2 x 64, in 32) takes it; the others stay row-major
+  CHECK(b.enc_blocks[0].mlp.fc1.w_bf16_blocked);
+  CHECK_FALSE(b.enc_blocks[0].attn.qkv.w_bf16_blocked);  // out 96
+  CHECK(same(a.enc_blocks[0].mlp.fc1, b.enc_blocks[0].mlp.fc1));
   CHECK(same(a.patch_embed.as_linear(), b.patch_embed.as_linear()));
   CHECK(same(a.dpt_self.head0.as_linear(), b.dpt_self.head0.as_linear()));
   CHECK(a.enc_blocks[0].norm1.w[0] == b.enc_blocks[0].norm1.w[0]);  // norms stay fp32
