@@ -231,29 +231,30 @@ class CpuBackend final : public Backend {
       inv = big.data();
     }
     for (int j = 0; j < q; ++j) inv[j] = 1.0f / std::pow(base, static_cast<float>(j) / static_cast<float>(q));
+    // per row and half: the q angles' cos and sin, then each head's u = t[0, q) and v = t[q, 2q) as vectors
 #pragma omp parallel for schedule(static) if (static_cast<std::size_t>(n) * heads * hd > kParallelElems)
     for (int i = 0; i < n; ++i) {
       float* row = x + static_cast<std::size_t>(i) * ld;
+      float* cs = scratch_floats(0, 4 * static_cast<std::size_t>(q));  // cos [q], sin [q], nu [q], nv [q]
+      float *c = cs, *s = cs + q, *nu = cs + 2 * q, *nv = cs + 3 * q;
       for (int half = 0; half < 2; ++half) {
         const float p = static_cast<float>(pos[2 * i + half]);
         for (int j = 0; j < q; ++j) {
           const float f = p * inv[j];
-          const float c = std::cos(f), s = std::sin(f);
-          for (int h = 0; h < heads; ++h) {
-            float* t = row + h * hd + half * (hd / 2);
-            float u = t[j], v = t[j + q];
-            if (fp16) {
-              u = round_to_half(u);
-              v = round_to_half(v);
-            }
-            float nu = u * c - v * s, nv = v * c + u * s;
-            if (fp16) {
-              nu = round_to_half(nu);
-              nv = round_to_half(nv);
-            }
-            t[j] = nu;
-            t[j + q] = nv;
+          c[j] = std::cos(f);
+          s[j] = std::sin(f);
+        }
+        for (int h = 0; h < heads; ++h) {
+          float* t = row + h * hd + half * (hd / 2);
+          if (fp16) round_to_half(t, 2 * q);
+          for (int j = 0; j < q; ++j) {
+            const float u = t[j], v = t[j + q];
+            nu[j] = u * c[j] - v * s[j];
+            nv[j] = v * c[j] + u * s[j];
           }
+          std::copy(nu, nu + q, t);
+          std::copy(nv, nv + q, t + q);
+          if (fp16) round_to_half(t, 2 * q);
         }
       }
     }

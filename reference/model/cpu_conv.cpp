@@ -39,10 +39,16 @@ ConvMethod default_conv_method() {
   return method;
 }
 
-bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad) {
-  if (k == 1 && stride == 1 && pad == 0) return false;
-  const double ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
-  return 4.0 * (double(in) * h * w + double(out) * ho * wo) <= kMaxBlockedBytes;
+bool onednn_takes(int, int, int k, int, int, int stride, int pad) { return !(k == 1 && stride == 1 && pad == 0); }
+
+int conv_band_rows(int in, int out, int k, int h, int w, int stride, int pad) {
+  const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+  // fp32 bytes of one more output row (its y row and the stride rows of x it reads) and of the band's k - 1 halo rows
+  const double per_row = 4.0 * (double(out) * wo + double(in) * w * stride), halo = 4.0 * double(in) * w * (k - 1);
+  const int rows = std::max(1, static_cast<int>((kConvBandBytes - halo) / per_row));
+  if (rows >= ho) return ho;
+  const int bands = (ho + rows - 1) / rows;
+  return (ho + bands - 1) / bands;  // bands of equal height, the last one shorter where ho does not divide
 }
 
 #if AFG_CONV_HAS_ONEDNN
@@ -78,28 +84,55 @@ struct ConvPlan {
   std::size_t scratchpad_bytes = 0;                     // the largest of the three
 };
 
-using PlanKey = std::array<int, 9>;  // in, out, k, h, w, stride, pad, bias, bf16
+// One band of output rows of a convolution over x [in, h, w] into y [out, ho, wo]: it reads rows x_rows of x, with
+// pad_top and pad_bottom zero rows above and below them (the image's own padding, where the band reaches an edge), and
+// writes y_rows rows of y. x and y keep their full images' strides: a band is a window of NCHW, no copy.
+struct Band {
+  int x_first, x_rows, pad_top, pad_bottom, y_first, y_rows;
+};
+
+Band band_of(int h, int k, int stride, int pad, int y_first, int y_rows) {
+  const int lo = y_first * stride - pad, hi = (y_first + y_rows - 1) * stride - pad + k;  // x rows [lo, hi)
+  const int first = std::max(lo, 0), last = std::min(hi, h);
+  return Band{first, last - first, first - lo, hi - last, y_first, y_rows};
+}
+
+// in, out, k, h, w, stride, pad, bias, bf16, and the band's x_rows, pad_top, pad_bottom, y_rows
+using PlanKey = std::array<int, 13>;
+
+// A memory descriptor's layout in words (its dims, blocks and strides): the key of a weight's prepared form
+std::string describe(const memory::desc& d) {
+  const dnnl_memory_desc_t& m = d.data;
+  std::string s = std::to_string(static_cast<int>(m.data_type)) + ":";
+  for (int i = 0; i < m.ndims; ++i) s += std::to_string(m.padded_dims[i]) + ",";
+  const auto& b = m.format_desc.blocking;
+  for (int i = 0; i < m.ndims; ++i) s += "s" + std::to_string(b.strides[i]);
+  for (int i = 0; i < b.inner_nblks; ++i) s += "b" + std::to_string(b.inner_blks[i]) + "@" + std::to_string(b.inner_idxs[i]);
+  return s;
+}
 
 // bf16 (bf16 weights): x and w in bfloat16 (x rounded by the reorder into the kernel's layout), y and the sums fp32.
 std::shared_ptr<const ConvPlan> make_plan(const PlanKey& key) {
-  const auto [in, out, k, h, w, stride, pad, bias, bf16] = key;
+  const auto [in, out, k, h, w, stride, pad, bias, bf16, x_rows, pad_top, pad_bottom, y_rows] = key;
   const memory::data_type operand = bf16 ? memory::data_type::bf16 : kF32;
   const memory::dim ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
   auto p = std::make_shared<ConvPlan>();
-  p->src_nchw = memory::desc({1, in, h, w}, kF32, Tag::nchw);
-  p->dst_nchw = memory::desc({1, out, ho, wo}, kF32, Tag::nchw);
+  const memory::dim hw = memory::dim(h) * w, howo = ho * wo;
+  p->src_nchw = memory::desc({1, in, x_rows, w}, kF32, memory::dims{in * hw, hw, w, 1});
+  p->dst_nchw = memory::desc({1, out, y_rows, wo}, kF32, memory::dims{out * howo, howo, wo, 1});
   p->w_oihw = memory::desc({out, in, k, k}, operand, Tag::oihw);
   p->bias = bias ? memory::desc({out}, kF32, Tag::x) : memory::desc();
-  const memory::desc src_any({1, in, h, w}, operand, Tag::any), dst_any({1, out, ho, wo}, kF32, Tag::any),
+  const memory::desc src_any({1, in, x_rows, w}, operand, Tag::any), dst_any({1, out, y_rows, wo}, kF32, Tag::any),
       w_any({out, in, k, k}, operand, Tag::any);
   const dnnl::convolution_forward::desc d(dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct,
-                                          src_any, w_any, p->bias, dst_any, {stride, stride}, {pad, pad}, {pad, pad});
+                                          src_any, w_any, p->bias, dst_any, {stride, stride}, {pad_top, pad},
+                                          {pad_bottom, pad});
   p->pd = dnnl::convolution_forward::primitive_desc(d, user_scratchpad(), cpu_engine());
   p->conv = dnnl::convolution_forward(p->pd);
   p->reorder_src = p->pd.src_desc() != p->src_nchw;
   p->reorder_dst = p->pd.dst_desc() != p->dst_nchw;
   p->reorder_w = p->pd.weights_desc() != p->w_oihw;
-  p->weights_key = "onednn:" + std::to_string(p->pd.weights_desc().get_size()) + ":" + p->pd.impl_info_str();
+  p->weights_key = "onednn:" + describe(p->pd.weights_desc()) + ":" + p->pd.impl_info_str();
   p->scratchpad_bytes = p->pd.scratchpad_desc().get_size();
   if (p->reorder_src) {
     const dnnl::reorder::primitive_desc r(cpu_engine(), p->src_nchw, cpu_engine(), p->pd.src_desc(), user_scratchpad());
@@ -130,13 +163,13 @@ float* thread_buffer(int slot, std::size_t bytes) {
   return b.data();
 }
 
-}  // namespace
-
-void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y) {
+// One band of the convolution (x and y: the full images)
+void conv2d_band(const float* x, int h, int w, const ConvW& c, int stride, int pad, const Band& band, float* y) {
   const bool bf16 = c.w_bf16 != nullptr;
   void* const user_w = bf16 ? static_cast<void*>(const_cast<std::uint16_t*>(c.w_bf16)) : const_cast<float*>(c.w);
   const std::shared_ptr<const ConvPlan> plan =
-      plan_for({c.in, c.out, c.kh, h, w, stride, pad, c.b != nullptr ? 1 : 0, bf16 ? 1 : 0});
+      plan_for({c.in, c.out, c.kh, h, w, stride, pad, c.b != nullptr ? 1 : 0, bf16 ? 1 : 0, band.x_rows, band.pad_top,
+                band.pad_bottom, band.y_rows});
   const ConvPlan& p = *plan;
   const dnnl::engine& engine = cpu_engine();
   thread_local dnnl::stream stream(cpu_engine());
@@ -155,7 +188,10 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   }
   const memory weights = p.reorder_w ? *static_cast<const memory*>(w_form.get())
                                      : memory(p.w_oihw, engine, user_w);
-  memory src_user(p.src_nchw, engine, const_cast<float*>(x)), dst_user(p.dst_nchw, engine, y);
+  const int wo = (w + 2 * pad - c.kw) / stride + 1;
+  float* const x_band = const_cast<float*>(x) + static_cast<std::ptrdiff_t>(band.x_first) * w;
+  float* const y_band = y + static_cast<std::ptrdiff_t>(band.y_first) * wo;
+  memory src_user(p.src_nchw, engine, x_band), dst_user(p.dst_nchw, engine, y_band);
   memory src = p.reorder_src ? memory(p.pd.src_desc(), engine, thread_buffer(0, p.pd.src_desc().get_size())) : src_user;
   memory dst = p.reorder_dst ? memory(p.pd.dst_desc(), engine, thread_buffer(1, p.pd.dst_desc().get_size())) : dst_user;
   float* const scratch = thread_buffer(2, p.scratchpad_bytes);  // one buffer for the three, used one after another
@@ -173,13 +209,25 @@ void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int
   stream.wait();
 }
 
+}  // namespace
+
+void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y, int band_rows) {
+  const int ho = (h + 2 * pad - c.kh) / stride + 1;
+  const int rows = band_rows > 0 ? band_rows : conv_band_rows(c.in, c.out, c.kh, h, w, stride, pad);
+  for (int y0 = 0; y0 < ho; y0 += rows)
+    conv2d_band(x, h, w, c, stride, pad, band_of(h, c.kh, stride, pad, y0, std::min(rows, ho - y0)), y);
+}
+
 std::string conv2d_onednn_kernel(int in, int out, int k, int h, int w, int stride, int pad, bool bias, bool bf16) {
-  return plan_for({in, out, k, h, w, stride, pad, bias ? 1 : 0, bf16 ? 1 : 0})->pd.impl_info_str();
+  const int ho = (h + 2 * pad - k) / stride + 1;
+  const Band b = band_of(h, k, stride, pad, 0, std::min(ho, conv_band_rows(in, out, k, h, w, stride, pad)));
+  return plan_for({in, out, k, h, w, stride, pad, bias ? 1 : 0, bf16 ? 1 : 0, b.x_rows, b.pad_top, b.pad_bottom,
+                   b.y_rows})->pd.impl_info_str();
 }
 
 #else
 
-void conv2d_onednn(const float*, int, int, const ConvW&, int, int, float*) {
+void conv2d_onednn(const float*, int, int, const ConvW&, int, int, float*, int) {
   throw std::logic_error("conv2d_onednn: this build has no oneDNN (AFG_CPU_CONV=gemm)");
 }
 

@@ -26,16 +26,22 @@ bool conv_method_available(ConvMethod m);
 /// std::invalid_argument naming the choices), else oneDNN where the build has it, else gemm.
 ConvMethod default_conv_method();
 
-/// Whether the backend, set to oneDNN, gives this convolution to oneDNN: k > 1 (a 1x1 is one direct GEMM, as fast or
-/// faster: 0.3x for oneDNN at the 4-channel output conv) and oneDNN's blocked copies of x and y within
-/// kMaxBlockedBytes (the full-resolution head convs, where it was 1.1-1.3x faster, keep im2col + GEMM in tiles and
-/// most of the memory: peak RSS 3.61 GB against 3.34 without oneDNN). Measured: bench/results/<cpu>/frame.md (BM_Conv).
-inline constexpr double kMaxBlockedBytes = 128.0 * 1024 * 1024;
+/// Whether the backend, set to oneDNN, gives this convolution to oneDNN: all but a 1x1 with stride 1 and no padding,
+/// which is one direct GEMM, as fast or faster (0.3x for oneDNN at the 4-channel output conv). Measured:
+/// bench/results/<cpu>/frame.md (BM_Conv).
 bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad);
 
+/// oneDNN convolves in bands of output rows, each band's blocked copies of x and y within kConvBandBytes (fp32
+/// bytes): the copies stay a few tens of MB at any image size (a full-resolution head conv of CUT3R-512 whole would
+/// need 200 MB), and a band's copies stay in cache between the reorders and the kernel. The rows per band:
+/// conv_band_rows (all of ho where the whole image fits).
+inline constexpr double kConvBandBytes = 32.0 * 1024 * 1024;
+int conv_band_rows(int in, int out, int k, int h, int w, int stride, int pad);
+
 /// oneDNN's convolution on OpenMP's threads: fp32, or with bf16 weights (c.w_bf16) x and w in bfloat16, y and the
-/// sums fp32. Throws std::logic_error where the build has no oneDNN.
-void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y);
+/// sums fp32; in bands of band_rows output rows (0: conv_band_rows). Throws std::logic_error where the build has no
+/// oneDNN.
+void conv2d_onednn(const float* x, int h, int w, const ConvW& c, int stride, int pad, float* y, int band_rows = 0);
 
 /// oneDNN's description of the kernel it runs for this shape on this CPU, e.g. "brgconv:avx512_core" ("" without
 /// oneDNN).

@@ -85,6 +85,16 @@ inline float round_to_half(float f) {
 #endif
 }
 
+/// x[i] = round_to_half(x[i]), i < n: eight at a time with F16C (the same conversion, vectorised), the rest one by one.
+inline void round_to_half(float* x, int n) {
+  int i = 0;
+#if AFG_REF_F16C
+  for (; i + 8 <= n; i += 8)
+    _mm256_storeu_ps(x + i, _mm256_cvtph_ps(_mm256_cvtps_ph(_mm256_loadu_ps(x + i), _MM_FROUND_TO_NEAREST_INT)));
+#endif
+  for (; i < n; ++i) x[i] = round_to_half(x[i]);
+}
+
 inline float bf16_bits_to_float(std::uint16_t h) {
   const std::uint32_t bits = static_cast<std::uint32_t>(h) << 16;
   float f;

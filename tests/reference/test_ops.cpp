@@ -5,11 +5,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 #include <vector>
 
 #include "cpu_memory.hpp"
 #include "model/backend.hpp"
 #include "model/cpu_backend.hpp"
+#include "model/cpu_conv.hpp"
+#include "model/fp16.hpp"
 #include "model/dpt_head.hpp"
 #include "model/network.hpp"
 #include "model/vec_math.hpp"
@@ -57,6 +60,29 @@ TEST_CASE("rope2d fp16: inputs and outputs are binary16 values") {
   // the rotation uses the rounded inputs: u = fp16(0.1) = 0.0999755859375
   const double u = 0.0999755859375, v = 0.199951171875, a = 3.0;
   CHECK(x[0] == doctest::Approx(u * std::cos(a) - v * std::sin(a)).epsilon(1e-3));
+}
+
+TEST_CASE("rope2d fp16 at head width 32 (the vector path): binary16 values, the rotation of the rounded inputs") {
+  const int heads = 2, hd = 32, q = hd / 4, n = 3;
+  std::vector<float> x(std::size_t(n) * heads * hd);
+  for (std::size_t i = 0; i < x.size(); ++i) x[i] = 0.9f * std::sin(0.37f * float(i) + 0.2f);
+  const std::vector<float> x0 = x;
+  const std::int64_t pos[2 * n] = {0, 3, -2, 5, 7, -1};
+  be().rope2d(cpu_matrix(x.data(), n, heads * hd), heads, pos, 100.0f, true);
+  for (int i = 0; i < n; ++i)
+    for (int h = 0; h < heads; ++h)
+      for (int half = 0; half < 2; ++half)
+        for (int j = 0; j < q; ++j) {
+          const std::size_t at = std::size_t(i) * heads * hd + std::size_t(h) * hd + std::size_t(half) * (hd / 2) + j;
+          const double u = round_to_half(x0[at]), v = round_to_half(x0[at + q]);
+          const double a = double(pos[2 * i + half]) / std::pow(100.0, double(j) / q);
+          const double nu = u * std::cos(a) - v * std::sin(a), nv = v * std::cos(a) + u * std::sin(a);
+          INFO("row " << i << " head " << h << " half " << half << " j " << j);
+          CHECK(round_to_half(x[at]) == x[at]);  // a binary16 value
+          CHECK(round_to_half(x[at + q]) == x[at + q]);
+          CHECK(std::abs(x[at] - nu) <= std::ldexp(1.0, -10) * std::max(1.0, std::abs(nu)));  // within an fp16 step
+          CHECK(std::abs(x[at + q] - nv) <= std::ldexp(1.0, -10) * std::max(1.0, std::abs(nv)));
+        }
 }
 
 TEST_CASE("layernorm, gelu, linear") {
@@ -329,15 +355,17 @@ TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides
   const Shape shapes[] = {{3, 5, 3, 7, 9, 1, 1, true},   {17, 33, 3, 10, 6, 2, 1, false}, {16, 16, 1, 5, 5, 1, 0, true},
                           {8, 4, 3, 6, 5, 1, 0, true},   {40, 24, 3, 13, 11, 1, 1, true}, {64, 32, 3, 12, 16, 2, 1, true},
                           {24, 7, 1, 9, 4, 2, 0, false}, {1, 1, 3, 1, 1, 1, 1, true}};
-  for (ConvMethod method : {ConvMethod::onednn, ConvMethod::gemm}) {
+  // band_rows: oneDNN in bands of that many output rows (model/cpu_conv.hpp; 0: the backend's own choice)
+  for (const auto& [method, band_rows] : {std::pair{ConvMethod::onednn, 0}, std::pair{ConvMethod::gemm, 0},
+                                          std::pair{ConvMethod::onednn, 1}, std::pair{ConvMethod::onednn, 3}}) {
     if (!conv_method_available(method)) {
       MESSAGE("conv2d method " << to_string(method) << " is not in this build: not checked");
       continue;
     }
     const Backend& backend = cpu_backend(method);
     for (const Shape& s : shapes) {
-      INFO(to_string(method), " in ", s.in, " out ", s.out, " k ", s.k, " ", s.h, "x", s.w, " stride ", s.stride,
-           " pad ", s.pad, s.bias ? " bias" : "");
+      INFO(to_string(method), " bands of ", band_rows, " in ", s.in, " out ", s.out, " k ", s.k, " ", s.h, "x", s.w,
+           " stride ", s.stride, " pad ", s.pad, s.bias ? " bias" : "");
       const int ho = (s.h + 2 * s.pad - s.k) / s.stride + 1, wo = (s.w + 2 * s.pad - s.k) / s.stride + 1;
       std::vector<float> x(std::size_t(s.in) * s.h * s.w), wt(std::size_t(s.out) * s.in * s.k * s.k), b(s.out);
       for (std::size_t i = 0; i < x.size(); ++i) x[i] = std::sin(0.7f * float(i) + 0.3f);
@@ -347,10 +375,14 @@ TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides
       c.w = wt.data();
       c.b = s.bias ? b.data() : nullptr;
       c.out = s.out, c.in = s.in, c.kh = c.kw = s.k;
+      auto conv = [&](std::vector<float>& out) {
+        if (band_rows > 0) conv2d_onednn(x.data(), s.h, s.w, c, s.stride, s.pad, out.data(), band_rows);
+        else backend.conv2d(cpu_maps(x.data(), s.in, s.h, s.w), c, s.stride, s.pad, cpu_maps(out.data(), s.out, ho, wo));
+      };
       std::vector<float> y(std::size_t(s.out) * ho * wo, std::nanf(""));
-      backend.conv2d(cpu_maps(x.data(), s.in, s.h, s.w), c, s.stride, s.pad, cpu_maps(y.data(), s.out, ho, wo));
+      conv(y);
       std::vector<float> again(y.size(), std::nanf(""));  // the second call reuses the primitive and w's layout
-      backend.conv2d(cpu_maps(x.data(), s.in, s.h, s.w), c, s.stride, s.pad, cpu_maps(again.data(), s.out, ho, wo));
+      conv(again);
       for (int o = 0; o < s.out; ++o)
         for (int oy = 0; oy < ho; ++oy)
           for (int ox = 0; ox < wo; ++ox) {
