@@ -68,17 +68,18 @@ double vm_hwm_gb() {
 using Precision = CudaPrecision;
 const Backend& bench_backend(Precision p) { return cuda_backend(p); }
 #else
-// The CPU backend's precision: fp32, bf16 (--device cpu-bf16: weights bound as bf16, GEMMs and convolutions bf16 x
-// bf16 with fp32 sums), or bf16_attention (bf16, and attention's Q·Kᵀ and P·V too: CpuPrecision::bf16_attention, a
-// measured alternative, no device of its own); both bf16 ones skipped with the reason on a CPU without AVX512_BF16.
-enum class Precision { fp32, bf16, bf16_attention };
+// The CPU backend's precision: fp32, bf16 (--device cpu-bf16: weights bound as bf16, GEMMs, convolutions and
+// attention's products bf16 x bf16 with fp32 sums), or bf16_fp32_attention (bf16 but attention's Q·Kᵀ and P·V fp32:
+// CpuPrecision::bf16_fp32_attention, a measured alternative, no device of its own); both bf16 ones skipped with the
+// reason on a CPU without AVX512_BF16.
+enum class Precision { fp32, bf16, bf16_fp32_attention };
 const Backend& bench_backend(Precision p) {
   if (p == Precision::bf16) return backend_named("cpu-bf16");
-  if (p == Precision::bf16_attention) return cpu_backend(default_conv_method(), CpuPrecision::bf16_attention);
+  if (p == Precision::bf16_fp32_attention) return cpu_backend(default_conv_method(), CpuPrecision::bf16_fp32_attention);
   return cpu_backend();
 }
 const char* to_string(Precision p) {
-  return p == Precision::bf16 ? "bf16" : p == Precision::bf16_attention ? "bf16_attention" : "fp32";
+  return p == Precision::bf16 ? "bf16" : p == Precision::bf16_fp32_attention ? "bf16_fp32_attention" : "fp32";
 }
 #endif
 std::string device_label(Precision p) {
@@ -160,7 +161,7 @@ void frame(benchmark::State& state, const FrameModel& fm, const char* rule, Prec
 #endif
   state.SetLabel(device_label(precision));
   state.counters["params_M"] = model->weights().parameter_count() / 1e6;
-  // the precision column's source: 0 fp32, 1 bf16, 2 bf16 with attention's products in bf16 too
+  // the precision column's source: 0 fp32, 1 bf16, 2 bf16 with attention's products in fp32
   state.counters["bf16"] = model->weights().format != WeightFormat::bf16 ? 0 : precision == Precision::bf16 ? 1 : 2;
 }
 
@@ -169,7 +170,7 @@ void BM_TinyFrame(benchmark::State& state, const char* rule, Precision precision
 #if !AFG_BENCH_CUDA
 void BM_Bf16Frame(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
 void BM_Bf16TinyFrame(benchmark::State& state, const char* rule, Precision p) { frame(state, kTiny, rule, p); }
-void BM_Bf16AttentionFrame(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
+void BM_Bf16Fp32AttentionFrame(benchmark::State& state, const char* rule, Precision p) { frame(state, kCut3r512, rule, p); }
 #endif
 
 // Operands for op(A) [m, k] · op(B) [k, n] (B stored [n, k] when bt) and C [m, n], deterministic values in [-0.5, 0.5].
@@ -403,7 +404,7 @@ BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500
 // the bf16 twins (--device cpu-bf16), families of their own so that a filter picks one precision
 BENCHMARK_CAPTURE(BM_Bf16Frame, cut3r, "cut3r", Precision::bf16)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 BENCHMARK_CAPTURE(BM_Bf16TinyFrame, ttt3r, "ttt3r", Precision::bf16)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK_CAPTURE(BM_Bf16AttentionFrame, cut3r, "cut3r", Precision::bf16_attention)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
+BENCHMARK_CAPTURE(BM_Bf16Fp32AttentionFrame, cut3r, "cut3r", Precision::bf16_fp32_attention)->Iterations(3)->Unit(benchmark::kSecond)->UseRealTime();
 #endif
 #if AFG_BENCH_CUDA
 BENCHMARK_CAPTURE(BM_TinyFrame, ttt3r, "ttt3r", Precision::fp32)->Iterations(500)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -1,6 +1,7 @@
 // The bf16 CPU mode's accuracy against fp32, per tensor (model/frame_diff.hpp): the two golden models on their
 // inputs, and CUT3R-512 with seeded random weights on a few synthetic 512x384 frames; each at the bf16 precision
-// (--device cpu-bf16: every Linear and Conv in bf16) and at bf16_attention (also attention's Q·Kᵀ and P·V). Prints a
+// (--device cpu-bf16: every Linear and Conv and attention's Q·Kᵀ and P·V in bf16) and at bf16_fp32_attention (those
+// two products in fp32). Prints a
 // markdown report; bench/model/run-bf16-accuracy writes it to bench/results/<cpu>/bf16_accuracy.md.
 //   afg_bf16_accuracy GOLDEN_DATA_DIR [--frames N] [--rule SPEC] [--no-cut3r512]
 #include <omp.h>
@@ -36,7 +37,7 @@ struct Row {
   std::vector<TensorDiff> worst;
 };
 
-const CpuPrecision kPrecisions[] = {CpuPrecision::bf16, CpuPrecision::bf16_attention};
+const CpuPrecision kPrecisions[] = {CpuPrecision::bf16, CpuPrecision::bf16_fp32_attention};
 
 }  // namespace
 
@@ -102,8 +103,8 @@ int main(int argc, char** argv) {
               gemm_bf16_kernel({768, 3072, 1024}).c_str());
   std::printf("Each cell: the worst over the stream's frames of max|a − b| / max(1, max|b|) (the golden parity's measure), "
               "and in brackets ‖a − b‖₂ / ‖b‖₂; b the fp32 run of the same model on the same frames. bf16: every Linear, "
-              "Conv and ConvTranspose in bf16 × bf16 with fp32 sums (`--device cpu-bf16`); bf16_attention: attention's "
-              "Q·Kᵀ and P·V too (not a device: measured to choose).\n\n");
+              "Conv and ConvTranspose and attention's Q·Kᵀ and P·V in bf16 × bf16 with fp32 sums (`--device cpu-bf16`); "
+              "bf16_fp32_attention: attention's two products in fp32 (not a device: measured to choose).\n\n");
   std::printf("| set | precision |");
   for (const auto& d : rows.front().worst) std::printf(" %s |", d.name.c_str());
   std::printf("\n|---|---|");

@@ -3,7 +3,7 @@
 // bf16 (CpuPrecision, model/cpu_backend.hpp): a Linear, Conv or ConvTranspose with bf16 weights (or any weights on the bf16
 // backend) rounds its input to bfloat16 and runs model/cpu_bf16.hpp's GEMM (or oneDNN's bf16 convolution), the sums
 // and the output fp32; bias, every element op, layernorm, softmax and RoPE are the fp32 code. Attention's two
-// activation products (Q·Kᵀ, P·V) stay fp32 unless the precision is bf16_attention.
+// activation products (Q·Kᵀ, P·V) are bf16 x bf16 with fp32 sums too, except at bf16_fp32_attention.
 #include <omp.h>
 
 #include <Eigen/Dense>
@@ -260,8 +260,8 @@ class CpuBackend final : public Backend {
     }
   }
 
-  // Per (head, query block) task: S = Q_h·K_hᵀ, row softmax of S·hd^-½, O_h = P·V_h. bf16_attention: Q, K and V
-  // rounded to bf16 once for every head and block, P rounded as softmax writes it.
+  // Per (head, query block) task: S = Q_h·K_hᵀ, row softmax of S·hd^-½, O_h = P·V_h. bf16: Q, K and V rounded to
+  // bf16 once for every head and block, P rounded as softmax writes it.
   void do_attention(BackendMatrix<const float> q, BackendMatrix<const float> k, BackendMatrix<const float> v, int heads,
                     BackendMatrix<float> out) const override {
     const int nq = q.rows(), nk = k.rows(), C = q.cols(), hd = C / heads;
@@ -269,7 +269,7 @@ class CpuBackend final : public Backend {
     const int blocks = (nq + kQueryBlock - 1) / kQueryBlock;
     const int tasks = heads * blocks;
     const bool par = static_cast<std::size_t>(nq) * nk * heads > kParallelElems;
-    const bool b16 = precision_ == CpuPrecision::bf16_attention;
+    const bool b16 = precision_ == CpuPrecision::bf16;
     std::uint16_t *Qb = nullptr, *Kb = nullptr, *Vb = nullptr;  // [n, C] each, contiguous
     if (b16) {
       Qb = scratch_bf16(3, (static_cast<std::size_t>(nq) + 2 * static_cast<std::size_t>(nk)) * C);
@@ -562,7 +562,7 @@ const char* to_string(CpuPrecision p) {
   switch (p) {
     case CpuPrecision::fp32: return "fp32";
     case CpuPrecision::bf16: return "bf16";
-    case CpuPrecision::bf16_attention: return "bf16_attention";
+    case CpuPrecision::bf16_fp32_attention: return "bf16_fp32_attention";
   }
   return "?";
 }
@@ -570,9 +570,9 @@ const char* to_string(CpuPrecision p) {
 const Backend& cpu_backend(ConvMethod conv, CpuPrecision precision) {
   static const CpuBackend backends[2][3] = {
       {{ConvMethod::onednn, CpuPrecision::fp32}, {ConvMethod::onednn, CpuPrecision::bf16},
-       {ConvMethod::onednn, CpuPrecision::bf16_attention}},
+       {ConvMethod::onednn, CpuPrecision::bf16_fp32_attention}},
       {{ConvMethod::gemm, CpuPrecision::fp32}, {ConvMethod::gemm, CpuPrecision::bf16},
-       {ConvMethod::gemm, CpuPrecision::bf16_attention}}};
+       {ConvMethod::gemm, CpuPrecision::bf16_fp32_attention}}};
   if (!conv_method_available(conv)) throw ModelError(std::string("cpu backend: this build has no ") + to_string(conv) + " convolution");
   if (precision != CpuPrecision::fp32) {
     const std::string missing = cpu_bf16_missing();

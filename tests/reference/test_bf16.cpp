@@ -86,6 +86,60 @@ TEST_CASE("bf16: linear is fp32 sums of bf16 products, with the bias and accumul
   }
 }
 
+TEST_CASE("bf16: attention's products are bf16 x bf16 with fp32 sums; bf16_fp32_attention keeps them fp32") {
+  const int nq = 9, nk = 13, heads = 2, C = 64, hd = C / heads;
+  std::vector<float> q(std::size_t(nq) * C), k(std::size_t(nk) * C), v(std::size_t(nk) * C);
+  for (std::size_t i = 0; i < q.size(); ++i) q[i] = std::sin(0.41f * float(i) + 0.2f);
+  for (std::size_t i = 0; i < k.size(); ++i) k[i] = std::cos(0.53f * float(i));
+  for (std::size_t i = 0; i < v.size(); ++i) v[i] = std::sin(0.23f * float(i) + 1.0f);
+  // reference: softmax of the double sums of (rounded or exact) products, then P·V with (rounded or exact) P and V
+  auto reference = [&](bool rounded) {
+    auto r = [&](float x) { return rounded ? double(r16(x)) : double(x); };
+    std::vector<double> o(std::size_t(nq) * C);
+    for (int h = 0; h < heads; ++h)
+      for (int i = 0; i < nq; ++i) {
+        std::vector<double> p(nk);
+        double m = -1e300, sum = 0;
+        for (int j = 0; j < nk; ++j) {
+          double s = 0;
+          for (int d = 0; d < hd; ++d) s += r(q[std::size_t(i) * C + h * hd + d]) * r(k[std::size_t(j) * C + h * hd + d]);
+          p[j] = s / std::sqrt(double(hd));
+          m = std::max(m, p[j]);
+        }
+        for (int j = 0; j < nk; ++j) sum += (p[j] = std::exp(p[j] - m));
+        for (int j = 0; j < nk; ++j) p[j] = r(float(p[j] / sum));
+        for (int d = 0; d < hd; ++d) {
+          double acc = 0;
+          for (int j = 0; j < nk; ++j) acc += p[j] * r(v[std::size_t(j) * C + h * hd + d]);
+          o[std::size_t(i) * C + h * hd + d] = acc;
+        }
+      }
+    return o;
+  };
+  const std::vector<double> rounded = reference(true), exact = reference(false);
+  for (CpuPrecision precision : {CpuPrecision::bf16, CpuPrecision::bf16_fp32_attention}) {
+    INFO(std::string(to_string(precision)));
+    std::vector<float> out(std::size_t(nq) * C, std::nanf(""));
+    cpu_backend(default_conv_method(), precision)
+        .attention(cpu_matrix(q.data(), nq, C), cpu_matrix(k.data(), nk, C), cpu_matrix(v.data(), nk, C), heads,
+                   cpu_matrix(out.data(), nq, C));
+    double to_rounded = 0, to_exact = 0;
+    for (std::size_t i = 0; i < out.size(); ++i) {
+      to_rounded = std::max(to_rounded, std::abs(double(out[i]) - rounded[i]));
+      to_exact = std::max(to_exact, std::abs(double(out[i]) - exact[i]));
+    }
+    MESSAGE(std::string(to_string(precision)) << ": max |out - rounded| " << to_rounded << ", max |out - exact| " << to_exact);
+    if (precision == CpuPrecision::bf16) {
+      // measured 2e-8 and 1.7e-3 (Zen 5); P's rounding to bf16 may fall the other way where the fp32 and the double
+      // softmax straddle a bf16 step: one such p moves an output by about 2^-9 · p · v, a few 1e-4
+      CHECK(to_rounded <= 5e-4);
+      CHECK(to_exact >= 5e-4);  // bf16 rounding (2^-9 relative) shows against the fp32 operands
+    } else {
+      CHECK(to_exact <= 1e-5);
+    }
+  }
+}
+
 TEST_CASE("bf16: a Linear with blocked weights gives the row-major weights' result, also for a block of its rows") {
   const Backend& be = cpu_bf16_backend();
   const int n = 21, in = 96, out = 192;
@@ -238,19 +292,19 @@ TEST_CASE("bf16: a cpu-bf16 model holds its GEMM weights as the rounded fp32 wei
   CHECK_THROWS_AS(Model(Weights::random(ModelConfig::preset("tiny"), 1, WeightFormat::bf16), cpu_backend()), ModelError);
 }
 
-// max|a − b| / max(1, max|b|) against the fp32 run per tensor, rule afg-pose over both golden streams: ~3x the worst
-// measured (AMD EPYC Zen 5, oneDNN 2.6.3 brg:avx512_core_bf16, 2 threads; bench/results/zen5/bf16_accuracy.md).
+// max|a − b| / max(1, max|b|) against the fp32 run per tensor, rule afg-pose over both golden streams: 3x the worst
+// measured (AMD EPYC Zen 5, oneDNN 2.6.3 brg:avx512_core_bf16; bench/results/zen5/bf16_accuracy.md, the bf16 rows).
 const std::map<std::string, double> kBound = {
-    {"feat", 0.023},        // 0.0075
-    {"state_new", 0.026},   // 0.0086
-    {"state_after", 0.019}, // 0.0064
-    {"camera_pose", 0.054}, // 0.018
-    {"pts3d_self", 2.4},    // 0.8: golden_linear's self-view points, where exp depth magnifies (rel_l2 0.12)
-    {"pts3d_other", 0.03},  // 0.01
-    {"conf_self", 0.0081},  // 0.0027
-    {"conf", 0.012},        // 0.004
-    {"alpha", 0.0084},      // 0.0028
-    {"beta", 0.00084},      // 0.00028
+    {"feat", 0.025},        // 0.0082
+    {"state_new", 0.024},   // 0.008
+    {"state_after", 0.017}, // 0.0056
+    {"camera_pose", 0.048}, // 0.016
+    {"pts3d_self", 2.85},   // 0.95: golden_linear's self-view points, where exp depth magnifies (rel_l2 0.098)
+    {"pts3d_other", 0.027}, // 0.009
+    {"conf_self", 0.0087},  // 0.0029
+    {"conf", 0.0084},       // 0.0028
+    {"alpha", 0.0042},      // 0.0014
+    {"beta", 0.0011},       // 0.00035
 };
 
 TEST_CASE("bf16: per-tensor error against fp32 on both golden models") {
