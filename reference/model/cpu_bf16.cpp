@@ -4,6 +4,7 @@
 
 #include <omp.h>
 
+#include <algorithm>
 #include <array>
 #include <memory>
 #include <stdexcept>
@@ -168,8 +169,32 @@ void bf16_unblock_weights(const std::uint16_t* blocked, int out, int in, std::ui
 void gemm_bf16_blocked(int m, const std::uint16_t* A, std::ptrdiff_t lda, const std::uint16_t* W_blocked, int out,
                        int in, const float* bias, float* C, std::ptrdiff_t ldc, bool accumulate) {
   if (m <= 0) return;
-  const GemmShape s{m, out, in};
-  run_plan(key_of(s, lda, false, in, 2, bias != nullptr, ldc, accumulate), A, W_blocked, bias, C);
+  // oneDNN 2.6's brgemm takes a blocked B only with dense A and C (lda = in, ldc = out; else its reference kernel,
+  // ~100x slower): a strided operand goes through a dense copy of this thread
+  thread_local std::vector<std::uint16_t> dense_a;
+  thread_local std::vector<float> dense_c;
+  const std::size_t rows = static_cast<std::size_t>(m);
+  if (lda != in) {
+    dense_a.resize(rows * in);
+    for (std::size_t i = 0; i < rows; ++i) std::copy(A + i * lda, A + i * lda + in, dense_a.data() + i * in);
+  }
+  float* c = C;
+  if (ldc != out) {
+    dense_c.resize(rows * out);
+    c = dense_c.data();
+    if (accumulate)
+      for (std::size_t i = 0; i < rows; ++i) std::copy(C + i * ldc, C + i * ldc + out, c + i * out);
+  }
+  run_plan(key_of({m, out, in}, in, false, in, 2, bias != nullptr, out, accumulate), lda != in ? dense_a.data() : A,
+           W_blocked, bias, c);
+  if (c != C)
+    for (std::size_t i = 0; i < rows; ++i) std::copy(c + i * out, c + (i + 1) * out, C + i * ldc);
+}
+
+std::string gemm_bf16_blocked_kernel(int m, int out, int in) {
+  const PlanKey key = key_of({m, out, in}, in, false, in, 2, true, out, false);
+  const ScopedOmpThreads threads(static_cast<int>(key.back()));
+  return plan_for(key)->pd.impl_info_str();
 }
 
 std::string gemm_bf16_kernel(GemmShape s) {
@@ -203,6 +228,8 @@ void gemm_bf16_blocked(int, const std::uint16_t*, std::ptrdiff_t, const std::uin
                        std::ptrdiff_t, bool) {
   throw std::logic_error("gemm_bf16_blocked: this build has no oneDNN");
 }
+
+std::string gemm_bf16_blocked_kernel(int, int, int) { return ""; }
 
 #endif
 

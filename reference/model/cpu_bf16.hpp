@@ -46,5 +46,7 @@ void bf16_unblock_weights(const std::uint16_t* blocked, int out, int in, std::ui
 /// C [m, out] (=, +=) A [m, in] · Wᵀ + bias, W in the blocked layout; A bf16 bits with row stride lda.
 void gemm_bf16_blocked(int m, const std::uint16_t* A, std::ptrdiff_t lda, const std::uint16_t* W_blocked, int out,
                        int in, const float* bias, float* C, std::ptrdiff_t ldc, bool accumulate);
+/// oneDNN's kernel for that product at m rows (dense operands, as the product runs them), e.g. "brg:avx512_core_bf16".
+std::string gemm_bf16_blocked_kernel(int m, int out, int in);
 
 }  // namespace afg::ref

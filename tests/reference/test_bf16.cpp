@@ -181,6 +181,16 @@ TEST_CASE("bf16: a Linear with blocked weights gives the row-major weights' resu
       CHECK(worst <= 1e-5);
     }
   }
+  // a strided output (a Linear into some columns of a wider matrix): the same values, through oneDNN's fast kernel
+  std::vector<float> wide(std::size_t(n) * (out + 8), 0.5f), dense(std::size_t(n) * out, 0.5f);
+  be.linear(cpu_matrix(x.data(), n, in), blockw, cpu_matrix(dense.data(), n, out), true);
+  be.linear(cpu_matrix(x.data(), n, in), blockw, cpu_matrix(wide.data(), n, out, out + 8), true);
+  bool same = true;
+  for (int i = 0; i < n; ++i)
+    for (int o = 0; o < out + 8; ++o)
+      same = same && wide[std::size_t(i) * (out + 8) + o] == (o < out ? dense[std::size_t(i) * out + o] : 0.5f);
+  CHECK(same);
+  CHECK(gemm_bf16_blocked_kernel(n, out, in).rfind("brg", 0) == 0);  // not oneDNN's reference kernel
   CHECK_THROWS_AS(blockw.rows(32, 64), std::invalid_argument);  // not at a block of 64 outputs
   CHECK_THROWS_AS(bf16_block_weights(w16.data(), 96, 192, blocked.data()), std::invalid_argument);  // out 96
 }
