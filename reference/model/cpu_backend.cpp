@@ -495,8 +495,19 @@ class CpuBackend final : public Backend {
     const float* x = x_mat.data().get();
     float* y = y_mat.data().get();
     const int rows = x_mat.rows(), cols = x_mat.cols(), ld = x_mat.ld(), ldy = y_mat.ld();
-    for (int r = 0; r < rows; ++r)
-      for (int c = 0; c < cols; ++c) y[static_cast<std::size_t>(c) * ldy + r] = x[static_cast<std::size_t>(r) * ld + c];
+    // in 32 x 32 tiles, so that the rows read and the rows written of a tile stay in cache; tiles of columns over the
+    // threads (a DPT head's token maps: 768 x 1024 floats, 2 ms a call when written column by column)
+    constexpr int kTile = 32;
+    const int col_tiles = (cols + kTile - 1) / kTile;
+#pragma omp parallel for schedule(static) if (static_cast<std::size_t>(rows) * cols > kParallelElems)
+    for (int ct = 0; ct < col_tiles; ++ct) {
+      const int c0 = ct * kTile, c1 = std::min(cols, c0 + kTile);
+      for (int r0 = 0; r0 < rows; r0 += kTile) {
+        const int r1 = std::min(rows, r0 + kTile);
+        for (int c = c0; c < c1; ++c)
+          for (int r = r0; r < r1; ++r) y[static_cast<std::size_t>(c) * ldy + r] = x[static_cast<std::size_t>(r) * ld + c];
+      }
+    }
   }
 
   void do_crop(BackendMaps<const float> x_maps, BackendMaps<float> y_maps) const override {

@@ -334,6 +334,16 @@ TEST_CASE("layout ops: transpose, crop, unpatchify") {
   be().transpose(cpu_matrix(x, 2, 3, 4), cpu_matrix(y, 3, 2));
   const float want[6] = {1, 4, 2, 5, 3, 6};
   for (int i = 0; i < 6; ++i) CHECK(y[i] == want[i]);
+  {  // larger than a tile, ragged edges, a leading dimension, enough elements for the threads
+    const int rows = 301, cols = 177, ld = 180;
+    std::vector<float> big(std::size_t(rows) * ld), t(std::size_t(cols) * rows, -1.0f);
+    for (std::size_t i = 0; i < big.size(); ++i) big[i] = float(i);
+    be().transpose(cpu_matrix(big.data(), rows, cols, ld), cpu_matrix(t.data(), cols, rows));
+    bool same = true;
+    for (int r = 0; r < rows; ++r)
+      for (int c = 0; c < cols; ++c) same = same && t[std::size_t(c) * rows + r] == big[std::size_t(r) * ld + c];
+    CHECK(same);
+  }
   const float m[18] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14, 15, 16, 17, 18, 19};  // [2, 3, 3]
   float c[8];
   be().crop(cpu_maps(m, 2, 3, 3), cpu_maps(c, 2, 2, 2));
