@@ -53,10 +53,7 @@ TEST_CASE("rope2d fp16: inputs and outputs are binary16 values") {
   std::vector<float> x = {0.1f, 0.2f, 0.3f, 0.4f};
   const std::int64_t pos[2] = {3, -5};
   be().rope2d(cpu_matrix(x.data(), 1, 4), 1, pos, 100.0f, true);
-  for (float v : x) {
-    const float r = std::ldexp(std::round(std::ldexp(v, 13)), -13);  // |v| in [0.0625, 1): fp16 step <= 2^-11
-    CHECK(std::fabs(v - r) <= std::ldexp(1.0f, -11));
-  }
+  for (float v : x) CHECK(round_to_half(v) == v);  // binary16 values (head width 4: the one-by-one rounding)
   // the rotation uses the rounded inputs: u = fp16(0.1) = 0.0999755859375
   const double u = 0.0999755859375, v = 0.199951171875, a = 3.0;
   CHECK(x[0] == doctest::Approx(u * std::cos(a) - v * std::sin(a)).epsilon(1e-3));
