@@ -157,7 +157,8 @@ TEST_CASE("bf16: a Linear with blocked weights gives the row-major weights' resu
   CHECK(back == w16);
   LinearW rowmajor{nullptr, b.data(), out, in, w16.data()}, blockw{nullptr, b.data(), out, in, blocked.data()};
   blockw.w_bf16_blocked = true;
-  for (const auto& [first, count] : {std::pair{0, out}, std::pair{64, 64}, std::pair{128, 64}}) {
+  for (const auto& rows : {std::pair{0, out}, std::pair{64, 64}, std::pair{128, 64}}) {
+    const int first = rows.first, count = rows.second;  // plain variables: INFO captures them
     for (bool accumulate : {false, true}) {
       INFO("rows " << first << " + " << count << ", accumulate " << accumulate);
       std::vector<float> y1(std::size_t(n) * count, 0.25f), y2 = y1;

@@ -363,8 +363,10 @@ TEST_CASE("conv2d by each method equals a double-precision loop (shapes, strides
                           {8, 4, 3, 6, 5, 1, 0, true},   {40, 24, 3, 13, 11, 1, 1, true}, {64, 32, 3, 12, 16, 2, 1, true},
                           {24, 7, 1, 9, 4, 2, 0, false}, {1, 1, 3, 1, 1, 1, 1, true}};
   // band_rows: oneDNN in bands of that many output rows (model/cpu_conv.hpp; 0: the backend's own choice)
-  for (const auto& [method, band_rows] : {std::pair{ConvMethod::onednn, 0}, std::pair{ConvMethod::gemm, 0},
-                                          std::pair{ConvMethod::onednn, 1}, std::pair{ConvMethod::onednn, 3}}) {
+  for (const auto& [conv_method, rows_per_band] : {std::pair{ConvMethod::onednn, 0}, std::pair{ConvMethod::gemm, 0},
+                                                   std::pair{ConvMethod::onednn, 1}, std::pair{ConvMethod::onednn, 3}}) {
+    const ConvMethod method = conv_method;  // plain variables: a lambda below uses them (C++17 cannot capture bindings)
+    const int band_rows = rows_per_band;
     if (!conv_method_available(method)) {
       MESSAGE("conv2d method " << to_string(method) << " is not in this build: not checked");
       continue;
