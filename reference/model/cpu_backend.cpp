@@ -320,7 +320,7 @@ class CpuBackend final : public Backend {
     const int k = c.kh;
     const bool direct = k == 1 && stride == 1 && pad == 0;  // a 1x1 conv reads x as it is: one GEMM, no im2col
     // oneDNN's convolution in the weights' precision (model/cpu_conv.hpp); fp32 weights on the bf16 backend: im2col
-    if (conv_ == ConvMethod::onednn && onednn_takes(c.in, c.out, k, h, w, stride, pad) &&
+    if (conv_ == ConvMethod::onednn && onednn_takes(k, stride, pad) &&
         (c.w_bf16 != nullptr || precision_ == CpuPrecision::fp32)) {
       conv2d_onednn(x, h, w, c, stride, pad, y);
       return;

@@ -39,7 +39,7 @@ ConvMethod default_conv_method() {
   return method;
 }
 
-bool onednn_takes(int, int, int k, int, int, int stride, int pad) { return !(k == 1 && stride == 1 && pad == 0); }
+bool onednn_takes(int k, int stride, int pad) { return !(k == 1 && stride == 1 && pad == 0); }
 
 int conv_band_rows(int in, int out, int k, int h, int w, int stride, int pad) {
   const int ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;

@@ -4,9 +4,10 @@
 //   x [in, h, w], y [out, ho, wo] (NCHW, batch 1), ho = (h + 2p − k) / s + 1, wo likewise
 //
 // oneDNN chooses its kernel for the CPU at run time (brgemm or JIT direct convolution in its blocked layouts, for the
-// ISA it finds, capped by ONEDNN_MAX_CPU_ISA); x and y are reordered from and to NCHW around it, w once into the
-// kernel's layout and kept with the weights (ConvW::prepared). The other method is the backend's own im2col + GEMM
-// (cpu_backend.cpp), the only one where the build has no oneDNN; AFG_CPU_CONV=onednn|gemm picks one at run time.
+// ISA it finds, capped by ONEDNN_MAX_CPU_ISA); x and y are reordered from and to NCHW around it, a band of output
+// rows at a time (kConvBandBytes), w once into the kernel's layout and kept with the weights (ConvW::prepared). The
+// other method is the backend's own im2col + GEMM (cpu_backend.cpp), the only one where the build has no oneDNN;
+// AFG_CPU_CONV=onednn|gemm picks one at run time.
 // tests/reference/test_ops.cpp checks both against a double-precision loop; bench/model BM_Conv measures both.
 #pragma once
 
@@ -29,12 +30,12 @@ ConvMethod default_conv_method();
 /// Whether the backend, set to oneDNN, gives this convolution to oneDNN: all but a 1x1 with stride 1 and no padding,
 /// which is one direct GEMM, as fast or faster (0.3x for oneDNN at the 4-channel output conv). Measured:
 /// bench/results/<cpu>/frame.md (BM_Conv).
-bool onednn_takes(int in, int out, int k, int h, int w, int stride, int pad);
+bool onednn_takes(int k, int stride, int pad);
 
 /// oneDNN convolves in bands of output rows, each band's blocked copies of x and y within kConvBandBytes (fp32
 /// bytes): the copies stay a few tens of MB at any image size (a full-resolution head conv of CUT3R-512 whole would
-/// need 200 MB), and a band's copies stay in cache between the reorders and the kernel. The rows per band:
-/// conv_band_rows (all of ho where the whole image fits).
+/// need 200 MB; 16 MB to whole bands measured alike, BM_Conv). The rows per band: conv_band_rows (all of ho where the
+/// whole image fits).
 inline constexpr double kConvBandBytes = 32.0 * 1024 * 1024;
 int conv_band_rows(int in, int out, int k, int h, int w, int stride, int pad);
 
