@@ -12,7 +12,7 @@ const Backend& cpu_backend(ConvMethod conv);
 // The CPU backend's precision: fp32; bf16 (weights bound as bf16, every Linear, Conv and ConvTranspose and
 // attention's two products Q·Kᵀ and P·V bf16 x bf16 with fp32 sums, everything else fp32); bf16_fp32_attention (bf16
 // but attention's products fp32: a measured alternative, docs/performance.md). ModelError with cpu_bf16_missing()'s
-// line (model/cpu_bf16.hpp) where a bf16 precision cannot run here.
+// line (model/cpu_bf16.hpp) where a bf16 precision cannot run on this CPU or build.
 enum class CpuPrecision { fp32, bf16, bf16_fp32_attention };
 const char* to_string(CpuPrecision p);
 const Backend& cpu_backend(ConvMethod conv, CpuPrecision precision);
