@@ -16,7 +16,7 @@ void add_model_options(CLI::App& cmd, ModelOptions& opt) {
   cmd.add_option("--seed", opt.seed, "seed of the random weights (with --random)")->needs(rnd);
   cmd.add_option("--threads", opt.threads, "OpenMP threads (0: default)")->check(CLI::NonNegativeNumber);
   cmd.add_option("--device", opt.device,
-                 "backend: cpu (fp32), cpu-bf16 (weights held in bf16, GEMMs and convolutions bf16 x bf16 with fp32 "
+                 "backend: cpu (fp32), cpu-bf16 (weights held in bf16, GEMMs, attention products and convolutions bf16 x bf16 with fp32 "
                  "accumulation, the rest fp32; a CPU with AVX512_BF16), or cuda (fp32; cuda-tf32 / cuda-fp16 / "
                  "cuda-bf16: GEMMs in that precision, fp32 accumulation; builds with AFG_ENABLE_CUDA, a machine with a GPU)")
       ->check(CLI::IsMember({"cpu", "cpu-bf16", "cuda", "cuda-tf32", "cuda-fp16", "cuda-bf16"}))
