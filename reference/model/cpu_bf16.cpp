@@ -101,6 +101,11 @@ PlanKey key_of(GemmShape s, std::ptrdiff_t lda, bool at, std::ptrdiff_t ldb, int
   return {s.m, s.n, s.k, lda, at, ldb, bt, ldc, bias, accumulate, threads_for(s)};
 }
 
+// A product with a blocked W, as gemm_bf16_blocked runs it: A and C dense
+PlanKey blocked_key(int m, int out, int in, bool bias, bool accumulate) {
+  return key_of({m, out, in}, in, false, in, 2, bias, out, accumulate);
+}
+
 void run_plan(const PlanKey& key, const std::uint16_t* A, const std::uint16_t* B, const float* bias, float* C) {
   const ScopedOmpThreads threads(static_cast<int>(key.back()));
   const std::shared_ptr<const MatmulPlan> plan = plan_for(key);
@@ -122,8 +127,9 @@ void run_plan(const PlanKey& key, const std::uint16_t* A, const std::uint16_t* B
 // One reorder between W [out, in] row-major (B = Wᵀ with strides {1, in}) and the blocked layout
 void reorder_weights(const std::uint16_t* from, bool from_blocked, int out, int in, std::uint16_t* to) {
   if (!bf16_blockable(out, in))
-    throw std::invalid_argument("bf16 blocked weights: need out % 64 == 0 and in % 32 == 0, got out " +
-                                std::to_string(out) + ", in " + std::to_string(in));
+    throw std::invalid_argument("bf16 blocked weights: need out % " + std::to_string(kBf16BlockOut) + " == 0 and in % " +
+                                std::to_string(kBf16BlockIn) + " == 0, got out " + std::to_string(out) + ", in " +
+                                std::to_string(in));
   const memory::desc plain({in, out}, kBf16, Dims{1, in}), blocked = blocked_weights(out, in);
   const dnnl::engine& engine = cpu_engine();
   memory src(from_blocked ? blocked : plain, engine, const_cast<std::uint16_t*>(from));
@@ -156,7 +162,9 @@ void gemm_bf16(GemmShape s, const std::uint16_t* A, std::ptrdiff_t lda, bool at,
   run_plan(key_of(s, lda, at, ldb, bt ? 1 : 0, bias != nullptr, ldc, accumulate), A, B, bias, C);
 }
 
-bool bf16_blockable(int out, int in) { return out > 0 && in > 0 && out % 64 == 0 && in % 32 == 0; }
+bool bf16_blockable(int out, int in) {
+  return out > 0 && in > 0 && out % kBf16BlockOut == 0 && in % kBf16BlockIn == 0;
+}
 
 void bf16_block_weights(const std::uint16_t* w, int out, int in, std::uint16_t* blocked) {
   reorder_weights(w, false, out, in, blocked);
@@ -185,14 +193,13 @@ void gemm_bf16_blocked(int m, const std::uint16_t* A, std::ptrdiff_t lda, const 
     if (accumulate)
       for (std::size_t i = 0; i < rows; ++i) std::copy(C + i * ldc, C + i * ldc + out, c + i * out);
   }
-  run_plan(key_of({m, out, in}, in, false, in, 2, bias != nullptr, out, accumulate), lda != in ? dense_a.data() : A,
-           W_blocked, bias, c);
+  run_plan(blocked_key(m, out, in, bias != nullptr, accumulate), lda != in ? dense_a.data() : A, W_blocked, bias, c);
   if (c != C)
     for (std::size_t i = 0; i < rows; ++i) std::copy(c + i * out, c + (i + 1) * out, C + i * ldc);
 }
 
 std::string gemm_bf16_blocked_kernel(int m, int out, int in) {
-  const PlanKey key = key_of({m, out, in}, in, false, in, 2, true, out, false);
+  const PlanKey key = blocked_key(m, out, in, true, false);
   const ScopedOmpThreads threads(static_cast<int>(key.back()));
   return plan_for(key)->pd.impl_info_str();
 }

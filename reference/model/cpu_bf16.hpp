@@ -4,17 +4,17 @@
 //                                                         fp32; row-major with leading dimensions, transposes as sgemm
 //
 // every product of two bf16 values is exact in fp32 and the sums are fp32 (oneDNN's matmul primitive: brgemm with
-// vdpbf16ps on AVX512_BF16, tiles on AMX). The operands are plain row-major: oneDNN's blocked weight layout measured
-// no faster at the model's shapes (768 x {768, 2304, 3072, 1024} x {768, 1024, 4096}, one thread, Zen 5: plain 0.9-1.1x
-// blocked), and a plain W lets a Linear use a block of its rows (LinearW::rows) and a patch-embedding Conv be a Linear.
-// On OpenMP's threads (one inside a parallel region); scratchpads per thread (several sessions may run at once).
+// vdpbf16ps on AVX512_BF16, tiles on AMX). On OpenMP's threads (one inside a parallel region); scratchpads per thread
+// (several sessions may run at once).
 //
-// A Linear's weight W [out, in] can also be kept in oneDNN's blocked layout for B = Wᵀ (BA16a64b2a: blocks of 64
-// outputs, each holding every input as 16 pairs of inputs by 64 outputs), made once as the model binds its weights
-// (model/weights.cpp, LinearW::w_bf16_blocked). At 2 threads the matmul primitive then skips its per-call copy of B
-// into that layout: 1.10-1.24x the plain rate at CUT3R-512's shapes with the weights out of cache (Zen 5,
-// bench/model BM_Gemm/bf16 against BM_Gemm/bf16_rowmajor). Only where out % 64 == 0 and in % 32 == 0, so the layout
-// has no padding: rows [first, first + count) of W start at element first · in, as in row-major order.
+// Operands are row-major, except a Linear's weight W [out, in] where its shape fits oneDNN's blocked layout for
+// B = Wᵀ (BA16a64b2a: blocks of kBf16BlockOut outputs, each holding every input as 16 pairs of inputs by 64 outputs)
+// with no padding: out % kBf16BlockOut == 0, in % kBf16BlockIn == 0. It is made once as the model binds its weights
+// (model/weights.cpp, LinearW::w_bf16_blocked); without it the primitive copies B into that layout on every call.
+// 1.07-1.27x the row-major rate at CUT3R-512's Linear shapes on 2 threads, 1.04x on one (Zen 5,
+// bench/results/zen5/gemm-bf16.md). With no padding, rows [first, first + count) of W start at element first · in,
+// as in row-major order, so a Linear can still use a block of its rows (LinearW::rows) at multiples of kBf16BlockOut.
+// Other weights (convolutions, a patch embedding read as a Linear) stay row-major.
 #pragma once
 
 #include <cstddef>
@@ -36,7 +36,10 @@ void gemm_bf16(GemmShape s, const std::uint16_t* A, std::ptrdiff_t lda, bool a_t
 /// oneDNN's kernel for this product on this CPU, e.g. "brg:avx512_core_bf16" ("" without oneDNN).
 std::string gemm_bf16_kernel(GemmShape s);
 
-/// Whether W [out, in] can take the blocked layout (out % 64 == 0, in % 32 == 0, the build has oneDNN).
+/// The blocked layout's blocks of outputs and of inputs (BA16a64b2a).
+inline constexpr int kBf16BlockOut = 64, kBf16BlockIn = 32;
+/// Whether W [out, in] can take the blocked layout (out % kBf16BlockOut == 0, in % kBf16BlockIn == 0, the build has
+/// oneDNN).
 bool bf16_blockable(int out, int in);
 /// W [out, in] bf16 bits, row-major, into the blocked layout (out · in elements); throws std::invalid_argument where
 /// !bf16_blockable(out, in).

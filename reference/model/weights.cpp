@@ -13,11 +13,11 @@
 namespace afg::ref {
 
 LinearW LinearW::rows(int first, int count) const {
-  if (w_bf16_blocked && (first % 64 != 0 || (count % 64 != 0 && first + count != out)))
-    throw std::invalid_argument("LinearW::rows: blocked bf16 weights split at multiples of 64 outputs, got rows " +
-                                std::to_string(first) + " .. " + std::to_string(first + count) + " of " +
-                                std::to_string(out));
-  // row-major, and blocked without padding (in % 32 == 0): output row r starts at element r · in
+  if (w_bf16_blocked && (first % kBf16BlockOut != 0 || (count % kBf16BlockOut != 0 && first + count != out)))
+    throw std::invalid_argument("LinearW::rows: blocked bf16 weights split at multiples of " +
+                                std::to_string(kBf16BlockOut) + " outputs, got rows " + std::to_string(first) + " .. " +
+                                std::to_string(first + count) + " of " + std::to_string(out));
+  // row-major, and blocked without padding (model/cpu_bf16.hpp): output row r starts at element r · in
   const std::size_t at = static_cast<std::size_t>(first) * static_cast<std::size_t>(in);
   return LinearW{w != nullptr ? w + at : nullptr, b + first, count, in, w_bf16 != nullptr ? w_bf16 + at : nullptr,
                  prepared, w_bf16_blocked};

@@ -63,7 +63,7 @@ def trained(tmp):
 # bf16 against fp32: |bf16 − fp32| <= BF16_RELATIVE · |fp32| for each metric but the first camera's rotation (~0.1°,
 # bounded by FIRST_ROTATION_DEG at either precision) and the point count.
 BF16_RELATIVE = 0.02
-BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (measured worst on the shipped model 1.4%)
+BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (measured worst on the shipped model 1.8%)
 BF16_METRICS = ("ate_over_path", "rotation_deg", "abs_rel", "delta_1_25", "accuracy", "completeness")
 
 
@@ -85,7 +85,7 @@ def trained_bf16(tmp):
 
 def test_bf16_metrics_within_2_percent_of_fp32(trained, trained_bf16):
     """Each metric's mean over the sequences at bf16 within 2% of fp32's; each sequence's within BF16_PER_SEQUENCE
-    (measured worst on Zen 5, shipped model: rotation -1.4%, single 16-frame runs; means within 0.6%)."""
+    (measured worst on Zen 5, shipped model: completeness -1.8%, single 16-frame runs; means within 0.5%)."""
     fp32 = {seed: trained(seed, suffix) for _, seed, suffix in SEQUENCES}
     bf16 = {seed: trained_bf16(seed, suffix) for _, seed, suffix in SEQUENCES}
     for seed in fp32:
