@@ -14,6 +14,8 @@ runs the PyTorch port (train/cut3r_torch.py; it agrees with `afg trace` within 1
   abs-rel      self-view depth after one median scale per sequence
   world pts    per-pixel distance of the frame-0-coordinate points (pts3d_in_other_view, the depth's median scale)
                to the ground truth in frame 0's coordinates, median over the sequence's valid pixels / room height
+  turn         the largest rotation (deg) of a camera from the first one over the sequence, as the model states it
+               and as it is: a model that cannot state a turn it never saw in training stops short of the truth
 Writes a markdown table (--out) and a JSON file beside it.
 """
 
@@ -95,7 +97,14 @@ def metrics(seq, est, depth, cross, room):
     X = np.einsum("tij,thwj->thwi", rel[:, :3, :3], g[..., None] * rays[None]) + rel[:, None, None, :3, 3]
     m = g > 0
     world = float(np.median(np.linalg.norm(scale * cross[m] - X[m], axis=-1))) / room
-    return {"ate": ate, "rpe_t": rpe_t, "rpe_r": rpe_r, "abs_rel": abs_rel, "world": world}
+    return {"ate": ate, "rpe_t": rpe_t, "rpe_r": rpe_r, "abs_rel": abs_rel, "world": world,
+            "turn": largest_turn(est), "turn_true": largest_turn(gt_c2w)}
+
+
+def largest_turn(c2w):
+    """The largest rotation angle (deg) of c2w[i] relative to c2w[0]."""
+    rel = np.einsum("ji,tjk->tik", c2w[0, :3, :3], c2w[:, :3, :3])
+    return float(np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1))).max())
 
 
 def render(renderer, spec, seed, out):
@@ -163,17 +172,19 @@ def main(argv=None):
              "; in order, the test seed of each training family, then the first seed of each held-out family), "
              "PyTorch port, ttt3r rule unless ablated. ATE over the path length; "
              "RPE translation over the mean step, rotation in degrees; depth abs-rel; world-point error over the "
-             "room height. In brackets: the ratio to `normal`.",
+             "room height. In brackets: the ratio to `normal`. Largest turn: the largest rotation of a camera from the "
+             "first one, as stated / as it is (deg).",
              "",
-             "| frames | run | ATE | RPE trans | RPE rot (deg) | depth abs-rel | world points |",
-             "|---:|---|---:|---:|---:|---:|---:|"]
+             "| frames | run | ATE | RPE trans | RPE rot (deg) | depth abs-rel | world points | largest turn |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|"]
     for T, rows in results.items():
         base = {k: float(np.median([r[k] for r in rows["normal"]])) for k in keys}
         for ab, rs in rows.items():
             med = {k: float(np.median([r[k] for r in rs])) for k in keys}
             cells = [f"{med[k]:.3g}" + ("" if ab == "normal" else f" ({med[k] / max(base[k], 1e-12):.2f}x)")
                      for k in keys]
-            lines.append(f"| {T} | {ab} | " + " | ".join(cells) + " |")
+            turn = f"{np.median([r['turn'] for r in rs]):.0f} / {np.median([r['turn_true'] for r in rs]):.0f}"
+            lines.append(f"| {T} | {ab} | " + " | ".join(cells) + f" | {turn} |")
     with open(args.out, "w") as f:
         f.write("\n".join(lines) + "\n")
     with open(os.path.splitext(args.out)[0] + ".json", "w") as f:

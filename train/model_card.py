@@ -301,6 +301,12 @@ def state_section(model_dir, ray_encoder_trained=False):
                       f"{med(T, 'normal'):.3g} against {med(T, 'random weights'):.3g}), though its world points are "
                       f"still {med(T, 'S frozen', 'world') / med(T, 'normal', 'world'):.2f}x worse with S never "
                       "written.")
+            if "turn" in res[T]["normal"][0]:
+                L[-1] += (f" Where it fails: over {T} frames the camera turns up to {med(T, 'normal', 'turn_true'):.0f}° "
+                          f"from the first one, and the largest turn the model states is {med(T, 'normal', 'turn'):.0f}°"
+                          " (medians). A pose is stated in the first frame's coordinates, and the model states no "
+                          "turn much beyond those of its training windows ([train/results/state-attempts.md]"
+                          "(../../train/results/state-attempts.md), \"How far a window turns\").")
     else:
         worst = max(max(frozen.values()), max(reset.values()))
         L += ["", f"What it shows: cutting S changes the ATE by at most {worst:.2f}x at any length, cutting the pose "

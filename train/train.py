@@ -118,11 +118,12 @@ class Sequences:
     def batch(self, rng, batch, frames, max_stride=2):
         return collate(self.windows(rng, batch, frames, max_stride))
 
-    def windows(self, rng, batch, frames, max_stride=2):
+    def windows(self, rng, batch, frames, max_stride=2, min_stride=1):
         out = []
         for _ in range(batch):
             fits = max(1, min(max_stride, (self.T - 1) // max(1, frames - 1)))
-            stride = int(rng.integers(1, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
+            low = min(min_stride, fits)
+            stride = int(rng.integers(low, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
             span = stride * (frames - 1) + 1
             if span > self.T:
                 raise SystemExit(f"train.py: --frames {frames} needs sequences of >= {span} frames, have {self.T}")
@@ -397,7 +398,10 @@ def argument_parser():
     ap.add_argument("--frames", type=int, default=8, help="frames per training window")
     ap.add_argument("--frames-schedule", help="a curriculum of window lengths, STEP:FRAMES,... (e.g. 0:12,250:24,600:32;"
                     " overrides --frames from each STEP on)")
-    ap.add_argument("--max-stride", type=int, default=2, help="windows take every s-th frame, s drawn in [1, this]")
+    ap.add_argument("--max-stride", type=int, default=2, help="windows take every s-th frame, s drawn in [--min-stride, "
+                    "this]")
+    ap.add_argument("--min-stride", type=int, default=1, help="the smallest stride drawn (a window of --chunks x --frames "
+                    "at a large stride spans more of a sequence: the camera turns further from the window's first frame)")
     ap.add_argument("--queries", type=int, default=0, help="ray-map queries per window: after a random frame t >= 1, "
                     "the state is read out by the camera of a random frame j <= t and supervised with frame j's "
                     "points, pose and colours (CUT3R's ray-map views); needs --metric")
@@ -461,6 +465,8 @@ def main(argv=None):
         ap.error("--chunks does not combine with --queries or --mem-dropout")
     if (args.short_data is None) != (args.short_share == 0.0) or not 0.0 <= args.short_share <= 1.0:
         ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
+    if not 1 <= args.min_stride <= args.max_stride:
+        ap.error(f"--min-stride {args.min_stride}: expected 1 <= it <= --max-stride {args.max_stride}")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
         ap.error(f"--burn-in-max {args.burn_in_max} is below --burn-in {args.burn_in}")
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
@@ -579,7 +585,7 @@ def main(argv=None):
             B0, windows = 0, short.windows(rng, args.batch, F_t, args.max_stride)
         else:
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
-            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride)
+            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride)
         chunked = args.chunks > 1 and not from_short
         if chunked:
             parts = train_chunks(windows, B0, F_t)

@@ -10,7 +10,8 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
   return()
 endif()
 
-foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render_scenes families train_resume graft afg_agreement
+foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render_scenes families train_resume window_turns graft
+             afg_agreement
              trained_model state_dependence)
   add_test(NAME train.${part}
            COMMAND ${AFG_TORCH_PYTHON} -B ${CMAKE_CURRENT_SOURCE_DIR}/run_pytest.py test_${part}.py
@@ -20,11 +21,11 @@ foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render
 endforeach()
 # The renderer's files, the training script and the shipped model's checks need the renderer binary.
 if(TARGET afg_render_scenes)
-  set_property(TEST train.render_scenes train.families train.train_resume train.trained_model
+  set_property(TEST train.render_scenes train.families train.train_resume train.window_turns train.trained_model
                train.state_dependence APPEND PROPERTY
                ENVIRONMENT "AFG_RENDER_SCENES=$<TARGET_FILE:afg_render_scenes>")
 else()
-  set_tests_properties(train.render_scenes train.families train.train_resume train.trained_model
+  set_tests_properties(train.render_scenes train.families train.train_resume train.window_turns train.trained_model
                train.state_dependence PROPERTIES
                        DISABLED TRUE)
 endif()

@@ -221,3 +221,24 @@ def test_recorded_stages_retrain_as_the_shipped_card_says():
     assert retrain[:len(expected)] == expected
     for st in stages:
         assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card
+
+
+def test_min_stride(tmp_path):
+    """--min-stride bounds the strides a window is drawn with from below: every window of 4 frames from 16-frame
+    sequences at strides [3, 5] spans 10-16 frames (checked on the camera indices the window takes); a bound outside
+    [1, --max-stride] is a usage error naming both."""
+    import train as train_py
+    data = render(tmp_path, "0:2", frames=16)
+    seqs = train_py.Sequences(str(data))
+    rng = np.random.default_rng(0)
+    strides = set()
+    for _ in range(60):
+        poses = seqs.windows(rng, 1, 4, 5, 3)[0][2]
+        # the window's stride, from the poses it took: frame i of the window is frame start + i * stride
+        full = [s["camera_to_world"] for s in seqs.seqs]
+        hits = [(start, stride) for s in full for stride in range(1, 6) for start in range(16 - 3 * stride)
+                if np.array_equal(s[start + stride * np.arange(4)], poses)]
+        strides |= {stride for _, stride in hits}
+    assert strides == {3, 4, 5}, strides
+    assert_usage_error(data, tmp_path / "bad", "--min-stride 3: expected 1 <= it <= --max-stride 2", "--min-stride",
+                       "3", "--max-stride", "2")
