@@ -143,13 +143,14 @@ def train_command(args, out, init, data_frames, short_frames=None):
     its --short-data sequences."""
     flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
              f"--frames {args['frames']}"]
-    for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "max_stride", "queries", "current_queries",
+    for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "min_stride", "max_stride", "queries",
+                "current_queries",
                 "mem_dropout", "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
-        if args.get(key) not in (None, 0, 0.0, False, "") and not (key == "chunks" and args[key] == 1):
+        if args.get(key) not in (None, 0, 0.0, False, "") and not (key in ("chunks", "min_stride") and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
     if args.get("rule", "cut3r") != "cut3r":
         flags.append(f"--rule {args['rule']}")
-    for key in ("metric", "constant_pose_memory"):
+    for key in ("metric", "constant_pose_memory", "stride_per_frame"):
         if args.get(key):
             flags.append(f"--{key.replace('_', '-')}")
     if short_frames is not None:
@@ -160,6 +161,13 @@ def train_command(args, out, init, data_frames, short_frames=None):
               f"--val-every {args['val_every']}", f"--seed {args['seed']}"]
     return (f"/usr/bin/python3 train/train.py --data data/train{data_frames} --val data/val{data_frames} --out {out} "
             + " ".join(flags))
+
+
+def stride_text(args):
+    low, high = args.get("min_stride", 1), args.get("max_stride", 2)
+    if args.get("stride_per_frame"):
+        return f" (each frame s after the one before, s drawn per frame in [{low}, {high}])"
+    return f" (every s-th frame, s in [{low}, {high}])"
 
 
 def stages_text(stages, graft=None):
@@ -180,7 +188,7 @@ def stages_text(stages, graft=None):
                    + (f"{chunks} consecutive chunks of {windows_text(args)} (truncated back-propagation through time: "
                       "one update per chunk, the state carried from one chunk to the next)" if chunks > 1
                       else windows_text(args))
-                   + f" (every s-th frame, s in [1, {args.get('max_stride', 2)}])"
+                   + stride_text(args)
                    + (f" after {burn} frames without gradients (truncated back-propagation; the window's "
                       "points and poses are supervised in the first of those frames' coordinates)"
                       if burn != "0" else "")

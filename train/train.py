@@ -110,24 +110,33 @@ class Sequences:
         self.T = min(s["frames"].shape[0] for s in self.seqs)
         self.H, self.W = self.seqs[0]["frames"].shape[1:3]
 
-    def window(self, i, start, frames, stride):
+    def window(self, i, start, frames, stride, offsets=None):
+        """Frames start + stride * k of sequence i, k < frames; or start + offsets[k] where offsets is given."""
         s = self.seqs[i]
-        idx = start + stride * np.arange(frames)
+        idx = start + (stride * np.arange(frames) if offsets is None else offsets)
         return s["frames"][idx], s["depth"][idx], s["camera_to_world"][idx], s["intrinsics"]
 
     def batch(self, rng, batch, frames, max_stride=2):
         return collate(self.windows(rng, batch, frames, max_stride))
 
-    def windows(self, rng, batch, frames, max_stride=2, min_stride=1):
+    def windows(self, rng, batch, frames, max_stride=2, min_stride=1, per_frame=False):
+        """batch windows of frames frames at a stride drawn in [min_stride, max_stride] (capped where the sequences
+        are too short); per_frame: each frame's step from the one before drawn on its own in that range."""
         out = []
         for _ in range(batch):
             fits = max(1, min(max_stride, (self.T - 1) // max(1, frames - 1)))
             low = min(min_stride, fits)
-            stride = int(rng.integers(low, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
-            span = stride * (frames - 1) + 1
+            offsets = None
+            if per_frame:
+                offsets = np.concatenate([[0], np.cumsum(rng.integers(low, fits + 1, size=frames - 1))])
+                stride, span = 0, int(offsets[-1]) + 1
+            else:
+                stride = int(rng.integers(low, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
+                span = stride * (frames - 1) + 1
             if span > self.T:
                 raise SystemExit(f"train.py: --frames {frames} needs sequences of >= {span} frames, have {self.T}")
-            out.append(self.window(int(rng.integers(len(self.seqs))), int(rng.integers(self.T - span + 1)), frames, stride))
+            out.append(self.window(int(rng.integers(len(self.seqs))), int(rng.integers(self.T - span + 1)), frames,
+                                   stride, offsets))
         return out
 
 
@@ -402,6 +411,9 @@ def argument_parser():
                     "this]")
     ap.add_argument("--min-stride", type=int, default=1, help="the smallest stride drawn (a window of --chunks x --frames "
                     "at a large stride spans more of a sequence: the camera turns further from the window's first frame)")
+    ap.add_argument("--stride-per-frame", action="store_true", help="draw the stride afresh for every frame of a "
+                    "window (irregular steps: a window spans as far as at the mean stride, and the camera's step "
+                    "from one frame to the next varies within it)")
     ap.add_argument("--queries", type=int, default=0, help="ray-map queries per window: after a random frame t >= 1, "
                     "the state is read out by the camera of a random frame j <= t and supervised with frame j's "
                     "points, pose and colours (CUT3R's ray-map views); needs --metric")
@@ -585,7 +597,8 @@ def main(argv=None):
             B0, windows = 0, short.windows(rng, args.batch, F_t, args.max_stride)
         else:
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
-            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride)
+            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride,
+                                   args.stride_per_frame)
         chunked = args.chunks > 1 and not from_short
         if chunked:
             parts = train_chunks(windows, B0, F_t)

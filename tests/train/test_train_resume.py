@@ -242,3 +242,30 @@ def test_min_stride(tmp_path):
     assert strides == {3, 4, 5}, strides
     assert_usage_error(data, tmp_path / "bad", "--min-stride 3: expected 1 <= it <= --max-stride 2", "--min-stride",
                        "3", "--max-stride", "2")
+
+
+def test_stride_per_frame(tmp_path):
+    """--stride-per-frame draws every frame's step on its own in [--min-stride, --max-stride]: the frames a window
+    takes (found by their camera poses in the sequence) step by 2 or 3, both steps occur, and some window mixes
+    them; a run with it trains and resumes as train.py's other options do."""
+    import train as train_py
+    data = render(tmp_path, "0:1", frames=24)
+    seqs = train_py.Sequences(str(data))
+    cams = seqs.seqs[0]["camera_to_world"]
+    rng = np.random.default_rng(0)
+    steps, mixed = set(), False
+    for _ in range(30):
+        poses = seqs.windows(rng, 1, 5, 3, 2, per_frame=True)[0][2]
+        idx = [int(np.flatnonzero([np.array_equal(c, p) for c in cams])[0]) for p in poses]
+        d = set(np.diff(idx).tolist())
+        steps |= d
+        mixed |= len(d) > 1
+    assert steps == {2, 3} and mixed, (steps, mixed)
+    args = ("--stride-per-frame", "--min-stride", "1", "--max-stride", "3", "--no-export")
+    train(data, tmp_path / "full", *args)
+    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
+    train(data, tmp_path / "resumed", *args)
+    a = torch.load(tmp_path / "full" / "last.pth")["model"]
+    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
