@@ -36,7 +36,7 @@ def test_longer_windows_turn_further(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "turns.md"
-    r = subprocess.run([sys.executable, SCRIPT, "--recipe", f"{data}:8:1:1:short", "--recipe", f"{data}:16:3:3:long",
+    r = subprocess.run([sys.executable, SCRIPT, "--recipe", f"{data}:8:1:1:window:short", "--recipe", f"{data}:16:3:3:window:long",
                         "--draws", "20", "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     rows = {line.split("|")[1].split(":")[0].strip(): [float(x) for x in line.split("|")[2:5]]
@@ -52,3 +52,9 @@ def test_malformed_recipe(tmp_path):
     r = subprocess.run([sys.executable, SCRIPT, "--recipe", "data:8:3:1", "--out", str(tmp_path / "x.md")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "expected FRAMES >= 2 and 1 <= MIN_STRIDE <= MAX_STRIDE" in r.stderr, r.stderr
+
+
+def test_malformed_mode(tmp_path):
+    r = subprocess.run([sys.executable, SCRIPT, "--recipe", "data:8:1:3:sometimes", "--out", str(tmp_path / "x.md")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "expected DATA:FRAMES:MIN_STRIDE:MAX_STRIDE[:window|frame[:NAME]]" in r.stderr, r.stderr
