@@ -131,7 +131,7 @@ class Sequences:
                 offsets = np.concatenate([[0], np.cumsum(rng.integers(low, fits + 1, size=frames - 1))])
                 stride, span = 0, int(offsets[-1]) + 1
             else:
-                stride = int(rng.integers(low, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else 1
+                stride = int(rng.integers(low, fits + 1)) if self.T >= 2 * frames or max_stride > 2 else low
                 span = stride * (frames - 1) + 1
             if span > self.T:
                 raise SystemExit(f"train.py: --frames {frames} needs sequences of >= {span} frames, have {self.T}")
