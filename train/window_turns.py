@@ -13,6 +13,7 @@ import argparse
 import os
 import shlex
 import sys
+import tempfile
 
 import numpy as np
 
@@ -68,7 +69,6 @@ def main(argv=None):
         rows.append(f"| {name}: {frames} frames, stride {low}-{high}{' drawn per frame' if per_frame else ''} | "
                     f"{summary(turns)} |")
     if args.render:
-        import tempfile
         W, H = (int(x) for x in args.size.split("x"))
         with tempfile.TemporaryDirectory() as tmp:
             for T in (int(x) for x in args.lengths.split(",")):

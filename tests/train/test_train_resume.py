@@ -43,6 +43,19 @@ def assert_usage_error(data, out, message, *args):
     assert bad.returncode == 2 and message in bad.stderr, bad.stderr
 
 
+def assert_resume_matches(data, tmp_path, *args):
+    """A run with these arguments, stopped after step 2 and resumed, ends with the weights of an uninterrupted one
+    (returned)."""
+    train(data, tmp_path / "full", *args)
+    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
+    train(data, tmp_path / "resumed", *args)
+    a = torch.load(tmp_path / "full" / "last.pth")["model"]
+    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    return a
+
+
 def test_resume_matches_uninterrupted(tmp_path):
     data = render(tmp_path, "0:2")
     full = train(data, tmp_path / "full")
@@ -105,13 +118,7 @@ def test_burn_in_range(tmp_path):
     run's weights; a range whose top is below its bottom is a usage error naming both."""
     data = render(tmp_path, "0:1")
     args = ("--burn-in", "0", "--burn-in-max", "4", "--max-stride", "1", "--no-export")
-    train(data, tmp_path / "full", *args)
-    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
-    train(data, tmp_path / "resumed", *args)
-    a = torch.load(tmp_path / "full" / "last.pth")["model"]
-    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
+    assert_resume_matches(data, tmp_path, *args)
     assert_usage_error(data, tmp_path / "bad", "--burn-in-max 1 is below --burn-in 3", "--burn-in", "3",
                        "--burn-in-max", "1")
 
@@ -155,13 +162,7 @@ def test_chunks_carry_the_state(tmp_path):
     data = render(tmp_path, "0:1")
     args = ("--frames", "2", "--chunks", "3", "--burn-in", "0", "--burn-in-max", "2", "--max-stride", "1",
             "--no-export")
-    train(data, tmp_path / "full", *args)
-    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
-    train(data, tmp_path / "resumed", *args)
-    a = torch.load(tmp_path / "full" / "last.pth")["model"]
-    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
+    a = assert_resume_matches(data, tmp_path, *args)
     one = train(data, tmp_path / "one", "--frames", "2", "--chunks", "1", "--max-stride", "1", "--no-export")
     assert "steps/s" in one
     c = torch.load(tmp_path / "one" / "last.pth")["model"]
@@ -223,22 +224,25 @@ def test_recorded_stages_retrain_as_the_shipped_card_says():
         assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card
 
 
+def taken_frames(cams, poses):
+    """The indices of the frames a window took, found by their camera poses in the sequence (cams)."""
+    return [int(np.flatnonzero([np.array_equal(c, p) for c in cams])[0]) for p in poses]
+
+
 def test_min_stride(tmp_path):
-    """--min-stride bounds the strides a window is drawn with from below: every window of 4 frames from 16-frame
-    sequences at strides [3, 5] spans 10-16 frames (checked on the camera indices the window takes); a bound outside
-    [1, --max-stride] is a usage error naming both."""
+    """--min-stride bounds the strides a window is drawn with from below: windows of 4 frames from a 16-frame
+    sequence at strides [3, 5] step by 3, 4 or 5, and all three occur; a bound outside [1, --max-stride] is a usage
+    error naming both."""
     import train as train_py
-    data = render(tmp_path, "0:2", frames=16)
+    data = render(tmp_path, "0:1", frames=16)
     seqs = train_py.Sequences(str(data))
+    cams = seqs.seqs[0]["camera_to_world"]
     rng = np.random.default_rng(0)
     strides = set()
     for _ in range(60):
-        poses = seqs.windows(rng, 1, 4, 5, 3)[0][2]
-        # the window's stride, from the poses it took: frame i of the window is frame start + i * stride
-        full = [s["camera_to_world"] for s in seqs.seqs]
-        hits = [(start, stride) for s in full for stride in range(1, 6) for start in range(16 - 3 * stride)
-                if np.array_equal(s[start + stride * np.arange(4)], poses)]
-        strides |= {stride for _, stride in hits}
+        steps = set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 4, 5, 3)[0][2])).tolist())
+        assert len(steps) == 1, steps  # one stride per window
+        strides |= steps
     assert strides == {3, 4, 5}, strides
     assert_usage_error(data, tmp_path / "bad", "--min-stride 3: expected 1 <= it <= --max-stride 2", "--min-stride",
                        "3", "--max-stride", "2")
@@ -255,17 +259,9 @@ def test_stride_per_frame(tmp_path):
     rng = np.random.default_rng(0)
     steps, mixed = set(), False
     for _ in range(30):
-        poses = seqs.windows(rng, 1, 5, 3, 2, per_frame=True)[0][2]
-        idx = [int(np.flatnonzero([np.array_equal(c, p) for c in cams])[0]) for p in poses]
-        d = set(np.diff(idx).tolist())
+        d = set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 5, 3, 2, per_frame=True)[0][2])).tolist())
         steps |= d
         mixed |= len(d) > 1
     assert steps == {2, 3} and mixed, (steps, mixed)
     args = ("--stride-per-frame", "--min-stride", "1", "--max-stride", "3", "--no-export")
-    train(data, tmp_path / "full", *args)
-    train(data, tmp_path / "resumed", "--stop-after", "2", *args)
-    train(data, tmp_path / "resumed", *args)
-    a = torch.load(tmp_path / "full" / "last.pth")["model"]
-    b = torch.load(tmp_path / "resumed" / "last.pth")["model"]
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
+    assert_resume_matches(data, tmp_path, *args)
