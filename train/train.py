@@ -140,6 +140,17 @@ class Sequences:
         return out
 
 
+def some_played_backwards(windows, share, seed, step):
+    """--reverse-share: each window's frames in reverse order (its camera travels its path the other way) with
+    probability share, drawn from (seed, step) on a stream of their own, so that the windows' own draws do not
+    depend on the share."""
+    if not share:
+        return windows
+    backwards = np.random.default_rng([seed, step, 2]).random(len(windows)) < share
+    return [(f[::-1].copy(), d[::-1].copy(), c[::-1].copy(), k) if b else (f, d, c, k)
+            for (f, d, c, k), b in zip(windows, backwards)]
+
+
 def collate(windows, with_rays=False):
     """-> img [B,T,3,H,W] in [-1,1], pts_self / pts_cross [B,T,H,W,3], valid [B,T,H,W], pose_gt [B,T,7]
     (+ with_rays: the ray maps of every frame's camera in frame 0's coordinates [B,T,6,H,W], cut3r_torch.ray_map)."""
@@ -414,6 +425,9 @@ def argument_parser():
     ap.add_argument("--stride-per-frame", action="store_true", help="draw the stride afresh for every frame of a "
                     "window (irregular steps: a window spans as far as at the mean stride, and the camera's step "
                     "from one frame to the next varies within it)")
+    ap.add_argument("--reverse-share", type=float, default=0.0, help="share of the windows played backwards (drawn per "
+                    "window from the seed and the step): the camera travels its path the other way, so that the "
+                    "direction of a turn has to come from the images, not from the direction every path takes")
     ap.add_argument("--queries", type=int, default=0, help="ray-map queries per window: after a random frame t >= 1, "
                     "the state is read out by the camera of a random frame j <= t and supervised with frame j's "
                     "points, pose and colours (CUT3R's ray-map views); needs --metric")
@@ -477,6 +491,8 @@ def main(argv=None):
         ap.error("--chunks does not combine with --queries or --mem-dropout")
     if (args.short_data is None) != (args.short_share == 0.0) or not 0.0 <= args.short_share <= 1.0:
         ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
+    if not 0.0 <= args.reverse_share <= 1.0:
+        ap.error(f"--reverse-share {args.reverse_share}: expected a share in [0, 1]")
     if not 1 <= args.min_stride <= args.max_stride:
         ap.error(f"--min-stride {args.min_stride}: expected 1 <= it <= --max-stride {args.max_stride}")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
@@ -599,6 +615,7 @@ def main(argv=None):
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
             windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride,
                                    args.stride_per_frame)
+        windows = some_played_backwards(windows, args.reverse_share, args.seed, step)
         chunked = args.chunks > 1 and not from_short
         if chunked:
             parts = train_chunks(windows, B0, F_t)

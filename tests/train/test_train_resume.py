@@ -265,3 +265,30 @@ def test_stride_per_frame(tmp_path):
     assert steps == {2, 3} and mixed, (steps, mixed)
     args = ("--stride-per-frame", "--min-stride", "1", "--max-stride", "3", "--no-export")
     assert_resume_matches(data, tmp_path, *args)
+
+
+def test_reverse_share(tmp_path):
+    """--reverse-share plays a share of the windows backwards: at share 1 a window's frames, depths and cameras all
+    step back through the sequence (the drawn frames in reverse order); at 0.5, over 40 steps, both directions occur
+    on the frames drawn at share 0 (a draw of its own); at 0 the drawn windows pass unchanged; a share outside [0, 1]
+    is a usage error; a run with it resumes as train.py's other options do."""
+    import train as train_py
+    data = render(tmp_path, "0:1", frames=16)
+    seqs = train_py.Sequences(str(data))
+    seq = seqs.seqs[0]
+    backwards_seen = set()
+    for step in range(40):
+        drawn = seqs.windows(np.random.default_rng([0, step]), 1, 4, 3, 2)
+        forward = taken_frames(seq["camera_to_world"], drawn[0][2])
+        assert train_py.some_played_backwards(drawn, 0.0, 0, step) is drawn
+        frames, depth, c2w, _ = train_py.some_played_backwards(drawn, 1.0, 0, step)[0]
+        back = taken_frames(seq["camera_to_world"], c2w)
+        assert back == forward[::-1] and np.all(np.diff(back) < 0), (forward, back)
+        assert np.array_equal(frames, seq["frames"][back]) and np.array_equal(depth, seq["depth"][back])
+        half = taken_frames(seq["camera_to_world"], train_py.some_played_backwards(drawn, 0.5, 0, step)[0][2])
+        assert half in (forward, back)
+        backwards_seen.add(half == back)
+    assert backwards_seen == {True, False}
+    assert_usage_error(data, tmp_path / "bad", "--reverse-share 1.5: expected a share in [0, 1]", "--reverse-share",
+                       "1.5")
+    assert_resume_matches(data, tmp_path, "--reverse-share", "0.5", "--no-export")
