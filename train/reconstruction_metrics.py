@@ -111,21 +111,26 @@ def nearest_distances(a, b, chunk=512):
     return out
 
 
-def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=None, device="cpu"):
-    """Runs `afg run --model model --rule rule --device device` on one sequence of `frames` frames (ground truth
-    rendered into tmp once) -> the metrics. The run's folder: tmp/<model folder name>[_<device>]_<seed>[_<frames>]
-    [_<rule>]."""
-    n = T if frames is None else frames
-    spec = f"synthetic:room,frames={n},size={W}x{H}{family_suffix}"
+def run_files(tmp, model, seed, frames=None, rule="cut3r", device="cpu"):
+    """-> (ground-truth file, run folder) that evaluate() writes in tmp: tmp/gt_<seed>[_<frames>]/seed_<seed>.safetensors
+    and tmp/<model folder name>[_<device>]_<seed>[_<frames>][_<rule>]."""
     tmp = Path(tmp)
-    tag = "" if n == T else f"_{n}"
-    gt_dir = tmp / f"gt_{seed}{tag}"
-    if not (gt_dir / f"seed_{seed:06d}.safetensors").exists():
-        run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_dir)])
-    gt = safetensors_np.read(str(gt_dir / f"seed_{seed:06d}.safetensors"))
+    tag = "" if frames is None or frames == T else f"_{frames}"
     safe_rule = "".join(ch if ch.isalnum() else "-" for ch in rule)
     dev = "" if device == "cpu" else f"_{device}"
-    out = tmp / f"{os.path.basename(model)}{dev}_{seed}{tag}{'' if rule == 'cut3r' else '_' + safe_rule}"
+    return (tmp / f"gt_{seed}{tag}" / f"seed_{seed:06d}.safetensors",
+            tmp / f"{os.path.basename(model)}{dev}_{seed}{tag}{'' if rule == 'cut3r' else '_' + safe_rule}")
+
+
+def evaluate(afg, render, model, family_suffix, seed, tmp, rule="cut3r", frames=None, device="cpu"):
+    """Runs `afg run --model model --rule rule --device device` on one sequence of `frames` frames (ground truth
+    rendered into tmp once) -> the metrics. The files it leaves: run_files()."""
+    n = T if frames is None else frames
+    spec = f"synthetic:room,frames={n},size={W}x{H}{family_suffix}"
+    gt_file, out = run_files(tmp, model, seed, n, rule, device)
+    if not gt_file.exists():
+        run([render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_file.parent)])
+    gt = safetensors_np.read(str(gt_file))
     run([afg, "run", "--model", model, "--input", f"{spec},seed={seed}", "--rule", rule, "--threads", "1",
          "--device", device, "--quiet", "--out", str(out)])
 

@@ -44,9 +44,9 @@ def turns(afg, render, model, sequences, frames, tmp):
     stated, true = [], []
     for _, seed, suffix in sequences:
         rm.evaluate(afg, render, model, suffix, seed, tmp, frames=frames)
-        tag = "" if frames == rm.T else f"_{frames}"
-        est = np.loadtxt(os.path.join(tmp, f"{os.path.basename(model)}_{seed}{tag}", "trajectory.txt"))
-        gt = safetensors_np.read(os.path.join(tmp, f"gt_{seed}{tag}", f"seed_{seed:06d}.safetensors"))
+        gt_file, out = rm.run_files(tmp, model, seed, frames)
+        est = np.loadtxt(out / "trajectory.txt")
+        gt = safetensors_np.read(str(gt_file))
         stated.append(diagnose.largest_turn(rm.tum_to_c2w(est)))
         true.append(diagnose.largest_turn(gt["camera_to_world"].astype(np.float64)))
     return stated, true

@@ -50,9 +50,8 @@ def test_each_figure_is_that_of_its_own_run_and_render(tmp_path):
         assert true[i] == pytest.approx(diagnose.largest_turn(c2w.astype(np.float64)), abs=0.051), seed
         assert stated[i] == pytest.approx(own, abs=0.051), seed
     assert len(set(true)) == n  # three cameras that turn differently: a column read from one sequence would not be
-    r_cell = rows[MODEL][n].strip()
-    assert r_cell == f"{stated_turns.correlation(stated, true):.2f}" or abs(
-        float(r_cell) - stated_turns.correlation(stated, true)) <= 0.02  # from the unrounded turns
+    # r comes from the unrounded turns; the one of the table's rounded ones is within 0.02 of it
+    assert float(rows[MODEL][n]) == pytest.approx(stated_turns.correlation(stated, true), abs=0.02)
 
 
 @pytest.mark.parametrize("args,message", [(["--sequences", "0"], "--sequences 0: expected 1 to"),

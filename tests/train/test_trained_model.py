@@ -18,7 +18,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, os.path.join(ROOT, "train"))
 import safetensors_np  # noqa: E402
 from reconstruction_metrics import (SEQUENCES, H, W, evaluate, first_rotation_deg, random_model_folder,  # noqa: E402
-                                    trajectory_errors, tum_to_c2w)
+                                    run_files, trajectory_errors, tum_to_c2w)
 
 AFG = os.environ.get("AFG_CLI")
 RENDER = os.environ.get("AFG_RENDER_SCENES")
@@ -158,8 +158,9 @@ def test_convention_checks_fail_on_a_convention_bug(tmp, trained):
     or as world-to-camera (each pose inverted), fails the bounds the correct reading meets."""
     family, seed, suffix = SEQUENCES[0]
     trained(seed, suffix)  # runs it (once), writing trajectory.txt and the ground truth into tmp
-    est = np.loadtxt(tmp / f"{os.path.basename(MODEL)}_{seed}" / "trajectory.txt")
-    gt = safetensors_np.read(str(tmp / f"gt_{seed}" / f"seed_{seed:06d}.safetensors"))
+    gt_file, out = run_files(tmp, MODEL, seed)
+    est = np.loadtxt(out / "trajectory.txt")
+    gt = safetensors_np.read(str(gt_file))
     c2w = gt["camera_to_world"].astype(np.float64)
 
     ate, rot, _ = trajectory_errors(tum_to_c2w(est), c2w)
