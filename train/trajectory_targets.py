@@ -1,0 +1,117 @@
+#!/usr/bin/python3
+"""What a trajectory has to reach on the long-sequence test's sequences: ATE / path of trajectories made from the
+rendered cameras themselves, beside the models'.
+
+Every figure is reconstruction_metrics.trajectory_errors (the similarity fit of the reconstruction tests) on the
+camera-to-world poses of one sequence. The made trajectories, from the rendered cameras c2w[0..n-1]:
+
+  stopped after k     c2w[min(t, k-1)]            the camera followed for k frames, then held where it was
+  at f x the rate     c2w[min(round(f t), n-1)]   the whole path at f times the camera's speed (held at the end)
+  held                c2w[0]                      no motion at all
+
+A model that turns by the count of frames at a rate near the camera's, and keeps turning, is an "at f x the rate"
+row; one whose stated turn stops growing is a "stopped after k" row. --model rows are `afg run` (ttt3r, the
+long-sequence test's rule) on the same sequences; --random adds the random-weight model of the same size (torch).
+Writes a markdown table (--out), one column per sequence and their median.
+
+  trajectory_targets.py --render BIN [--afg BIN --model DIR [--label NAME] ...] [--random] [--frames 500] [--sequences 3] --out FILE.md
+"""
+
+import argparse
+import os
+import shlex
+import sys
+import tempfile
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import machine  # noqa: E402
+import reconstruction_metrics as rm  # noqa: E402
+import safetensors_np  # noqa: E402
+
+STOPS = (0.2, 0.4, 0.6, 0.8)          # "stopped after k": k as these shares of the frames
+RATES = (0.25, 0.5, 0.75, 1.25, 1.5, 2.0)
+
+
+def stopped_after(c2w, k):
+    """The cameras c2w [n,4,4] followed for k frames, then held at c2w[k-1]."""
+    return c2w[np.minimum(np.arange(len(c2w)), k - 1)]
+
+
+def at_rate(c2w, f):
+    """The path of c2w [n,4,4] travelled at f times its speed: frame t at c2w[round(f t)], held at the last one."""
+    return c2w[np.minimum(np.round(f * np.arange(len(c2w))).astype(int), len(c2w) - 1)]
+
+
+def ate_over_path(est, gt):
+    return rm.trajectory_errors(est, gt)[0]
+
+
+def made_rows(gts):
+    """-> [(label, [ATE / path per sequence])] of the made trajectories of the rendered cameras gts."""
+    n = len(gts[0])
+    rows = [(f"stopped after {max(1, round(s * n))} frames", [ate_over_path(stopped_after(g, max(1, round(s * n))), g)
+                                                             for g in gts]) for s in STOPS]
+    rows += [(f"at {f:g}x the rate", [ate_over_path(at_rate(g, f), g) for g in gts]) for f in RATES]
+    rows.append(("held at the first camera", [ate_over_path(stopped_after(g, 1), g) for g in gts]))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--render", required=True, help="the afg_render_scenes binary")
+    ap.add_argument("--afg", help="the afg binary (for --model and --random)")
+    ap.add_argument("--model", action="append", default=[], help="a model folder (repeat for several)")
+    ap.add_argument("--label", action="append", help="the table's name for each --model, in their order")
+    ap.add_argument("--random", action="store_true", help="add the random-weight small model (needs torch)")
+    ap.add_argument("--frames", type=int, default=500, help="frames per sequence (the long-sequence test's: 500)")
+    ap.add_argument("--sequences", type=int, default=3, help=f"the first this many of the tests' "
+                    f"{len(rm.SEQUENCES)} sequences (the long-sequence test's: 3)")
+    ap.add_argument("--out", required=True, help="markdown file to write")
+    args = ap.parse_args(argv)
+    if not 1 <= args.sequences <= len(rm.SEQUENCES):
+        ap.error(f"--sequences {args.sequences}: expected 1 to {len(rm.SEQUENCES)}")
+    if args.frames < 5:
+        ap.error(f"--frames {args.frames}: expected at least 5 (a path to stop along)")
+    if args.label is not None and len(args.label) != len(args.model):
+        ap.error(f"{len(args.label)} --label for {len(args.model)} --model: expected one for each, or none")
+    if (args.model or args.random) and not args.afg:
+        ap.error("--model and --random run `afg run`: expected --afg BIN")
+    sequences = rm.SEQUENCES[:args.sequences]
+    with tempfile.TemporaryDirectory() as tmp:
+        gts = []
+        for _, seed, suffix in sequences:
+            spec = f"synthetic:room,frames={args.frames},size={rm.W}x{rm.H}{suffix}"
+            gt_file, _ = rm.run_files(tmp, "none", seed, args.frames)
+            rm.run([args.render, "--spec", spec, "--seeds", f"{seed}:{seed + 1}", "--out", str(gt_file.parent)])
+            gts.append(safetensors_np.read(str(gt_file))["camera_to_world"].astype(np.float64))
+        rows = made_rows(gts)
+        models = list(zip(args.label or args.model, args.model))
+        if args.random:
+            models.append(("the random-weight small model", rm.random_model_folder(tmp, "small", 0, (rm.H, rm.W))))
+        for i, (label, model) in enumerate(models):
+            os.makedirs(os.path.join(tmp, str(i)))  # a folder per model: two model folders may share a name
+            try:
+                rows.append((label, [rm.evaluate(args.afg, args.render, model, suffix, seed, os.path.join(tmp, str(i)),
+                                                 rule="ttt3r", frames=args.frames)["ate_over_path"]
+                                     for _, seed, suffix in sequences]))
+            except RuntimeError as e:
+                sys.exit(f"trajectory_targets.py: {model}: {e}")
+    command = " ".join(shlex.quote(a) for a in ["train/trajectory_targets.py",
+                                                  *(argv if argv is not None else sys.argv[1:])])
+    lines = [f"<!-- generated by {command} on {machine.cpu_model()} -->", "",
+             f"ATE / path over {args.frames} frames (reconstruction_metrics.trajectory_errors) of trajectories made "
+             "from the rendered cameras, and of the models' `afg run` (ttt3r).", "",
+             "| trajectory | " + " | ".join(f"{name} {seed}" for name, seed, _ in sequences) + " | median |",
+             "|---|" + "---:|" * (len(sequences) + 1)]
+    lines += [f"| {label} | " + " | ".join(f"{v:.3f}" for v in vals) + f" | {np.median(vals):.3f} |"
+              for label, vals in rows]
+    with open(args.out, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines[4:]))
+
+
+if __name__ == "__main__":
+    main()
