@@ -127,6 +127,9 @@ def objective_text(args):
         out.append("- only the parameters whose names start with "
                    + ", ".join(f"`{p}`" for p in args["train_only"].split(",")) + " trained; every other one keeps "
                    "the value it started from")
+    if args.get("relative_rotation"):
+        out.append(f"- a loss on the rotation between frames {args['relative_gap']} apart (each camera in the frame of "
+                   f"the one before it), weight {args['relative_rotation']:g}")
     if args.get("mem_dropout"):
         out.append(f"- pose-memory dropout {args['mem_dropout']:g}: that share of the windows never writes the pose "
                    "memory, so the pose must come from the state")
@@ -145,9 +148,11 @@ def train_command(args, out, init, data_frames, short_frames=None):
              f"--frames {args['frames']}"]
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "min_stride", "max_stride", "queries",
                 "current_queries",
-                "mem_dropout", "reverse_share", "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
+                "mem_dropout", "reverse_share", "relative_rotation", "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
         if args.get(key) not in (None, 0, 0.0, False, "") and not (key in ("chunks", "min_stride") and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
+    if args.get("relative_rotation"):
+        flags.append(f"--relative-gap {args['relative_gap']}")
     if args.get("rule", "cut3r") != "cut3r":
         flags.append(f"--rule {args['rule']}")
     for key in ("metric", "constant_pose_memory", "stride_per_frame"):

@@ -236,9 +236,27 @@ def run_sequence(model, img, rays=None, queries=(), mem_frozen=None, burn_in=0, 
     return pred, {k: torch.stack([qouts[q][k] for q in range(len(queries))], 1) for k in OUT_KEYS}
 
 
-def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2, metric=False):
+def quaternion_product(a, b):
+    """a ⊗ b of [..., 4] quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def relative_rotations(q, gap):
+    """[B, T, 4] unit camera-to-world quaternions (w, x, y, z) -> [B, T - gap, 4]: the rotation of camera t in camera
+    t - gap's frame, q̄_{t-gap} ⊗ q_t, with w >= 0 (one of ±q)."""
+    r = quaternion_product(q[:, :-gap] * q.new_tensor([1.0, -1.0, -1.0, -1.0]), q[:, gap:])
+    return torch.where(r[..., :1] < 0, -r, r)
+
+
+def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2, metric=False, relative=(0.0, 8)):
     """metric: the prediction is divided by the ground truth's scale (CUT3R's '?avg_dis' on metric data: the model
-    learns metric scale, so a query camera's ray map, in metres, and the predictions share one unit)."""
+    learns metric scale, so a query camera's ray map, in metres, and the predictions share one unit).
+    relative (weight w, gap k): adds w · mean ‖rel_pred − rel_gt‖ over the window's frame pairs (t − k, t), rel the
+    rotation of camera t in camera t − k's frame (relative_rotations): the change of view between frames, whatever
+    the error of camera t − k itself (0: off; a window of k frames or fewer has no pair)."""
     s_gt = avg_dis([gt_self, gt_cross], valid)
     s_pr = s_gt if metric else avg_dis([pred["pts3d_in_self_view"], pred["pts3d_in_other_view"]], valid)
     g = lambda s: s[:, None, None, None, None]  # noqa: E731
@@ -258,8 +276,14 @@ def criterion(pred, img, gt_self, gt_cross, valid, pose_gt, alpha=0.2, metric=Fa
               + (pose[..., 3:] - pose_gt[..., 3:]).norm(dim=-1).mean())
     rgb = ((pred["rgb"] - img.permute(0, 1, 3, 4, 2)) ** 2).mean()
     total = pts + pose_l + rgb
-    return total, {"loss": total.item(), "conf": pts.item(), "self": l_self.item(), "cross": l_cross.item(),
-                   "pose": pose_l.item(), "rgb": rgb.item()}
+    parts = {"conf": pts.item(), "self": l_self.item(), "cross": l_cross.item(), "pose": pose_l.item(),
+             "rgb": rgb.item()}
+    weight, gap = relative
+    if weight and pose.shape[1] > gap:
+        rel = (relative_rotations(pose[..., 3:], gap) - relative_rotations(pose_gt[..., 3:], gap)).norm(dim=-1).mean()
+        total = total + weight * rel
+        parts["relative"] = rel.item()
+    return total, {"loss": total.item(), **parts}
 
 
 @torch.no_grad()
@@ -450,6 +474,9 @@ def argument_parser():
                     "options say; e.g. the lower-frame-rate data of an earlier stage beside chunked windows")
     ap.add_argument("--short-share", type=float, default=0.0, help="share of the steps drawn from --short-data "
                     "(decided per step from the seed and the step)")
+    ap.add_argument("--relative-rotation", type=float, default=0.0, help="weight of a loss on the rotation between "
+                    "frames --relative-gap apart (each camera in the frame of the one before it; 0: off)")
+    ap.add_argument("--relative-gap", type=int, default=8, help="frames between the two cameras of --relative-rotation")
     ap.add_argument("--rule", choices=("cut3r", "ttt3r"), default="cut3r", help="how the training windows write S "
                     "(cut3r: S = Ŝ, CUT3R's training; ttt3r: S += β ⊙ (Ŝ − S), the rule the diagnosis runs with)")
     ap.add_argument("--current-queries", type=float, default=0.0, help="share of the queries that read the state by "
@@ -493,6 +520,9 @@ def main(argv=None):
         ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
     if not 0.0 <= args.reverse_share <= 1.0:
         ap.error(f"--reverse-share {args.reverse_share}: expected a share in [0, 1]")
+    if args.relative_rotation < 0 or args.relative_gap < 1:
+        ap.error(f"--relative-rotation {args.relative_rotation} --relative-gap {args.relative_gap}: expected a weight "
+                 ">= 0 and a gap >= 1")
     if not 1 <= args.min_stride <= args.max_stride:
         ap.error(f"--min-stride {args.min_stride}: expected 1 <= it <= --max-stride {args.max_stride}")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
@@ -500,6 +530,10 @@ def main(argv=None):
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))
                                            for item in (args.frames_schedule.split(",") if args.frames_schedule else []))
     frames_at = lambda k: [f for s0, f in schedule if s0 <= k][-1]  # noqa: E731
+    rel = (args.relative_rotation, args.relative_gap)
+    if args.relative_rotation and min(f for _, f in schedule) <= args.relative_gap:
+        ap.error(f"--relative-gap {args.relative_gap}: expected fewer than the frames of every window "
+                 f"({min(f for _, f in schedule)})")
     torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
     data = Sequences(args.data)
@@ -594,7 +628,7 @@ def main(argv=None):
         for c in range(args.chunks):
             w = slice(B0 + c * F, B0 + (c + 1) * F)
             pred, carry = run_sequence(model, img[:, w], rule=args.rule, carry=carry, return_state=True)
-            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric, relative=rel)
             update(loss, parts, f"step {step}, chunk {c}")
             chunk_parts.append(parts)
         return {k: float(np.mean([p[k] for p in chunk_parts])) for k in chunk_parts[0]}
@@ -627,7 +661,7 @@ def main(argv=None):
             out = run_sequence(model, img, rays, qs, frozen, burn_in=B0, rule=args.rule)
             pred, qpred = out if qs else (out, None)
             w = slice(B0, None)
-            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric, relative=rel)
             if qs:
                 j = torch.tensor([q[1] for q in qs])
                 qloss, qparts = criterion(qpred, img[:, j], gs[:, j], gc[:, j], valid[:, j], pg[:, j], metric=True)
@@ -638,7 +672,7 @@ def main(argv=None):
         else:
             img, gs, gc, valid, pg = collate(windows)
             pred = run_sequence(model, img, rule=args.rule)
-            loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric)
+            loss, parts = criterion(pred, img, gs, gc, valid, pg, metric=args.metric, relative=rel)
         if not chunked:
             update(loss, parts, f"step {step}")
         step += 1
@@ -649,6 +683,7 @@ def main(argv=None):
             rate = (step - s_log) / (time.time() - t_log)
             cpu = (time.process_time() - c_log) / (step - s_log)
             q = f"query {mean['query']:.4f} (cross {mean['query_cross']:.4f})  " if "query" in mean else ""
+            q += f"relative {mean['relative']:.4f}  " if "relative" in mean else ""
             print(f"step {step:6d}/{args.steps}  loss {mean['loss']:.4f}  conf {mean['conf']:.4f}  self {mean['self']:.4f}  "
                   f"cross {mean['cross']:.4f}  pose {mean['pose']:.4f}  rgb {mean['rgb']:.4f}  {q}lr {lr_at(step - 1, args):.2e}  "
                   f"{rate:.3f} steps/s  {cpu:.2f} cpu-s/step", flush=True)

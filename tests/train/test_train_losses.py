@@ -64,3 +64,45 @@ def test_loss_zero_at_the_truth_up_to_scale():
     assert train.criterion(bad, img, gs, gc, valid, pg)[1]["cross"] > 0.1
     low = dict(pred, conf_self=ones * math.e, conf=ones * math.e)  # confidence term: -alpha log c at the truth
     assert train.criterion(low, img, gs, gc, valid, pg)[1]["conf"] == pytest.approx(-0.2 * 2, abs=1e-5)
+
+
+def quaternion(R):
+    return torch.tensor(train.pose_encoding(np.block([[R, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]))[3:])
+
+
+def yaw(deg):
+    a = math.radians(deg)
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def test_relative_rotations_are_the_turn_between_cameras():
+    # cameras turning 2 degrees a frame about y, from an arbitrary first orientation: every rotation 3 frames apart is
+    # a 6-degree yaw in the earlier camera's frame, as a matrix product written out here
+    start = rotation(np.random.default_rng(3))
+    q = torch.stack([quaternion(start @ yaw(2.0 * t)) for t in range(10)])[None]
+    rel = train.relative_rotations(q, 3)
+    assert rel.shape == (1, 7, 4)
+    assert torch.allclose(rel, quaternion(yaw(6.0)).expand(1, 7, 4), atol=1e-12)
+
+
+def test_relative_rotation_loss_sees_the_rate_not_the_offset():
+    rng = np.random.default_rng(4)
+    T = 12
+    gt = torch.stack([quaternion(yaw(3.0 * t)) for t in range(T)])[None]
+    pg = torch.cat([torch.zeros(1, T, 3, dtype=gt.dtype), gt], -1)
+    offset = rotation(rng)  # every camera off by one rotation of the world: the absolute pose loss sees it, this not
+    off = torch.stack([quaternion(offset @ yaw(3.0 * t)) for t in range(T)])[None]
+    fast = torch.stack([quaternion(yaw(4.5 * t)) for t in range(T)])[None]  # the right start, 1.5x the rate
+    img, gs, gc, valid, _ = train.collate([window(rng, T)])
+    ones = torch.ones(valid.shape)
+    base = {"pts3d_in_self_view": gs, "pts3d_in_other_view": gc, "conf_self": ones, "conf": ones,
+            "rgb": img.permute(0, 1, 3, 4, 2)}
+    loss = lambda q: train.criterion(dict(base, camera_pose=torch.cat([pg[..., :3], q], -1).float()), img, gs, gc,  # noqa: E731
+                                     valid, pg.float(), relative=(10.0, 4))[1]
+    assert loss(gt)["relative"] < 1e-6
+    assert loss(off)["relative"] < 1e-6 and loss(off)["pose"] > 0.1
+    # 4 frames of 1.5 degrees too much a frame: |q_err| = sin(3 deg) in every pair
+    assert loss(fast)["relative"] == pytest.approx(2 * math.sin(math.radians(6.0) / 4), rel=1e-3)
+    assert loss(fast)["loss"] == pytest.approx(loss(gt)["loss"] + (loss(fast)["pose"] - loss(gt)["pose"])
+                                               + 10.0 * loss(fast)["relative"], rel=1e-5)
+    assert "relative" not in train.criterion(dict(base, camera_pose=pg.float()), img, gs, gc, valid, pg.float())[1]

@@ -292,3 +292,16 @@ def test_reverse_share(tmp_path):
     assert_usage_error(data, tmp_path / "bad", "--reverse-share 1.5: expected a share in [0, 1]", "--reverse-share",
                        "1.5")
     assert_resume_matches(data, tmp_path, "--reverse-share", "0.5", "--no-export")
+
+
+def test_relative_rotation(tmp_path):
+    """--relative-rotation adds its term to the loss train.py logs (the loss itself: test_train_losses.py); a gap that
+    leaves a window no pair of frames, or a negative weight, is a usage error; a run with it resumes as train.py's
+    other options do."""
+    data = render(tmp_path, "0:1", frames=16)
+    out = train(data, tmp_path / "log", "--relative-rotation", "5", "--relative-gap", "2", "--no-export")
+    assert "relative " in out and "relative " not in train(data, tmp_path / "plain", "--no-export")
+    assert_usage_error(data, tmp_path / "bad", "--relative-gap 3: expected fewer than the frames of every window (3)",
+                       "--frames", "3", "--relative-rotation", "1", "--relative-gap", "3")
+    assert_usage_error(data, tmp_path / "bad", "expected a weight >= 0 and a gap >= 1", "--relative-rotation", "-1")
+    assert_resume_matches(data, tmp_path, "--relative-rotation", "5", "--relative-gap", "2", "--no-export")
