@@ -148,7 +148,8 @@ def train_command(args, out, init, data_frames, short_frames=None):
              f"--frames {args['frames']}"]
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "min_stride", "max_stride", "queries",
                 "current_queries",
-                "mem_dropout", "reverse_share", "relative_rotation", "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
+                "mem_dropout", "reverse_share", "relative_rotation", "ray_heads", "lr", "warmup", "min_lr", "stop_after",
+                "train_only"):
         if args.get(key) not in (None, 0, 0.0, False, "") and not (key in ("chunks", "min_stride") and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
     if args.get("relative_rotation"):

@@ -628,7 +628,8 @@ def main(argv=None):
         for c in range(args.chunks):
             w = slice(B0 + c * F, B0 + (c + 1) * F)
             pred, carry = run_sequence(model, img[:, w], rule=args.rule, carry=carry, return_state=True)
-            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric, relative=rel)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric,
+                                    relative=rel)
             update(loss, parts, f"step {step}, chunk {c}")
             chunk_parts.append(parts)
         return {k: float(np.mean([p[k] for p in chunk_parts])) for k in chunk_parts[0]}
@@ -661,7 +662,8 @@ def main(argv=None):
             out = run_sequence(model, img, rays, qs, frozen, burn_in=B0, rule=args.rule)
             pred, qpred = out if qs else (out, None)
             w = slice(B0, None)
-            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric, relative=rel)
+            loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric,
+                                    relative=rel)
             if qs:
                 j = torch.tensor([q[1] for q in qs])
                 qloss, qparts = criterion(qpred, img[:, j], gs[:, j], gc[:, j], valid[:, j], pg[:, j], metric=True)
