@@ -28,6 +28,9 @@ def test_correlation_of_known_lists():
     assert stated_turns.correlation([1, 2, 3], [3, 2, 1]) == pytest.approx(-1)
     assert stated_turns.correlation([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)
     assert stated_turns.correlation([5, 5, 5], [1, 2, 3]) is None
+    # turns that differ by no more than `alike` are alike: no r (every camera turns 180° over 500 frames)
+    assert stated_turns.correlation([1, 2, 3], [179.8, 179.9, 179.85], alike=1.0) is None
+    assert stated_turns.correlation([1, 2, 3], [10, 12, 14], alike=1.0) == pytest.approx(1)
 
 
 @needs_binaries
