@@ -76,6 +76,19 @@ def model_config(preset, patch=16):
     }
 
 
+def widen_state(tokens, n):
+    """The initial state tokens [w*w, D] (CUT3R's 2d state grid, w even) -> [n, D] on the (k w) x (k w) grid of
+    n = (k w)^2 tokens: token (i, j) of the larger grid is token (i // k, j // k) of the smaller one."""
+    w = math.isqrt(tokens.shape[0])
+    big = math.isqrt(n)
+    if w * w != tokens.shape[0] or w % 2 or big * big != n or big % w:
+        raise ValueError(f"expected a square grid of an even width w for the init's {tokens.shape[0]} tokens and "
+                         f"n = (k w)^2 for an integer k, got n = {n}")
+    k = big // w
+    grid = tokens.reshape(w, w, -1)
+    return np.ascontiguousarray(grid.repeat(k, 0).repeat(k, 1).reshape(n, -1))
+
+
 def init_weights(model, seed):
     """CroCo's init: Linear and patch-embedding Conv xavier-uniform (on the weight viewed [out, -1]) with zero bias,
     LayerNorm (1, 0); tokens and memory N(0, 0.02). Every parameter is set here, from `seed` alone."""
@@ -488,6 +501,9 @@ def argument_parser():
                     "every other one keeps its value (e.g. downstream_head.proj, the self-view head: a polish of "
                     "the depth that leaves the state, the poses and the world points as they are)")
     ap.add_argument("--init", help="model folder to start from (fine-tuning; ignored when OUT/last.pth exists)")
+    ap.add_argument("--state-size", type=int, default=0, help="state tokens N (0: the preset's or --init's); with "
+                    "--init, N = (k w)^2 for the init's w x w grid: each initial state token is copied to a k x k "
+                    "block of the larger grid (a larger state that starts from what the smaller one learned)")
     ap.add_argument("--ray-heads", type=int, default=0, help="heads of the ray-map encoder (0: the config's; the "
                     "upstream 16 need enc_embed_dim a multiple of 64)")
     ap.add_argument("--lr", type=float, default=3e-4)
@@ -512,6 +528,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.queries and not args.metric:
         ap.error("--queries needs --metric (a query camera's ray map is in the data's units)")
+    if args.state_size < 0:
+        ap.error(f"--state-size {args.state_size}: expected a count of tokens (0: the preset's or --init's)")
     if args.chunks < 1:
         ap.error(f"--chunks {args.chunks}: expected at least 1")
     if args.chunks > 1 and (args.queries or args.mem_dropout):
@@ -566,10 +584,21 @@ def main(argv=None):
             cfg = model_config(args.preset)
         if args.ray_heads:
             cfg["ray_enc_num_heads"] = args.ray_heads
+        init_state = cfg["state_size"]
+        if args.state_size:
+            cfg["state_size"] = args.state_size
+            cfg.pop("state_pos_grid_width", None)
         model = cut3r_torch.CUT3R(cfg)
         init_weights(model, args.seed)
         if args.init:
-            model.load_arrays(safetensors_np.read(os.path.join(args.init, "weights.safetensors")))
+            arrays = safetensors_np.read(os.path.join(args.init, "weights.safetensors"))
+            if cfg["state_size"] != init_state:
+                try:
+                    arrays["register_tokens.weight"] = widen_state(arrays["register_tokens.weight"],
+                                                                   cfg["state_size"])
+                except ValueError as e:
+                    raise SystemExit(f"train.py: --state-size {args.state_size} from {args.init}: {e}")
+            model.load_arrays(arrays)
             print(f"initialised from {args.init}", flush=True)
         step, history = 0, {"train": [], "val": []}
         ck = None

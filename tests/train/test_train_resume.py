@@ -305,3 +305,35 @@ def test_relative_rotation(tmp_path):
                        "--frames", "3", "--relative-rotation", "1", "--relative-gap", "3")
     assert_usage_error(data, tmp_path / "bad", "expected a weight >= 0 and a gap >= 1", "--relative-rotation", "-1")
     assert_resume_matches(data, tmp_path, "--relative-rotation", "5", "--relative-gap", "2", "--no-export")
+
+
+def test_state_size_widens_the_initial_state(tmp_path):
+    """--state-size N with --init: the model has N state tokens, each initial token a copy of the init's token at
+    (i // k, j // k) of its grid (written out here for the tiny preset's 4 x 4 grid to 8 x 8), the rest of the init
+    as it was; the exported folder says N and loads; sizes that are no k-fold grid are refused with both sizes; the
+    model card's command keeps the flag."""
+    data = render(tmp_path, "0:2")
+    train(data, tmp_path / "small")
+    small = torch.load(tmp_path / "small" / "last.pth")["model"]
+    train(data, tmp_path / "wide", "--init", str(tmp_path / "small" / "model"), "--state-size", "64",
+          "--train-only", "pose_token")
+    wide = torch.load(tmp_path / "wide" / "last.pth")["model"]
+    tokens, widened = small["register_tokens.weight"], wide["register_tokens.weight"]
+    assert tokens.shape[0] == 16 and widened.shape == (64, tokens.shape[1])
+    for i in range(8):
+        for j in range(8):
+            assert torch.equal(widened[8 * i + j], tokens[4 * (i // 2) + j // 2]), (i, j)
+    assert all(torch.equal(small[k], wide[k]) for k in small if k not in ("register_tokens.weight", "pose_token"))
+    import json
+    with open(tmp_path / "wide" / "model" / "config.json") as f:
+        model = json.load(f)["model"]
+    assert model["state_size"] == 64 and model["state_pos_grid_width"] == 8
+    import model_card
+    args = torch.load(tmp_path / "wide" / "last.pth")["args"]
+    assert "--state-size 64 " in model_card.train_command(args, "runs/s", None, 8)
+    for n in ("48", "36"):  # 48: no square; 36: a 6 x 6 grid, not a multiple of the init's 4
+        bad = subprocess.run([sys.executable, os.path.join(ROOT, "train", "train.py"), "--data", str(data), "--out",
+                              str(tmp_path / f"bad{n}"), "--preset", "tiny", "--init", str(tmp_path / "small" / "model"),
+                              "--state-size", n], capture_output=True, text=True)
+        assert bad.returncode != 0 and f"--state-size {n}" in bad.stderr and "16 tokens" in bad.stderr, bad.stderr
+
