@@ -130,6 +130,9 @@ def objective_text(args):
     if args.get("relative_rotation"):
         out.append(f"- a loss on the rotation between frames {args['relative_gap']} apart (each camera in the frame of "
                    f"the one before it), weight {args['relative_rotation']:g}")
+    if args.get("revisit_share"):
+        out.append(f"- a {args['revisit_share']:g} share of the windows turned back half-way or later, coming back the "
+                   "way they came (the camera returns to what S has seen)")
     if args.get("state_size"):
         out.append(f"- a state of {args['state_size']} tokens, its initial tokens those of the model it started from, "
                    "each copied to a block of the larger grid")
@@ -150,8 +153,8 @@ def train_command(args, out, init, data_frames, short_frames=None):
     flags = [f"--preset {args['preset']}", f"--steps {args['steps']}", f"--batch {args['batch']}",
              f"--frames {args['frames']}"]
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "min_stride", "max_stride", "queries",
-                "current_queries", "mem_dropout", "reverse_share", "relative_rotation", "state_size", "ray_heads", "lr",
-                "warmup", "min_lr", "stop_after", "train_only"):
+                "current_queries", "mem_dropout", "revisit_share", "reverse_share", "relative_rotation", "state_size",
+                "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
         if args.get(key) not in (None, 0, 0.0, False, "") and not (key in ("chunks", "min_stride") and args[key] == 1):
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
     if args.get("relative_rotation"):

@@ -164,6 +164,30 @@ def some_played_backwards(windows, share, seed, step):
             for (f, d, c, k), b in zip(windows, backwards)]
 
 
+def revisit_order(frames, turn):
+    """The frame order of a window that turns back: frames 0..turn, then turn-1, turn-2, ... down the way it came,
+    frames entries in all (turn >= (frames - 1) / 2, so it never goes before frame 0)."""
+    i = np.arange(frames)
+    return np.where(i <= turn, i, 2 * turn - i)
+
+
+def some_revisiting(windows, share, seed, step):
+    """--revisit-share: with probability share (drawn from (seed, step) on a stream of their own, as
+    --reverse-share), a window of F frames goes forward to a frame drawn in [ceil((F-1)/2), F-2] and comes back
+    the way it came (revisit_order): the camera returns to places S has seen, at poses it has stated before."""
+    if not share:
+        return windows
+    r = np.random.default_rng([seed, step, 3])
+    out = []
+    for f, d, c, k in windows:
+        F = len(f)
+        if r.random() < share and F >= 3:
+            idx = revisit_order(F, int(r.integers(F // 2, F - 1)))  # F // 2 = ceil((F - 1) / 2)
+            f, d, c = f[idx].copy(), d[idx].copy(), c[idx].copy()
+        out.append((f, d, c, k))
+    return out
+
+
 def collate(windows, with_rays=False):
     """-> img [B,T,3,H,W] in [-1,1], pts_self / pts_cross [B,T,H,W,3], valid [B,T,H,W], pose_gt [B,T,7]
     (+ with_rays: the ray maps of every frame's camera in frame 0's coordinates [B,T,6,H,W], cut3r_torch.ray_map)."""
@@ -465,6 +489,10 @@ def argument_parser():
     ap.add_argument("--reverse-share", type=float, default=0.0, help="share of the windows played backwards (drawn per "
                     "window from the seed and the step): the camera travels its path the other way, so that the "
                     "direction of a turn has to come from the images, not from the direction every path takes")
+    ap.add_argument("--revisit-share", type=float, default=0.0, help="share of the windows that turn back half-way "
+                    "or later and come back the way they came (drawn per window from the seed and the step): the "
+                    "camera returns to what S has seen, so that its pose has to come from S, not from the count of "
+                    "frames")
     ap.add_argument("--queries", type=int, default=0, help="ray-map queries per window: after a random frame t >= 1, "
                     "the state is read out by the camera of a random frame j <= t and supervised with frame j's "
                     "points, pose and colours (CUT3R's ray-map views); needs --metric")
@@ -536,6 +564,8 @@ def main(argv=None):
         ap.error("--chunks does not combine with --queries or --mem-dropout")
     if (args.short_data is None) != (args.short_share == 0.0) or not 0.0 <= args.short_share <= 1.0:
         ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
+    if not 0.0 <= args.revisit_share <= 1.0:
+        ap.error(f"--revisit-share {args.revisit_share}: expected a share in [0, 1]")
     if not 0.0 <= args.reverse_share <= 1.0:
         ap.error(f"--reverse-share {args.reverse_share}: expected a share in [0, 1]")
     if args.relative_rotation < 0 or args.relative_gap < 1:
@@ -679,7 +709,8 @@ def main(argv=None):
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
             windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride,
                                    args.stride_per_frame)
-        windows = some_played_backwards(windows, args.reverse_share, args.seed, step)
+        windows = some_played_backwards(some_revisiting(windows, args.revisit_share, args.seed, step),
+                                        args.reverse_share, args.seed, step)
         chunked = args.chunks > 1 and not from_short
         if chunked:
             parts = train_chunks(windows, B0, F_t)

@@ -294,6 +294,41 @@ def test_reverse_share(tmp_path):
     assert_resume_matches(data, tmp_path, "--reverse-share", "0.5", "--no-export")
 
 
+def test_revisit_share(tmp_path):
+    """--revisit-share turns a share of the windows back the way they came: at share 1 a window of 7 frames drawn at
+    stride 1 takes the drawn frames a, a+1, .., a+t then a+t-1, .. down (t in [3, 5], written out), its frames,
+    depths and cameras alike, and every turning point occurs; at 0 the drawn windows pass unchanged; at 0.5, over 40
+    steps, both kinds occur; a share outside [0, 1] is a usage error; a run with it resumes as train.py's other
+    options do."""
+    import train as train_py
+    data = render(tmp_path, "0:1", frames=16)
+    seqs = train_py.Sequences(str(data))
+    seq = seqs.seqs[0]
+    orders = {3: [0, 1, 2, 3, 2, 1, 0], 4: [0, 1, 2, 3, 4, 3, 2], 5: [0, 1, 2, 3, 4, 5, 4]}
+    turns, kinds = set(), set()
+    for step in range(40):
+        drawn = seqs.windows(np.random.default_rng([0, step]), 1, 7, 1)
+        forward = taken_frames(seq["camera_to_world"], drawn[0][2])
+        assert np.all(np.diff(forward) == 1), forward
+        assert train_py.some_revisiting(drawn, 0.0, 0, step) is drawn
+        frames, depth, c2w, _ = train_py.some_revisiting(drawn, 1.0, 0, step)[0]
+        taken = taken_frames(seq["camera_to_world"], c2w)
+        turn = taken.index(max(taken))
+        assert [t - forward[0] for t in taken] == orders.get(turn), (forward, taken)
+        assert np.array_equal(frames, seq["frames"][taken]) and np.array_equal(depth, seq["depth"][taken])
+        turns.add(turn)
+        half = taken_frames(seq["camera_to_world"], train_py.some_revisiting(drawn, 0.5, 0, step)[0][2])
+        assert half in (forward, taken)
+        kinds.add(half == forward)
+    assert turns == {3, 4, 5} and kinds == {True, False}, (turns, kinds)
+    assert_usage_error(data, tmp_path / "bad", "--revisit-share -0.1: expected a share in [0, 1]", "--revisit-share",
+                       "-0.1")
+    assert_resume_matches(data, tmp_path, "--revisit-share", "0.5", "--frames", "4", "--no-export")
+    import model_card
+    args = torch.load(tmp_path / "full" / "last.pth")["args"]
+    assert "--revisit-share 0.5 " in model_card.train_command(args, "runs/s", None, 16)
+
+
 def test_relative_rotation(tmp_path):
     """--relative-rotation adds its term to the loss train.py logs (the loss itself: test_train_losses.py); a gap that
     leaves a window no pair of frames, or a negative weight, is a usage error; a run with it resumes as train.py's
