@@ -82,5 +82,6 @@ def main(argv=None):
                           "correlation of the two over the sequences." + note, sequences, ("model", "r"),
                           ["| the cameras (truth) | " + " | ".join(f"{v:.1f}" for v in true) + " | 1 |", *rows])
 
+
 if __name__ == "__main__":
     main()

@@ -160,8 +160,13 @@ def some_played_backwards(windows, share, seed, step):
     if not share:
         return windows
     backwards = np.random.default_rng([seed, step, 2]).random(len(windows)) < share
-    return [(f[::-1].copy(), d[::-1].copy(), c[::-1].copy(), k) if b else (f, d, c, k)
-            for (f, d, c, k), b in zip(windows, backwards)]
+    return [reordered(w, np.arange(len(w[0]))[::-1]) if b else w for w, b in zip(windows, backwards)]
+
+
+def reordered(window, order):
+    """A window (frames, depth, camera_to_world, intrinsics) with its frames taken in `order` (copies)."""
+    f, d, c, k = window
+    return f[order], d[order], c[order], k
 
 
 def revisit_order(frames, turn):
@@ -179,12 +184,11 @@ def some_revisiting(windows, share, seed, step):
         return windows
     r = np.random.default_rng([seed, step, 3])
     out = []
-    for f, d, c, k in windows:
-        F = len(f)
+    for w in windows:
+        F = len(w[0])
         if r.random() < share and F >= 3:
-            idx = revisit_order(F, int(r.integers(F // 2, F - 1)))  # F // 2 = ceil((F - 1) / 2)
-            f, d, c = f[idx].copy(), d[idx].copy(), c[idx].copy()
-        out.append((f, d, c, k))
+            w = reordered(w, revisit_order(F, int(r.integers(F // 2, F - 1))))  # F // 2 = ceil((F - 1) / 2)
+        out.append(w)
     return out
 
 

@@ -86,11 +86,13 @@ def main(argv=None):
                                      for _, seed, suffix in sequences]))
             except RuntimeError as e:
                 sys.exit(f"trajectory_targets.py: {model}: {e}")
+    table = [f"| {label} | " + " | ".join(f"{v:.3f}" for v in vals) + f" | {np.median(vals):.3f} |"
+             for label, vals in rows]
     sequence_tables.write(args.out, "train/trajectory_targets.py", argv,
                           f"ATE / path over {args.frames} frames (reconstruction_metrics.trajectory_errors) of "
                           "trajectories made from the rendered cameras, and of the models' `afg run` (ttt3r).",
-                          sequences, ("trajectory", "median"), [f"| {label} | " + " | ".join(f"{v:.3f}" for v in vals) +
-                                                f" | {np.median(vals):.3f} |" for label, vals in rows])
+                          sequences, ("trajectory", "median"), table)
+
 
 if __name__ == "__main__":
     main()

@@ -2,6 +2,7 @@
 weights of an uninterrupted run (seeded batches, saved optimiser state), and its exported model folder loads; the
 model card's recorded stages give back what the shipped card says of them."""
 
+import json
 import os
 import subprocess
 import sys
@@ -359,7 +360,6 @@ def test_state_size_widens_the_initial_state(tmp_path):
         for j in range(8):
             assert torch.equal(widened[8 * i + j], tokens[4 * (i // 2) + j // 2]), (i, j)
     assert all(torch.equal(small[k], wide[k]) for k in small if k not in ("register_tokens.weight", "pose_token"))
-    import json
     with open(tmp_path / "wide" / "model" / "config.json") as f:
         model = json.load(f)["model"]
     assert model["state_size"] == 64 and model["state_pos_grid_width"] == 8
