@@ -11,7 +11,7 @@ if(NOT EXISTS ${AFG_TORCH_PYTHON})
 endif()
 
 foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render_scenes families train_resume window_turns graft
-             stated_turns trajectory_targets
+             stated_turns trajectory_targets length_profile
              afg_agreement
              trained_model state_dependence)
   add_test(NAME train.${part}
@@ -22,17 +22,17 @@ foreach(part torch_parity raymap_parity checkpoint_roundtrip train_losses render
 endforeach()
 # The renderer's files, the training script and the shipped model's checks need the renderer binary.
 if(TARGET afg_render_scenes)
-  set_property(TEST train.render_scenes train.families train.train_resume train.window_turns train.stated_turns train.trajectory_targets
+  set_property(TEST train.render_scenes train.families train.train_resume train.window_turns train.stated_turns train.trajectory_targets train.length_profile
                train.trained_model train.state_dependence APPEND PROPERTY
                ENVIRONMENT "AFG_RENDER_SCENES=$<TARGET_FILE:afg_render_scenes>")
 else()
-  set_tests_properties(train.render_scenes train.families train.train_resume train.window_turns train.stated_turns train.trajectory_targets
+  set_tests_properties(train.render_scenes train.families train.train_resume train.window_turns train.stated_turns train.trajectory_targets train.length_profile
                train.trained_model train.state_dependence PROPERTIES
                        DISABLED TRUE)
 endif()
 # Agreement of the two ports on a model of the training script's layout, and the shipped model's runs, need the afg tool.
 if(TARGET afg_cli)
-  set_property(TEST train.afg_agreement train.stated_turns train.trained_model train.state_dependence APPEND PROPERTY ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
+  set_property(TEST train.afg_agreement train.stated_turns train.length_profile train.trained_model train.state_dependence APPEND PROPERTY ENVIRONMENT "AFG_CLI=$<TARGET_FILE:afg_cli>")
 else()
-  set_tests_properties(train.afg_agreement train.stated_turns train.trained_model train.state_dependence PROPERTIES DISABLED TRUE)
+  set_tests_properties(train.afg_agreement train.stated_turns train.length_profile train.trained_model train.state_dependence PROPERTIES DISABLED TRUE)
 endif()
