@@ -27,9 +27,6 @@ sys.path.insert(0, HERE)
 import reconstruction_metrics as rm  # noqa: E402
 import sequence_tables  # noqa: E402
 
-RANDOM = "the random-weight small model"
-
-
 def lengths_arg(text):
     """'60,120' -> [60, 120]: distinct lengths of at least 2 frames, in rising order."""
     try:
@@ -41,11 +38,10 @@ def lengths_arg(text):
     return lengths
 
 
-def medians(afg, render, model, sequences, lengths, tmp):
-    """-> [median over sequences of ATE / path] per length, `afg run` with ttt3r in its own folder under tmp."""
-    os.makedirs(tmp)
-    return [float(np.median([rm.evaluate(afg, render, model, suffix, seed, tmp, rule="ttt3r", frames=frames)
-                             ["ate_over_path"] for _, seed, suffix in sequences])) for frames in lengths]
+def medians(afg, render, model, sequences, lengths, folder):
+    """-> [median over sequences of ATE / path (sequence_tables.run_ates)] per length, the runs in folder."""
+    return [float(np.median(sequence_tables.run_ates(afg, render, model, sequences, frames, folder)))
+            for frames in lengths]
 
 
 def main(argv=None):
@@ -56,7 +52,7 @@ def main(argv=None):
                     help="sequence lengths in frames, comma-separated (default 60,120,250,378,500)")
     sequence_tables.add_arguments(ap, None, 3, models_required=True)  # the 500-frame test's 3 sequences
     args = ap.parse_args(argv)
-    labels, sequences = sequence_tables.checked(ap, args, 2, "")
+    labels, sequences = sequence_tables.checked(ap, args)
     with tempfile.TemporaryDirectory() as tmp:
         try:
             random = medians(args.afg, args.render, rm.random_model_folder(tmp, "small", 0, (rm.H, rm.W)), sequences,
@@ -65,7 +61,7 @@ def main(argv=None):
                     for i, (label, model) in enumerate(zip(labels, args.model))]
         except RuntimeError as e:
             sys.exit(f"length_profile.py: {e}")
-    table = [f"| {RANDOM} | " + " | ".join(f"1x ({r:.3f})" for r in random) + " |"]
+    table = [f"| {sequence_tables.RANDOM} | " + " | ".join(f"1x ({r:.3f})" for r in random) + " |"]
     table += [f"| {label} | " + " | ".join(f"{m / r:.3f}x ({m:.3f})" for m, r in zip(vals, random)) + " |"
               for label, vals in rows]
     names = ", ".join(f"{name} {seed}" for name, seed, _ in sequences)

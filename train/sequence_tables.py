@@ -2,11 +2,23 @@
 (stated_turns.py, trajectory_targets.py: one column per sequence, one row per model; length_profile.py: one column
 per length), written as a generated markdown file that names its command and CPU."""
 
+import os
 import shlex
 import sys
 
 import machine
 import reconstruction_metrics as rm
+
+
+RANDOM = "the random-weight small model"  # the row of rm.random_model_folder(tmp, "small", 0, (rm.H, rm.W))
+
+
+def run_ates(afg, render, model, sequences, frames, folder):
+    """-> ATE / path of `afg run` (ttt3r, the long-sequence test's rule; rm.evaluate) of model on each of sequences,
+    its runs in folder (made here; one per model, as two model folders may share a name)."""
+    os.makedirs(folder, exist_ok=True)
+    return [rm.evaluate(afg, render, model, suffix, seed, folder, rule="ttt3r", frames=frames)["ate_over_path"]
+            for _, seed, suffix in sequences]
 
 
 def add_arguments(ap, frames, sequences, models_required):
@@ -23,12 +35,12 @@ def add_arguments(ap, frames, sequences, models_required):
     ap.add_argument("--out", required=True, help="markdown file to write")
 
 
-def checked(ap, args, min_frames, why):
-    """Usage errors for add_arguments' options (why: what needs min_frames frames, where there is a --frames) ->
-    (labels, sequences)."""
+def checked(ap, args, min_frames=None, why=""):
+    """Usage errors for add_arguments' options (min_frames: the least --frames, for why; None where there is no
+    --frames) -> (labels, sequences)."""
     if not 1 <= args.sequences <= len(rm.SEQUENCES):
         ap.error(f"--sequences {args.sequences}: expected 1 to {len(rm.SEQUENCES)}")
-    if hasattr(args, "frames") and args.frames < min_frames:
+    if min_frames is not None and args.frames < min_frames:
         ap.error(f"--frames {args.frames}: expected at least {min_frames} ({why})")
     if args.label is not None and len(args.label) != len(args.model):
         ap.error(f"{len(args.label)} --label for {len(args.model)} --model: expected one for each, or none")

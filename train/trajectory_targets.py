@@ -77,13 +77,11 @@ def main(argv=None):
         rows = made_rows(gts)
         models = list(zip(labels, args.model))
         if args.random:
-            models.append(("the random-weight small model", rm.random_model_folder(tmp, "small", 0, (rm.H, rm.W))))
+            models.append((sequence_tables.RANDOM, rm.random_model_folder(tmp, "small", 0, (rm.H, rm.W))))
         for i, (label, model) in enumerate(models):
-            os.makedirs(os.path.join(tmp, str(i)))  # a folder per model: two model folders may share a name
             try:
-                rows.append((label, [rm.evaluate(args.afg, args.render, model, suffix, seed, os.path.join(tmp, str(i)),
-                                                 rule="ttt3r", frames=args.frames)["ate_over_path"]
-                                     for _, seed, suffix in sequences]))
+                rows.append((label, sequence_tables.run_ates(args.afg, args.render, model, sequences, args.frames,
+                                                             os.path.join(tmp, str(i)))))
             except RuntimeError as e:
                 sys.exit(f"trajectory_targets.py: {model}: {e}")
     table = [f"| {label} | " + " | ".join(f"{v:.3f}" for v in vals) + f" | {np.median(vals):.3f} |"
