@@ -519,6 +519,11 @@ def argument_parser():
                     "options say; e.g. the lower-frame-rate data of an earlier stage beside chunked windows")
     ap.add_argument("--short-share", type=float, default=0.0, help="share of the steps drawn from --short-data "
                     "(decided per step from the seed and the step)")
+    ap.add_argument("--short-frames", type=int, help="frames of a --short-data window (default: --frames)")
+    ap.add_argument("--short-chunks", type=int, default=1, help="a --short-data step trains a window of this many "
+                    "--short-frames chunks, one update per chunk as --chunks does (1: a single window)")
+    ap.add_argument("--short-max-stride", type=int, help="largest stride of a --short-data window (default: "
+                    "--max-stride)")
     ap.add_argument("--relative-rotation", type=float, default=0.0, help="weight of a loss on the rotation between "
                     "frames --relative-gap apart (each camera in the frame of the one before it; 0: off)")
     ap.add_argument("--relative-gap", type=int, default=8, help="frames between the two cameras of --relative-rotation")
@@ -568,6 +573,12 @@ def main(argv=None):
         ap.error("--chunks does not combine with --queries or --mem-dropout")
     if (args.short_data is None) != (args.short_share == 0.0) or not 0.0 <= args.short_share <= 1.0:
         ap.error(f"--short-data and --short-share go together, the share in [0, 1] (got {args.short_share})")
+    if args.short_data is None and (args.short_frames or args.short_max_stride or args.short_chunks != 1):
+        ap.error("--short-frames, --short-chunks and --short-max-stride need --short-data")
+    if args.short_chunks < 1 or (args.short_frames is not None and args.short_frames < 2) or \
+            (args.short_max_stride is not None and args.short_max_stride < 1):
+        ap.error(f"--short-chunks {args.short_chunks} --short-frames {args.short_frames} --short-max-stride "
+                 f"{args.short_max_stride}: expected at least 1 chunk, 2 frames and a stride of 1")
     if not 0.0 <= args.revisit_share <= 1.0:
         ap.error(f"--revisit-share {args.revisit_share}: expected a share in [0, 1]")
     if not 0.0 <= args.reverse_share <= 1.0:
@@ -583,7 +594,7 @@ def main(argv=None):
                                            for item in (args.frames_schedule.split(",") if args.frames_schedule else []))
     frames_at = lambda k: [f for s0, f in schedule if s0 <= k][-1]  # noqa: E731
     rel = (args.relative_rotation, args.relative_gap)
-    if args.relative_rotation and min(f for _, f in schedule) <= args.relative_gap:
+    if args.relative_rotation and min([f for _, f in schedule] + [args.short_frames or args.frames]) <= args.relative_gap:
         ap.error(f"--relative-gap {args.relative_gap}: expected fewer than the frames of every window "
                  f"({min(f for _, f in schedule)})")
     torch.set_num_threads(args.threads)
@@ -668,7 +679,8 @@ def main(argv=None):
           f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}"
           + (f"; only {args.train_only} trained" if args.train_only else "")
           + (f"; a {args.short_share:g} share of the steps from {len(short.seqs)} sequences of {short.T} frames "
-             f"({args.short_data})" if short is not None else "") + f"; {args.threads} threads", flush=True)
+             f"({args.short_data}: {args.short_chunks} x {args.short_frames or 'the'} frames)"
+             if short is not None else "") + f"; {args.threads} threads", flush=True)
 
     def update(loss, parts, where):
         """One optimiser step on loss; a loss that is not finite stops the run (where: the step, for the message)."""
@@ -679,7 +691,7 @@ def main(argv=None):
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
 
-    def train_chunks(windows, B0, F):
+    def train_chunks(windows, B0, F, chunks):
         """--chunks: burn-in without gradients, then one update per chunk of F frames, the state carried between
         chunks. -> the chunks' mean loss parts."""
         img, gs, gc, valid, pg = collate(windows)
@@ -688,7 +700,7 @@ def main(argv=None):
             with torch.no_grad():
                 _, carry = run_sequence(model, img[:, :B0], rule=args.rule, return_state=True)
         chunk_parts = []
-        for c in range(args.chunks):
+        for c in range(chunks):
             w = slice(B0 + c * F, B0 + (c + 1) * F)
             pred, carry = run_sequence(model, img[:, w], rule=args.rule, carry=carry, return_state=True)
             loss, parts = criterion(pred, img[:, w], gs[:, w], gc[:, w], valid[:, w], pg[:, w], metric=args.metric,
@@ -707,21 +719,24 @@ def main(argv=None):
         from_short = short is not None and np.random.default_rng([args.seed, step, 1]).random() < args.short_share
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        if from_short:  # one window, no chunks, no burn-in
-            B0, windows = 0, short.windows(rng, args.batch, F_t, args.max_stride)
+        F_s = args.short_frames or F_t
+        if from_short:  # --short-chunks chunks of --short-frames, no burn-in
+            B0, windows = 0, short.windows(rng, args.batch, args.short_chunks * F_s,
+                                           args.short_max_stride or args.max_stride)
         else:
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
             windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride,
                                    args.stride_per_frame)
         windows = some_played_backwards(some_revisiting(windows, args.revisit_share, args.seed, step),
                                         args.reverse_share, args.seed, step)
-        chunked = args.chunks > 1 and not from_short
+        chunked = (args.short_chunks if from_short else args.chunks) > 1
         if chunked:
-            parts = train_chunks(windows, B0, F_t)
+            parts = train_chunks(windows, B0, F_s, args.short_chunks) if from_short else \
+                train_chunks(windows, B0, F_t, args.chunks)
         elif args.queries or args.mem_dropout or B0:
             img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
             qs = [(int(t), int(t) if rng.random() < args.current_queries else int(rng.integers(0, t + 1)))
-                  for t in sorted(rng.integers(max(1, B0), B0 + F_t, size=args.queries))]
+                  for t in sorted(rng.integers(max(1, B0), img.shape[1], size=args.queries))]
             frozen = torch.from_numpy(rng.random(args.batch) < args.mem_dropout)
             out = run_sequence(model, img, rays, qs, frozen, burn_in=B0, rule=args.rule)
             pred, qpred = out if qs else (out, None)

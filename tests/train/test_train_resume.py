@@ -190,6 +190,29 @@ def test_short_data_steps(tmp_path):
     assert_usage_error(long, tmp_path / "bad", "--short-data and --short-share go together", "--short-share", "0.5")
 
 
+def test_short_data_chunked_steps(tmp_path):
+    """--short-chunks / --short-frames / --short-max-stride: with --short-share 1 every step trains chunks of the
+    second folder's windows, so a run whose own windows are other chunks at another stride ends with the weights of a
+    plain chunked run on that folder with those settings; one with single short windows does not; the options without
+    --short-data, or out of range, are refused."""
+    long = render(tmp_path, "0:1", "long", frames=12)
+    short = render(tmp_path, "5:7", "short")
+    args = ("--no-export",)
+    train(long, tmp_path / "mixed", "--frames", "3", "--chunks", "3", "--max-stride", "1", "--short-data", str(short),
+          "--short-share", "1", "--short-frames", "2", "--short-chunks", "2", "--short-max-stride", "2", *args)
+    train(short, tmp_path / "plain", "--frames", "2", "--chunks", "2", "--max-stride", "2", *args)
+    train(long, tmp_path / "single", "--frames", "3", "--chunks", "3", "--max-stride", "1", "--short-data", str(short),
+          "--short-share", "1", "--short-frames", "2", "--short-max-stride", "2", *args)
+    w = {n: torch.load(tmp_path / n / "last.pth")["model"] for n in ("mixed", "plain", "single")}
+    for k in w["plain"]:
+        assert torch.equal(w["mixed"][k], w["plain"][k]), k
+    assert any(not torch.equal(w["single"][k], w["plain"][k]) for k in w["plain"]), "--short-chunks 2 trained as 1"
+    assert_usage_error(long, tmp_path / "bad", "need --short-data", "--short-chunks", "2")
+    for bad in (("--short-chunks", "0"), ("--short-frames", "1"), ("--short-max-stride", "0")):
+        assert_usage_error(long, tmp_path / "bad", "expected at least 1 chunk, 2 frames and a stride of 1",
+                           "--short-data", str(short), "--short-share", "0.5", *bad)
+
+
 def test_train_only_keeps_every_other_parameter(tmp_path):
     """--train-only downstream_head.proj: the self-view head's weights move, every other parameter ends bit for bit
     at its seeded initial value; a prefix that names no parameter is refused."""
