@@ -57,9 +57,10 @@ FIRST_STAGE = dict(
             "--steps 2500 --threads 1 --log-every 20 --save-every 100 --val-every 500")
 
 
-# Stages 2-4 of the model of commit 9f076f5, as its card recorded them (their run folders are not kept): each one's
-# train.py command (read with train.py's own parser), the steps it ran, its wall and CPU hours, and its data (frames,
-# fps). --recorded-stages puts them before the --stage and --run stages.
+# Stages 2-5 of the model of commit 11db922, as its card recorded them (their run folders are not kept): each one's
+# train.py command (read with train.py's own parser), the steps it ran, its wall and CPU hours, its data (frames,
+# fps), and where its exported weights took parameters back from the stage before it (train/graft.py --prefixes).
+# --recorded-stages puts them before the --stage and --run stages.
 RECORDED_STAGES = [
     dict(command="--data data/train128 --val data/val128 --out runs/stage2 --preset small --steps 2000 --batch 1 "
                  "--frames 12 --frames-schedule 500:16,1200:24 --max-stride 3 --lr 0.0003 --warmup 50 --min-lr 1e-05 "
@@ -73,6 +74,11 @@ RECORDED_STAGES = [
                  "--frames 40 --max-stride 3 --lr 0.0001 --warmup 10 --min-lr 1e-05 --constant-pose-memory "
                  "--init runs/stage3/model --threads 1 --log-every 10 --save-every 25 --val-every 350 --seed 3",
          steps=350, wall_h=0.69, cpu_h=0.66, data=(128, 15.0)),
+    dict(command="--data data/train384 --val data/val384 --out runs/stage5 --preset small --steps 240 --batch 1 "
+                 "--frames 40 --chunks 2 --max-stride 2 --lr 3e-05 --warmup 5 --min-lr 1e-05 --stop-after 165 "
+                 "--constant-pose-memory --init runs/stage4/model --threads 1 --log-every 5 --save-every 5 "
+                 "--val-every 1000 --seed 8", steps=165, wall_h=0.97, cpu_h=0.57, data=(384, 30.0),
+         graft="patch_embed.,enc_blocks.,enc_norm."),
 ]
 
 
@@ -83,7 +89,7 @@ def recorded_stages():
     for st in RECORDED_STAGES:
         args = vars(train.argument_parser().parse_args(st["command"].split()))
         out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
-                    "data": st["data"]})
+                    "data": st["data"], "graft": st.get("graft")})
     return out
 
 
@@ -166,6 +172,11 @@ def train_command(args, out, init, data_frames, short_frames=None):
             flags.append(f"--{key.replace('_', '-')}")
     if short_frames is not None:
         flags.append(f"--short-data data/train{short_frames} --short-share {args['short_share']:g}")
+        for key in ("short_frames", "short_max_stride"):
+            if args.get(key) is not None:
+                flags.append(f"--{key.replace('_', '-')} {args[key]}")
+        if args.get("short_chunks", 1) != 1:
+            flags.append(f"--short-chunks {args['short_chunks']}")
     if init:
         flags.append(f"--init {init}")
     flags += [f"--threads {args['threads']}", f"--log-every {args['log_every']}", f"--save-every {args['save_every']}",
@@ -181,8 +192,8 @@ def stride_text(args):
     return f" (every s-th frame, s in [{low}, {high}])"
 
 
-def stages_text(stages, graft=None):
-    """One line per training stage: what it ran and what it cost; graft: as retrain_commands."""
+def stages_text(stages):
+    """One line per training stage: what it ran and what it cost, and the graft that followed it where one did."""
     f = FIRST_STAGE
     out = [f"- stage 1 (the model of commit {f['commit']}): {f['steps']} steps of batch {f['batch']} x {f['frames']}-frame "
            f"windows (stride 1 or 2) on {f['data_frames']}-frame sequences at {f['fps']} fps, {f['wall_h']:.2f} h wall, "
@@ -206,15 +217,20 @@ def stages_text(stages, graft=None):
                    + f"; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g}); "
                    f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours")
         if st.get("short"):
-            out.append(f"  - a {args['short_share']:g} share of the steps: one {windows_text(args).replace('windows', 'window')} "
-                       f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no chunks, no burn-in)")
+            k, f = args.get("short_chunks", 1), args.get("short_frames")
+            window = (f"{f}-frame window" if f else windows_text(args).replace("windows", "window"))
+            what = (f"{k} consecutive chunks of a {window}" if k > 1 else f"one {window}")
+            high = args.get("short_max_stride") or args.get("max_stride", 2)
+            out.append(f"  - a {args['short_share']:g} share of the steps: {what} (every s-th frame, s in [1, {high}]) "
+                       f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no burn-in)")
         out += ["  " + line for line in objective_text(args)]
-    if graft:
-        n = len(stages) + 1
-        out.append(f"- then the parameters whose names start with {', '.join(f'`{p}`' for p in graft.split(','))} "
-                   f"taken back from stage {n - 1}'s weights, the rest from stage {n}'s (`train/graft.py`): stage "
-                   f"{n} alone lost depth on some sequences, and the kept parameters carry it; the measurements are in "
-                   "[train/results/state-attempts.md](../../train/results/state-attempts.md)")
+        if st.get("graft"):
+            n = i + 2
+            out.append(f"- then the parameters whose names start with "
+                       f"{', '.join(f'`{p}`' for p in st['graft'].split(','))} taken back from stage {n - 1}'s "
+                       f"weights, the rest from stage {n}'s (`train/graft.py`): stage {n} alone lost depth on some "
+                       "sequences, and the kept parameters carry it; the measurements are in "
+                       "[train/results/state-attempts.md](../../train/results/state-attempts.md)")
     total_wall = f["wall_h"] + sum(st["wall"] for st in stages) / 3600
     total_cpu = f["cpu_h"] + sum(st["cpu"] for st in stages) / 3600
     out.append(f"- in all: {total_wall:.2f} h wall, {total_cpu:.2f} CPU-hours ({stages[-1]['args']['threads'] if stages else 1} "
@@ -222,21 +238,24 @@ def stages_text(stages, graft=None):
     return out
 
 
-def final_model_dir(stages, graft=None):
-    """The folder the retrain commands leave the shipped weights in: the last stage's model, or its graft."""
-    return f"runs/stage{len(stages) + 1}/{'grafted' if graft else 'model'}"
+def model_dir(stages, n):
+    """The folder stage n (2 = stages[0]; 1 = the first stage) leaves its weights in: its model, or its graft."""
+    return f"runs/stage{n}/{'grafted' if n >= 2 and stages[n - 2].get('graft') else 'model'}"
 
 
-def graft_command(stages, prefixes):
-    """train/graft.py's command line: the last stage's weights with the named parameters of the stage before it."""
-    n = len(stages) + 1
-    return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from runs/stage{n - 1}/model "
-            f"--prefixes {prefixes} --out {final_model_dir(stages, prefixes)}")
+def final_model_dir(stages):
+    """The folder the retrain commands leave the shipped weights in."""
+    return model_dir(stages, len(stages) + 1)
 
 
-def retrain_commands(stages, graft=None):
-    """The card's Retrain block; graft: the --prefixes of a last step that takes those parameters from the stage
-    before the last."""
+def graft_command(stages, n):
+    """train/graft.py's command line: stage n's weights with its graft's parameters from the stage before it."""
+    return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from {model_dir(stages, n - 1)} "
+            f"--prefixes {stages[n - 2]['graft']} --out {model_dir(stages, n)}")
+
+
+def retrain_commands(stages):
+    """The card's Retrain block: the data, each stage, and the graft after a stage that has one."""
     render = "/usr/bin/python3 train/render_data.py --render build/reference/eval/afg_render_scenes"
     out = [f"{render} --split train --out data/train64 --frames 64",
            f"{render} --split val   --out data/val64 --frames 64", FIRST_STAGE["command"]]
@@ -251,13 +270,13 @@ def retrain_commands(stages, graft=None):
         args = dict(st["args"])
         if st["steps"] < args["steps"]:
             args["stop_after"] = st["steps"]
-        out.append(train_command(args, f"runs/stage{i + 2}", f"runs/stage{i + 1}/model", data_frames,
+        out.append(train_command(args, f"runs/stage{i + 2}", model_dir(stages, i + 1), data_frames,
                                  st["short"][0] if st.get("short") else None))
         if st["steps"] < args["steps"]:
             out.append(f"/usr/bin/python3 train/train.py --data data/val{data_frames} --out runs/stage{i + 2} "
                        "--export-only")
-    if graft:
-        out.append(graft_command(stages, graft))
+        if st.get("graft"):
+            out.append(graft_command(stages, i + 2))
     return out
 
 
@@ -376,7 +395,7 @@ def main():
                     help="an earlier train.py stage (its --out folder and standard output), in order; --run is the "
                     "last stage")
     ap.add_argument("--recorded-stages", action="store_true",
-                    help="stages 2-4 of the model of commit 9f076f5 (RECORDED_STAGES: their run folders are not kept) "
+                    help="stages 2-5 of the model of commit 11db922 (RECORDED_STAGES: their run folders are not kept) "
                     "come before the --stage and --run stages")
     ap.add_argument("--graft", metavar="PREFIXES",
                     help="the model folder holds --run's weights with these parameters (train/graft.py --prefixes) "
@@ -399,6 +418,8 @@ def main():
         short = data_shape({"data": st_args["short_data"], "data_fps": a.data_fps}) if st_args.get("short_data") else None
         stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args),
                        "short": short})
+    if a.graft:
+        stages[-1]["graft"] = a.graft
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
     args, hist = dict(ck["args"]), ck["history"]
     args["data_fps"] = a.data_fps
@@ -432,12 +453,12 @@ def main():
          f"`train/train.py` with CUT3R's losses on `afg_render_scenes` sequences, input {W}x{H} (config.json's "
          f"`img_size_ctor`: `afg run --model` and `afg probe --model` run at that size without `--size`). It "
          "reconstructs synthetic rooms; it has never seen a real image.", "",
-         "## Retrain", "", "```", *retrain_commands(stages, a.graft), "```", "",
+         "## Retrain", "", "```", *retrain_commands(stages), "```", "",
          "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
-         f"an interrupted run from `runs/.../last.pth`. Then `cp {final_model_dir(stages, a.graft)}/* "
+         f"an interrupted run from `runs/.../last.pth`. Then `cp {final_model_dir(stages)}/* "
          + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
-         *stages_text(stages, a.graft),
+         *stages_text(stages),
          f"- data of stages 2-{len(stages) + 1}: {len(families.TRAIN_FAMILIES) * families.TRAIN_PER_FAMILY} sequences "
          "of " + " and of ".join(f"{n} frames ({fps:g} fps; stage{'s' if len(st) > 1 else ''} "
                                  f"{st[0] if len(st) == 1 else f'{st[0]}-{st[-1]}'})" for (n, fps), st in shapes.items())

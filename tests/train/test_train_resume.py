@@ -207,6 +207,10 @@ def test_short_data_chunked_steps(tmp_path):
     for k in w["plain"]:
         assert torch.equal(w["mixed"][k], w["plain"][k]), k
     assert any(not torch.equal(w["single"][k], w["plain"][k]) for k in w["plain"]), "--short-chunks 2 trained as 1"
+    import model_card  # the card's retrain command of such a stage keeps the short windows' shape
+    args = torch.load(tmp_path / "mixed" / "last.pth")["args"]
+    assert "--short-share 1 --short-frames 2 --short-max-stride 2 --short-chunks 2 " in \
+        model_card.train_command(args, "runs/s", None, 12, 8)
     assert_usage_error(long, tmp_path / "bad", "need --short-data", "--short-chunks", "2")
     for bad in (("--short-chunks", "0"), ("--short-frames", "1"), ("--short-max-stride", "0")):
         assert_usage_error(long, tmp_path / "bad", "expected at least 1 chunk, 2 frames and a stride of 1",
@@ -235,8 +239,9 @@ def test_train_only_keeps_every_other_parameter(tmp_path):
 
 
 def test_recorded_stages_retrain_as_the_shipped_card_says():
-    """train/model_card.py's RECORDED_STAGES (stages 2-4, whose run folders are not kept) give back the retrain
-    commands and costs that the shipped card wrote from their runs (the card's later stages follow them)."""
+    """train/model_card.py's RECORDED_STAGES (stages 2-5 and stage 5's graft, whose run folders are not kept) give
+    back the retrain commands and the training lines that the shipped card wrote from their runs (the card's later
+    stages follow them)."""
     import model_card
     with open(os.path.join(ROOT, "models", "cut3r-small", "README.md")) as f:
         card = f.read()
@@ -246,6 +251,8 @@ def test_recorded_stages_retrain_as_the_shipped_card_says():
     assert retrain[:len(expected)] == expected
     for st in stages:
         assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card
+    for line in model_card.stages_text(stages)[:-1]:  # the last line sums every stage, the card's later ones too
+        assert line in card.splitlines(), line
 
 
 def taken_frames(cams, poses):
