@@ -1,5 +1,6 @@
-"""train/graft.py: the named parameters come from one folder, every other one from the other, bit for bit; folders
-of different architectures and prefixes that name nothing are refused with the reason."""
+"""train/graft.py: the named parameters come from one folder, every other one from the other, bit for bit; with
+--share, each grafted parameter is that share of the one folder's weights and the rest of the other's; folders of
+different architectures, prefixes that name nothing and shares outside (0, 1] are refused with the reason."""
 import json
 import os
 import subprocess
@@ -44,6 +45,30 @@ def test_graft_takes_the_named_parameters(tmp_path):
     assert safetensors_np.metadata(str(tmp_path / "out" / "weights.safetensors")) == {"source": "folder 1"}
     with open(tmp_path / "out" / "config.json") as f, open(tmp_path / "a" / "config.json") as g:
         assert json.load(f) == json.load(g)
+
+
+def test_graft_share_averages_the_weights(tmp_path):
+    """--share 0.25 without --prefixes: every parameter 0.75 of --model's plus 0.25 of --take-from's (worked out here
+    in float64 and rounded once), so neither folder's own weights and not their plain mean."""
+    a, b = folder(tmp_path / "a", 1), folder(tmp_path / "b", 2)
+    r = graft("--model", tmp_path / "a", "--take-from", tmp_path / "b", "--share", "0.25", "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    assert "at a share of 0.25" in r.stdout, r.stdout
+    out = safetensors_np.read(str(tmp_path / "out" / "weights.safetensors"))
+    for k in NAMES:
+        expected = (0.75 * a[k].astype(np.float64) + 0.25 * b[k].astype(np.float64)).astype(np.float32)
+        assert np.array_equal(out[k], expected), k
+        assert not np.allclose(out[k], (a[k] + b[k]) / 2), k
+    assert safetensors_np.metadata(str(tmp_path / "out" / "weights.safetensors")) == {"source": "folder 1"}
+
+
+@pytest.mark.parametrize("share", ["0", "1.5", "-0.5"])
+def test_graft_refuses_a_share_outside_the_unit_interval(tmp_path, share):
+    folder(tmp_path / "a", 1)
+    folder(tmp_path / "b", 2)
+    r = graft("--model", tmp_path / "a", "--take-from", tmp_path / "b", "--share", share, "--out", tmp_path / "out")
+    assert r.returncode == 1 and f"--share {float(share)}: expected a share in (0, 1]" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("case", ["architecture", "prefix"])
