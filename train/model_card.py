@@ -217,9 +217,10 @@ def stages_text(stages):
                    + f"; AdamW lr {args['lr']:g} (warm-up {args['warmup']}, cosine to {args['min_lr']:g}); "
                    f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours")
         if st.get("short"):
-            k, f = args.get("short_chunks", 1), args.get("short_frames")
-            window = (f"{f}-frame window" if f else windows_text(args).replace("windows", "window"))
-            what = (f"{k} consecutive chunks of a {window}" if k > 1 else f"one {window}")
+            k, short_frames = args.get("short_chunks", 1), args.get("short_frames")
+            window = (f"{short_frames}-frame window" if short_frames else
+                      windows_text(args).replace("windows", "window"))
+            what = (f"{k} consecutive chunks of {short_frames or args['frames']} frames" if k > 1 else f"one {window}")
             high = args.get("short_max_stride") or args.get("max_stride", 2)
             out.append(f"  - a {args['short_share']:g} share of the steps: {what} (every s-th frame, s in [1, {high}]) "
                        f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no burn-in)")

@@ -594,9 +594,9 @@ def main(argv=None):
                                            for item in (args.frames_schedule.split(",") if args.frames_schedule else []))
     frames_at = lambda k: [f for s0, f in schedule if s0 <= k][-1]  # noqa: E731
     rel = (args.relative_rotation, args.relative_gap)
-    if args.relative_rotation and min([f for _, f in schedule] + [args.short_frames or args.frames]) <= args.relative_gap:
-        ap.error(f"--relative-gap {args.relative_gap}: expected fewer than the frames of every window "
-                 f"({min(f for _, f in schedule)})")
+    shortest = min([f for _, f in schedule] + [args.short_frames or args.frames])
+    if args.relative_rotation and shortest <= args.relative_gap:
+        ap.error(f"--relative-gap {args.relative_gap}: expected fewer than the frames of every window ({shortest})")
     torch.set_num_threads(args.threads)
     os.makedirs(args.out, exist_ok=True)
     data = Sequences(args.data)
@@ -679,7 +679,7 @@ def main(argv=None):
           f"memory dropout {args.mem_dropout}{', constant pose memory' if args.constant_pose_memory else ''}"
           + (f"; only {args.train_only} trained" if args.train_only else "")
           + (f"; a {args.short_share:g} share of the steps from {len(short.seqs)} sequences of {short.T} frames "
-             f"({args.short_data}: {args.short_chunks} x {args.short_frames or 'the'} frames)"
+             f"({args.short_data}: {args.short_chunks} x {args.short_frames or args.frames} frames)"
              if short is not None else "") + f"; {args.threads} threads", flush=True)
 
     def update(loss, parts, where):

@@ -211,6 +211,11 @@ def test_short_data_chunked_steps(tmp_path):
     args = torch.load(tmp_path / "mixed" / "last.pth")["args"]
     assert "--short-share 1 --short-frames 2 --short-max-stride 2 --short-chunks 2 " in \
         model_card.train_command(args, "runs/s", None, 12, 8)
+    stage = {"args": args, "steps": 4, "wall": 36.0, "cpu": 72.0, "data": (12, 30.0), "short": (8, 30.0)}
+    lines = model_card.stages_text([stage])
+    assert "  - a 1 share of the steps: 2 consecutive chunks of 2 frames (every s-th frame, s in [1, 2]) from 8-frame " \
+           "sequences at 30 fps instead (no burn-in)" in lines, lines
+    assert lines[-1].startswith(f"- in all: {model_card.FIRST_STAGE['wall_h'] + 0.01:.2f} h wall"), lines[-1]
     assert_usage_error(long, tmp_path / "bad", "need --short-data", "--short-chunks", "2")
     for bad in (("--short-chunks", "0"), ("--short-frames", "1"), ("--short-max-stride", "0")):
         assert_usage_error(long, tmp_path / "bad", "expected at least 1 chunk, 2 frames and a stride of 1",
