@@ -55,7 +55,6 @@ def graft(model, take_from, prefixes, out, share=1.0):
                              f"{w[name].shape} in {model}")
         if share < 1.0 and not np.issubdtype(w[name].dtype, np.floating):
             raise ValueError(f"{name}: {w[name].dtype} weights cannot be averaged (--share {share})")
-    for name in taken:
         w[name] = w_from[name] if share == 1.0 else \
             ((1.0 - share) * w[name].astype(np.float64) + share * w_from[name].astype(np.float64)).astype(w[name].dtype)
     os.makedirs(out, exist_ok=True)

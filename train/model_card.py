@@ -244,11 +244,6 @@ def model_dir(stages, n):
     return f"runs/stage{n}/{'grafted' if n >= 2 and stages[n - 2].get('graft') else 'model'}"
 
 
-def final_model_dir(stages):
-    """The folder the retrain commands leave the shipped weights in."""
-    return model_dir(stages, len(stages) + 1)
-
-
 def graft_command(stages, n):
     """train/graft.py's command line: stage n's weights with its graft's parameters from the stage before it."""
     return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from {model_dir(stages, n - 1)} "
@@ -456,7 +451,7 @@ def main():
          "reconstructs synthetic rooms; it has never seen a real image.", "",
          "## Retrain", "", "```", *retrain_commands(stages), "```", "",
          "Seeded (`--seed`): the batch of step k depends only on the seed and k; the same command resumes "
-         f"an interrupted run from `runs/.../last.pth`. Then `cp {final_model_dir(stages)}/* "
+         f"an interrupted run from `runs/.../last.pth`. Then `cp {model_dir(stages, len(stages) + 1)}/* "
          + a.model.rstrip("/") + "/` and `train/model_card.py` writes this file.", "",
          "## Training", "",
          *stages_text(stages),

@@ -719,20 +719,19 @@ def main(argv=None):
         from_short = short is not None and np.random.default_rng([args.seed, step, 1]).random() < args.short_share
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
-        F_s = args.short_frames or F_t
-        if from_short:  # --short-chunks chunks of --short-frames, no burn-in
-            B0, windows = 0, short.windows(rng, args.batch, args.short_chunks * F_s,
-                                           args.short_max_stride or args.max_stride)
+        # the step's chunk length and count: --short-chunks chunks of --short-frames for a short step (no burn-in)
+        F, chunks = (args.short_frames or F_t, args.short_chunks) if from_short else (F_t, args.chunks)
+        if from_short:
+            B0, windows = 0, short.windows(rng, args.batch, chunks * F, args.short_max_stride or args.max_stride)
         else:
             B0 = args.burn_in if args.burn_in_max is None else int(rng.integers(args.burn_in, args.burn_in_max + 1))
-            windows = data.windows(rng, args.batch, B0 + args.chunks * F_t, args.max_stride, args.min_stride,
+            windows = data.windows(rng, args.batch, B0 + chunks * F, args.max_stride, args.min_stride,
                                    args.stride_per_frame)
         windows = some_played_backwards(some_revisiting(windows, args.revisit_share, args.seed, step),
                                         args.reverse_share, args.seed, step)
-        chunked = (args.short_chunks if from_short else args.chunks) > 1
+        chunked = chunks > 1
         if chunked:
-            parts = train_chunks(windows, B0, F_s, args.short_chunks) if from_short else \
-                train_chunks(windows, B0, F_t, args.chunks)
+            parts = train_chunks(windows, B0, F, chunks)
         elif args.queries or args.mem_dropout or B0:
             img, gs, gc, valid, pg, rays = collate(windows, with_rays=True)
             qs = [(int(t), int(t) if rng.random() < args.current_queries else int(rng.integers(0, t + 1)))
