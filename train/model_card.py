@@ -88,8 +88,10 @@ def recorded_stages():
     out = []
     for st in RECORDED_STAGES:
         args = vars(train.argument_parser().parse_args(st["command"].split()))
+        n = len(out) + 2
+        graft = dict(prefixes=st["graft"], take_from=n - 1, share=1.0) if st.get("graft") else None
         out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
-                    "data": st["data"], "graft": st.get("graft")})
+                    "data": st["data"], "graft": graft})
     return out
 
 
@@ -226,17 +228,46 @@ def stages_text(stages):
                        f"from {st['short'][0]}-frame sequences at {st['short'][1]:g} fps instead (no burn-in)")
         out += ["  " + line for line in objective_text(args)]
         if st.get("graft"):
-            n = i + 2
-            out.append(f"- then the parameters whose names start with "
-                       f"{', '.join(f'`{p}`' for p in st['graft'].split(','))} taken back from stage {n - 1}'s "
-                       f"weights, the rest from stage {n}'s (`train/graft.py`): stage {n} alone lost depth on some "
-                       "sequences, and the kept parameters carry it; the measurements are in "
-                       "[train/results/state-attempts.md](../../train/results/state-attempts.md)")
+            out.append(graft_text(i + 2, st["graft"]))
     total_wall = f["wall_h"] + sum(st["wall"] for st in stages) / 3600
     total_cpu = f["cpu_h"] + sum(st["cpu"] for st in stages) / 3600
     out.append(f"- in all: {total_wall:.2f} h wall, {total_cpu:.2f} CPU-hours ({stages[-1]['args']['threads'] if stages else 1} "
                f"torch thread) on {cpu_model()}, torch {torch.__version__}")
     return out
+
+
+ATTEMPTS_LINK = "[train/results/state-attempts.md](../../train/results/state-attempts.md)"
+
+
+def graft_text(n, graft):
+    """The training line of the graft that follows stage n: parameters taken back from an earlier stage (share 1),
+    or a weight average with it."""
+    k, share = graft["take_from"], graft["share"]
+    names = ("the parameters whose names start with " + ", ".join(f"`{p}`" for p in graft["prefixes"].split(","))
+             if graft["prefixes"] else "every parameter")
+    if share == 1.0:
+        return (f"- then {names} taken back from stage {k}'s weights, the rest from stage {n}'s (`train/graft.py`): "
+                f"stage {n} alone lost depth on some sequences, and the kept parameters carry it; the measurements "
+                f"are in {ATTEMPTS_LINK}")
+    return (f"- then {names} averaged, {1 - share:g} of stage {n}'s weights and {share:g} of stage {k}'s "
+            f"(`train/graft.py --share {share:g}`, in float64, rounded once); why, and the measurements of the two "
+            f"stages and of their average, are in {ATTEMPTS_LINK}")
+
+
+def add_average(stages, item):
+    """--average N:K:S: stage N's weights are followed by their average with stage K's, (1 - S) and S (every
+    parameter). Raises ValueError on a malformed item or stage numbers outside the chain."""
+    try:
+        n, k, share = item.split(":")
+        n, k, share = int(n), int(k), float(share)
+    except ValueError:
+        raise ValueError(f"--average {item}: expected N:K:S, two stage numbers and a share") from None
+    if not (2 <= n <= len(stages) + 1 and 1 <= k < n and 0.0 < share < 1.0):
+        raise ValueError(f"--average {item}: expected 2 <= N <= {len(stages) + 1} (the stages), 1 <= K < N and a "
+                         "share S in (0, 1)")
+    if stages[n - 2].get("graft"):
+        raise ValueError(f"--average {item}: stage {n} already has a graft")
+    stages[n - 2]["graft"] = dict(prefixes="", take_from=k, share=share)
 
 
 def model_dir(stages, n):
@@ -245,9 +276,11 @@ def model_dir(stages, n):
 
 
 def graft_command(stages, n):
-    """train/graft.py's command line: stage n's weights with its graft's parameters from the stage before it."""
-    return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from {model_dir(stages, n - 1)} "
-            f"--prefixes {stages[n - 2]['graft']} --out {model_dir(stages, n)}")
+    """train/graft.py's command line: stage n's weights with its graft's share of an earlier stage's."""
+    g = stages[n - 2]["graft"]
+    return (f"/usr/bin/python3 train/graft.py --model runs/stage{n}/model --take-from {model_dir(stages, g['take_from'])} "
+            + (f"--prefixes {g['prefixes']} " if g["prefixes"] else "")
+            + (f"--share {g['share']:g} " if g["share"] != 1.0 else "") + f"--out {model_dir(stages, n)}")
 
 
 def retrain_commands(stages):
@@ -396,6 +429,10 @@ def main():
     ap.add_argument("--graft", metavar="PREFIXES",
                     help="the model folder holds --run's weights with these parameters (train/graft.py --prefixes) "
                     "taken from the stage before it")
+    ap.add_argument("--average", action="append", default=[], metavar="N:K:S",
+                    help="stage N's weights were averaged with stage K's before the next stage: (1 - S) of stage N's "
+                    "and S of stage K's (train/graft.py --share S); stage 1 is the first stage, the recorded stages "
+                    "and the --stage stages follow in order")
     ap.add_argument("--state-section-only", action="store_true",
                     help="only rewrite the card's state section from MODEL/DIAGNOSIS.md (train/diagnose.py)")
     a = ap.parse_args()
@@ -415,7 +452,12 @@ def main():
         stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args),
                        "short": short})
     if a.graft:
-        stages[-1]["graft"] = a.graft
+        stages[-1]["graft"] = dict(prefixes=a.graft, take_from=len(stages), share=1.0)
+    for item in a.average:
+        try:
+            add_average(stages, item)
+        except ValueError as e:
+            ap.error(str(e))
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
     args, hist = dict(ck["args"]), ck["history"]
     args["data_fps"] = a.data_fps

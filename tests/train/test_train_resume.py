@@ -4,6 +4,7 @@ model card's recorded stages give back what the shipped card says of them."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -258,6 +259,30 @@ def test_recorded_stages_retrain_as_the_shipped_card_says():
         assert f"{st['wall'] / 3600:.2f} h wall, {st['cpu'] / 3600:.2f} CPU-hours" in card
     for line in model_card.stages_text(stages)[:-1]:  # the last line sums every stage, the card's later ones too
         assert line in card.splitlines(), line
+
+
+def test_card_of_a_weight_average():
+    """--average N:K:S puts train/graft.py's averaging command after stage N, the next stage starts from its output,
+    and the training line names both stages and the shares; malformed items and stages outside the chain are
+    refused with what was expected."""
+    import model_card
+    stages = model_card.recorded_stages()
+    stages += [dict(stages[-1], graft=None, args=dict(stages[-1]["args"], seed=s)) for s in (40, 41)]  # stages 6, 7
+    model_card.add_average(stages, "6:5:0.5")
+    retrain = model_card.retrain_commands(stages)
+    average = ("/usr/bin/python3 train/graft.py --model runs/stage6/model --take-from runs/stage5/grafted --share 0.5 "
+               "--out runs/stage6/grafted")
+    assert average in retrain
+    stage7 = [c for c in retrain if "--out runs/stage7 " in c and "--init" in c]
+    assert len(stage7) == 1 and "--init runs/stage6/grafted " in stage7[0], stage7
+    assert retrain.index(average) < retrain.index(stage7[0])
+    text = model_card.stages_text(stages)
+    assert any(line.startswith("- then every parameter averaged, 0.5 of stage 6's weights and 0.5 of stage 5's "
+                               "(`train/graft.py --share 0.5`") for line in text), text
+    for bad, said in [("6:5", "expected N:K:S"), ("9:5:0.5", "expected 2 <= N <= 7"), ("6:6:0.5", "1 <= K < N"),
+                      ("7:5:1", "a share S in (0, 1)"), ("6:4:0.5", "stage 6 already has a graft")]:
+        with pytest.raises(ValueError, match=re.escape(said)):
+            model_card.add_average(stages, bad)
 
 
 def taken_frames(cams, poses):
