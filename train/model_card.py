@@ -31,6 +31,8 @@ METRICS = [("ate_over_path", "ATE / path length", 3), ("rotation_deg", "rotation
            ("abs_rel", "depth abs-rel", 3), ("delta_1_25", "depth δ<1.25", 3),
            ("accuracy", "points accuracy / room", 3), ("completeness", "points completeness / room", 3)]
 
+ATTEMPTS_LINK = "[train/results/state-attempts.md](../../train/results/state-attempts.md)"
+
 
 def progress(log):
     """(steps, wall seconds, CPU seconds) summed over the progress lines of train.py's output (every resumed part)."""
@@ -88,8 +90,8 @@ def recorded_stages():
     out = []
     for st in RECORDED_STAGES:
         args = vars(train.argument_parser().parse_args(st["command"].split()))
-        n = len(out) + 2
-        graft = dict(prefixes=st["graft"], take_from=n - 1, share=1.0) if st.get("graft") else None
+        # stage len(out) + 2 takes its graft back from the stage before it
+        graft = dict(prefixes=st["graft"], take_from=len(out) + 1, share=1.0) if st.get("graft") else None
         out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
                     "data": st["data"], "graft": graft})
     return out
@@ -236,9 +238,6 @@ def stages_text(stages):
     return out
 
 
-ATTEMPTS_LINK = "[train/results/state-attempts.md](../../train/results/state-attempts.md)"
-
-
 def graft_text(n, graft):
     """The training line of the graft that follows stage n: parameters taken back from an earlier stage (share 1),
     or a weight average with it."""
@@ -360,7 +359,7 @@ def state_section(model_dir, ray_encoder_trained=False):
               "the first one, and with it every point in the first frame's coordinates, can only come from S. The "
               "earliest model (trained with a pose memory that is written every frame, on 8-frame windows) "
               "met every loss through that memory and left S unused; the attempts that kept the memory are in "
-              "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+              f"{ATTEMPTS_LINK}."]
         lost = [T for T in res if "random weights" in res[T] and med(T, "normal") > 0.9 * med(T, "random weights")]
         if lost:
             T = lost[0]
@@ -372,8 +371,8 @@ def state_section(model_dir, ray_encoder_trained=False):
                 L[-1] += (f" Where it fails: over {T} frames the camera turns up to {med(T, 'normal', 'turn_true'):.0f}° "
                           f"from the first one, and the largest turn the model states is {med(T, 'normal', 'turn'):.0f}°"
                           " (medians). A pose is stated in the first frame's coordinates, and the model states no "
-                          "turn much beyond those of its training windows ([train/results/state-attempts.md]"
-                          "(../../train/results/state-attempts.md), \"How far a window turns\").")
+                          f"turn much beyond those of its training windows ({ATTEMPTS_LINK}, \"How far a window "
+                          "turns\").")
     else:
         worst = max(max(frozen.values()), max(reset.values()))
         L += ["", f"What it shows: cutting S changes the ATE by at most {worst:.2f}x at any length, cutting the pose "
@@ -384,7 +383,7 @@ def state_section(model_dir, ray_encoder_trained=False):
               "the first frame's coordinates, poses, colours) is met through it; nothing asked the model to read S, "
               "and nothing supervised frames beyond the window's 8. Two attempts to train it to use S (ray-map "
               "queries of the state, pose-memory dropout, longer windows, truncated back-propagation) are in "
-              "[train/results/state-attempts.md](../../train/results/state-attempts.md)."]
+              f"{ATTEMPTS_LINK}."]
     if not ray_encoder_trained:
         L += ["", "Its ray-map encoder was never trained (train.py trains it only with `--queries`); config.json gives it "
               "4 heads (upstream's 16 would make its head dim 6 at width 96, which RoPE2D cannot rotate). `afg query` "
