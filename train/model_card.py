@@ -165,7 +165,11 @@ def train_command(args, out, init, data_frames, short_frames=None):
     for key in ("frames_schedule", "chunks", "burn_in", "burn_in_max", "min_stride", "max_stride", "queries",
                 "current_queries", "mem_dropout", "revisit_share", "reverse_share", "relative_rotation", "state_size",
                 "ray_heads", "lr", "warmup", "min_lr", "stop_after", "train_only"):
-        if args.get(key) not in (None, 0, 0.0, False, "") and not (key in ("chunks", "min_stride") and args[key] == 1):
+        if key == "min_stride":  # 0 (a repeated frame, with --stride-per-frame) is a value, 1 the default
+            written = args.get(key, 1) != 1
+        else:
+            written = args.get(key) not in (None, 0, 0.0, False, "") and not (key == "chunks" and args[key] == 1)
+        if written:
             flags.append(f"--{key.replace('_', '-')} {args[key]}")
     if args.get("relative_rotation"):
         flags.append(f"--relative-gap {args['relative_gap']}")

@@ -486,7 +486,8 @@ def argument_parser():
     ap.add_argument("--max-stride", type=int, default=2, help="windows take every s-th frame, s drawn in [--min-stride, "
                     "this]")
     ap.add_argument("--min-stride", type=int, default=1, help="the smallest stride drawn (a window of --chunks x --frames "
-                    "at a large stride spans more of a sequence: the camera turns further from the window's first frame)")
+                    "at a large stride spans more of a sequence: the camera turns further from the window's first frame; 0, with "
+                    "--stride-per-frame: some frames repeat the one before, a pause of the camera)")
     ap.add_argument("--stride-per-frame", action="store_true", help="draw the stride afresh for every frame of a "
                     "window (irregular steps: a window spans as far as at the mean stride, and the camera's step "
                     "from one frame to the next varies within it)")
@@ -586,8 +587,10 @@ def main(argv=None):
     if args.relative_rotation < 0 or args.relative_gap < 1:
         ap.error(f"--relative-rotation {args.relative_rotation} --relative-gap {args.relative_gap}: expected a weight "
                  ">= 0 and a gap >= 1")
-    if not 1 <= args.min_stride <= args.max_stride:
-        ap.error(f"--min-stride {args.min_stride}: expected 1 <= it <= --max-stride {args.max_stride}")
+    lowest = 0 if args.stride_per_frame else 1
+    if not (lowest <= args.min_stride <= args.max_stride and args.max_stride >= 1):
+        ap.error(f"--min-stride {args.min_stride} --max-stride {args.max_stride}: expected {lowest} <= --min-stride "
+                 "<= --max-stride and --max-stride >= 1 (a stride of 0 repeats a frame: only with --stride-per-frame)")
     if args.burn_in_max is not None and args.burn_in_max < args.burn_in:
         ap.error(f"--burn-in-max {args.burn_in_max} is below --burn-in {args.burn_in}")
     schedule = [(0, args.frames)] + sorted(tuple(int(v) for v in item.split(":"))

@@ -305,8 +305,10 @@ def test_min_stride(tmp_path):
         assert len(steps) == 1, steps  # one stride per window
         strides |= steps
     assert strides == {3, 4, 5}, strides
-    assert_usage_error(data, tmp_path / "bad", "--min-stride 3: expected 1 <= it <= --max-stride 2", "--min-stride",
-                       "3", "--max-stride", "2")
+    assert_usage_error(data, tmp_path / "bad", "--min-stride 3 --max-stride 2: expected 1 <= --min-stride <= "
+                       "--max-stride", "--min-stride", "3", "--max-stride", "2")
+    assert_usage_error(data, tmp_path / "bad", "--min-stride 0 --max-stride 2: expected 1 <= --min-stride",
+                       "--min-stride", "0", "--max-stride", "2")
 
 
 def test_stride_per_frame(tmp_path):
@@ -326,6 +328,28 @@ def test_stride_per_frame(tmp_path):
     assert steps == {2, 3} and mixed, (steps, mixed)
     args = ("--stride-per-frame", "--min-stride", "1", "--max-stride", "3", "--no-export")
     assert_resume_matches(data, tmp_path, *args)
+
+
+def test_stride_per_frame_with_pauses(tmp_path):
+    """--stride-per-frame --min-stride 0: some frames repeat the one before (a pause of the camera): the steps a
+    window takes are 0 or 1, both occur; a run with it resumes, and the model card's command keeps --min-stride 0
+    (a flag left out would retrain at the default, 1); --max-stride 0 is a usage error."""
+    import train as train_py
+    data = render(tmp_path, "0:1", frames=16)
+    seqs = train_py.Sequences(str(data))
+    cams = seqs.seqs[0]["camera_to_world"]
+    rng = np.random.default_rng(0)
+    steps = set()
+    for _ in range(30):
+        steps |= set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 5, 1, 0, per_frame=True)[0][2])).tolist())
+    assert steps == {0, 1}, steps
+    assert_usage_error(data, tmp_path / "bad", "--min-stride 0 --max-stride 0: expected 0 <= --min-stride",
+                       "--stride-per-frame", "--min-stride", "0", "--max-stride", "0")
+    assert_resume_matches(data, tmp_path, "--stride-per-frame", "--min-stride", "0", "--max-stride", "2",
+                          "--no-export")
+    import model_card
+    args = torch.load(tmp_path / "full" / "last.pth")["args"]
+    assert "--min-stride 0 " in model_card.train_command(args, "runs/s", None, 16)
 
 
 def test_reverse_share(tmp_path):
