@@ -48,7 +48,7 @@ def _median(tmp, model, rule, frames, key, seqs=LONG):
 
 
 # The shipped model reads its state and holds over 120 frames, not yet over 500 (models/cut3r-small/README.md, "What
-# the state carries": ATE / path 0.27x the random model's at 120 frames, 0.98x at 500). Strict: a model that meets
+# the state carries": ATE / path 0.25x the random model's at 120 frames, 0.83x at 500). Strict: a model that meets
 # the bound turns this into a failure, so that the mark goes when the bound becomes the model's own.
 NOT_YET = pytest.mark.xfail(strict=True, reason="the shipped model does not hold over 500 frames")
 
@@ -63,7 +63,7 @@ def test_outputs_depend_on_the_state(tmp):
 
 # points.ply's accuracy (each predicted point to the nearest ground-truth surface) forgives a misplaced point that lands
 # near another surface, so it moves less than train/diagnose.py's per-pixel world-point error (measured on the shipped
-# model at 120 frames: 1.30x with S never written).
+# model at 120 frames: 1.21x with S never written).
 def test_world_points_depend_on_the_state(tmp):
     points = _median(tmp, MODEL, "fixed:0", STATE_FRAMES, "accuracy") / _median(tmp, MODEL, "ttt3r", STATE_FRAMES,
                                                                              "accuracy")

@@ -25,16 +25,17 @@ RENDER = os.environ.get("AFG_RENDER_SCENES")
 MODEL = os.environ.get("AFG_TRAINED_MODEL", os.path.join(ROOT, "models", "cut3r-small"))
 pytestmark = pytest.mark.skipif(not (AFG and RENDER), reason="AFG_CLI and AFG_RENDER_SCENES (the binaries) are not set")
 
-# Bounds (worst over the eight sequences, and the trajectory's mean over them), about 1.2x the shipped model's worst.
-# Measured and the random model's figures: models/cut3r-small/README.md.
-ATE_OVER_PATH = 0.24       # ATE RMSE / length of the ground-truth camera path, each sequence (measured worst 0.190)
-ATE_MEAN = 0.14            # the same, mean over the sequences (0.134; the random model: 0.25-0.31 on each)
-ROTATION_DEG = 8.0         # largest rotation error of an aligned camera (6.48)
-FIRST_ROTATION_DEG = 1.0   # rotation of the first camera-to-world in trajectory.txt (0.964)
-ABS_REL = 0.42             # depth abs-rel after median scaling (0.367)
-DELTA_125 = 0.50           # fraction of pixels with max(d/g, g/d) < 1.25 (0.540)
-POINTS_ACCURACY = 0.20     # median distance, predicted point -> ground-truth surface, over the room's height (0.173)
-POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height (0.0799)
+# Bounds (worst over the eight sequences, and the trajectory's mean over them), set at about 1.2x the worst of the
+# model shipped before this one and kept: a new model may be no worse. In brackets the shipped model's worst (mean);
+# its figures and the random model's: models/cut3r-small/README.md.
+ATE_OVER_PATH = 0.24       # ATE RMSE / length of the ground-truth camera path, each sequence (measured worst 0.172)
+ATE_MEAN = 0.14            # the same, mean over the sequences (0.111; the random model: 0.25-0.31 on each)
+ROTATION_DEG = 8.0         # largest rotation error of an aligned camera (7.65)
+FIRST_ROTATION_DEG = 1.0   # rotation of the first camera-to-world in trajectory.txt (0.650)
+ABS_REL = 0.42             # depth abs-rel after median scaling (0.363)
+DELTA_125 = 0.50           # fraction of pixels with max(d/g, g/d) < 1.25 (0.544)
+POINTS_ACCURACY = 0.20     # median distance, predicted point -> ground-truth surface, over the room's height (0.166)
+POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height (0.0732)
 
 # The bounds of the model that preceded the shipped one (it ignored its state S; worst measured: rotation 8.0 deg,
 # abs-rel 0.263, δ 0.709, accuracy 0.084, completeness 0.043). The shipped model reads S and holds longer sequences,
@@ -63,7 +64,7 @@ def trained(tmp):
 # bf16 against fp32: |bf16 − fp32| <= BF16_RELATIVE · |fp32| for each metric but the first camera's rotation (~0.1°,
 # bounded by FIRST_ROTATION_DEG at either precision) and the point count.
 BF16_RELATIVE = 0.02
-BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (measured worst on the shipped model 1.8%)
+BF16_PER_SEQUENCE = 0.10  # one sequence's metric, bf16 against fp32 (measured worst on the shipped model 3.4%: one ATE)
 BF16_METRICS = ("ate_over_path", "rotation_deg", "abs_rel", "delta_1_25", "accuracy", "completeness")
 
 
