@@ -486,8 +486,8 @@ def argument_parser():
     ap.add_argument("--max-stride", type=int, default=2, help="windows take every s-th frame, s drawn in [--min-stride, "
                     "this]")
     ap.add_argument("--min-stride", type=int, default=1, help="the smallest stride drawn (a window of --chunks x --frames "
-                    "at a large stride spans more of a sequence: the camera turns further from the window's first frame; 0, with "
-                    "--stride-per-frame: some frames repeat the one before, a pause of the camera)")
+                    "at a large stride spans more of a sequence: the camera turns further from the window's first "
+                    "frame; 0, with --stride-per-frame: some frames repeat the one before, a pause of the camera)")
     ap.add_argument("--stride-per-frame", action="store_true", help="draw the stride afresh for every frame of a "
                     "window (irregular steps: a window spans as far as at the mean stride, and the camera's step "
                     "from one frame to the next varies within it)")
