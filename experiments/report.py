@@ -6,6 +6,7 @@ OUT/*.svg. Every figure in them comes from those files; nothing is typed in.
 """
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -65,7 +66,8 @@ def recall_report(a):
          "the renderer's depth of that frame: abs-rel after a median scale per view, accuracy and completeness "
          "(median nearest-point distance, over the room height). Sequences: " + ", ".join(str(s) for s in a.seeds) +
          f"; the camera holds still for the last {static_len} of every {every} frames (shaded in the figure). Each cell: "
-         "the mean over the views of every sequence, with its 95% bootstrap interval in brackets.", ""]
+         "the mean over the views of every sequence, with its 95% bootstrap interval in brackets.", "",
+         weights_line(a.model), ""]
     for key, title in (("abs_rel", "depth abs-rel of the first frames' views"), ("accuracy", "accuracy / room height"),
                        ("completeness", "completeness / room height")):
         L += [f"## {title}", "", "| rule | " + " | ".join(f"after frame {t}" for t in shown) + " |",
@@ -90,6 +92,18 @@ def recall_report(a):
               {n: [(t, stat[(n, t, "abs_rel")][0]) for t in times] for n in rules},
               f"Recall of the first {first['first']} frames' views against time", xlabel="frame",
               log_y=False, bands=bands, ylabel="depth abs-rel")
+
+
+def weights_line(model):
+    """The model folder and its weights' SHA-256, so that a results file names the weights it measured."""
+    path = os.path.join(model, "weights.safetensors")
+    if not os.path.isfile(path):
+        return f"Model: `{model}` (no weights.safetensors found)."
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return f"Model: `{model}`, weights.safetensors SHA-256 `{h.hexdigest()}`."
 
 
 def main():
@@ -151,7 +165,7 @@ def main():
           + (f"`{C['rules'][frozen]}` never writes the state after frame 0; the column *state dependence* is the mean "
              f"over sequences of ATE(`{C['rules'][frozen]}`) / ATE(rule) at {lengths[-1]} frames: above 1 the rule's "
              "writes of S make the trajectory better." if frozen else ""), "",
-          f"Machine: {cpu_model()}; `afg` with one thread per run.", ""]
+          f"Machine: {cpu_model()}; `afg` with one thread per run.", "", weights_line(C["model"]), ""]
     for keys, of in families.items():
         for reset in C["resets"]:
             tag = "no reset" if reset == 0 else f"reset every {reset} frames"
