@@ -25,8 +25,8 @@ RENDER = os.environ.get("AFG_RENDER_SCENES")
 MODEL = os.environ.get("AFG_TRAINED_MODEL", os.path.join(ROOT, "models", "cut3r-small"))
 pytestmark = pytest.mark.skipif(not (AFG and RENDER), reason="AFG_CLI and AFG_RENDER_SCENES (the binaries) are not set")
 
-# Bounds (worst over the eight sequences, and the trajectory's mean over them), set at about 1.2x the worst of the
-# model shipped before this one and kept: a new model may be no worse. In brackets the shipped model's worst (mean);
+# Bounds (worst over the eight sequences, and the trajectory's mean over them), set at about 1.2x the worst of an
+# earlier shipped model and kept: a new model may be no worse. In brackets the shipped model's measured figure; all
 # its figures and the random model's: models/cut3r-small/README.md.
 ATE_OVER_PATH = 0.24       # ATE RMSE / length of the ground-truth camera path, each sequence (measured worst 0.172)
 ATE_MEAN = 0.14            # the same, mean over the sequences (0.111; the random model: 0.25-0.31 on each)
@@ -37,7 +37,7 @@ DELTA_125 = 0.50           # fraction of pixels with max(d/g, g/d) < 1.25 (0.544
 POINTS_ACCURACY = 0.20     # median distance, predicted point -> ground-truth surface, over the room's height (0.166)
 POINTS_COMPLETENESS = 0.10  # median distance, ground-truth surface point -> predicted points, over the room's height (0.0732)
 
-# The bounds of the model that preceded the shipped one (it ignored its state S; worst measured: rotation 8.0 deg,
+# The bounds of an earlier model (the last that ignored its state S; worst measured: rotation 8.0 deg,
 # abs-rel 0.263, δ 0.709, accuracy 0.084, completeness 0.043). The shipped model reads S and holds longer sequences,
 # but misses these on some of the 16-frame sequences: the target of the next model. Strict: a model that meets them
 # turns the mark into a failure, so that these become the bounds above.
