@@ -290,20 +290,23 @@ def taken_frames(cams, poses):
     return [int(np.flatnonzero([np.array_equal(c, p) for c in cams])[0]) for p in poses]
 
 
+def drawn_steps(seqs, windows, frames, max_stride, min_stride, per_frame=False):
+    """The steps between consecutive frames of each of `windows` windows drawn from sequence 0 (seed 0), one set
+    per window."""
+    cams, rng = seqs.seqs[0]["camera_to_world"], np.random.default_rng(0)
+    return [set(np.diff(taken_frames(cams, seqs.windows(rng, 1, frames, max_stride, min_stride, per_frame)[0][2]))
+                .tolist()) for _ in range(windows)]
+
+
 def test_min_stride(tmp_path):
     """--min-stride bounds the strides a window is drawn with from below: windows of 4 frames from a 16-frame
     sequence at strides [3, 5] step by 3, 4 or 5, and all three occur; a bound outside [1, --max-stride] is a usage
     error naming both."""
     import train as train_py
     data = render(tmp_path, "0:1", frames=16)
-    seqs = train_py.Sequences(str(data))
-    cams = seqs.seqs[0]["camera_to_world"]
-    rng = np.random.default_rng(0)
-    strides = set()
-    for _ in range(60):
-        steps = set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 4, 5, 3)[0][2])).tolist())
-        assert len(steps) == 1, steps  # one stride per window
-        strides |= steps
+    per_window = drawn_steps(train_py.Sequences(str(data)), 60, 4, 5, 3)
+    assert all(len(steps) == 1 for steps in per_window), per_window  # one stride per window
+    strides = set().union(*per_window)
     assert strides == {3, 4, 5}, strides
     assert_usage_error(data, tmp_path / "bad", "--min-stride 3 --max-stride 2: expected 1 <= --min-stride <= "
                        "--max-stride", "--min-stride", "3", "--max-stride", "2")
@@ -317,14 +320,8 @@ def test_stride_per_frame(tmp_path):
     them; a run with it trains and resumes as train.py's other options do."""
     import train as train_py
     data = render(tmp_path, "0:1", frames=24)
-    seqs = train_py.Sequences(str(data))
-    cams = seqs.seqs[0]["camera_to_world"]
-    rng = np.random.default_rng(0)
-    steps, mixed = set(), False
-    for _ in range(30):
-        d = set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 5, 3, 2, per_frame=True)[0][2])).tolist())
-        steps |= d
-        mixed |= len(d) > 1
+    per_window = drawn_steps(train_py.Sequences(str(data)), 30, 5, 3, 2, per_frame=True)
+    steps, mixed = set().union(*per_window), any(len(d) > 1 for d in per_window)
     assert steps == {2, 3} and mixed, (steps, mixed)
     args = ("--stride-per-frame", "--min-stride", "1", "--max-stride", "3", "--no-export")
     assert_resume_matches(data, tmp_path, *args)
@@ -336,12 +333,7 @@ def test_stride_per_frame_with_pauses(tmp_path):
     (a flag left out would retrain at the default, 1); --max-stride 0 is a usage error."""
     import train as train_py
     data = render(tmp_path, "0:1", frames=16)
-    seqs = train_py.Sequences(str(data))
-    cams = seqs.seqs[0]["camera_to_world"]
-    rng = np.random.default_rng(0)
-    steps = set()
-    for _ in range(30):
-        steps |= set(np.diff(taken_frames(cams, seqs.windows(rng, 1, 5, 1, 0, per_frame=True)[0][2])).tolist())
+    steps = set().union(*drawn_steps(train_py.Sequences(str(data)), 30, 5, 1, 0, per_frame=True))
     assert steps == {0, 1}, steps
     assert_usage_error(data, tmp_path / "bad", "--min-stride 0 --max-stride 0: expected 0 <= --min-stride",
                        "--stride-per-frame", "--min-stride", "0", "--max-stride", "0")
