@@ -91,7 +91,9 @@ def recorded_stages():
     for st in RECORDED_STAGES:
         args = vars(train.argument_parser().parse_args(st["command"].split()))
         # stage len(out) + 2 takes its graft back from the stage before it
-        graft = dict(prefixes=st["graft"], take_from=len(out) + 1, share=1.0) if st.get("graft") else None
+        graft = (dict(prefixes=st["graft"], take_from=len(out) + 1, share=1.0,
+                      why=f"stage {len(out) + 2} alone lost depth on some sequences, and the kept parameters carry it")
+                 if st.get("graft") else None)
         out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
                     "data": st["data"], "graft": graft})
     return out
@@ -213,7 +215,8 @@ def stages_text(stages):
         burn = (f"{args.get('burn_in', 0)}-{args['burn_in_max']}" if args.get("burn_in_max") is not None
                 else str(args.get("burn_in", 0)))
         out.append(f"- stage {i + 2}: {st['steps']} steps" + (f" (of a {args['steps']}-step schedule, stopped and "
-                   "exported)" if st["steps"] < args["steps"] else "") + f", from stage {i + 1}'s weights, on "
+                   "exported)" if st["steps"] < args["steps"] else "")
+                   + f", from stage {start_of(stages, i + 2)}'s weights, on "
                    f"{frames}-frame sequences at {fps:g} fps: batch {args['batch']} x "
                    + (f"{chunks} consecutive chunks of {windows_text(args)} (truncated back-propagation through time: "
                       "one update per chunk, the state carried from one chunk to the next)" if chunks > 1
@@ -248,10 +251,12 @@ def graft_text(n, graft):
     k, share = graft["take_from"], graft["share"]
     names = ("the parameters whose names start with " + ", ".join(f"`{p}`" for p in graft["prefixes"].split(","))
              if graft["prefixes"] else "every parameter")
-    if share == 1.0:
+    if share == 1.0 and graft.get("why"):
         return (f"- then {names} taken back from stage {k}'s weights, the rest from stage {n}'s (`train/graft.py`): "
-                f"stage {n} alone lost depth on some sequences, and the kept parameters carry it; the measurements "
-                f"are in {ATTEMPTS_LINK}")
+                f"{graft['why']}; the measurements are in {ATTEMPTS_LINK}")
+    if share == 1.0:
+        return (f"- then {names} taken from stage {k}'s weights, the rest from stage {n}'s (`train/graft.py`); why, "
+                f"and the measurements of the stages and of the graft, are in {ATTEMPTS_LINK}")
     return (f"- then {names} averaged, {1 - share:g} of stage {n}'s weights and {share:g} of stage {k}'s "
             f"(`train/graft.py --share {share:g}`, in float64, rounded once); why, and the measurements of the two "
             f"stages and of their average, are in {ATTEMPTS_LINK}")
@@ -271,6 +276,43 @@ def add_average(stages, item):
     if stages[n - 2].get("graft"):
         raise ValueError(f"--average {item}: stage {n} already has a graft")
     stages[n - 2]["graft"] = dict(prefixes="", take_from=k, share=share)
+
+
+def stage_numbers(item, option, fields, stages):
+    """N:K[:...] of --from and --take: stage N (2 <= N <= the last stage) and an earlier stage K (1 <= K < N), and
+    the rest of the fields. Raises ValueError with what was expected."""
+    parts = item.split(":", len(fields) - 1)
+    try:
+        if len(parts) != len(fields):
+            raise ValueError
+        n, k = int(parts[0]), int(parts[1])
+    except ValueError:
+        raise ValueError(f"{option} {item}: expected {':'.join(fields)}") from None
+    if not (2 <= n <= len(stages) + 1 and 1 <= k < n):
+        raise ValueError(f"{option} {item}: expected 2 <= N <= {len(stages) + 1} (the stages) and 1 <= K < N")
+    return n, k, parts[2:]
+
+
+def add_start(stages, item):
+    """--from N:K: stage N started from stage K's weights (its graft where it has one), not from stage N - 1's."""
+    n, k, _ = stage_numbers(item, "--from", ("N", "K"), stages)
+    stages[n - 2]["from"] = k
+
+
+def add_take(stages, item):
+    """--take N:K:PREFIXES: stage N's weights are followed by a graft of the parameters whose names start with
+    PREFIXES (train/graft.py --prefixes) from stage K's, the rest kept."""
+    n, k, (prefixes,) = stage_numbers(item, "--take", ("N", "K", "PREFIXES"), stages)
+    if not prefixes.strip(","):
+        raise ValueError(f"--take {item}: expected comma-separated starts of parameter names after N:K:")
+    if stages[n - 2].get("graft"):
+        raise ValueError(f"--take {item}: stage {n} already has a graft")
+    stages[n - 2]["graft"] = dict(prefixes=prefixes, take_from=k, share=1.0)
+
+
+def start_of(stages, n):
+    """The stage whose weights stage n (>= 2) started from: --from's, or the stage before it."""
+    return stages[n - 2].get("from", n - 1)
 
 
 def model_dir(stages, n):
@@ -302,7 +344,7 @@ def retrain_commands(stages):
         args = dict(st["args"])
         if st["steps"] < args["steps"]:
             args["stop_after"] = st["steps"]
-        out.append(train_command(args, f"runs/stage{i + 2}", model_dir(stages, i + 1), data_frames,
+        out.append(train_command(args, f"runs/stage{i + 2}", model_dir(stages, start_of(stages, i + 2)), data_frames,
                                  st["short"][0] if st.get("short") else None))
         if st["steps"] < args["steps"]:
             out.append(f"/usr/bin/python3 train/train.py --data data/val{data_frames} --out runs/stage{i + 2} "
@@ -436,6 +478,12 @@ def main():
                     help="stage N's weights were averaged with stage K's before the next stage: (1 - S) of stage N's "
                     "and S of stage K's (train/graft.py --share S); stage 1 is the first stage, the recorded stages "
                     "and the --stage stages follow in order")
+    ap.add_argument("--from", dest="starts", action="append", default=[], metavar="N:K",
+                    help="stage N started from stage K's weights (its graft where it has one), not from the stage "
+                    "before it")
+    ap.add_argument("--take", action="append", default=[], metavar="N:K:PREFIXES",
+                    help="stage N's weights were followed by these parameters (train/graft.py --prefixes) taken from "
+                    "stage K's, the rest kept, before the next stage")
     ap.add_argument("--state-section-only", action="store_true",
                     help="only rewrite the card's state section from MODEL/DIAGNOSIS.md (train/diagnose.py)")
     a = ap.parse_args()
@@ -456,11 +504,12 @@ def main():
                        "short": short})
     if a.graft:
         stages[-1]["graft"] = dict(prefixes=a.graft, take_from=len(stages), share=1.0)
-    for item in a.average:
-        try:
-            add_average(stages, item)
-        except ValueError as e:
-            ap.error(str(e))
+    for add, items in ((add_start, a.starts), (add_take, a.take), (add_average, a.average)):
+        for item in items:
+            try:
+                add(stages, item)
+            except ValueError as e:
+                ap.error(str(e))
     ck = torch.load(os.path.join(a.run, "last.pth"), map_location="cpu")
     args, hist = dict(ck["args"]), ck["history"]
     args["data_fps"] = a.data_fps

@@ -285,6 +285,36 @@ def test_card_of_a_weight_average():
             model_card.add_average(stages, bad)
 
 
+def test_card_of_a_branched_chain():
+    """--from N:K starts stage N from stage K's weights (the card's line and its --init say so), --take N:K:PREFIXES
+    puts train/graft.py's command for those parameters from stage K after stage N, and the next stage starts from
+    its output; malformed items and stages outside the chain are refused with what was expected."""
+    import model_card
+    stages = model_card.recorded_stages()
+    stages += [dict(stages[-1], graft=None, args=dict(stages[-1]["args"], seed=s)) for s in (40, 41, 42)]  # 6, 7, 8
+    model_card.add_start(stages, "8:6")
+    model_card.add_take(stages, "7:6:downstream_head.pose_head")
+    retrain = model_card.retrain_commands(stages)
+    take = ("/usr/bin/python3 train/graft.py --model runs/stage7/model --take-from runs/stage6/model "
+            "--prefixes downstream_head.pose_head --out runs/stage7/grafted")
+    assert take in retrain
+    init = {n: [c for c in retrain if f"--out runs/stage{n} " in c and "--init" in c] for n in (7, 8)}
+    assert len(init[7]) == 1 and "--init runs/stage6/model " in init[7][0], init[7]
+    assert len(init[8]) == 1 and "--init runs/stage6/model " in init[8][0], init[8]
+    assert retrain.index(init[7][0]) < retrain.index(take) < retrain.index(init[8][0])
+    text = model_card.stages_text(stages)
+    assert any(line.startswith("- stage 8: ") and "from stage 6's weights" in line for line in text), text
+    assert any(line.startswith("- stage 7: ") and "from stage 6's weights" in line for line in text), text
+    assert any(line.startswith("- then the parameters whose names start with `downstream_head.pose_head` taken from "
+                               "stage 6's weights, the rest from stage 7's") for line in text), text
+    for add, bad, said in [(model_card.add_start, "8", "expected N:K"), (model_card.add_start, "9:6", "2 <= N <= 8"),
+                           (model_card.add_start, "8:8", "1 <= K < N"), (model_card.add_take, "7:6", "N:K:PREFIXES"),
+                           (model_card.add_take, "8:7:,", "comma-separated starts"),
+                           (model_card.add_take, "7:5:enc_blocks.", "stage 7 already has a graft")]:
+        with pytest.raises(ValueError, match=re.escape(said)):
+            add(stages, bad)
+
+
 def taken_frames(cams, poses):
     """The indices of the frames a window took, found by their camera poses in the sequence (cams)."""
     return [int(np.flatnonzero([np.array_equal(c, p) for c in cams])[0]) for p in poses]
