@@ -262,25 +262,9 @@ def graft_text(n, graft):
             f"stages and of their average, are in {ATTEMPTS_LINK}")
 
 
-def add_average(stages, item):
-    """--average N:K:S: stage N's weights are followed by their average with stage K's, (1 - S) and S (every
-    parameter). Raises ValueError on a malformed item or stage numbers outside the chain."""
-    try:
-        n, k, share = item.split(":")
-        n, k, share = int(n), int(k), float(share)
-    except ValueError:
-        raise ValueError(f"--average {item}: expected N:K:S, two stage numbers and a share") from None
-    if not (2 <= n <= len(stages) + 1 and 1 <= k < n and 0.0 < share < 1.0):
-        raise ValueError(f"--average {item}: expected 2 <= N <= {len(stages) + 1} (the stages), 1 <= K < N and a "
-                         "share S in (0, 1)")
-    if stages[n - 2].get("graft"):
-        raise ValueError(f"--average {item}: stage {n} already has a graft")
-    stages[n - 2]["graft"] = dict(prefixes="", take_from=k, share=share)
-
-
 def stage_numbers(item, option, fields, stages):
-    """N:K[:...] of --from and --take: stage N (2 <= N <= the last stage) and an earlier stage K (1 <= K < N), and
-    the rest of the fields. Raises ValueError with what was expected."""
+    """N:K[:...] of --from, --take and --average: stage N (2 <= N <= the last stage), an earlier stage K (1 <= K < N)
+    and the rest of the fields. Raises ValueError with what was expected."""
     parts = item.split(":", len(fields) - 1)
     try:
         if len(parts) != len(fields):
@@ -291,6 +275,21 @@ def stage_numbers(item, option, fields, stages):
     if not (2 <= n <= len(stages) + 1 and 1 <= k < n):
         raise ValueError(f"{option} {item}: expected 2 <= N <= {len(stages) + 1} (the stages) and 1 <= K < N")
     return n, k, parts[2:]
+
+
+def add_average(stages, item):
+    """--average N:K:S: stage N's weights are followed by their average with stage K's, (1 - S) and S (every
+    parameter). Raises ValueError on a malformed item or stage numbers outside the chain."""
+    n, k, (share,) = stage_numbers(item, "--average", ("N", "K", "S"), stages)
+    try:
+        share = float(share)
+    except ValueError:
+        raise ValueError(f"--average {item}: expected N:K:S, S a share") from None
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"--average {item}: expected a share S in (0, 1)")
+    if stages[n - 2].get("graft"):
+        raise ValueError(f"--average {item}: stage {n} already has a graft")
+    stages[n - 2]["graft"] = dict(prefixes="", take_from=k, share=share)
 
 
 def add_start(stages, item):

@@ -280,7 +280,8 @@ def test_card_of_a_weight_average():
     assert any(line.startswith("- then every parameter averaged, 0.5 of stage 6's weights and 0.5 of stage 5's "
                                "(`train/graft.py --share 0.5`") for line in text), text
     for bad, said in [("6:5", "expected N:K:S"), ("9:5:0.5", "expected 2 <= N <= 7"), ("6:6:0.5", "1 <= K < N"),
-                      ("7:5:1", "a share S in (0, 1)"), ("6:4:0.5", "stage 6 already has a graft")]:
+                      ("7:5:1", "a share S in (0, 1)"), ("6:5:half", "S a share"),
+                      ("6:4:0.5", "stage 6 already has a graft")]:
         with pytest.raises(ValueError, match=re.escape(said)):
             model_card.add_average(stages, bad)
 
