@@ -6,7 +6,6 @@ OUT/*.svg. Every figure in them comes from those files; nothing is typed in.
 """
 
 import argparse
-import hashlib
 import json
 import math
 import os
@@ -17,6 +16,7 @@ import yaml
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "train"))
 from machine import cpu_model  # noqa: E402
+import safetensors_np  # noqa: E402
 from train import write_svg  # noqa: E402
 
 
@@ -99,11 +99,7 @@ def weights_line(model):
     path = os.path.join(model, "weights.safetensors")
     if not os.path.isfile(path):
         return f"Model: `{model}` (no weights.safetensors found)."
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return f"Model: `{model}`, weights.safetensors SHA-256 `{h.hexdigest()}`."
+    return f"Model: `{model}`, weights.safetensors SHA-256 `{safetensors_np.sha256(path)}`."
 
 
 def main():

@@ -8,7 +8,6 @@ reconstruction_metrics.py, and the SHA-256 of the weights. Every figure is read 
 """
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -25,6 +24,7 @@ import cut3r_torch  # noqa: E402
 import families  # noqa: E402
 from machine import cpu_model  # noqa: E402
 import reconstruction_metrics as rm  # noqa: E402
+import safetensors_np  # noqa: E402
 
 METRICS = [("ate_over_path", "ATE / path length", 3), ("rotation_deg", "rotation error, max (deg)", 3),
            ("first_rotation_deg", "first camera's rotation (deg)", 3),
@@ -97,11 +97,6 @@ def recorded_stages():
         out.append({"args": args, "steps": st["steps"], "wall": st["wall_h"] * 3600, "cpu": st["cpu_h"] * 3600,
                     "data": st["data"], "graft": graft})
     return out
-
-
-def sha256(path):
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
 
 
 def schedule(args):
@@ -360,7 +355,6 @@ def data_shape(args):
         args["data"]) else []
     if not files:
         return 64, float(args.get("data_fps", 30))
-    import safetensors_np
     meta = safetensors_np.metadata(os.path.join(args["data"], files[0]))
     keys = dict(kv.split("=", 1) for kv in meta.get("spec", "").split(",") if "=" in kv)
     return int(meta["frames"]), float(keys.get("fps", 30))
@@ -501,9 +495,8 @@ def main():
         short = data_shape({"data": st_args["short_data"], "data_fps": a.data_fps}) if st_args.get("short_data") else None
         stages.append({"args": st_args, "steps": sck["step"], "wall": w, "cpu": c, "data": data_shape(st_args),
                        "short": short})
-    if a.graft:
-        stages[-1]["graft"] = dict(prefixes=a.graft, take_from=len(stages), share=1.0)
-    for add, items in ((add_start, a.starts), (add_take, a.take), (add_average, a.average)):
+    takes = a.take + ([f"{len(stages) + 1}:{len(stages)}:{a.graft}"] if a.graft else [])  # --graft: the last stage
+    for add, items in ((add_start, a.starts), (add_take, takes), (add_average, a.average)):
         for item in items:
             try:
                 add(stages, item)
@@ -514,7 +507,7 @@ def main():
     args["data_fps"] = a.data_fps
     steps, wall, cpu = progress(a.log)
     weights = os.path.join(a.model, "weights.safetensors")
-    sha = sha256(weights)
+    sha = safetensors_np.sha256(weights)
     shapes = {}  # (frames, fps) -> the stages trained on it
     for i, st in enumerate(stages):
         for shape in stage_shapes(st):

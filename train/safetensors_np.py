@@ -4,6 +4,7 @@ Layout: u64 little-endian header length n, then n bytes of JSON {name: {"dtype",
 "__metadata__": {str: str}}, then the data block; tensor bytes are data[a:b], row-major, little-endian.
 """
 
+import hashlib
 import json
 import os
 import struct
@@ -32,6 +33,15 @@ def _header(f, path):
         return json.loads(f.read(n))
     except ValueError as e:
         raise SafetensorsError(f"{path}: header is not JSON ({e})") from None
+
+
+def sha256(path):
+    """The file's SHA-256 (hex), read in 1 MiB blocks: the digest a model card and a results file name weights by."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def metadata(path):

@@ -81,3 +81,20 @@ def test_graft_refuses(tmp_path, case):
     expected = "no parameter of" if case == "prefix" else "config.json differs in enc_embed_dim"
     assert r.returncode == 1 and expected in r.stderr, r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_weights_digest_reads_the_whole_file(tmp_path):
+    """safetensors_np.sha256 (the digest the model card and the experiment reports name weights by) reads a file of
+    several 1 MiB blocks to its end: it equals hashlib's digest of the whole file read at once, and one changed byte
+    in the last block changes it."""
+    import hashlib
+    path = str(tmp_path / "weights.safetensors")
+    safetensors_np.write(path, {"w": np.random.default_rng(0).standard_normal(700_000).astype(np.float32)})
+    with open(path, "rb") as f:
+        data = f.read()
+    assert len(data) > 2 * (1 << 20)
+    assert safetensors_np.sha256(path) == hashlib.sha256(data).hexdigest()
+    with open(path, "r+b") as f:
+        f.seek(len(data) - 1)
+        f.write(bytes([data[-1] ^ 1]))
+    assert safetensors_np.sha256(path) != hashlib.sha256(data).hexdigest()
